@@ -1,0 +1,235 @@
+"""The ``gplab`` command line: daemon, client commands, and the all-in-one launcher.
+
+``gplab orchestrator`` runs the daemon in this process. ``gplab worker`` and ``gplab learner``
+replace this process with ``python -m workers.sim`` / ``python -m workers.learner`` (so client
+commands start fast and this package never imports torch or MuJoCo). ``gplab up`` and
+``gplab demo`` live in :mod:`orchestrator.launcher`. Every client command takes ``--connect``
+(default ``GPLAB_CONNECT`` or the local orchestrator) and ``--lab``; a refusal prints the
+orchestrator's reason and exits non-zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from orchestrator.bus import default_endpoint
+from schemas import keys
+from schemas.errors import GplabError, SpecError, UnavailableError
+from schemas.messages import ExperimentStatus, ProgressEvent
+
+EXIT_REFUSED = 2
+EXIT_UNAVAILABLE = 3
+
+
+def _client_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", default=None, help="orchestrator endpoint (default: $GPLAB_CONNECT or "
+                   f"{keys.DEFAULT_ENDPOINT})")
+    p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB), help="lab name (key prefix)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="gplab", description="gplab: a lab platform for data-efficient robot learning")
+    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "INFO"))
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    p = sub.add_parser("orchestrator", help="run the orchestrator daemon (Zenoh router + SQLite)")
+    p.add_argument("--listen", action="append", default=None, help=f"endpoint to listen on (default "
+                   f"{keys.DEFAULT_ENDPOINT}; repeatable)")
+    p.add_argument("--data-dir", default=os.environ.get("GPLAB_DATA", "data"), type=Path)
+    p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
+    p.add_argument("--lease-ttl", type=float, default=3.0, help="seconds a lease lives without renewal")
+    p.add_argument("--zenoh-config", default=None, help="a Zenoh JSON5 config (TLS, auth) to start from")
+
+    for name, help_ in (("worker", "run a simulated robot worker"), ("learner", "run a learner service")):
+        p = sub.add_parser(name, help=help_, add_help=False)
+        p.add_argument("rest", nargs=argparse.REMAINDER)
+
+    from orchestrator.launcher import add_launcher_commands
+
+    add_launcher_commands(sub)
+
+    p = sub.add_parser("submit", help="submit an experiment spec (YAML or JSON)")
+    p.add_argument("spec", type=Path)
+    p.add_argument("--wait", action="store_true", help="follow it until it ends")
+    _client_args(p)
+    p = sub.add_parser("status", help="experiments and their state")
+    p.add_argument("experiment_id", nargs="?")
+    p.add_argument("--json", action="store_true")
+    _client_args(p)
+    p = sub.add_parser("trials", help="the trials of one experiment")
+    p.add_argument("experiment_id")
+    p.add_argument("--json", action="store_true")
+    _client_args(p)
+    p = sub.add_parser("watch", help="a live progress bar for one experiment")
+    p.add_argument("experiment_id")
+    _client_args(p)
+    p = sub.add_parser("cancel", help="cancel an experiment")
+    p.add_argument("experiment_id")
+    _client_args(p)
+    p = sub.add_parser("workers", help="workers and learners known to the orchestrator")
+    p.add_argument("--json", action="store_true")
+    _client_args(p)
+    return ap
+
+
+# ---------------------------------------------------------------------------------------- commands
+
+
+def run_orchestrator(args: argparse.Namespace) -> int:
+    from orchestrator.daemon import Orchestrator
+
+    orch = Orchestrator(args.data_dir, args.listen or [keys.DEFAULT_ENDPOINT], args.lab, args.lease_ttl,
+                        args.zenoh_config).start()
+    stop = _install_stop_handlers()
+    try:
+        while not stop():
+            time.sleep(0.2)
+    finally:
+        orch.close()
+        logging.getLogger("gplab.orchestrator").info("orchestrator stopped cleanly")
+    return 0
+
+
+def _install_stop_handlers() -> Callable[[], bool]:
+    flag = {"stop": False}
+
+    def handler(signum: int, frame: object) -> None:
+        flag["stop"] = True
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    parent = os.environ.get("GPLAB_PARENT_PID")
+
+    def stopped() -> bool:
+        if parent and os.getppid() != int(parent):
+            return True  # the launcher is gone: never linger as an orphan
+        return flag["stop"]
+
+    return stopped
+
+
+def format_status(s: ExperimentStatus) -> str:
+    best = "-" if s.best_cost is None else f"{s.best_cost:.3f} (trial {s.best_trial})"
+    return (f"{s.experiment_id:<36} {s.state:<9} {s.algorithm:<6} {s.robot:<9} "
+            f"{s.trials_done}/{s.max_trials} done, {s.trials_running} running, {s.trials_failed} failed; "
+            f"best {best}" + (f"; {s.reason}" if s.reason and s.state != "running" else ""))
+
+
+def progress_line(ev: ProgressEvent, best: float | None, width: int = 30) -> str:
+    frac = ev.trials_done / ev.max_trials if ev.max_trials else 0.0
+    bar = "#" * int(frac * width) + "." * (width - int(frac * width))
+    b = "-" if best is None else f"{best:.3f}"
+    return f"[{bar}] {ev.trials_done}/{ev.max_trials} best {b}  {ev.message}"
+
+
+def watch(lab: object, experiment_id: str, out: object = sys.stdout) -> ExperimentStatus:
+    """Print a progress bar and one line per trial until the experiment ends."""
+    from orchestrator.sdk import Lab
+
+    assert isinstance(lab, Lab)
+    exp = lab.experiment(experiment_id)
+    st = exp.status()
+    best = st.best_cost
+    tty = bool(getattr(out, "isatty", lambda: False)())
+    w = out.write  # type: ignore[attr-defined]
+    w(format_status(st) + "\n")
+
+    def on_event(ev: ProgressEvent) -> None:
+        nonlocal best
+        if ev.best_cost is not None:
+            best = ev.best_cost
+        line = progress_line(ev, best)
+        if ev.kind in ("trial_done", "trial_failed", "proposal", "requeued", "finished") or not tty:
+            w(("\r" if tty else "") + line + "\n")
+        else:
+            w("\r" + line)
+        out.flush()  # type: ignore[attr-defined]
+
+    final = exp.wait(on_event=on_event)
+    w(format_status(final) + "\n")
+    return final
+
+
+def run_client(args: argparse.Namespace) -> int:
+    from orchestrator.sdk import Lab
+
+    with Lab.connect(args.connect or default_endpoint(), args.lab) as lab:
+        if args.cmd == "submit":
+            exp = lab.submit(args.spec)
+            print(exp.id)
+            if args.wait:
+                final = watch(lab, exp.id)
+                return 0 if final.state == "done" else 1
+        elif args.cmd == "status":
+            exps = [lab.experiment(args.experiment_id).status()] if args.experiment_id else lab.experiments()
+            if args.json:
+                print(json.dumps([e.model_dump(mode="json") for e in exps], indent=2))
+            elif not exps:
+                print("no experiments yet")
+            else:
+                for e in exps:
+                    print(format_status(e))
+        elif args.cmd == "trials":
+            trials = lab.experiment(args.experiment_id).trials()
+            if args.json:
+                print(json.dumps([t.model_dump(mode="json") for t in trials], indent=2))
+            for t in [] if args.json else trials:
+                cost = "-" if t.result is None else f"{t.result.total_cost:.3f}"
+                ok = "" if t.result is None else (" success" if t.result.success else "")
+                print(f"{t.index:>4} {t.state:<9} it {t.spec.iteration:<3} {t.spec.policy.kind:<7} cost {cost}{ok}"
+                      + (f"  ({t.failure_reason})" if t.failure_reason else ""))
+        elif args.cmd == "watch":
+            final = watch(lab, args.experiment_id)
+            return 0 if final.state == "done" else 1
+        elif args.cmd == "cancel":
+            print(format_status(lab.experiment(args.experiment_id).cancel()))
+        elif args.cmd == "workers":
+            ws = lab.workers()
+            if args.json:
+                print(json.dumps([w.model_dump(mode="json") for w in ws], indent=2))
+            elif not ws:
+                print("no workers have connected")
+            for w in [] if args.json else ws:
+                d = w.descriptor
+                state = ("busy" if w.busy else "idle") if w.alive else "gone"
+                print(f"{d.worker_id:<40} {d.role:<8} {d.robot or '-':<9} {state:<5} jobs {w.jobs_done}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        if args.cmd == "orchestrator":
+            return run_orchestrator(args)
+        if args.cmd in ("worker", "learner"):
+            module = "workers.sim" if args.cmd == "worker" else "workers.learner"
+            os.execv(sys.executable, [sys.executable, "-m", module, *args.rest])
+        if args.cmd in ("up", "demo"):
+            from orchestrator.launcher import run_launcher
+
+            return run_launcher(args)
+        return run_client(args)
+    except SpecError as e:
+        print(f"gplab: refused: {e}", file=sys.stderr)
+        return EXIT_REFUSED
+    except UnavailableError as e:
+        print(f"gplab: {e}", file=sys.stderr)
+        return EXIT_UNAVAILABLE
+    except GplabError as e:
+        print(f"gplab: {e}", file=sys.stderr)
+        return EXIT_REFUSED
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,206 @@
+"""``gplab up`` and ``gplab demo``: the embedded default, all processes on this machine.
+
+The launcher spawns the orchestrator, one worker per requested robot slot and the learners as child
+processes (``subprocess``, each in its own session, before this process opens any Zenoh session),
+waits for the router port, and on Ctrl-C or SIGTERM stops them in order: workers and learners first,
+the orchestrator last, each with SIGTERM and a grace period before SIGKILL, so no orphan is left and
+the database is consistent. Children also exit by themselves when the launcher disappears
+(``GPLAB_PARENT_PID``). ``demo`` then submits a shipped example, shows progress and a short report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from schemas import keys
+
+log = logging.getLogger("gplab.launcher")
+
+DEFAULT_DEMO_SPEC = "examples/cartpole-bo-balance.yaml"
+
+
+def add_launcher_commands(sub: Any) -> None:
+    for name, help_ in (("up", "start orchestrator, workers and a learner on this machine"),
+                        ("demo", "`up`, then run an example experiment and report on it")):
+        p = sub.add_parser(name, help=help_)
+        p.add_argument("--robots", default="cartpole=2", help="robot=count[,robot=count] (default cartpole=2)")
+        p.add_argument("--learners", type=int, default=1)
+        p.add_argument("--data-dir", type=Path, default=Path(os.environ.get("GPLAB_DATA", "data")))
+        p.add_argument("--listen", default=None, help=f"orchestrator endpoint (default {keys.DEFAULT_ENDPOINT})")
+        p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
+        p.add_argument("--lease-ttl", type=float, default=3.0)
+        if name == "demo":
+            p.add_argument("--spec", type=Path, default=None, help=f"spec to run (default {DEFAULT_DEMO_SPEC})")
+
+
+def parse_robots(text: str) -> list[tuple[str, int]]:
+    out = []
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        name, _, count = part.partition("=")
+        try:
+            n = int(count or "1")
+        except ValueError:
+            raise SystemExit(f"gplab: --robots: {part!r} is not robot=count") from None
+        if n < 0:
+            raise SystemExit(f"gplab: --robots: negative count in {part!r}")
+        out.append((keys.check_name(name, "robot"), n))
+    return out
+
+
+def _host_port(endpoint: str) -> tuple[str, int]:
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        raise SystemExit(f"gplab: --listen {endpoint!r}: expected tcp/HOST:PORT")
+    return host.strip("[]"), int(port)
+
+
+def wait_port(endpoint: str, timeout: float, proc: subprocess.Popen[bytes]) -> None:
+    host, port = _host_port(endpoint)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"gplab: the orchestrator exited with code {proc.returncode}; see its log above")
+        try:
+            with socket.create_connection((host, port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise SystemExit(f"gplab: the orchestrator did not open {endpoint} within {timeout:g} s")
+
+
+class Processes:
+    """The children of one launcher, stopped in order."""
+
+    def __init__(self) -> None:
+        self.orchestrator: subprocess.Popen[bytes] | None = None
+        self.others: list[tuple[str, subprocess.Popen[bytes]]] = []
+
+    def spawn(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
+        env = dict(os.environ, GPLAB_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
+        proc = subprocess.Popen([sys.executable, "-m", *argv], env=env, start_new_session=True)
+        log.info("started %s (pid %d)", name, proc.pid)
+        return proc
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        self._stop_group([p for _, p in self.others], grace_s)
+        if self.orchestrator is not None:
+            self._stop_group([self.orchestrator], grace_s)
+
+    @staticmethod
+    def _stop_group(procs: list[subprocess.Popen[bytes]], grace_s: float) -> None:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for p in procs:
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("pid %d did not stop in %g s; killing it", p.pid, grace_s)
+                p.kill()
+                p.wait()
+
+
+def start_all(args: argparse.Namespace) -> tuple[Processes, str]:
+    endpoint = args.listen or keys.DEFAULT_ENDPOINT
+    data_dir: Path = args.data_dir
+    data_dir.mkdir(parents=True, exist_ok=True)
+    procs = Processes()
+    procs.orchestrator = procs.spawn("orchestrator", [
+        "orchestrator", "orchestrator", "--listen", endpoint, "--data-dir", str(data_dir), "--lab", args.lab,
+        "--lease-ttl", str(args.lease_ttl)])
+    wait_port(endpoint, 30.0, procs.orchestrator)
+    for robot, n in parse_robots(args.robots):
+        for k in range(n):
+            procs.others.append((f"{robot}-{k}", procs.spawn(
+                f"{robot} worker {k}", ["workers.sim", "--robot", robot, "--connect", endpoint, "--lab", args.lab])))
+    for k in range(args.learners):
+        procs.others.append((f"learner-{k}", procs.spawn(
+            f"learner {k}", ["workers.learner", "--connect", endpoint, "--lab", args.lab])))
+    return procs, endpoint
+
+
+def run_launcher(args: argparse.Namespace) -> int:
+    stop = {"now": False}
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop["now"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    procs, endpoint = start_all(args)
+    code = 0
+    try:
+        if args.cmd == "demo":
+            code = run_demo(args, endpoint, stop)
+        else:
+            print(f"gplab is up on {endpoint} (lab {args.lab!r}, data in {args.data_dir}); Ctrl-C stops it",
+                  flush=True)
+            while not stop["now"]:
+                assert procs.orchestrator is not None
+                if procs.orchestrator.poll() is not None:
+                    log.error("the orchestrator exited (code %s); stopping", procs.orchestrator.returncode)
+                    code = 1
+                    break
+                for name, p in procs.others:
+                    if p.poll() is not None and p.returncode not in (0, -signal.SIGTERM):
+                        log.error("%s exited with code %s", name, p.returncode)
+                        procs.others.remove((name, p))
+                        break
+                time.sleep(0.2)
+    finally:
+        print("gplab: stopping workers, learners and the orchestrator ...", flush=True)
+        procs.stop()
+        print("gplab: stopped cleanly", flush=True)
+    return code
+
+
+def run_demo(args: argparse.Namespace, endpoint: str, stop: dict[str, bool]) -> int:
+    from orchestrator.bus import wait_ready
+    from orchestrator.cli import format_status, progress_line
+    from orchestrator.sdk import Lab
+    from schemas.specs import load_spec
+
+    spec_path = args.spec or Path(DEFAULT_DEMO_SPEC)
+    spec = load_spec(spec_path)
+    with Lab.connect(endpoint, args.lab) as lab:
+        wait_ready(lab.session, args.lab)
+        exp = lab.submit(spec)
+        print(f"submitted {spec_path} as {exp.id}", flush=True)
+        best: list[float | None] = [None]
+
+        def on_event(ev: Any) -> None:
+            if stop["now"]:
+                raise KeyboardInterrupt
+            if ev.best_cost is not None:
+                best[0] = ev.best_cost
+            if ev.kind in ("trial_done", "trial_failed", "proposal", "requeued", "finished"):
+                print(progress_line(ev, best[0]), flush=True)
+
+        try:
+            final = exp.wait(on_event=on_event, poll_s=0.5)
+        except KeyboardInterrupt:
+            print("interrupted; the experiment stays in the database and resumes with `gplab up`", flush=True)
+            return 130
+        trials = exp.trials()
+        print("\n=== gplab demo report ===")
+        print(format_status(final))
+        done = [t for t in trials if t.result is not None]
+        wins = sum(1 for t in done if t.result and t.result.success)
+        print(f"trials: {len(done)} done of {len(trials)}; successes: {wins}")
+        b = exp.best()
+        if b is not None and b.result is not None:
+            print(f"best trial: {b.index} with total cost {b.result.total_cost:.3f} ({b.spec.policy.kind} policy)")
+        print(f"database: {args.data_dir / 'gplab.db'}")
+        print(f"trial files (MCAP): {final.data_dir}/trials/")
+        return 0 if final.state == "done" else 1

@@ -1,0 +1,283 @@
+"""SQLite store of the orchestrator: experiments, trials, jobs, leases, workers, proposals.
+
+Only the orchestrator's engine thread opens this database. It runs in WAL mode with
+``synchronous=FULL``; the engine groups the transitions of a burst of requests into one commit
+(each transition inside its own SAVEPOINT, so one bad request rolls back alone) and replies only
+after the commit, so nothing that was acknowledged is lost.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS experiments (
+  id TEXT PRIMARY KEY, seq INTEGER NOT NULL, name TEXT NOT NULL, spec TEXT NOT NULL,
+  robot TEXT NOT NULL, algorithm TEXT NOT NULL, priority INTEGER NOT NULL, state TEXT NOT NULL,
+  iteration INTEGER NOT NULL DEFAULT 0, strategy_stop INTEGER NOT NULL DEFAULT 0, created_at REAL NOT NULL,
+  finished_at REAL, reason TEXT
+);
+CREATE TABLE IF NOT EXISTS trials (
+  experiment_id TEXT NOT NULL, idx INTEGER NOT NULL, state TEXT NOT NULL, spec TEXT NOT NULL,
+  iteration INTEGER NOT NULL, result TEXT, attempts INTEGER NOT NULL DEFAULT 0, worker_id TEXT,
+  mcap_path TEXT, failure_reason TEXT, total_cost REAL, success INTEGER, interaction_s REAL,
+  PRIMARY KEY (experiment_id, idx)
+);
+CREATE TABLE IF NOT EXISTS jobs (
+  id INTEGER PRIMARY KEY AUTOINCREMENT, experiment_id TEXT NOT NULL, kind TEXT NOT NULL,
+  capability TEXT NOT NULL, trial_idx INTEGER, iteration INTEGER, state TEXT NOT NULL,
+  attempt INTEGER NOT NULL DEFAULT 1, lease_id TEXT, worker_id TEXT, deadline REAL,
+  reason TEXT, created_at REAL NOT NULL, updated_at REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state, capability);
+CREATE INDEX IF NOT EXISTS jobs_lease ON jobs (lease_id);
+CREATE INDEX IF NOT EXISTS jobs_exp ON jobs (experiment_id, kind, state);
+CREATE TABLE IF NOT EXISTS job_failures (
+  job_id INTEGER NOT NULL, attempt INTEGER NOT NULL, worker_id TEXT, reason TEXT NOT NULL, at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS proposals (
+  experiment_id TEXT NOT NULL, iteration INTEGER NOT NULL, body TEXT NOT NULL, created_at REAL NOT NULL,
+  PRIMARY KEY (experiment_id, iteration)
+);
+CREATE TABLE IF NOT EXISTS workers (
+  id TEXT PRIMARY KEY, descriptor TEXT NOT NULL, alive INTEGER NOT NULL, last_seen REAL NOT NULL,
+  jobs_done INTEGER NOT NULL DEFAULT 0
+);
+"""
+
+STORE_VERSION = "1"
+
+
+@dataclass(frozen=True)
+class JobRow:
+    id: int
+    experiment_id: str
+    kind: str
+    capability: str
+    trial_idx: int | None
+    iteration: int | None
+    state: str
+    attempt: int
+    lease_id: str | None
+    worker_id: str | None
+    deadline: float | None
+
+
+_JOB_COLS = "id, experiment_id, kind, capability, trial_idx, iteration, state, attempt, lease_id, worker_id, deadline"
+
+
+class Store:
+    """Thin typed access to the database; callers group calls with :meth:`transaction`."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self.db = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False)
+        self.db.row_factory = sqlite3.Row
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=FULL")
+        self.db.execute("PRAGMA foreign_keys=ON")
+        self.db.executescript(SCHEMA)
+        row = self.db.execute("SELECT value FROM meta WHERE key='version'").fetchone()
+        if row is None:
+            self.db.execute("INSERT INTO meta VALUES ('version', ?)", (STORE_VERSION,))
+        elif row[0] != STORE_VERSION:
+            raise RuntimeError(f"{path}: store version {row[0]} is not supported (expected {STORE_VERSION})")
+        self._sp = 0
+
+    def close(self) -> None:
+        self.db.close()
+
+    # ------------------------------------------------------------------ transactions
+    @contextmanager
+    def transaction(self) -> Iterator[None]:
+        """One commit for a group of transitions (BEGIN IMMEDIATE ... COMMIT)."""
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            yield
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        self.db.execute("COMMIT")
+
+    @contextmanager
+    def savepoint(self) -> Iterator[None]:
+        """One transition inside a group commit: rolled back alone if it raises."""
+        self._sp += 1
+        name = f"sp{self._sp}"
+        self.db.execute(f"SAVEPOINT {name}")
+        try:
+            yield
+        except BaseException:
+            self.db.execute(f"ROLLBACK TO {name}")
+            self.db.execute(f"RELEASE {name}")
+            raise
+        self.db.execute(f"RELEASE {name}")
+
+    # ------------------------------------------------------------------ experiments
+    def next_seq(self) -> int:
+        row = self.db.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM experiments").fetchone()
+        return int(row[0])
+
+    def insert_experiment(self, exp_id: str, seq: int, name: str, spec_json: str, robot: str,
+                          algorithm: str, priority: int, now: float) -> None:
+        self.db.execute(
+            "INSERT INTO experiments (id, seq, name, spec, robot, algorithm, priority, state, created_at)"
+            " VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?)",
+            (exp_id, seq, name, spec_json, robot, algorithm, priority, now),
+        )
+
+    def experiment(self, exp_id: str) -> sqlite3.Row | None:
+        row: sqlite3.Row | None = self.db.execute("SELECT * FROM experiments WHERE id=?", (exp_id,)).fetchone()
+        return row
+
+    def experiments(self, state: str | None = None) -> list[sqlite3.Row]:
+        if state is None:
+            return list(self.db.execute("SELECT * FROM experiments ORDER BY seq"))
+        return list(self.db.execute("SELECT * FROM experiments WHERE state=? ORDER BY seq", (state,)))
+
+    def finish_experiment(self, exp_id: str, state: str, reason: str, now: float) -> None:
+        self.db.execute("UPDATE experiments SET state=?, reason=?, finished_at=? WHERE id=?",
+                        (state, reason, now, exp_id))
+
+    def set_iteration(self, exp_id: str, iteration: int, strategy_stop: bool) -> None:
+        self.db.execute("UPDATE experiments SET iteration=?, strategy_stop=? WHERE id=?",
+                        (iteration, int(strategy_stop), exp_id))
+
+    # ------------------------------------------------------------------ trials
+    def insert_trial(self, exp_id: str, idx: int, spec_json: str, iteration: int) -> None:
+        self.db.execute(
+            "INSERT INTO trials (experiment_id, idx, state, spec, iteration) VALUES (?, ?, 'queued', ?, ?)",
+            (exp_id, idx, spec_json, iteration),
+        )
+
+    def trial_count(self, exp_id: str) -> int:
+        return int(self.db.execute("SELECT COUNT(*) FROM trials WHERE experiment_id=?", (exp_id,)).fetchone()[0])
+
+    def trial(self, exp_id: str, idx: int) -> sqlite3.Row | None:
+        row: sqlite3.Row | None = self.db.execute(
+            "SELECT * FROM trials WHERE experiment_id=? AND idx=?", (exp_id, idx)).fetchone()
+        return row
+
+    def trials(self, exp_id: str) -> list[sqlite3.Row]:
+        return list(self.db.execute("SELECT * FROM trials WHERE experiment_id=? ORDER BY idx", (exp_id,)))
+
+    def set_trial_state(self, exp_id: str, idx: int, state: str, worker_id: str | None = None,
+                        attempts: int | None = None, reason: str | None = None) -> None:
+        self.db.execute(
+            "UPDATE trials SET state=?, worker_id=COALESCE(?, worker_id), attempts=COALESCE(?, attempts),"
+            " failure_reason=COALESCE(?, failure_reason) WHERE experiment_id=? AND idx=?",
+            (state, worker_id, attempts, reason, exp_id, idx),
+        )
+
+    def complete_trial(self, exp_id: str, idx: int, result: dict[str, Any], mcap_path: str | None,
+                       worker_id: str) -> None:
+        self.db.execute(
+            "UPDATE trials SET state='done', result=?, mcap_path=?, worker_id=?, total_cost=?, success=?,"
+            " interaction_s=?, failure_reason=? WHERE experiment_id=? AND idx=?",
+            (json.dumps(result), mcap_path, worker_id, result["total_cost"], int(result["success"]),
+             result["interaction_s"], result.get("failure_reason"), exp_id, idx),
+        )
+
+    def trial_counts(self, exp_id: str) -> dict[str, int]:
+        rows = self.db.execute("SELECT state, COUNT(*) FROM trials WHERE experiment_id=? GROUP BY state",
+                               (exp_id,))
+        return {str(r[0]): int(r[1]) for r in rows}
+
+    def trial_aggregates(self, exp_id: str) -> tuple[float | None, int | None, bool, float]:
+        """(best cost, best trial, any success, interaction seconds) over the done trials."""
+        best = self.db.execute(
+            "SELECT total_cost, idx FROM trials WHERE experiment_id=? AND state='done'"
+            " AND failure_reason IS NULL ORDER BY total_cost ASC, idx ASC LIMIT 1", (exp_id,)).fetchone()
+        agg = self.db.execute(
+            "SELECT COALESCE(MAX(success), 0), COALESCE(SUM(interaction_s), 0) FROM trials"
+            " WHERE experiment_id=? AND state='done'", (exp_id,)).fetchone()
+        if best is None:
+            return None, None, bool(agg[0]), float(agg[1])
+        return float(best[0]), int(best[1]), bool(agg[0]), float(agg[1])
+
+    # ------------------------------------------------------------------ jobs
+    def insert_job(self, exp_id: str, kind: str, capability: str, trial_idx: int | None,
+                   iteration: int | None, now: float) -> int:
+        cur = self.db.execute(
+            "INSERT INTO jobs (experiment_id, kind, capability, trial_idx, iteration, state, created_at,"
+            " updated_at) VALUES (?, ?, ?, ?, ?, 'queued', ?, ?)",
+            (exp_id, kind, capability, trial_idx, iteration, now, now),
+        )
+        assert cur.lastrowid is not None
+        return cur.lastrowid
+
+    def job(self, job_id: int) -> JobRow | None:
+        row = self.db.execute(f"SELECT {_JOB_COLS} FROM jobs WHERE id=?", (job_id,)).fetchone()
+        return JobRow(*row) if row else None
+
+    def job_by_lease(self, lease_id: str) -> JobRow | None:
+        row = self.db.execute(f"SELECT {_JOB_COLS} FROM jobs WHERE lease_id=?", (lease_id,)).fetchone()
+        return JobRow(*row) if row else None
+
+    def jobs_in_state(self, state: str) -> list[JobRow]:
+        return [JobRow(*r) for r in self.db.execute(f"SELECT {_JOB_COLS} FROM jobs WHERE state=? ORDER BY id",
+                                                    (state,))]
+
+    def jobs_of(self, exp_id: str, states: tuple[str, ...]) -> list[JobRow]:
+        marks = ",".join("?" * len(states))
+        return [JobRow(*r) for r in self.db.execute(
+            f"SELECT {_JOB_COLS} FROM jobs WHERE experiment_id=? AND state IN ({marks}) ORDER BY id",
+            (exp_id, *states))]
+
+    def open_jobs(self, exp_id: str, kind: str) -> int:
+        return int(self.db.execute(
+            "SELECT COUNT(*) FROM jobs WHERE experiment_id=? AND kind=? AND state IN ('queued', 'leased')",
+            (exp_id, kind)).fetchone()[0])
+
+    def lease_job(self, job_id: int, lease_id: str, worker_id: str, deadline: float, now: float) -> None:
+        self.db.execute(
+            "UPDATE jobs SET state='leased', lease_id=?, worker_id=?, deadline=?, updated_at=? WHERE id=?",
+            (lease_id, worker_id, deadline, now, job_id),
+        )
+
+    def renew_job(self, job_id: int, deadline: float) -> None:
+        self.db.execute("UPDATE jobs SET deadline=? WHERE id=?", (deadline, job_id))
+
+    def finish_job(self, job_id: int, state: str, now: float, reason: str | None = None) -> None:
+        self.db.execute("UPDATE jobs SET state=?, reason=?, updated_at=? WHERE id=?",
+                        (state, reason, now, job_id))
+
+    def requeue_job(self, job_id: int, attempt: int, now: float) -> None:
+        self.db.execute(
+            "UPDATE jobs SET state='queued', attempt=?, lease_id=NULL, worker_id=NULL, deadline=NULL,"
+            " updated_at=? WHERE id=?", (attempt, now, job_id))
+
+    def record_failure(self, job_id: int, attempt: int, worker_id: str | None, reason: str, now: float) -> None:
+        self.db.execute("INSERT INTO job_failures VALUES (?, ?, ?, ?, ?)", (job_id, attempt, worker_id, reason, now))
+
+    # ------------------------------------------------------------------ proposals
+    def insert_proposal(self, exp_id: str, iteration: int, body: str, now: float) -> None:
+        self.db.execute("INSERT OR REPLACE INTO proposals VALUES (?, ?, ?, ?)", (exp_id, iteration, body, now))
+
+    def proposals(self, exp_id: str) -> list[str]:
+        return [str(r[0]) for r in self.db.execute(
+            "SELECT body FROM proposals WHERE experiment_id=? ORDER BY iteration", (exp_id,))]
+
+    # ------------------------------------------------------------------ workers
+    def upsert_worker(self, worker_id: str, descriptor_json: str, alive: bool, now: float) -> None:
+        self.db.execute(
+            "INSERT INTO workers (id, descriptor, alive, last_seen) VALUES (?, ?, ?, ?)"
+            " ON CONFLICT(id) DO UPDATE SET descriptor=excluded.descriptor, alive=excluded.alive,"
+            " last_seen=excluded.last_seen", (worker_id, descriptor_json, int(alive), now))
+
+    def set_worker_alive(self, worker_id: str, alive: bool, now: float) -> None:
+        self.db.execute("UPDATE workers SET alive=?, last_seen=? WHERE id=?", (int(alive), now, worker_id))
+
+    def count_worker_job(self, worker_id: str) -> None:
+        self.db.execute("UPDATE workers SET jobs_done=jobs_done+1 WHERE id=?", (worker_id,))
+
+    def workers(self) -> list[sqlite3.Row]:
+        return list(self.db.execute("SELECT * FROM workers ORDER BY id"))

@@ -1,0 +1,159 @@
+"""Cart-pole tasks: initial state distribution, target, saturating cost and success test.
+
+This is the task half of the cart-pole robot (the physics half is :mod:`robots.cartpole.model`); it
+is pure NumPy over states ``[x, x_dot, theta, theta_dot]`` with ``theta = 0`` hanging down and
+``theta = pi`` upright. Both tasks share PILCO's saturating cost on the distance ``d`` between the
+pole tip and the upright tip position::
+
+    tip(s)    = (x + l sin(theta), -l cos(theta))      # relative to the track origin
+    target    = (0, l)                                  # pole upright above the origin
+    cost(s)   = 1 - exp(-d^2 / (2 w^2)),  d = |tip(s) - target|,  w = task.cost_width
+
+and one success test: the tip is within :data:`SUCCESS_RADIUS` of the target at each of the last
+:data:`SUCCESS_STEPS` control steps.
+
+Initial states:
+
+* ``swingup``: hanging at rest, ``s0 ~ N([0, 0, 0, 0], 0.1^2 I)`` (PILCO's ``Sigma_0`` with std 0.1 in
+  every dimension);
+* ``balance``: near upright, ``s0 ~ N([0, 0, pi, 0], diag(0.05^2, 0.05^2, 0.1^2, 0.1^2))``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from robots.base import Task
+from schemas.specs import TaskConfig
+
+#: Success radius around the upright tip position (m).
+SUCCESS_RADIUS = 0.08
+#: Number of final control steps over which the tip must stay within the success radius.
+SUCCESS_STEPS = 10
+#: Target state of both tasks: cart at the origin at rest, pole upright at rest.
+UPRIGHT = np.array([0.0, 0.0, math.pi, 0.0])
+
+_INITIAL: dict[str, tuple[np.ndarray, np.ndarray]] = {
+    "swingup": (np.zeros(4), np.full(4, 0.1)),
+    "balance": (UPRIGHT.copy(), np.array([0.05, 0.05, 0.1, 0.1])),
+}
+
+
+def tip_position(states: np.ndarray, pole_length: float) -> np.ndarray:
+    """Pole tip position relative to the track origin.
+
+    Args:
+        states: ``(..., 4)`` states ``[x, x_dot, theta, theta_dot]``.
+        pole_length: Rod length ``l`` (m).
+
+    Returns:
+        ``(..., 2)`` tip coordinates ``(horizontal, vertical)``; hanging at rest gives ``(x, -l)``.
+    """
+    s = np.asarray(states, dtype=np.float64)
+    x, theta = s[..., 0], s[..., 2]
+    return np.stack([x + pole_length * np.sin(theta), -pole_length * np.cos(theta)], axis=-1)
+
+
+def tip_distance(states: np.ndarray, pole_length: float) -> np.ndarray:
+    """Distance of the pole tip to the upright tip position ``(0, l)``.
+
+    Args:
+        states: ``(..., 4)`` states.
+        pole_length: Rod length ``l`` (m).
+
+    Returns:
+        ``(...)`` distances (m).
+    """
+    tip = tip_position(states, pole_length)
+    d: np.ndarray = np.hypot(tip[..., 0], tip[..., 1] - pole_length)
+    return d
+
+
+class CartPoleTask(Task):
+    """One cart-pole task (``swingup`` or ``balance``): PILCO's saturating tip-distance cost.
+
+    Args:
+        config: Task name, trial duration and cost width.
+        pole_length: Rod length ``l`` of the robot (m), which fixes the tip geometry.
+        dt: Control period (s), which fixes the number of control steps.
+    """
+
+    def __init__(self, config: TaskConfig, pole_length: float, dt: float) -> None:
+        if config.name not in _INITIAL:
+            raise ValueError(f"unknown cart-pole task {config.name!r}; expected one of {sorted(_INITIAL)}")
+        super().__init__(config, dt)
+        self.pole_length = float(pole_length)
+        self.width = float(config.cost_width)
+        self._mean, self._std = _INITIAL[config.name]
+
+    @property
+    def target(self) -> np.ndarray:
+        """``(4,)`` target state ``[0, 0, pi, 0]``."""
+        return UPRIGHT.copy()
+
+    @property
+    def initial_mean(self) -> np.ndarray:
+        """``(4,)`` mean of the initial state distribution."""
+        return self._mean.copy()
+
+    @property
+    def initial_std(self) -> np.ndarray:
+        """``(4,)`` per-dimension std of the (diagonal Gaussian) initial state distribution."""
+        return self._std.copy()
+
+    def initial_state(self, rng: np.random.Generator) -> np.ndarray:
+        """Draw ``s0 ~ N(initial_mean, diag(initial_std^2))``.
+
+        Args:
+            rng: The trial's generator.
+
+        Returns:
+            ``(4,)`` initial state.
+        """
+        return self._mean + self._std * rng.standard_normal(4)
+
+    def costs(self, states: np.ndarray) -> np.ndarray:
+        """Saturating cost ``1 - exp(-d^2 / (2 w^2))`` of each state.
+
+        Args:
+            states: ``(..., 4)`` states.
+
+        Returns:
+            ``(...)`` costs in ``[0, 1)``.
+        """
+        d = tip_distance(states, self.pole_length)
+        return 1.0 - np.exp(-(d**2) / (2.0 * self.width**2))
+
+    def cost(self, state: np.ndarray) -> float:
+        """Saturating cost of one ``(4,)`` state."""
+        return float(self.costs(np.asarray(state, dtype=np.float64)))
+
+    @property
+    def success_cost(self) -> float:
+        """Cost at the success radius: a state is within it exactly when its cost is at most this."""
+        return float(1.0 - math.exp(-(SUCCESS_RADIUS**2) / (2.0 * self.width**2)))
+
+    def success(self, history: np.ndarray) -> bool:
+        """Whether the tip stayed within :data:`SUCCESS_RADIUS` over the last :data:`SUCCESS_STEPS`.
+
+        Args:
+            history: Either ``(T, 4)`` states or ``(T,)`` per-step costs, in time order, one per
+                control step (the states reached by the actions, excluding the initial state). The
+                cost is monotone in the tip distance, so both forms give the same answer.
+
+        Returns:
+            ``False`` when fewer than :data:`SUCCESS_STEPS` entries are given.
+        """
+        h = np.asarray(history, dtype=np.float64)
+        if h.ndim == 2:
+            if h.shape[0] < SUCCESS_STEPS:
+                return False
+            return bool(np.all(tip_distance(h[-SUCCESS_STEPS:], self.pole_length) <= SUCCESS_RADIUS))
+        if h.ndim == 1:
+            if h.shape[0] < SUCCESS_STEPS:
+                return False
+            # A tiny slack keeps the equivalence with the distance test despite rounding in exp().
+            return bool(np.all(h[-SUCCESS_STEPS:] <= self.success_cost + 1e-12))
+        raise ValueError(f"history must be (T, 4) states or (T,) costs, got shape {h.shape}")

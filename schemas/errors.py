@@ -1,0 +1,61 @@
+"""The small error hierarchy shared by the SDK, CLI, daemon and workers.
+
+Errors cross the wire as :class:`schemas.messages.ErrorReply` (a code and a readable message);
+:func:`error_from_code` turns one back into the matching exception on the client side.
+"""
+
+from __future__ import annotations
+
+
+class GplabError(Exception):
+    """Base class of every gplab error."""
+
+    code = "error"
+
+
+class SpecError(GplabError):
+    """A spec or message failed validation; the message names the field and what was expected."""
+
+    code = "invalid"
+
+
+class NotFoundError(GplabError):
+    """The experiment, trial or worker does not exist."""
+
+    code = "not_found"
+
+
+class StaleLeaseError(GplabError):
+    """A renewal or completion carried a lease id that is no longer current."""
+
+    code = "stale_lease"
+
+
+class ConflictError(GplabError):
+    """The request is valid but conflicts with the current state (e.g. cancel of a finished run)."""
+
+    code = "conflict"
+
+
+class UnavailableError(GplabError):
+    """The orchestrator did not answer (not running, or unreachable on this endpoint)."""
+
+    code = "unavailable"
+
+
+class TooLargeError(GplabError):
+    """A message or artifact exceeds the configured size bound."""
+
+    code = "too_large"
+
+
+_BY_CODE: dict[str, type[GplabError]] = {
+    cls.code: cls
+    for cls in (GplabError, SpecError, NotFoundError, StaleLeaseError, ConflictError, UnavailableError,
+                TooLargeError)
+}
+
+
+def error_from_code(code: str, message: str) -> GplabError:
+    """Rebuild the exception for an error code received from the wire."""
+    return _BY_CODE.get(code, GplabError)(message)

@@ -1,0 +1,238 @@
+"""Messages on the bus and records the orchestrator serves (steps 3-6 of the loop).
+
+A worker sends a :class:`LeaseRequest` (long poll) and receives a :class:`LeaseReply` holding a
+:class:`Lease` for a :class:`RolloutJob` or a :class:`LearnJob`. It renews with :class:`RenewRequest`
+and finishes with a :class:`Completion` carrying a :class:`TrialResult` (+ MCAP bytes) or a
+:class:`Proposal`. Refusals travel as :class:`ErrorReply`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import Field
+
+from schemas.base import SCHEMA_VERSION, Model
+from schemas.specs import ExperimentSpec, RobotConfig, TaskConfig, TrialSpec
+
+#: Upper bound of one MCAP artifact sent with a completion (bytes).
+MAX_ARTIFACT_BYTES = 64 * 1024 * 1024
+#: Upper bound of any JSON message the orchestrator accepts (bytes, before base64 artifacts).
+MAX_MESSAGE_BYTES = MAX_ARTIFACT_BYTES * 4 // 3 + 1024 * 1024
+
+ExperimentState = Literal["running", "done", "failed", "cancelled"]
+TrialState = Literal["queued", "running", "done", "failed", "cancelled"]
+JobKind = Literal["rollout", "learn"]
+
+
+class ErrorReply(Model):
+    code: str
+    message: str
+
+
+# ---------------------------------------------------------------------------------------------- work
+
+
+class TrialResult(Model):
+    """Summary of one rollout, reported by the worker."""
+
+    total_cost: float
+    success: bool
+    steps: int = Field(ge=0)
+    interaction_s: float = Field(ge=0)
+    failure_reason: str | None = None
+
+
+class TrialRecord(Model):
+    """One trial as the orchestrator stores it."""
+
+    index: int
+    state: TrialState
+    spec: TrialSpec
+    result: TrialResult | None = None
+    attempts: int = 0
+    worker_id: str | None = None
+    mcap_path: str | None = None
+    failure_reason: str | None = None
+
+
+class RolloutJob(Model):
+    kind: Literal["rollout"] = "rollout"
+    experiment_id: str
+    trial_index: int
+    robot: RobotConfig
+    task: TaskConfig
+    trial: TrialSpec
+    record: bool = True
+
+
+class LearnJob(Model):
+    """Ask the learner for the next trials. An empty ``trials`` list asks for the initial batch."""
+
+    kind: Literal["learn"] = "learn"
+    experiment_id: str
+    iteration: int
+    spec: ExperimentSpec
+    trials: list[TrialRecord]
+    parallelism: int = Field(1, ge=1, description="live workers of this robot when the job was queued")
+    remaining_trials: int = Field(ge=0)
+
+
+Job = Annotated[RolloutJob | LearnJob, Field(discriminator="kind")]
+
+
+class Proposal(Model):
+    """The learner's answer to a learn job: the next trials plus what it predicted and measured."""
+
+    iteration: int
+    trials: list[TrialSpec]
+    stop: bool = False
+    message: str = ""
+    expected_cost_before: float | None = None
+    expected_cost_after: float | None = None
+    diagnostics: dict[str, float] = Field(default_factory=dict)
+    predictions: dict[str, Any] = Field(default_factory=dict)
+
+
+class WorkerDescriptor(Model):
+    worker_id: str
+    role: Literal["sim", "learner"]
+    robot: str | None = None
+    host: str = ""
+    pid: int = 0
+    version: int = SCHEMA_VERSION
+
+
+class LeaseRequest(Model):
+    worker: WorkerDescriptor
+    wait_s: float = Field(5.0, ge=0, le=60)
+
+
+class Lease(Model):
+    lease_id: str
+    job_id: int
+    attempt: int
+    ttl_s: float
+    job: Job
+
+
+class LeaseReply(Model):
+    lease: Lease | None = None
+
+
+class RenewRequest(Model):
+    lease_id: str
+    worker_id: str
+
+
+class RenewReply(Model):
+    ttl_s: float
+    cancelled: bool = False
+
+
+class Completion(Model):
+    lease_id: str
+    worker_id: str
+    outcome: Literal["done", "failed"]
+    result: TrialResult | None = None
+    proposal: Proposal | None = None
+    failure_reason: str | None = None
+    retryable: bool = True
+    mcap_b64: str | None = Field(None, description="the trial's MCAP file, base64")
+
+
+class CompletionReply(Model):
+    accepted: bool
+    duplicate: bool = False
+
+
+# --------------------------------------------------------------------------------------- client side
+
+
+class SubmitReply(Model):
+    experiment_id: str
+
+
+class ExperimentStatus(Model):
+    experiment_id: str
+    name: str
+    state: ExperimentState
+    robot: str
+    algorithm: str
+    trials_done: int
+    trials_failed: int
+    trials_running: int
+    trials_queued: int
+    max_trials: int
+    iteration: int
+    best_cost: float | None = None
+    best_trial: int | None = None
+    any_success: bool = False
+    interaction_s: float = 0.0
+    created_at: float
+    finished_at: float | None = None
+    reason: str | None = None
+    data_dir: str | None = None
+
+
+class StatusRequest(Model):
+    experiment_id: str | None = None
+
+
+class StatusReply(Model):
+    experiments: list[ExperimentStatus]
+
+
+class TrialsRequest(Model):
+    experiment_id: str
+
+
+class TrialsReply(Model):
+    trials: list[TrialRecord]
+    proposals: list[Proposal] = Field(default_factory=list)
+
+
+class CancelRequest(Model):
+    experiment_id: str
+
+
+class WorkersRequest(Model):
+    pass
+
+
+class WorkerStatus(Model):
+    descriptor: WorkerDescriptor
+    alive: bool
+    busy: bool
+    leases: int
+    last_seen: float
+    jobs_done: int
+
+
+class WorkersReply(Model):
+    workers: list[WorkerStatus]
+
+
+class TrialDataRequest(Model):
+    experiment_id: str
+    index: int
+
+
+EventKind = Literal["submitted", "proposal", "trial_started", "trial_done", "trial_failed", "requeued",
+                    "finished"]
+
+
+class ProgressEvent(Model):
+    experiment_id: str
+    kind: EventKind
+    time: float
+    trials_done: int
+    max_trials: int
+    trial_index: int | None = None
+    total_cost: float | None = None
+    success: bool | None = None
+    best_cost: float | None = None
+    state: ExperimentState = "running"
+    message: str = ""
+    expected_cost_before: float | None = None
+    expected_cost_after: float | None = None

@@ -1,0 +1,127 @@
+"""Records of one trial as written to its MCAP file (step 4 of the loop, read back in step 5).
+
+A sim worker writes one MCAP file per trial (``workers.sim.recording``); the orchestrator stores it
+and serves it to the learner. The file holds:
+
+==================  ==========================  ================================================
+topic / record      model                       content
+==================  ==========================  ================================================
+``/trial/step``     :class:`StepRecord`         one per time step ``k = 0..T``: state, action
+                                                held from ``t_k``, cost of the state (JSON)
+``/trial/summary``  :class:`TrialSummaryRecord` once, at ``t_T``: the :class:`TrialResult` (JSON)
+metadata ``gplab``  :class:`TrialMetadata`      experiment id, trial index, schema version, robot /
+                                                task / trial spec (each value a string)
+==================  ==========================  ================================================
+
+Messages are JSON with JSON-Schema channels generated from these models, so files open in Foxglove.
+Log times are nanoseconds of simulated time since the start of the trial.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Literal
+
+from pydantic import Field
+
+from schemas.base import Model
+from schemas.messages import TrialResult
+from schemas.specs import RobotConfig, TaskConfig, TrialSpec
+
+#: Topic of the per-step records.
+STEP_TOPIC = "/trial/step"
+#: Topic of the trial summary.
+SUMMARY_TOPIC = "/trial/summary"
+#: Name of the MCAP metadata record describing the trial.
+METADATA_NAME = "gplab"
+#: MCAP profile of gplab trial files (free-form; no ROS semantics).
+MCAP_PROFILE = "gplab"
+
+
+class StepRecord(Model):
+    """The robot at time step ``k``.
+
+    ``state`` is the observation at ``t = k dt``; ``action`` the (clipped) action held over
+    ``[t, t + dt)`` (absent at the last step ``k = T``); ``cost`` the task cost of ``state`` (absent at
+    ``k = 0``: the initial state is not charged, so the trial's total cost is the sum over ``k >= 1``).
+    """
+
+    step: int = Field(ge=0)
+    t: float = Field(ge=0, description="simulated time, s")
+    state: list[float]
+    action: list[float] | None = None
+    cost: float | None = None
+
+
+class TrialSummaryRecord(Model):
+    """The result of the trial, written once after its last step."""
+
+    experiment_id: str
+    trial_index: int
+    result: TrialResult
+    cancelled: bool = False
+
+
+class TrialMetadata(Model):
+    """What the trial ran, stored as the MCAP metadata record :data:`METADATA_NAME`.
+
+    MCAP metadata maps strings to strings: :meth:`to_mcap` writes the scalar fields as text and the
+    structured ones (specs, names) as JSON; :meth:`from_mcap` reverses it.
+    """
+
+    schema_version: Literal[1] = 1
+    experiment_id: str
+    trial_index: int
+    robot: RobotConfig
+    task: TaskConfig
+    trial: TrialSpec
+    dt: float = Field(gt=0)
+    steps: int = Field(ge=0, description="control steps the task asks for")
+    state_names: list[str]
+    action_names: list[str]
+
+    def to_mcap(self) -> dict[str, str]:
+        """The metadata as MCAP's ``dict[str, str]``."""
+        return {
+            "schema_version": str(self.schema_version),
+            "experiment_id": self.experiment_id,
+            "trial_index": str(self.trial_index),
+            "robot_name": self.robot.name,
+            "task_name": self.task.name,
+            "robot": self.robot.model_dump_json(),
+            "task": self.task.model_dump_json(),
+            "trial": self.trial.model_dump_json(),
+            "dt": repr(self.dt),
+            "steps": str(self.steps),
+            "state_names": json.dumps(self.state_names),
+            "action_names": json.dumps(self.action_names),
+        }
+
+    @classmethod
+    def from_mcap(cls, data: dict[str, str]) -> TrialMetadata:
+        """Parse the MCAP metadata record written by :meth:`to_mcap`.
+
+        Args:
+            data: The record's string map (``robot_name`` and ``task_name`` are informative only).
+
+        Raises:
+            KeyError: if a field is missing.
+            pydantic.ValidationError: if a value does not validate.
+        """
+        return cls.model_validate({
+            "schema_version": int(data["schema_version"]),
+            "experiment_id": data["experiment_id"],
+            "trial_index": int(data["trial_index"]),
+            "robot": json.loads(data["robot"]),
+            "task": json.loads(data["task"]),
+            "trial": json.loads(data["trial"]),
+            "dt": float(data["dt"]),
+            "steps": int(data["steps"]),
+            "state_names": json.loads(data["state_names"]),
+            "action_names": json.loads(data["action_names"]),
+        })
+
+
+def json_schema(model: type[Model]) -> bytes:
+    """The JSON-Schema of a record model, as bytes for an MCAP ``jsonschema`` schema record."""
+    return json.dumps(model.model_json_schema(), separators=(",", ":")).encode()

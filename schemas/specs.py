@@ -1,0 +1,223 @@
+"""Experiment specs: what a user submits (step 1 of the loop) and what each trial runs.
+
+An :class:`ExperimentSpec` names a robot with its physical parameters, a task, an algorithm config
+(a union discriminated on ``kind``), a budget, a seed and a priority. Specs load from YAML or JSON
+with :func:`load_spec` / :func:`parse_spec`; a bad spec raises :class:`schemas.errors.SpecError` whose
+message names each offending field and what was expected.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import Field, ValidationError, field_validator, model_validator
+
+from schemas.base import Model
+from schemas.errors import SpecError
+from schemas.keys import check_name
+
+# --------------------------------------------------------------------------------------------- robots
+
+
+class CartPoleConfig(Model):
+    """PILCO benchmark cart-pole (Deisenroth & Rasmussen 2011). State ``[x, x_dot, theta, theta_dot]``
+    with ``theta = 0`` hanging down and ``theta = pi`` upright; action: horizontal force on the cart."""
+
+    name: Literal["cartpole"] = "cartpole"
+    cart_mass: float = Field(0.5, gt=0, le=100, description="kg")
+    pole_mass: float = Field(0.5, gt=0, le=100, description="kg, uniform rod")
+    pole_length: float = Field(0.6, gt=0.05, le=10, description="m, full rod length")
+    friction: float = Field(0.1, ge=0, le=100, description="cart friction, N/(m/s)")
+    max_force: float = Field(10.0, gt=0, le=1000, description="N, |u| bound")
+    dt: float = Field(0.1, gt=0.001, le=1.0, description="control period, s")
+    substeps: int = Field(10, ge=1, le=1000, description="physics steps per control step")
+    noise_std: float = Field(0.0, ge=0, le=1.0, description="measurement noise std per state dim")
+
+
+RobotConfig = Annotated[CartPoleConfig, Field(discriminator="name")]
+
+#: Tasks each robot supports; the spec validator refuses other pairs.
+ROBOT_TASKS: dict[str, tuple[str, ...]] = {"cartpole": ("swingup", "balance")}
+#: Control inputs and state size per robot (the policy parameter shapes follow from these).
+ROBOT_DIMS: dict[str, tuple[int, int]] = {"cartpole": (4, 1)}
+
+
+class TaskConfig(Model):
+    """The task on the robot: which one, how long a trial lasts, and the cost width."""
+
+    name: Literal["swingup", "balance"]
+    duration_s: float = Field(3.0, gt=0, le=600, description="seconds of interaction per trial")
+    cost_width: float = Field(0.25, gt=0, le=10, description="width of the saturating cost, m")
+
+
+# ------------------------------------------------------------------------------------------- policies
+
+
+class RandomPolicySpec(Model):
+    """Actions drawn uniformly within the action bounds, from the trial's seed."""
+
+    kind: Literal["random"] = "random"
+
+
+class LinearPolicySpec(Model):
+    """``u = sat(W (s - s_ref) + b)``; ``s_ref`` is the task target (angle errors wrapped) or zero."""
+
+    kind: Literal["linear"] = "linear"
+    weights: list[list[float]] = Field(description="U x S gain matrix")
+    bias: list[float] | None = None
+    reference: Literal["target", "zero"] = "target"
+    saturation: Literal["clip", "sin"] = "clip"
+
+    @model_validator(mode="after")
+    def _shapes(self) -> LinearPolicySpec:
+        if not self.weights or any(len(r) != len(self.weights[0]) for r in self.weights):
+            raise ValueError("weights must be a non-empty U x S matrix with rows of equal length")
+        if self.bias is not None and len(self.bias) != len(self.weights):
+            raise ValueError(f"bias must have {len(self.weights)} entries (one per action)")
+        if not all(math.isfinite(v) for r in self.weights for v in r):
+            raise ValueError("weights must be finite")
+        return self
+
+
+PolicySpec = Annotated[RandomPolicySpec | LinearPolicySpec, Field(discriminator="kind")]
+
+
+class TrialSpec(Model):
+    """What one trial runs: a policy, the seed of its initial state and noise, and the iteration
+    (proposal number) that produced it."""
+
+    policy: PolicySpec
+    seed: int = Field(ge=0, lt=2**63)
+    iteration: int = Field(0, ge=0)
+
+
+# ----------------------------------------------------------------------------------------- algorithms
+
+Bounds = list[tuple[float, float]]
+
+
+def _check_bounds(bounds: Bounds) -> Bounds:
+    for i, (lo, hi) in enumerate(bounds):
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"bounds[{i}] = ({lo}, {hi}): expected finite lower < upper")
+    return bounds
+
+
+class RandomSearchConfig(Model):
+    """Baseline: linear-feedback gains drawn uniformly from a box, ``batch_size`` per iteration."""
+
+    kind: Literal["random"] = "random"
+    policy: Literal["linear"] = "linear"
+    bounds: Bounds = Field(min_length=1, description="[low, high] per policy parameter, row-major W")
+    batch_size: int = Field(4, ge=1, le=256)
+
+    _b = field_validator("bounds")(_check_bounds)
+
+
+class BOConfig(Model):
+    """Bayesian optimisation of linear-feedback gains: BoTorch SingleTaskGP + an acquisition."""
+
+    kind: Literal["bo"] = "bo"
+    policy: Literal["linear"] = "linear"
+    bounds: Bounds = Field(min_length=1, description="[low, high] per policy parameter, row-major W")
+    initial_trials: int = Field(4, ge=1, le=256, description="Sobol points before the first GP fit")
+    batch_size: int = Field(2, ge=1, le=64, description="upper bound; capped by free workers")
+    acquisition: Literal["qlognei", "ucb"] = "qlognei"
+    ucb_beta: float = Field(2.0, gt=0)
+    num_restarts: int = Field(8, ge=1, le=128)
+    raw_samples: int = Field(256, ge=8, le=8192)
+
+    _b = field_validator("bounds")(_check_bounds)
+
+
+AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig, Field(discriminator="kind")]
+
+
+class Budget(Model):
+    max_trials: int = Field(20, ge=1, le=100_000)
+    max_interaction_s: float | None = Field(None, gt=0)
+    stop_on_success: bool = False
+
+
+class ExperimentSpec(Model):
+    """Everything the orchestrator needs to run one experiment."""
+
+    schema_version: Literal[1] = 1
+    name: str
+    robot: RobotConfig
+    task: TaskConfig
+    algorithm: AlgorithmConfig
+    budget: Budget = Field(default_factory=Budget)
+    seed: int = Field(0, ge=0, lt=2**63)
+    priority: int = Field(0, ge=-10, le=10, description="higher runs first; equal shares fairly")
+    max_attempts: int = Field(3, ge=1, le=20, description="tries per job before it fails for good")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        return check_name(v, "experiment name")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ExperimentSpec:
+        tasks = ROBOT_TASKS[self.robot.name]
+        if self.task.name not in tasks:
+            raise ValueError(
+                f"task {self.task.name!r} is not available on {self.robot.name}; expected one of {tasks}"
+            )
+        s, u = ROBOT_DIMS[self.robot.name]
+        if isinstance(self.algorithm, RandomSearchConfig | BOConfig) and len(self.algorithm.bounds) != s * u:
+            raise ValueError(
+                f"algorithm.bounds has {len(self.algorithm.bounds)} entries; a linear policy on "
+                f"{self.robot.name} has {u}x{s} = {s * u} gains"
+            )
+        return self
+
+
+# -------------------------------------------------------------------------------------------- loading
+
+
+def format_validation_error(err: ValidationError) -> str:
+    """One line per problem: ``field.path: message (got value)``."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(spec)"
+        got = e.get("input")
+        got_s = "" if isinstance(got, dict) else f" (got {got!r})"
+        lines.append(f"{loc}: {e['msg']}{got_s}")
+    return "\n".join(lines)
+
+
+def spec_from_data(data: Any) -> ExperimentSpec:
+    """Validate already-parsed data into a spec, raising :class:`SpecError` with readable lines."""
+    if not isinstance(data, dict):
+        raise SpecError(f"a spec must be a mapping of fields, got {type(data).__name__}")
+    try:
+        return ExperimentSpec.model_validate(data)
+    except ValidationError as e:
+        raise SpecError("invalid experiment spec:\n" + format_validation_error(e)) from None
+
+
+def parse_spec(text: str | bytes) -> ExperimentSpec:
+    """Parse YAML or JSON text (JSON is YAML) into a validated spec."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise SpecError(f"spec is not valid YAML/JSON: {e}") from None
+    return spec_from_data(data)
+
+
+def load_spec(path: str | Path) -> ExperimentSpec:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise SpecError(f"cannot read spec {p}: {e.strerror}") from None
+    return parse_spec(text)
+
+
+def dump_spec(spec: ExperimentSpec) -> str:
+    return json.dumps(spec.model_dump(mode="json"), indent=2)

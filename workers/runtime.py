@@ -1,0 +1,190 @@
+"""The worker runtime: the lease loop shared by sim workers and learners (steps 3-5 of the loop).
+
+A worker declares a liveliness token (its presence), long-polls the orchestrator for a lease,
+renews the lease from a background thread while a handler runs the job, and completes it. Any
+exception in the handler becomes a ``failed`` completion with the reason (this is the process's one
+error boundary). A completion is retried until the orchestrator answers: it is idempotent on the
+lease id, so a retry after a lost reply is never counted twice, and a stale lease is refused.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import uuid
+from collections.abc import Callable
+
+import zenoh
+
+from orchestrator.bus import open_client, request
+from schemas import keys
+from schemas.errors import ConflictError, GplabError, StaleLeaseError, UnavailableError
+from schemas.messages import (
+    Completion,
+    CompletionReply,
+    Lease,
+    LeaseReply,
+    LeaseRequest,
+    RenewReply,
+    RenewRequest,
+    WorkerDescriptor,
+)
+
+log = logging.getLogger("gplab.worker")
+
+
+class JobContext:
+    """Given to a handler: the lease, and whether the job should be abandoned (cancelled/lost)."""
+
+    def __init__(self, lease: Lease) -> None:
+        self.lease = lease
+        self.cancelled = threading.Event()
+        self.lost = False
+
+    def should_stop(self) -> bool:
+        return self.cancelled.is_set()
+
+
+Handler = Callable[[Lease, JobContext], Completion]
+
+
+def new_worker_id(prefix: str) -> str:
+    return f"{prefix}-{socket.gethostname()[:20]}-{os.getpid()}-{uuid.uuid4().hex[:4]}".replace("_", "-")
+
+
+class LeaseLoop:
+    """Run ``handler`` on every job the orchestrator leases to this worker until :meth:`stop`."""
+
+    def __init__(self, descriptor: WorkerDescriptor, handler: Handler, connect: str | list[str] | None = None,
+                 lab: str = keys.DEFAULT_LAB, session: zenoh.Session | None = None, wait_s: float = 2.0,
+                 max_jobs: int | None = None) -> None:
+        self.descriptor = descriptor
+        self.handler = handler
+        self.lab = lab
+        self.wait_s = wait_s
+        self.max_jobs = max_jobs
+        self._own_session = session is None
+        self.session = session or open_client(connect, wait_forever=True)
+        self.token = self.session.liveliness().declare_token(keys.alive(lab, descriptor.worker_id))
+        self._stop = threading.Event()
+        self.jobs_done = 0
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        try:
+            self.token.undeclare()
+        finally:
+            if self._own_session:
+                self.session.close()
+
+    def run(self) -> None:
+        log.info("worker %s (%s%s) ready", self.descriptor.worker_id, self.descriptor.role,
+                 f", {self.descriptor.robot}" if self.descriptor.robot else "")
+        while not self._stop.is_set():
+            if self.max_jobs is not None and self.jobs_done >= self.max_jobs:
+                return
+            lease = self._lease()
+            if lease is None:
+                continue
+            self._work(lease)
+            self.jobs_done += 1
+
+    # ------------------------------------------------------------------ steps
+    def _lease(self) -> Lease | None:
+        req = LeaseRequest(worker=self.descriptor, wait_s=self.wait_s)
+        try:
+            reply = request(self.session, keys.orch(self.lab, "lease"), req, LeaseReply, timeout=self.wait_s + 5)
+        except UnavailableError:
+            self._stop.wait(0.5)  # orchestrator away (restarting?): poll again shortly
+            return None
+        except GplabError as e:
+            log.error("lease refused: %s", e)
+            self._stop.wait(1.0)
+            return None
+        assert isinstance(reply, LeaseReply)
+        return reply.lease
+
+    def _work(self, lease: Lease) -> None:
+        ctx = JobContext(lease)
+        renewer = threading.Thread(target=self._renew_loop, args=(lease, ctx), daemon=True)
+        renewer.start()
+        try:
+            completion = self.handler(lease, ctx)
+        except Exception as e:
+            log.exception("job %s failed", lease.job_id)
+            completion = Completion(lease_id=lease.lease_id, worker_id=self.descriptor.worker_id, outcome="failed",
+                                    failure_reason=f"{type(e).__name__}: {e}", retryable=True)
+        finally:
+            lost = ctx.lost
+            ctx.cancelled.set()  # also stops the renewer
+        if lost:
+            log.info("job %s was cancelled by the orchestrator", lease.job_id)
+        self._complete(completion)
+
+    def _renew_loop(self, lease: Lease, ctx: JobContext) -> None:
+        period = max(0.05, lease.ttl_s / 3)
+        while not ctx.cancelled.wait(period):
+            try:
+                reply = request(self.session, keys.orch(self.lab, "renew"),
+                                RenewRequest(lease_id=lease.lease_id, worker_id=self.descriptor.worker_id),
+                                RenewReply, timeout=max(1.0, lease.ttl_s))
+            except UnavailableError:
+                continue  # keep working; the orchestrator may be restarting
+            except StaleLeaseError:
+                log.warning("lease %s is no longer ours; abandoning job %s", lease.lease_id, lease.job_id)
+                ctx.cancelled.set()
+                ctx.lost = True
+                return
+            except GplabError as e:
+                log.warning("renew refused: %s", e)
+                continue
+            assert isinstance(reply, RenewReply)
+            if reply.cancelled:
+                ctx.cancelled.set()
+                ctx.lost = True
+                return
+
+    def _complete(self, c: Completion) -> None:
+        delay = 0.1
+        while True:
+            try:
+                reply = request(self.session, keys.orch(self.lab, "complete"), c, CompletionReply, timeout=30.0)
+                assert isinstance(reply, CompletionReply)
+                return
+            except (StaleLeaseError, ConflictError) as e:
+                log.warning("completion refused: %s", e)
+                return
+            except UnavailableError:
+                if self._stop.is_set():
+                    log.error("stopping with an unacknowledged completion of lease %s", c.lease_id)
+                    return
+                time.sleep(delay)
+                delay = min(2.0, delay * 2)
+            except GplabError as e:
+                log.error("completion rejected: %s", e)
+                return
+
+
+def stop_on_signals(loop: LeaseLoop) -> None:
+    """SIGTERM/SIGINT stop the loop after the current job; a vanished launcher stops it too."""
+    def handler(signum: int, frame: object) -> None:
+        loop.stop()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+    parent = os.environ.get("GPLAB_PARENT_PID")
+    if parent:
+        def watch_parent() -> None:
+            while not loop._stop.wait(1.0):
+                if os.getppid() != int(parent):
+                    log.warning("launcher %s is gone; stopping", parent)
+                    loop.stop()
+
+        threading.Thread(target=watch_parent, daemon=True).start()

@@ -1,0 +1,195 @@
+"""Policies a sim worker executes, built from a trial's policy spec (step 4 of the loop).
+
+:func:`build_policy` looks the spec's ``kind`` up in an open registry and returns a :class:`Policy`
+whose :meth:`Policy.act` the rollout calls once per control step. Built in:
+
+* ``random``: actions uniform within the robot's bounds, drawn from the trial's generator;
+* ``linear``: ``u = sat(W e + b)`` with ``e = s - s_ref``; ``s_ref`` is the task target (angle
+  components of ``e`` wrapped to ``(-pi, pi]``) or zero (raw state). ``sat`` is ``clip`` to the bounds
+  or PILCO's sine squash ``u_max (9 sin z + sin 3z) / 8`` (mapped onto ``[low, high]``).
+
+Later kinds (e.g. an RBF network evaluated with ``workers.algorithms`` so that the sim runs the very
+code the learner optimised) plug in with :func:`register_policy`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from robots.base import Robot
+from schemas.errors import SpecError
+from schemas.specs import LinearPolicySpec, RandomPolicySpec
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A controller: state in, action out, once per control step."""
+
+    def act(self, state: np.ndarray, t: int) -> np.ndarray:
+        """Action for the observed state at control step ``t``.
+
+        Args:
+            state: ``(S,)`` observed state.
+            t: Control step index, ``0 <= t < T``.
+
+        Returns:
+            ``(U,)`` action; the robot clips it to its bounds.
+        """
+        ...
+
+
+#: ``factory(spec, robot, rng) -> Policy``.
+PolicyFactory = Callable[[Any, Robot, np.random.Generator], Policy]
+
+_FACTORIES: dict[str, PolicyFactory] = {}
+
+
+def register_policy(kind: str, factory: PolicyFactory, *, replace: bool = False) -> None:
+    """Make a policy kind available to :func:`build_policy`.
+
+    Args:
+        kind: The spec's ``kind`` discriminator (e.g. ``"rbf"``).
+        factory: ``factory(spec, robot, rng) -> Policy``; it should raise :class:`SpecError` when
+            the spec does not fit the robot.
+        replace: Allow replacing an existing factory for ``kind``.
+
+    Raises:
+        ValueError: if ``kind`` is registered already and ``replace`` is false.
+    """
+    if kind in _FACTORIES and not replace and _FACTORIES[kind] is not factory:
+        raise ValueError(f"policy kind {kind!r} is already registered")
+    _FACTORIES[kind] = factory
+
+
+def policy_kinds() -> tuple[str, ...]:
+    """Registered policy kinds, sorted."""
+    return tuple(sorted(_FACTORIES))
+
+
+def build_policy(spec: Any, robot: Robot, rng: np.random.Generator) -> Policy:
+    """Build the policy a spec describes, for one robot and trial.
+
+    Args:
+        spec: A policy spec model with a ``kind`` attribute (or a mapping with a ``"kind"`` key).
+        robot: The robot the policy drives (dimensions, bounds, target, angle dimensions).
+        rng: The generator of the policy's randomness (only ``random`` draws from it).
+
+    Returns:
+        A ready :class:`Policy`.
+
+    Raises:
+        SpecError: if the kind is unknown or the spec does not fit the robot.
+    """
+    kind = spec.get("kind") if isinstance(spec, Mapping) else getattr(spec, "kind", None)
+    if kind not in _FACTORIES:
+        raise SpecError(f"unknown policy kind {kind!r}; expected one of {policy_kinds()}")
+    return _FACTORIES[kind](spec, robot, rng)
+
+
+# ---------------------------------------------------------------------------------------- helpers
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap angles to ``(-pi, pi]``."""
+    return math.pi - np.mod(math.pi - np.asarray(a, dtype=np.float64), 2.0 * math.pi)
+
+
+def sin_squash(z: np.ndarray) -> np.ndarray:
+    """PILCO's squashing function ``(9 sin z + sin 3z) / 8``, a smooth map onto ``[-1, 1]``."""
+    z = np.asarray(z, dtype=np.float64)
+    out: np.ndarray = (9.0 * np.sin(z) + np.sin(3.0 * z)) / 8.0
+    return out
+
+
+# ------------------------------------------------------------------------------------- built-ins
+
+
+class RandomPolicy:
+    """Uniform random actions within ``[low, high]``, a fresh draw every step.
+
+    Args:
+        low: ``(U,)`` lower bounds.
+        high: ``(U,)`` upper bounds.
+        rng: Source of the draws.
+    """
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, rng: np.random.Generator) -> None:
+        self.low = np.asarray(low, dtype=np.float64)
+        self.high = np.asarray(high, dtype=np.float64)
+        self.rng = rng
+
+    def act(self, state: np.ndarray, t: int) -> np.ndarray:
+        """A uniform draw in the bounds (``state`` and ``t`` are ignored)."""
+        return self.rng.uniform(self.low, self.high)
+
+
+class LinearPolicy:
+    """Saturated linear feedback ``u = sat(W (s - s_ref) + b)``.
+
+    Args:
+        weights: ``(U, S)`` gain matrix ``W``.
+        bias: ``(U,)`` offset ``b``.
+        reference: ``(S,)`` reference state ``s_ref``.
+        angle_indices: State dimensions whose error is wrapped to ``(-pi, pi]`` (empty: no wrapping).
+        low: ``(U,)`` lower action bounds.
+        high: ``(U,)`` upper action bounds.
+        saturation: ``"clip"`` (clip to the bounds) or ``"sin"`` (PILCO's sine squash onto them).
+    """
+
+    def __init__(self, weights: np.ndarray, bias: np.ndarray, reference: np.ndarray,
+                 angle_indices: tuple[int, ...], low: np.ndarray, high: np.ndarray,
+                 saturation: str = "clip") -> None:
+        if saturation not in ("clip", "sin"):
+            raise ValueError(f"saturation must be 'clip' or 'sin', got {saturation!r}")
+        self.weights = np.asarray(weights, dtype=np.float64)
+        self.bias = np.asarray(bias, dtype=np.float64)
+        self.reference = np.asarray(reference, dtype=np.float64)
+        self.angle_indices = list(angle_indices)
+        self.low = np.asarray(low, dtype=np.float64)
+        self.high = np.asarray(high, dtype=np.float64)
+        self.saturation = saturation
+
+    def error(self, state: np.ndarray) -> np.ndarray:
+        """``(S,)`` state error ``s - s_ref`` with the angle dimensions wrapped."""
+        e = np.asarray(state, dtype=np.float64) - self.reference
+        if self.angle_indices:
+            e[self.angle_indices] = wrap_angle(e[self.angle_indices])
+        return e
+
+    def act(self, state: np.ndarray, t: int) -> np.ndarray:
+        """Saturated feedback action for ``state`` (``t`` is ignored: the policy is stationary)."""
+        z: np.ndarray = self.weights @ self.error(state) + self.bias
+        if self.saturation == "clip":
+            clipped: np.ndarray = np.clip(z, self.low, self.high)
+            return clipped
+        centre, half = (self.high + self.low) / 2.0, (self.high - self.low) / 2.0
+        u: np.ndarray = centre + half * sin_squash(z)
+        return u
+
+
+def _random_factory(spec: RandomPolicySpec, robot: Robot, rng: np.random.Generator) -> Policy:
+    return RandomPolicy(robot.action_low, robot.action_high, rng)
+
+
+def _linear_factory(spec: LinearPolicySpec, robot: Robot, rng: np.random.Generator) -> Policy:
+    w = np.asarray(spec.weights, dtype=np.float64)
+    u, s = robot.action_dim, robot.state_dim
+    if w.shape != (u, s):
+        raise SpecError(f"linear policy weights are {w.shape[0]}x{w.shape[1]}; {robot.name} needs "
+                        f"{u}x{s} (actions x states)")
+    b = np.zeros(u) if spec.bias is None else np.asarray(spec.bias, dtype=np.float64)
+    if b.shape != (u,) or not np.all(np.isfinite(b)):
+        raise SpecError(f"linear policy bias must be {u} finite numbers, got {spec.bias}")
+    if spec.reference == "target":
+        reference, angles = robot.target, tuple(robot.angle_indices)
+    else:
+        reference, angles = np.zeros(s), ()
+    return LinearPolicy(w, b, reference, angles, robot.action_low, robot.action_high, spec.saturation)
+
+
+register_policy("random", _random_factory)
+register_policy("linear", _linear_factory)

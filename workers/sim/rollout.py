@@ -1,0 +1,152 @@
+"""One trial on a simulated robot: the rollout a sim worker runs for a leased job (step 4 of the loop).
+
+:func:`run_rollout` builds the robot and the policy from a :class:`schemas.messages.RolloutJob`,
+runs ``T = round(duration_s / dt)`` control steps and returns a :class:`Trajectory` holding the
+arrays and the :class:`schemas.messages.TrialResult` the worker reports (and records to MCAP with
+:mod:`workers.sim.recording`).
+
+Randomness. Everything random comes from ``np.random.default_rng(job.trial.seed)``: the root
+generator spawns two independent children, one for the robot (initial state, measurement noise) and
+one for the policy. The same seed therefore gives the same trajectory, and — whatever the policy
+draws — the same initial state and noise sequence (common random numbers across candidate policies).
+
+Timing and indexing. ``states[k]`` is the observation at ``t_k = k dt`` (``k = 0..T``), ``actions[k]``
+the (clipped) action held over ``[t_k, t_{k+1})`` and ``costs[k] = cost(states[k + 1])``, the cost of
+the state that action reached; ``total_cost = sum(costs)``. Like on a real robot, costs and success
+are computed from the observed states (equal to the physical ones when ``noise_std = 0``).
+
+Failures. A non-finite action or an unstable simulation ends the trial early with a failed result
+(``failure_reason`` set, ``success = False``) rather than an exception; the arrays hold the steps done
+before it. ``should_stop`` returning true abandons the trial the same way (reason ``"cancelled"``).
+Invalid specs (e.g. wrong gain shapes) raise :class:`schemas.errors.SpecError`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from robots.base import Robot, SimulationDiverged
+from robots.registry import make_robot
+from schemas.messages import RolloutJob, TrialResult
+from workers.sim.policies import build_policy
+
+#: ``on_step(robot, k, state, action, cost)``, called after control step ``k`` (``state`` is the
+#: observation reached by ``action``); e.g. for streaming MuJoCo geometry from ``robot.data``.
+StepCallback = Callable[[Robot, int, np.ndarray, np.ndarray, float], None]
+
+CANCELLED = "cancelled"
+
+
+@dataclass
+class Trajectory:
+    """The data of one trial.
+
+    Attributes:
+        states: ``(T + 1, S)`` observed states, ``states[0]`` the initial one.
+        actions: ``(T, U)`` applied (clipped) actions.
+        costs: ``(T,)`` costs of ``states[1:]``.
+        times: ``(T + 1,)`` times of the states, ``k * dt`` (s).
+        result: The summary the worker reports.
+        dt: Control period (s).
+        state_names: One name per state dimension.
+        cancelled: Whether ``should_stop`` ended the trial.
+    """
+
+    states: np.ndarray
+    actions: np.ndarray
+    costs: np.ndarray
+    times: np.ndarray
+    result: TrialResult
+    dt: float
+    state_names: tuple[str, ...] = ()
+    cancelled: bool = False
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps done ``T``."""
+        return int(self.actions.shape[0])
+
+
+def trial_generators(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """The robot's and the policy's generators of a trial, both spawned from ``default_rng(seed)``.
+
+    Args:
+        seed: The trial seed.
+
+    Returns:
+        ``(robot_rng, policy_rng)``.
+    """
+    robot_rng, policy_rng = np.random.default_rng(seed).spawn(2)
+    return robot_rng, policy_rng
+
+
+def run_rollout(job: RolloutJob, should_stop: Callable[[], bool] | None = None, *,
+                on_step: StepCallback | None = None) -> Trajectory:
+    """Run one trial of a rollout job.
+
+    Args:
+        job: Robot and task configs, and the trial (policy spec and seed).
+        should_stop: Polled before every control step; returning true abandons the trial (the
+            worker's lease was cancelled or lost).
+        on_step: Optional per-step callback (see :data:`StepCallback`).
+
+    Returns:
+        The :class:`Trajectory`; failures and cancellation show in ``result.failure_reason``.
+
+    Raises:
+        SpecError: if the policy spec is unknown or does not fit the robot.
+    """
+    robot = make_robot(job.robot, job.task)
+    robot_rng, policy_rng = trial_generators(job.trial.seed)
+    policy = build_policy(job.trial.policy, robot, policy_rng)
+
+    horizon = robot.steps
+    states = np.empty((horizon + 1, robot.state_dim))
+    actions = np.empty((horizon, robot.action_dim))
+    costs = np.empty(horizon)
+    states[0] = state = robot.reset(robot_rng)
+    done, failure, cancelled = 0, None, False
+    for k in range(horizon):
+        if should_stop is not None and should_stop():
+            failure, cancelled = CANCELLED, True
+            break
+        raw = np.asarray(policy.act(state.copy(), k), dtype=np.float64).reshape(-1)
+        if raw.shape != (robot.action_dim,) or not np.all(np.isfinite(raw)):
+            failure = f"policy returned an invalid action at step {k}: {raw.tolist()}"
+            break
+        action = robot.clip_action(raw)
+        try:
+            state = robot.step(action)
+        except SimulationDiverged as e:
+            failure = f"simulation diverged at step {k}: {e}"
+            break
+        if not np.all(np.isfinite(state)):
+            failure = f"simulation diverged at step {k}: non-finite observation {state.tolist()}"
+            break
+        cost = robot.cost(state)
+        states[k + 1], actions[k], costs[k] = state, action, cost
+        done = k + 1
+        if on_step is not None:
+            on_step(robot, k, state, action, cost)
+
+    states, actions, costs = states[: done + 1], actions[:done], costs[:done]
+    result = TrialResult(
+        total_cost=float(np.sum(costs)),
+        success=failure is None and robot.success(states[1:]),
+        steps=done,
+        interaction_s=done * robot.dt,
+        failure_reason=failure,
+    )
+    return Trajectory(
+        states=states,
+        actions=actions,
+        costs=costs,
+        times=np.arange(done + 1) * robot.dt,
+        result=result,
+        dt=robot.dt,
+        state_names=tuple(robot.state_names),
+        cancelled=cancelled,
+    )
