@@ -47,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
     p.add_argument("--lease-ttl", type=float, default=3.0, help="seconds a lease lives without renewal")
     p.add_argument("--zenoh-config", default=None, help="a Zenoh JSON5 config (TLS, auth) to start from")
+    p.add_argument("--sync", default="full", choices=["full", "normal"],
+                   help="SQLite durability: full (survives power loss, default) or normal (survives crashes)")
 
     for name, help_ in (("worker", "run a simulated robot worker"), ("learner", "run a learner service")):
         p = sub.add_parser(name, help=help_, add_help=False)
@@ -87,7 +89,7 @@ def run_orchestrator(args: argparse.Namespace) -> int:
     from orchestrator.daemon import Orchestrator
 
     orch = Orchestrator(args.data_dir, args.listen or [keys.DEFAULT_ENDPOINT], args.lab, args.lease_ttl,
-                        args.zenoh_config).start()
+                        args.zenoh_config, args.sync).start()
     stop = _install_stop_handlers()
     try:
         while not stop():

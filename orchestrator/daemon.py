@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import queue
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -49,6 +50,7 @@ from schemas.specs import spec_from_data
 log = logging.getLogger("gplab.orchestrator")
 
 BURST = 512
+SWITCH_INTERVAL_S = 0.0002
 
 
 @dataclass
@@ -63,11 +65,11 @@ class Orchestrator:
     """Owns the router session, the database and the engine thread."""
 
     def __init__(self, data_dir: Path, listen: list[str] | None = None, lab: str = keys.DEFAULT_LAB,
-                 lease_ttl_s: float = 3.0, zenoh_config: str | None = None) -> None:
+                 lease_ttl_s: float = 3.0, zenoh_config: str | None = None, synchronous: str = "FULL") -> None:
         self.data_dir = Path(data_dir)
         self.lab = lab
         self.listen = listen or [keys.DEFAULT_ENDPOINT]
-        self.store = Store(self.data_dir / "gplab.db")
+        self.store = Store(self.data_dir / "gplab.db", synchronous)
         self.engine = Engine(self.store, ArtifactStore(self.data_dir), lease_ttl_s=lease_ttl_s)
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.parked: list[Parked] = []
@@ -82,6 +84,9 @@ class Orchestrator:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Orchestrator:
+        # Zenoh delivers every request on its own threads, which must take the GIL from the engine
+        # thread; the default 5 ms switch interval would then dominate the request latency.
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._thread.start()
         log.info("orchestrator for lab %r listening on %s, data in %s", self.lab, ", ".join(self.listen),
                  self.data_dir)

@@ -56,6 +56,30 @@ class LiveLease:
 
 
 @dataclass
+class Stats:
+    """Running aggregates of one experiment, so that hot paths never scan its trials."""
+
+    counts: Counter[str] = field(default_factory=Counter)
+    best: tuple[float, int] | None = None
+    any_success: bool = False
+    interaction_s: float = 0.0
+    iteration: int = 0
+    strategy_stop: bool = False
+    learn_open: int = 0
+
+    def move(self, old: str | None, new: str) -> None:
+        if old is not None:
+            self.counts[old] -= 1
+        self.counts[new] += 1
+
+    def add_result(self, idx: int, r: TrialResult) -> None:
+        self.interaction_s += r.interaction_s
+        self.any_success = self.any_success or r.success
+        if r.failure_reason is None and (self.best is None or (r.total_cost, idx) < self.best):
+            self.best = (r.total_cost, idx)
+
+
+@dataclass
 class Index:
     """In-memory mirror of queued jobs and live leases (rebuilt from the database)."""
 
@@ -63,6 +87,7 @@ class Index:
     running: Counter[str] = field(default_factory=Counter)
     leases: dict[str, LiveLease] = field(default_factory=dict)
     specs: dict[str, tuple[ExperimentSpec, int]] = field(default_factory=dict)
+    stats: dict[str, Stats] = field(default_factory=dict)
 
 
 class Engine:
@@ -94,6 +119,12 @@ class Engine:
         idx = Index()
         for row in self.store.experiments("running"):
             idx.specs[row["id"]] = (ExperimentSpec.model_validate_json(row["spec"]), int(row["seq"]))
+            best, best_idx, success, inter = self.store.trial_aggregates(row["id"])
+            idx.stats[row["id"]] = Stats(
+                counts=Counter(self.store.trial_counts(row["id"])),
+                best=None if best is None or best_idx is None else (best, best_idx), any_success=success,
+                interaction_s=inter, iteration=int(row["iteration"]), strategy_stop=bool(row["strategy_stop"]),
+                learn_open=self.store.open_jobs(row["id"], "learn"))
         for job in self.store.jobs_in_state("queued"):
             if job.experiment_id in idx.specs:
                 idx.queued[job.capability].setdefault(job.experiment_id, deque()).append(job.id)
@@ -111,6 +142,7 @@ class Engine:
         self.store.insert_experiment(exp_id, seq, spec.name, spec.model_dump_json(), spec.robot.name,
                                      spec.algorithm.kind, spec.priority, now)
         self.index.specs[exp_id] = (spec, seq)
+        self.index.stats[exp_id] = Stats()
         self._event(exp_id, "submitted", message=f"{spec.algorithm.kind} on {spec.robot.name}/{spec.task.name}")
         self._plan(exp_id)
         return exp_id
@@ -150,6 +182,7 @@ class Engine:
         if job.kind == "rollout":
             assert job.trial_idx is not None
             self.store.set_trial_state(exp_id, job.trial_idx, "running", worker_id=w.worker_id, attempts=job.attempt)
+            self.index.stats[exp_id].move("queued", "running")
             trow = self.store.trial(exp_id, job.trial_idx)
             assert trow is not None
             payload = RolloutJob(experiment_id=exp_id, trial_index=job.trial_idx, robot=spec.robot,
@@ -157,7 +190,7 @@ class Engine:
         else:
             payload = LearnJob(experiment_id=exp_id, iteration=int(job.iteration or 0), spec=spec,
                                trials=self.trial_records(exp_id), parallelism=self._parallelism(spec.robot.name),
-                               remaining_trials=max(0, spec.budget.max_trials - self.store.trial_count(exp_id)))
+                               remaining_trials=max(0, spec.budget.max_trials - self._created(exp_id)))
         return Lease(lease_id=lease_id, job_id=job_id, attempt=job.attempt, ttl_s=self.lease_ttl_s, job=payload)
 
     def has_work(self, cap: str) -> bool:
@@ -209,13 +242,14 @@ class Engine:
                                   str(path) if path else None, c.worker_id)
         self._close_job(job, "done")
         self.store.count_worker_job(c.worker_id)
-        spec = self.index.specs[job.experiment_id][0]
-        best, _, _, _ = self.store.trial_aggregates(job.experiment_id)
+        stats = self.index.stats[job.experiment_id]
+        stats.move("running", "done")
+        stats.add_result(job.trial_idx, c.result)
+        best = stats.best[0] if stats.best else None
         self._event(job.experiment_id, "trial_done", trial_index=job.trial_idx, total_cost=c.result.total_cost,
                     success=c.result.success, best_cost=best,
                     message=f"trial {job.trial_idx}: cost {c.result.total_cost:.3f}"
                     + (" (success)" if c.result.success else ""))
-        del spec
         self._plan(job.experiment_id)
 
     def _complete_learn(self, job: JobRow, c: Completion) -> None:
@@ -227,7 +261,8 @@ class Engine:
         if p.iteration != iteration:
             raise SpecError(f"proposal.iteration is {p.iteration}; this learn job is iteration {iteration}")
         spec = self.index.specs[exp_id][0]
-        created = self.store.trial_count(exp_id)
+        stats = self.index.stats[exp_id]
+        created = self._created(exp_id)
         n = scheduler.trials_to_create(len(p.trials), created, spec.budget.max_trials)
         now = self.clock()
         for k, t in enumerate(p.trials[:n]):
@@ -236,10 +271,13 @@ class Engine:
             self.store.insert_trial(exp_id, idx, t.model_dump_json(), iteration)
             jid = self.store.insert_job(exp_id, "rollout", spec.robot.name, idx, iteration, now)
             self.index.queued[spec.robot.name].setdefault(exp_id, deque()).append(jid)
+            stats.move(None, "queued")
         stop = p.stop or not p.trials
         body = p.model_copy(update={"stop": stop})
         self.store.insert_proposal(exp_id, iteration, body.model_dump_json(), now)
         self.store.set_iteration(exp_id, iteration + 1, stop)
+        stats.iteration, stats.strategy_stop = iteration + 1, stop
+        stats.learn_open -= 1
         self._close_job(job, "done")
         self.store.count_worker_job(c.worker_id)
         self._event(exp_id, "proposal", message=p.message or f"iteration {iteration}: {n} trial(s) proposed",
@@ -288,6 +326,7 @@ class Engine:
             self.index.queued[job.capability].setdefault(job.experiment_id, deque()).appendleft(job.id)
             if job.trial_idx is not None:
                 self.store.set_trial_state(job.experiment_id, job.trial_idx, "queued", reason=reason)
+                self.index.stats[job.experiment_id].move("running", "queued")
             self._event(job.experiment_id, "requeued", trial_index=job.trial_idx,
                         message=f"attempt {job.attempt} failed: {reason}; requeued")
             return
@@ -297,24 +336,25 @@ class Engine:
             return
         assert job.trial_idx is not None
         self.store.set_trial_state(job.experiment_id, job.trial_idx, "failed", reason=reason)
+        self.index.stats[job.experiment_id].move("running", "failed")
         self._event(job.experiment_id, "trial_failed", trial_index=job.trial_idx, message=reason)
         self._plan(job.experiment_id)
 
     # ------------------------------------------------------------------ planning
     def _plan(self, exp_id: str) -> None:
         spec = self.index.specs[exp_id][0]
-        row = self._experiment_row(exp_id)
-        counts = self.store.trial_counts(exp_id)
-        _, _, success, inter = self.store.trial_aggregates(exp_id)
-        learn_open = self.store.open_jobs(exp_id, "learn") > 0
+        s = self.index.stats[exp_id]
+        counts = s.counts
         view = scheduler.ExperimentView(
             trials_created=sum(counts.values()), trials_open=counts.get("queued", 0) + counts.get("running", 0),
-            learn_open=learn_open, any_success=success, interaction_s=inter, max_trials=spec.budget.max_trials,
+            learn_open=s.learn_open > 0, any_success=s.any_success, interaction_s=s.interaction_s,
+            max_trials=spec.budget.max_trials,
             max_interaction_s=spec.budget.max_interaction_s, stop_on_success=spec.budget.stop_on_success,
-            strategy_stop=bool(row["strategy_stop"]))
+            strategy_stop=s.strategy_stop)
         d = scheduler.plan(view)
         if d.action == "learn":
-            jid = self.store.insert_job(exp_id, "learn", LEARNER, None, int(row["iteration"]), self.clock())
+            jid = self.store.insert_job(exp_id, "learn", LEARNER, None, s.iteration, self.clock())
+            s.learn_open += 1
             self.index.queued[LEARNER].setdefault(exp_id, deque()).append(jid)
         elif d.action == "finish":
             self._finish(exp_id, "done", d.reason)
@@ -331,6 +371,7 @@ class Engine:
         self.store.finish_experiment(exp_id, state, reason, now)
         self._event(exp_id, "finished", state=state, message=reason)
         self.index.specs.pop(exp_id, None)
+        self.index.stats.pop(exp_id, None)
         self.index.running.pop(exp_id, None)
 
     def _close_job(self, job: JobRow, state: str) -> None:
@@ -399,10 +440,14 @@ class Engine:
 
     def _event(self, exp_id: str, kind: str, **kw: object) -> None:
         spec_seq = self.index.specs.get(exp_id)
-        counts = self.store.trial_counts(exp_id)
+        stats = self.index.stats.get(exp_id)
+        done = stats.counts["done"] if stats else self.store.trial_counts(exp_id).get("done", 0)
         self.events.append(ProgressEvent.model_validate(dict(
-            experiment_id=exp_id, kind=kind, time=self.clock(), trials_done=counts.get("done", 0),
+            experiment_id=exp_id, kind=kind, time=self.clock(), trials_done=done,
             max_trials=spec_seq[0].budget.max_trials if spec_seq else 0, **kw)))
+
+    def _created(self, exp_id: str) -> int:
+        return sum(self.index.stats[exp_id].counts.values())
 
     def take_events(self) -> list[ProgressEvent]:
         ev, self.events = self.events, []

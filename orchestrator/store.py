@@ -1,7 +1,8 @@
 """SQLite store of the orchestrator: experiments, trials, jobs, leases, workers, proposals.
 
 Only the orchestrator's engine thread opens this database. It runs in WAL mode with
-``synchronous=FULL``; the engine groups the transitions of a burst of requests into one commit
+``synchronous=FULL`` by default (a commit survives power loss; ``NORMAL`` survives a crash of the
+process but may lose the last commits on power loss, and is about twice as fast); the engine groups the transitions of a burst of requests into one commit
 (each transition inside its own SAVEPOINT, so one bad request rolls back alone) and replies only
 after the commit, so nothing that was acknowledged is lost.
 """
@@ -76,13 +77,15 @@ _JOB_COLS = "id, experiment_id, kind, capability, trial_idx, iteration, state, a
 class Store:
     """Thin typed access to the database; callers group calls with :meth:`transaction`."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, synchronous: str = "FULL") -> None:
+        if synchronous.upper() not in ("FULL", "NORMAL"):
+            raise ValueError(f"synchronous must be FULL or NORMAL, got {synchronous!r}")
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self.db = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False)
         self.db.row_factory = sqlite3.Row
         self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=FULL")
+        self.db.execute(f"PRAGMA synchronous={synchronous.upper()}")
         self.db.execute("PRAGMA foreign_keys=ON")
         self.db.executescript(SCHEMA)
         row = self.db.execute("SELECT value FROM meta WHERE key='version'").fetchone()

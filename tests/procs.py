@@ -38,11 +38,12 @@ class ProcGroup:
         return self.spawn(name, "orchestrator", "orchestrator", "--listen", endpoint, "--data-dir", str(data_dir),
                           "--lease-ttl", str(lease_ttl))
 
-    def worker(self, endpoint: str, name: str, robot: str = "cartpole") -> subprocess.Popen[bytes]:
-        return self.spawn(name, "workers.sim", "--robot", robot, "--connect", endpoint)
+    def worker(self, endpoint: str, name: str, robot: str = "cartpole", realtime: float = 0.0) -> subprocess.Popen[bytes]:
+        return self.spawn(name, "workers.sim", "--robot", robot, "--connect", endpoint, "--id", name,
+                          "--realtime", str(realtime))
 
     def learner(self, endpoint: str, name: str = "learner") -> subprocess.Popen[bytes]:
-        return self.spawn(name, "workers.learner", "--connect", endpoint)
+        return self.spawn(name, "workers.learner", "--connect", endpoint, "--id", name)
 
     def logs(self) -> str:
         return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-4000:]}" for p in self.log_dir.glob("*.log"))

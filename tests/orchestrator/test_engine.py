@@ -158,3 +158,23 @@ def test_bad_completion_is_refused(tmp_path: Path) -> None:
     with pytest.raises(SpecError):
         tx(e, e.complete, Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done",
                                      result=result(), mcap_b64="***"))
+
+
+def test_in_memory_stats_match_the_database(tmp_path: Path) -> None:
+    """The engine's running aggregates equal what a rebuild from SQLite computes, after mixed transitions."""
+    clock = Clock()
+    e = open_engine(tmp_path, clock)
+    exp = tx(e, e.submit, make_spec(budget={"max_trials": 8}))
+    propose(e, 4)
+    leases = [tx(e, e.lease, LeaseRequest(worker=w)) for w in (SIM, SIM2)]
+    tx(e, e.complete, Completion(lease_id=leases[0].lease_id, worker_id=SIM.worker_id, outcome="done",
+                                 result=result(2.0, success=True)))
+    tx(e, e.complete, Completion(lease_id=leases[1].lease_id, worker_id=SIM2.worker_id, outcome="failed",
+                                 failure_reason="x"))
+    tx(e, e.lease, LeaseRequest(worker=SIM))
+    live = e.index.stats[exp]
+    e.rebuild_index()
+    fresh = e.index.stats[exp]
+    assert +live.counts == +fresh.counts
+    assert (live.best, live.any_success, live.interaction_s, live.iteration, live.learn_open) == (
+        fresh.best, fresh.any_success, fresh.interaction_s, fresh.iteration, fresh.learn_open)

@@ -1,0 +1,172 @@
+"""Dispatch benchmark: orchestrator throughput (trials/s) and lease-to-completion latency.
+
+Starts a real orchestrator process on loopback, one trivial learner that proposes the whole budget
+in one batch, and N trivial worker processes that lease a rollout job and complete it at once (no
+simulation, no MCAP). Each worker times every trial from the moment its lease reply arrives to the
+moment the orchestrator acknowledges the completion (which includes the durable SQLite commit).
+
+    python benchmarks/dispatch.py [--workers 4] [--trials 5000]
+
+Prints JSON and writes ``benchmarks/results/dispatch.json``. Targets: >= 1000 trials/s, p99 <= 5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from orchestrator.bus import open_client, request, wait_ready  # noqa: E402
+from orchestrator.sdk import Lab  # noqa: E402
+from schemas import keys  # noqa: E402
+from schemas.messages import (  # noqa: E402
+    Completion,
+    CompletionReply,
+    LearnJob,
+    LeaseReply,
+    LeaseRequest,
+    Proposal,
+    TrialResult,
+    WorkerDescriptor,
+)
+from schemas.specs import RandomPolicySpec, TrialSpec, spec_from_data  # noqa: E402
+
+LAB = keys.DEFAULT_LAB
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def trivial_worker(endpoint: str, worker_id: str, role: str, out: Path, idle_exit_s: float) -> None:
+    """Lease, complete at once, record (lease received, completion acknowledged) times."""
+    s = open_client(endpoint)
+    token = s.liveliness().declare_token(keys.alive(LAB, worker_id))
+    desc = WorkerDescriptor(worker_id=worker_id, role=role, robot="cartpole" if role == "sim" else None)
+    times: list[tuple[float, float]] = []
+    result = TrialResult(total_cost=1.0, success=False, steps=1, interaction_s=0.1)
+    last_work = time.monotonic()
+    while time.monotonic() - last_work < idle_exit_s:
+        reply = request(s, keys.orch(LAB, "lease"), LeaseRequest(worker=desc, wait_s=1.0), LeaseReply, timeout=5)
+        assert isinstance(reply, LeaseReply)
+        lease = reply.lease
+        if lease is None:
+            continue
+        t0 = time.perf_counter()
+        if isinstance(lease.job, LearnJob):
+            n = lease.job.remaining_trials
+            trials = [TrialSpec(policy=RandomPolicySpec(), seed=k) for k in range(n)]
+            c = Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done",
+                           proposal=Proposal(iteration=lease.job.iteration, trials=trials))
+        else:
+            c = Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done", result=result)
+        ack = request(s, keys.orch(LAB, "complete"), c, CompletionReply, timeout=10)
+        assert isinstance(ack, CompletionReply) and ack.accepted
+        if role == "sim":
+            times.append((t0, time.perf_counter()))
+        last_work = time.monotonic()
+    token.undeclare()
+    s.close()
+    out.write_text(json.dumps(times))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--workers", type=int, default=4)
+    ap.add_argument("--trials", type=int, default=5000)
+    ap.add_argument("--sync", default="full", choices=["full", "normal"], help="orchestrator --sync setting")
+    ap.add_argument("--role", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--id", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "dispatch.json")
+    args = ap.parse_args()
+    if args.role:
+        trivial_worker(args.endpoint, args.id, args.role, Path(args.out), idle_exit_s=3.0)
+        return 0
+
+    tmp = Path(tempfile.mkdtemp(prefix="gplab-dispatch-"))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    env = dict(os.environ, GPLAB_LOG="WARNING")
+    procs = [subprocess.Popen([sys.executable, "-m", "orchestrator", "orchestrator", "--listen", endpoint,
+                               "--data-dir", str(tmp / "data"), "--sync", args.sync], cwd=ROOT, env=env)]
+    try:
+        with _connect(endpoint) as lab:
+            roles = [("learner", "bench-learner")] + [("sim", f"bench-w{k}") for k in range(args.workers)]
+            for role, wid in roles:
+                procs.append(subprocess.Popen(
+                    [sys.executable, __file__, "--role", role, "--endpoint", endpoint, "--id", wid,
+                     "--out", str(tmp / f"{wid}.json")], cwd=ROOT, env=env))
+            time.sleep(1.0)  # let every worker connect before work appears
+            spec = spec_from_data({
+                "name": "dispatch", "robot": {"name": "cartpole"}, "task": {"name": "balance", "duration_s": 0.1},
+                "algorithm": {"kind": "random", "bounds": [[0, 1]] * 4, "batch_size": 1},
+                "budget": {"max_trials": args.trials}})
+            exp = lab.submit(spec)
+            final = exp.wait(timeout=600, poll_s=1.0)
+        for p in procs[1:]:
+            p.wait(60)
+        spans = []
+        for k in range(args.workers):
+            spans += [tuple(x) for x in json.loads((tmp / f"bench-w{k}.json").read_text())]
+        lat = sorted((b - a) * 1e3 for a, b in spans)
+        wall = max(b for _, b in spans) - min(a for a, _ in spans)
+        res = {
+            "benchmark": "dispatch",
+            "trials": len(spans),
+            "experiment_state": final.state,
+            "workers": args.workers,
+            "sqlite_synchronous": args.sync.upper(),
+            "throughput_trials_per_s": round(len(spans) / wall, 1),
+            "latency_ms": {"p50": round(lat[len(lat) // 2], 3), "p99": round(lat[int(len(lat) * 0.99)], 3),
+                           "max": round(lat[-1], 3)},
+            "targets": {"throughput_trials_per_s": 1000, "p99_ms": 5.0},
+            "meets_targets": len(spans) / wall >= 1000 and lat[int(len(lat) * 0.99)] <= 5.0,
+            "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+            "measured": "worker-side, lease reply received -> completion acknowledged (after the durable commit)",
+        }
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                p.wait(10)
+    print(json.dumps(res, indent=2))
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    args.results.write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+class _connect:
+    def __init__(self, endpoint: str) -> None:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                self.lab = Lab.connect(endpoint)
+                break
+            except Exception:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        wait_ready(self.lab.session, LAB)
+
+    def __enter__(self) -> Lab:
+        return self.lab
+
+    def __exit__(self, *exc: object) -> None:
+        self.lab.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,38 @@
+"""The four top-level packages ship in one distribution and import from this checkout."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("name", ["schemas", "robots", "orchestrator", "workers"])
+def test_package_imports_from_this_checkout(name: str) -> None:
+    mod = importlib.import_module(name)
+    assert mod.__file__ is not None
+    assert Path(mod.__file__).resolve().is_relative_to(ROOT), mod.__file__
+
+
+def test_distribution_and_console_script() -> None:
+    dist = importlib.metadata.distribution("gplab")
+    assert any(ep.name == "gplab" and ep.value == "orchestrator.cli:main" for ep in dist.entry_points)
+    torch_req = [r for r in dist.requires or [] if r.startswith("torch")]
+    assert torch_req and "2.13.0" in torch_req[0]  # the range admits the CPU wheel on disk, nothing newer
+    exe = shutil.which("gplab") or str(ROOT / ".venv" / "bin" / "gplab")
+    out = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "orchestrator" in out.stdout and "demo" in out.stdout
+
+
+def test_orchestrator_cli_does_not_import_torch() -> None:
+    code = "import sys, orchestrator.cli, orchestrator.sdk, orchestrator.daemon; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    assert out.stdout.strip() == "False", out.stderr
