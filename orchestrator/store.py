@@ -1,10 +1,10 @@
 """SQLite store of the orchestrator: experiments, trials, jobs, leases, workers, proposals.
 
 Only the orchestrator's engine thread opens this database. It runs in WAL mode with
-``synchronous=FULL`` by default (a commit survives power loss; ``NORMAL`` survives a crash of the
-process but may lose the last commits on power loss, and is about twice as fast); the engine groups the transitions of a burst of requests into one commit
-(each transition inside its own SAVEPOINT, so one bad request rolls back alone) and replies only
-after the commit, so nothing that was acknowledged is lost.
+``synchronous=FULL`` by default (a commit survives power loss; ``NORMAL`` survives a crash of
+the process but may lose the last commits on power loss); the engine groups the transitions of a
+burst of requests into one commit (each transition inside its own SAVEPOINT, so one bad request
+rolls back alone) and replies only after the commit, so nothing that was acknowledged is lost.
 """
 
 from __future__ import annotations

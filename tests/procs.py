@@ -38,7 +38,8 @@ class ProcGroup:
         return self.spawn(name, "orchestrator", "orchestrator", "--listen", endpoint, "--data-dir", str(data_dir),
                           "--lease-ttl", str(lease_ttl))
 
-    def worker(self, endpoint: str, name: str, robot: str = "cartpole", realtime: float = 0.0) -> subprocess.Popen[bytes]:
+    def worker(self, endpoint: str, name: str, robot: str = "cartpole",
+               realtime: float = 0.0) -> subprocess.Popen[bytes]:
         return self.spawn(name, "workers.sim", "--robot", robot, "--connect", endpoint, "--id", name,
                           "--realtime", str(realtime))
 
