@@ -58,10 +58,13 @@ def trivial_worker(endpoint: str, worker_id: str, role: str, out: Path, idle_exi
     times: list[tuple[float, float]] = []
     result = TrialResult(total_cost=1.0, success=False, steps=1, interaction_s=0.1)
     last_work = time.monotonic()
+    nxt = None
     while time.monotonic() - last_work < idle_exit_s:
-        reply = request(s, keys.orch(LAB, "lease"), LeaseRequest(worker=desc, wait_s=1.0), LeaseReply, timeout=5)
-        assert isinstance(reply, LeaseReply)
-        lease = reply.lease
+        lease, nxt = nxt, None
+        if lease is None:
+            reply = request(s, keys.orch(LAB, "lease"), LeaseRequest(worker=desc, wait_s=1.0), LeaseReply, timeout=5)
+            assert isinstance(reply, LeaseReply)
+            lease = reply.lease
         if lease is None:
             continue
         t0 = time.perf_counter()
@@ -71,9 +74,11 @@ def trivial_worker(endpoint: str, worker_id: str, role: str, out: Path, idle_exi
             c = Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done",
                            proposal=Proposal(iteration=lease.job.iteration, trials=trials))
         else:
-            c = Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done", result=result)
+            c = Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done", result=result,
+                           next_lease=LeaseRequest(worker=desc, wait_s=0))
         ack = request(s, keys.orch(LAB, "complete"), c, CompletionReply, timeout=10)
         assert isinstance(ack, CompletionReply) and ack.accepted
+        nxt = ack.lease
         if role == "sim":
             times.append((t0, time.perf_counter()))
         last_work = time.monotonic()

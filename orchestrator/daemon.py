@@ -232,7 +232,16 @@ class Orchestrator:
         if kind == "renew":
             return e.renew(parse(RenewRequest, data)).model_dump_json().encode()
         if kind == "complete":
-            return e.complete(parse(Completion, data)).model_dump_json().encode()
+            comp = parse(Completion, data)
+            ack = e.complete(comp)
+            if comp.next_lease is not None and not ack.duplicate:
+                try:  # the completion stands even if the piggybacked lease fails
+                    with self.store.savepoint():
+                        ack.lease = e.lease(comp.next_lease)
+                except Exception as exc:
+                    log.warning("piggybacked lease failed: %s", exc)
+                    e.rebuild_index()
+            return ack.model_dump_json().encode()
         if kind == "trial-data":
             dreq = parse(TrialDataRequest, data)
             return e.trial_data(dreq.experiment_id, dreq.index)

@@ -139,11 +139,14 @@ class Completion(Model):
     failure_reason: str | None = None
     retryable: bool = True
     mcap_b64: str | None = Field(None, description="the trial's MCAP file, base64")
+    next_lease: LeaseRequest | None = Field(
+        None, description="ask for the next job in the same round trip; answered without waiting")
 
 
 class CompletionReply(Model):
     accepted: bool
     duplicate: bool = False
+    lease: Lease | None = Field(None, description="the next job, when next_lease asked for one and one was queued")
 
 
 # --------------------------------------------------------------------------------------- client side

@@ -72,6 +72,7 @@ class LeaseLoop:
         self.token = self.session.liveliness().declare_token(keys.alive(lab, descriptor.worker_id))
         self._stop = threading.Event()
         self.jobs_done = 0
+        self._next: Lease | None = None
 
     def stop(self) -> None:
         self._stop.set()
@@ -90,7 +91,8 @@ class LeaseLoop:
         while not self._stop.is_set():
             if self.max_jobs is not None and self.jobs_done >= self.max_jobs:
                 return
-            lease = self._lease()
+            lease = self._next or self._lease()
+            self._next = None
             if lease is None:
                 continue
             self._work(lease)
@@ -152,11 +154,16 @@ class LeaseLoop:
                 return
 
     def _complete(self, c: Completion) -> None:
+        """Deliver a completion (retrying while the orchestrator is away); ask for the next job with it."""
+        more = not self._stop.is_set() and (self.max_jobs is None or self.jobs_done + 1 < self.max_jobs)
+        if more:
+            c = c.model_copy(update={"next_lease": LeaseRequest(worker=self.descriptor, wait_s=0)})
         delay = 0.1
         while True:
             try:
                 reply = request(self.session, keys.orch(self.lab, "complete"), c, CompletionReply, timeout=30.0)
                 assert isinstance(reply, CompletionReply)
+                self._next = reply.lease
                 return
             except (StaleLeaseError, ConflictError) as e:
                 log.warning("completion refused: %s", e)
