@@ -27,9 +27,18 @@ def default_endpoint() -> str:
     return os.environ.get("GPLAB_CONNECT", DEFAULT_ENDPOINT)
 
 
+def _base_config(config_file: str | None) -> zenoh.Config:
+    path = config_file or os.environ.get("GPLAB_ZENOH_CONFIG")
+    return zenoh.Config.from_file(path) if path else zenoh.Config()
+
+
 def router_config(listen: list[str], config_file: str | None = None) -> zenoh.Config:
-    """A router listening on ``listen`` (loopback by default); ``config_file`` for TLS/auth setups."""
-    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    """A router listening on ``listen`` (loopback by default).
+
+    ``config_file`` (or ``GPLAB_ZENOH_CONFIG``) is a Zenoh JSON5 file to start from, for TLS and
+    authentication (see ``deploy/``); the mode, ``listen`` endpoints and scouting are set on top.
+    """
+    conf = _base_config(config_file)
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -41,8 +50,9 @@ def client_config(connect: list[str], wait_forever: bool = False, config_file: s
 
     With ``wait_forever`` (workers, learners) the session waits for the router and reconnects after
     it restarts; without it (SDK, CLI) opening fails at once when no router answers.
+    ``config_file`` (or ``GPLAB_ZENOH_CONFIG``) is a Zenoh JSON5 file to start from (TLS, auth).
     """
-    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    conf = _base_config(config_file)
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("scouting/multicast/enabled", "false")

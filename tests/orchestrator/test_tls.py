@@ -1,0 +1,73 @@
+"""Mutual TLS as documented in deploy/: a client with a lab certificate is served, one without is not."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from orchestrator.bus import client_config, request
+from schemas import keys
+from schemas.errors import UnavailableError
+from schemas.messages import StatusReply, StatusRequest
+from tests.conftest import free_port
+from tests.procs import ROOT, ProcGroup
+
+pytestmark = pytest.mark.integration
+
+
+def openssl(*args: str, cwd: Path) -> None:
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
+
+
+def make_certs(d: Path) -> None:
+    openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "2",
+            "-subj", "/CN=gplab test CA", cwd=d)
+    for name in ("orchestrator", "worker"):
+        openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}-key.pem", "-out", f"{name}.csr",
+                "-subj", "/CN=localhost", cwd=d)
+        (d / f"{name}.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+        openssl("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial",
+                "-out", f"{name}.pem", "-days", "2", "-extfile", f"{name}.ext", cwd=d)
+
+
+def templated(src: Path, dst: Path, certs: Path, endpoint: str) -> Path:
+    text = src.read_text().replace("/etc/gplab/tls", str(certs)).replace("tls/orchestrator.lab:7448", endpoint)
+    dst.write_text(text)
+    return dst
+
+
+def test_mutual_tls_orchestrator(tmp_path: Path) -> None:
+    certs = tmp_path / "certs"
+    certs.mkdir()
+    make_certs(certs)
+    tls_ep = f"tls/localhost:{free_port()}"
+    orch_conf = templated(ROOT / "deploy/zenoh/orchestrator-tls.json5", tmp_path / "o.json5", certs, tls_ep)
+    worker_conf = templated(ROOT / "deploy/zenoh/worker-tls.json5", tmp_path / "w.json5", certs, tls_ep)
+    g = ProcGroup(tmp_path / "logs")
+    g.spawn("orch", "orchestrator", "orchestrator", "--zenoh-config", str(orch_conf), "--data-dir",
+            str(tmp_path / "data"), "--listen", tls_ep)
+    try:
+        s = zenoh.open(client_config([tls_ep], wait_forever=True, config_file=str(worker_conf)))
+        try:
+            reply = None
+            for _ in range(50):
+                try:
+                    reply = request(s, keys.orch(keys.DEFAULT_LAB, "status"), StatusRequest(), StatusReply, timeout=2)
+                    break
+                except UnavailableError:
+                    time.sleep(0.2)
+            assert isinstance(reply, StatusReply), g.logs()
+        finally:
+            s.close()
+        # without a client certificate the handshake is refused: no session opens
+        conf = client_config([tls_ep])
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(certs / "ca.pem")))
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(conf)
+    finally:
+        g.close()
