@@ -65,9 +65,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--connect", default=None, help="orchestrator endpoint (default $GPLAB_CONNECT or local)")
     ap.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
     ap.add_argument("--id", default=None)
+    ap.add_argument("--threads", type=int, default=int(os.environ.get("GPLAB_TORCH_THREADS", "1")),
+                    help="torch threads for this learner (default 1)")
     ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "INFO"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    import torch
+
+    # one learner = one core: BoTorch/gpytorch with several threads on a shared machine is often far
+    # slower (and less reproducible) than with one; run more learners to use more cores
+    torch.set_num_threads(args.threads)
     worker_id = args.id or new_worker_id("learner")
     desc = WorkerDescriptor(worker_id=worker_id, role="learner", host=socket.gethostname(), pid=os.getpid())
     holder: list[LeaseLoop] = []

@@ -1,0 +1,133 @@
+"""Registry, seeding and policy/observation helpers of the learner strategies."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from schemas.errors import GplabError
+from schemas.messages import Proposal
+from schemas.specs import LinearPolicySpec, RandomPolicySpec, TrialSpec
+from workers.learner.strategies import (
+    RandomSearchStrategy,
+    Strategy,
+    StrategyError,
+    TrialData,
+    UnknownStrategyError,
+    get_strategy,
+    params_to_policy,
+    policy_to_params,
+    register_strategy,
+    strategy_kinds,
+    trial_seeds,
+    unregister_strategy,
+)
+from workers.learner.strategies.base import (
+    SEED_BOUND,
+    collect_observations,
+    derive_seed,
+    policy_shape,
+    stream_seed,
+)
+
+
+class _Echo(Strategy):
+    kind = "echo-test"
+
+    def propose(self, job, data=None):
+        return Proposal(iteration=job.iteration, trials=[], message="echo")
+
+
+def test_builtins_are_registered():
+    assert {"random", "bo"} <= set(strategy_kinds())
+    assert isinstance(get_strategy("random"), RandomSearchStrategy)
+    bo = get_strategy("bo")
+    assert isinstance(bo, Strategy)
+    assert bo.kind == "bo"
+
+
+def test_unknown_kind_raises_a_clear_error():
+    with pytest.raises(UnknownStrategyError, match=r"unknown strategy kind 'pilco-x'.*'bo'.*'random'"):
+        get_strategy("pilco-x")
+    assert issubclass(UnknownStrategyError, GplabError)
+
+
+def test_register_replace_and_unregister():
+    register_strategy(_Echo.kind, _Echo)
+    try:
+        assert _Echo.kind in strategy_kinds()
+        assert isinstance(get_strategy(_Echo.kind), _Echo)
+        register_strategy(_Echo.kind, _Echo)  # same factory again: idempotent
+        with pytest.raises(StrategyError, match="already registered"):
+            register_strategy(_Echo.kind, RandomSearchStrategy)
+        register_strategy(_Echo.kind, RandomSearchStrategy, replace=True)
+        assert isinstance(get_strategy(_Echo.kind), RandomSearchStrategy)
+    finally:
+        unregister_strategy(_Echo.kind)
+    assert _Echo.kind not in strategy_kinds()
+    with pytest.raises(StrategyError):
+        register_strategy("", _Echo)
+
+
+def test_strategy_refuses_a_job_of_another_kind(toy):
+    job = toy.make_job(toy.make_spec("bo"), [])
+    with pytest.raises(StrategyError, match="'random' cannot answer"):
+        get_strategy("random").propose(job)
+
+
+def test_policy_round_trip_is_row_major(toy):
+    assert policy_shape(toy.make_spec("random")) == (1, 4)
+    policy = params_to_policy([1.0, 2.0, 3.0, 4.0, 5.0, 6.0], (2, 3))
+    assert policy.weights == [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]
+    assert (policy.reference, policy.saturation, policy.bias) == ("target", "clip", None)
+    assert policy_to_params(policy) == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    assert policy_to_params(RandomPolicySpec()) is None
+    with pytest.raises(StrategyError, match="expected 4 policy parameters"):
+        params_to_policy([1.0, 2.0], (1, 4))
+
+
+def test_trial_seeds_are_deterministic_distinct_and_in_range():
+    a = trial_seeds(7, 3, 16)
+    assert a == trial_seeds(7, 3, 16)
+    assert a[:4] == trial_seeds(7, 3, 4)  # prefix-stable: a smaller batch gets the same first seeds
+    pool = a + trial_seeds(7, 4, 16) + trial_seeds(8, 3, 16)
+    assert len(set(pool)) == len(pool)
+    assert all(0 <= s < SEED_BOUND for s in pool)
+    TrialSpec(policy=RandomPolicySpec(), seed=max(pool))  # accepted by the contract
+    assert derive_seed(1, 2, 3) == derive_seed(1, 2, 3) != derive_seed(1, 3, 2)
+    assert stream_seed(0, 1, "a") != stream_seed(0, 1, "b")
+
+
+def test_collect_observations_excludes_failed_trials(toy):
+    ts = [TrialSpec(policy=params_to_policy([float(i)] * 4, (1, 4)), seed=i) for i in range(7)]
+    trials = [
+        toy.record(0, ts[0], 1.0),
+        toy.record(1, ts[1], 0.5, state="failed"),
+        toy.record(2, ts[2], 0.1, failure_reason="diverged"),
+        toy.record(3, ts[3], math.inf),
+        toy.record(4, ts[4], None, state="running"),
+        toy.record(5, TrialSpec(policy=RandomPolicySpec(), seed=5), 0.01),
+        toy.record(6, ts[6], 2.0),
+    ]
+    trials[6] = trials[6].model_copy(update={"failure_reason": "worker lost"})
+    obs = collect_observations(trials, 4)
+    assert obs.indices == [0]
+    assert obs.costs == [1.0]
+    assert obs.pending == [[4.0] * 4]
+    assert obs.excluded == 5
+    assert obs.best() == 0
+    assert collect_observations([], 4).best() is None
+    assert isinstance(ts[0].policy, LinearPolicySpec)
+
+
+def test_trial_data_is_a_plain_accessor():
+    calls: list[int] = []
+
+    def fetch(i: int) -> bytes:
+        calls.append(i)
+        return b"mcap-%d" % i
+
+    data = TrialData(fetch=fetch)
+    assert data.mcap(3) == b"mcap-3"
+    assert calls == [3]
