@@ -1,0 +1,123 @@
+"""Saturating cost on a linear map of the trig-augmented state, and the cart-pole cost.
+
+Place in the learning loop: ``pilco.rollout_prediction`` sums ``cost.expected``
+over the predicted state Gaussians to get the policy objective ``J``; the
+simulation worker or the learner may call ``cost(x)`` on real states to report
+the incurred cost with exactly the same definition.
+
+The cost acts on ``z = [x, trig(x)]`` (``features.trig_augment``, length
+``S + 2A``): ``y = A z``, ``c(x) = 1 - exp(-(y - target)^T W (y - target) / (2 width^2))``.
+Its expectation under ``x ~ N(m, s)`` uses the moment-matched joint of ``z``
+(``features.joint_with_trig``) and the closed form of
+``moment_match.expected_saturating_cost``, as in PILCO's loss_cp.m.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import torch
+
+from workers.algorithms.features import check_gaussian, joint_with_trig, normalise_angle_idx, trig_augment
+from workers.algorithms.moment_matching import expected_saturating_cost
+
+Tensor = torch.Tensor
+DTYPE = torch.float64
+
+
+@dataclass(frozen=True, eq=False)
+class SaturatingCost:
+    """``c(x) = 1 - exp(-|A z(x) - target|_W^2 / (2 width^2))``.
+
+    Attributes:
+        target: ``(K,)`` target of ``y = A z``.
+        W: ``(K, K)`` symmetric PSD weight.
+        width: length scale of the saturation (same units as ``y``).
+        state_dim: ``S``.
+        angle_idx: angle dims whose sin/cos are appended to the state (``z``).
+        A: ``(K, S + 2A)`` linear map; ``None`` means identity (``K = S + 2A``).
+    """
+
+    target: Tensor
+    W: Tensor
+    width: float
+    state_dim: int
+    angle_idx: tuple[int, ...] = ()
+    A: Tensor | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "angle_idx", normalise_angle_idx(self.angle_idx, self.state_dim))
+        zdim = self.state_dim + 2 * len(self.angle_idx)
+        a = torch.eye(zdim, dtype=DTYPE) if self.A is None else torch.as_tensor(self.A, dtype=DTYPE)
+        if a.dim() != 2 or a.shape[1] != zdim:
+            raise ValueError(f"A must be (K, {zdim}) for S={self.state_dim} and {len(self.angle_idx)} angles, "
+                             f"got {tuple(a.shape)}")
+        k = a.shape[0]
+        target, w = torch.as_tensor(self.target, dtype=DTYPE), torch.as_tensor(self.W, dtype=DTYPE)
+        if target.shape != (k,) or w.shape != (k, k):
+            raise ValueError(f"target must be ({k},) and W ({k}, {k}), got {tuple(target.shape)} and {tuple(w.shape)}")
+        if self.width <= 0:
+            raise ValueError(f"width must be positive, got {self.width}")
+        object.__setattr__(self, "A", a)
+        object.__setattr__(self, "target", target)
+        object.__setattr__(self, "W", 0.5 * (w + w.T))
+
+    @property
+    def _a(self) -> Tensor:
+        assert self.A is not None
+        return self.A
+
+    def __call__(self, x: Tensor) -> Tensor:
+        """Deterministic cost of state(s) ``x`` ``(S,)`` or ``(N, S)`` → scalar or ``(N,)``."""
+        if x.dim() not in (1, 2) or x.shape[-1] != self.state_dim:
+            raise ValueError(f"state must be ({self.state_dim},) or (N, {self.state_dim}), got {tuple(x.shape)}")
+        d = trig_augment(x.to(DTYPE), self.angle_idx) @ self._a.T - self.target
+        return 1.0 - torch.exp(-0.5 * ((d @ self.W) * d).sum(-1) / self.width**2)
+
+    def expected(self, m: Tensor, s: Tensor) -> Tensor:
+        """``E[c(x)]`` for ``x ~ N(m, s)``, ``m`` ``(S,)``, ``s`` ``(S, S)`` → scalar."""
+        return self.moments(m, s)[0]
+
+    def moments(self, m: Tensor, s: Tensor) -> tuple[Tensor, Tensor]:
+        """Mean and variance of ``c(x)`` for ``x ~ N(m, s)`` (scalars)."""
+        check_gaussian(m, s, self.state_dim, "state")
+        mz, sz, _ = joint_with_trig(m, s, self.angle_idx)
+        a = self._a
+        out = expected_saturating_cost(a @ mz, a @ sz @ a.T, self.target, self.W / self.width**2, return_var=True)
+        assert isinstance(out, tuple)
+        return out
+
+
+def cartpole_cost(pole_length: float = 0.5, width: float = 0.25, state_dim: int = 4, x_index: int = 0,
+                  theta_index: int = 2) -> SaturatingCost:
+    """PILCO cart-pole swing-up cost on the pole-tip distance to the upright target.
+
+    State layout ``[x, x_dot, theta, theta_dot]`` (indices configurable), ``theta = 0``
+    hanging down, ``theta = pi`` upright. The tip is at ``(x + l sin theta, -l cos theta)``
+    relative to the rail at the pivot height and the target tip is ``(0, l)``, so
+    ``d^2 = (x + l sin theta)^2 + l^2 (cos theta + 1)^2`` and
+    ``c = 1 - exp(-d^2 / (2 width^2))``.
+
+    Args:
+        pole_length: ``l`` in metres (pivot to tip).
+        width: cost width in metres (PILCO uses 0.25).
+        state_dim, x_index, theta_index: state layout.
+
+    Returns:
+        A ``SaturatingCost`` with ``angle_idx = (theta_index,)``.
+    """
+    zdim = state_dim + 2
+    a = torch.zeros(2, zdim, dtype=DTYPE)
+    a[0, x_index] = 1.0
+    a[0, state_dim] = pole_length  # sin(theta) sits at index S of z
+    a[1, state_dim + 1] = -pole_length  # cos(theta) at S + 1
+    target = torch.tensor([0.0, pole_length], dtype=DTYPE)
+    return SaturatingCost(target, torch.eye(2, dtype=DTYPE), width, state_dim, (theta_index,), a)
+
+
+def quadratic_target_cost(target_state: Sequence[float] | Tensor, weights: Sequence[float] | Tensor,
+                          width: float = 1.0) -> SaturatingCost:
+    """Saturating cost on the raw state (no angles): ``W = diag(weights)``, target ``target_state``."""
+    t = torch.as_tensor(target_state, dtype=DTYPE)
+    return SaturatingCost(t, torch.diag(torch.as_tensor(weights, dtype=DTYPE)), width, t.shape[0])

@@ -1,0 +1,209 @@
+"""PILCO long-term prediction and gradient-based policy search.
+
+Place in the learning loop: given the trained ``GPDynamics`` (or any object with
+``moments(m, s) -> (M, S, V)`` on inputs ``[phi(x), u]`` and outputs ``x_{t+1} - x_t``),
+a policy and the initial state distribution ``N(m0, s0)``, ``optimise_policy``
+minimises the predicted expected cost ``J = sum_{t=1..H} E[c(x_t)]`` and returns
+the best policy, which the learner ships to the simulation workers.
+
+One step (``propagate``, after propagated.m) builds a joint Gaussian over
+``[x, trig(x), u, delta]``:
+
+1. ``x ~ N(m, s)`` → joint with ``trig(x)`` (gTrig.m);
+2. the policy sees ``phi = [non-angle x, trig]`` (optionally with observation
+   noise added to ``s``) → ``u`` moments and ``cov[(x, trig), u]`` via ``C``;
+3. the dynamics GP at ``[phi, u]`` → ``delta`` moments and cross terms via ``V``;
+4. ``x' = x + delta``: ``m' = m + M``, ``s' = s + S + cov[x, delta] + cov[x, delta]^T``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+
+from workers.algorithms.costs import SaturatingCost
+from workers.algorithms.features import append_gaussian, check_gaussian, feature_index, joint_with_trig
+from workers.algorithms.policies import Policy
+
+Tensor = torch.Tensor
+
+
+class DynamicsModel(Protocol):
+    """What ``propagate`` needs from a dynamics model."""
+
+    def moments(self, m: Tensor, s: Tensor) -> tuple[Tensor, Tensor, Tensor]: ...
+
+
+def propagate(m: Tensor, s: Tensor, dynamics: DynamicsModel, policy: Policy,
+              angle_idx: Sequence[int] | None = None, obs_noise_var: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """One step of moment-matched long-term prediction.
+
+    Args:
+        m: ``(S,)`` state mean; s: ``(S, S)`` state covariance.
+        dynamics: model of ``x_{t+1} - x_t`` on inputs ``[phi(x_t), u_t]`` (``D = S + A + U``, ``E = S``).
+        policy: policy whose ``angle_idx`` defines ``phi``.
+        angle_idx: optional check; must equal ``policy.angle_idx`` when given.
+        obs_noise_var: optional ``(S,)`` variance of the state measurement the policy acts on.
+
+    Returns:
+        Next-state mean ``(S,)`` and covariance ``(S, S)``.
+    """
+    check_gaussian(m, s, policy.state_dim, "state")
+    if angle_idx is not None and tuple(int(a) for a in angle_idx) != policy.angle_idx:
+        raise ValueError(f"angle_idx {list(angle_idx)} differs from the policy's {list(policy.angle_idx)}")
+    sdim, angles = m.shape[0], policy.angle_idx
+    s = 0.5 * (s + s.T)
+    mz, sz, _ = joint_with_trig(m, s, angles)
+    f = feature_index(sdim, angles)
+    if obs_noise_var is None:
+        mu, su, cu = policy.moments_features(mz[f], sz[f][:, f])
+    else:
+        if obs_noise_var.shape != (sdim,):
+            raise ValueError(f"obs_noise_var must have shape ({sdim},), got {tuple(obs_noise_var.shape)}")
+        mn, sn, _ = joint_with_trig(m, s + torch.diag(obs_noise_var), angles)
+        mu, su, cu = policy.moments_features(mn[f], sn[f][:, f])
+    mz, sz = append_gaussian(mz, sz, f, mu, su, cu)
+    zdim = sdim + 2 * len(angles)
+    din = f + list(range(zdim, zdim + policy.action_dim))
+    md, sd, vd = dynamics.moments(mz[din], sz[din][:, din])
+    if md.shape != (sdim,):
+        raise ValueError(f"dynamics must predict {sdim} state differences, got shape {tuple(md.shape)}")
+    cxd = sz[:sdim][:, din] @ vd  # cov[x, delta]
+    s_next = s + sd + cxd + cxd.T
+    return m + md, 0.5 * (s_next + s_next.T)
+
+
+@dataclass(frozen=True, eq=False)
+class RolloutPrediction:
+    """Predicted trajectory.
+
+    Attributes:
+        means: ``(H + 1, S)``, ``means[0] = m0``.
+        covs: ``(H + 1, S, S)``.
+        costs: ``(H,)``, ``costs[t - 1] = E[c(x_t)]`` for ``t = 1..H`` (the initial state is not charged).
+        total: scalar ``J = costs.sum()``.
+    """
+
+    means: Tensor
+    covs: Tensor
+    costs: Tensor
+    total: Tensor
+
+    def detach(self) -> RolloutPrediction:
+        return RolloutPrediction(self.means.detach(), self.covs.detach(), self.costs.detach(), self.total.detach())
+
+
+def rollout_prediction(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, policy: Policy, horizon: int,
+                       cost: SaturatingCost, obs_noise_var: Tensor | None = None) -> RolloutPrediction:
+    """Propagate ``N(m0, s0)`` for ``horizon`` steps and evaluate the expected cost.
+
+    Args:
+        m0: ``(S,)``; s0: ``(S, S)``; horizon: ``H >= 1``; see ``propagate`` for the rest.
+
+    Returns:
+        ``RolloutPrediction`` (differentiable in the policy parameters).
+    """
+    check_gaussian(m0, s0, policy.state_dim, "initial state")
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    means, covs, costs = [m0], [0.5 * (s0 + s0.T)], []
+    for _ in range(horizon):
+        m, s = propagate(means[-1], covs[-1], dynamics, policy, obs_noise_var=obs_noise_var)
+        means.append(m)
+        covs.append(s)
+        costs.append(cost.expected(m, s))
+    c = torch.stack(costs)
+    return RolloutPrediction(torch.stack(means), torch.stack(covs), c, c.sum())
+
+
+@dataclass(frozen=True, eq=False)
+class PolicyOptResult:
+    """Outcome of ``optimise_policy``.
+
+    Attributes:
+        policy: best policy found (detached parameters).
+        J_before: predicted ``J`` of the initial policy.
+        J_after: predicted ``J`` of ``policy`` (``<= J_before``).
+        prediction: predicted trajectory of ``policy``.
+        restart_J: best ``J`` reached by each restart (``inf`` when a restart failed).
+        evaluations: number of objective/gradient evaluations.
+    """
+
+    policy: Policy
+    J_before: float
+    J_after: float
+    prediction: RolloutPrediction
+    restart_J: list[float]
+    evaluations: int
+
+
+def optimise_policy(policy: Policy, dynamics: DynamicsModel, m0: Tensor, s0: Tensor, cost: SaturatingCost,
+                    horizon: int, generator: torch.Generator | None = None, iterations: int = 50,
+                    restarts: int = 1, perturb_scale: float = 0.1,
+                    obs_noise_var: Tensor | None = None) -> PolicyOptResult:
+    """Minimise the predicted ``J(theta)`` with L-BFGS (strong Wolfe, autograd gradients).
+
+    Restart 0 starts at the given parameters; restart ``r > 0`` at
+    ``theta0 + perturb_scale * N(0, I)`` drawn from ``generator``. The best
+    parameters seen in any evaluation are returned.
+
+    Args:
+        policy: initial policy (its flat vector is ``theta0``).
+        dynamics, m0, s0, cost, horizon, obs_noise_var: see ``rollout_prediction``.
+        generator: required when ``restarts > 1``.
+        iterations: L-BFGS iteration budget per restart.
+        restarts: number of optimisation runs.
+        perturb_scale: std of the restart perturbation.
+
+    Returns:
+        ``PolicyOptResult``.
+    """
+    if restarts < 1 or iterations < 1:
+        raise ValueError(f"restarts and iterations must be >= 1, got {restarts} and {iterations}")
+    if restarts > 1 and generator is None:
+        raise ValueError("a torch.Generator is required for restarts > 1")
+    theta0 = policy.to_flat().detach().clone()
+
+    def objective(theta: Tensor) -> Tensor:
+        return rollout_prediction(m0, s0, dynamics, policy.with_flat(theta), horizon, cost, obs_noise_var).total
+
+    with torch.no_grad():
+        j0 = float(objective(theta0))
+    best_j, best_theta = (j0, theta0) if math.isfinite(j0) else (math.inf, theta0)
+    restart_j: list[float] = []
+    evals = 0
+    for r in range(restarts):
+        start = theta0 if r == 0 else theta0 + perturb_scale * torch.randn(
+            theta0.shape, generator=generator, dtype=theta0.dtype)
+        theta = start.clone().requires_grad_(True)
+        opt = torch.optim.LBFGS([theta], lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe")
+        run_best = [math.inf]
+
+        def closure(theta: Tensor = theta, opt: torch.optim.LBFGS = opt, run_best: list[float] = run_best) -> Tensor:
+            nonlocal best_j, best_theta, evals
+            evals += 1
+            opt.zero_grad()
+            j = objective(theta)
+            if not torch.isfinite(j):
+                theta.grad = torch.zeros_like(theta)
+                return torch.tensor(1e10 * horizon, dtype=theta.dtype)
+            j.backward()
+            jv = float(j.detach())
+            run_best[0] = min(run_best[0], jv)
+            if jv < best_j:
+                best_j, best_theta = jv, theta.detach().clone()
+            return j.detach()
+
+        # a linear-algebra failure deep in a line search ends this restart; what was found is kept
+        with contextlib.suppress(RuntimeError):
+            opt.step(closure)
+        restart_j.append(run_best[0])
+    best = policy.with_flat(best_theta.detach())
+    with torch.no_grad():
+        pred = rollout_prediction(m0, s0, dynamics, best, horizon, cost, obs_noise_var).detach()
+    return PolicyOptResult(best, j0, float(pred.total), pred, restart_j, evals)
