@@ -83,7 +83,25 @@ class LinearPolicySpec(Model):
         return self
 
 
-PolicySpec = Annotated[RandomPolicySpec | LinearPolicySpec, Field(discriminator="kind")]
+class PilcoPolicySpec(Model):
+    """A PILCO policy (RBF network or linear, through the sine squash) as shipped by the learner.
+
+    ``params`` is the JSON form of :mod:`workers.algorithms.policies` (``to_dict()``): nested float
+    lists only. The worker rebuilds the policy with the same code the learner optimised.
+    """
+
+    kind: Literal["pilco"] = "pilco"
+    params: dict[str, Any]
+
+    @field_validator("params")
+    @classmethod
+    def _params(cls, v: dict[str, Any]) -> dict[str, Any]:
+        if v.get("type") not in ("rbf", "linear"):
+            raise ValueError(f"params.type must be 'rbf' or 'linear', got {v.get('type')!r}")
+        return v
+
+
+PolicySpec = Annotated[RandomPolicySpec | LinearPolicySpec | PilcoPolicySpec, Field(discriminator="kind")]
 
 
 class TrialSpec(Model):
@@ -134,7 +152,23 @@ class BOConfig(Model):
     _b = field_validator("bounds")(_check_bounds)
 
 
-AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig, Field(discriminator="kind")]
+class PilcoConfig(Model):
+    """PILCO (Deisenroth & Rasmussen 2011): GP dynamics + moment matching + policy search."""
+
+    kind: Literal["pilco"] = "pilco"
+    policy: Literal["rbf", "linear"] = "rbf"
+    n_basis: int = Field(50, ge=1, le=500, description="RBF centres")
+    horizon_s: float | None = Field(None, gt=0, le=600, description="prediction horizon; default: the trial length")
+    initial_random_trials: int = Field(1, ge=1, le=100)
+    optimiser_iters: int = Field(100, ge=1, le=5000, description="L-BFGS iterations per restart")
+    restarts: int = Field(1, ge=1, le=20)
+    gp_iters: int = Field(150, ge=1, le=5000)
+    gp_restarts: int = Field(2, ge=1, le=20)
+    sparse_threshold: int = Field(300, ge=10, le=100_000, description="training points before the sparse GP")
+    cost_width: float | None = Field(None, gt=0, description="default: task.cost_width")
+
+
+AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig | PilcoConfig, Field(discriminator="kind")]
 
 
 class Budget(Model):
