@@ -5,9 +5,12 @@ in one batch, and N trivial worker processes that lease a rollout job and comple
 simulation, no MCAP). Each worker times every trial from the moment its lease reply arrives to the
 moment the orchestrator acknowledges the completion (which includes the durable SQLite commit).
 
-    python benchmarks/dispatch.py [--workers 4] [--trials 5000]
+    python benchmarks/dispatch.py [--workers 1,2,3,4] [--trials 5000] [--sync full]
 
-Prints JSON and writes ``benchmarks/results/dispatch.json``. Targets: >= 1000 trials/s, p99 <= 5 ms.
+Each worker count is a fresh orchestrator. Workers run a closed loop, so by Little's law the mean
+latency is about ``workers / throughput``: more workers raise throughput until the orchestrator's
+engine thread saturates, then only add queueing delay. Prints JSON and writes
+``benchmarks/results/dispatch.json``. Targets: >= 1000 trials/s and p99 <= 5 ms.
 """
 
 from __future__ import annotations
@@ -89,7 +92,7 @@ def trivial_worker(endpoint: str, worker_id: str, role: str, out: Path, idle_exi
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--workers", type=int, default=4)
+    ap.add_argument("--workers", default="1,2,3,4", help="comma-separated worker counts to measure")
     ap.add_argument("--trials", type=int, default=5000)
     ap.add_argument("--sync", default="full", choices=["full", "normal"], help="orchestrator --sync setting")
     ap.add_argument("--role", default=None, help=argparse.SUPPRESS)
@@ -101,15 +104,31 @@ def main() -> int:
     if args.role:
         trivial_worker(args.endpoint, args.id, args.role, Path(args.out), idle_exit_s=3.0)
         return 0
+    runs = [run_once(int(n), args.trials, args.sync) for n in args.workers.split(",")]
+    res = {
+        "benchmark": "dispatch",
+        "targets": {"throughput_trials_per_s": 1000, "p99_ms": 5.0},
+        "runs": runs,
+        "meets_targets_at_workers": [r["workers"] for r in runs if r["meets_targets"]],
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "measured": "worker-side, lease reply received -> completion acknowledged (after the durable commit); "
+                    "each completion carries the next lease request",
+    }
+    print(json.dumps(res, indent=2))
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    args.results.write_text(json.dumps(res, indent=2) + "\n")
+    return 0
 
+
+def run_once(workers: int, trials: int, sync: str) -> dict[str, object]:
     tmp = Path(tempfile.mkdtemp(prefix="gplab-dispatch-"))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, GPLAB_LOG="WARNING")
     procs = [subprocess.Popen([sys.executable, "-m", "orchestrator", "orchestrator", "--listen", endpoint,
-                               "--data-dir", str(tmp / "data"), "--sync", args.sync], cwd=ROOT, env=env)]
+                               "--data-dir", str(tmp / "data"), "--sync", sync], cwd=ROOT, env=env)]
     try:
         with _connect(endpoint) as lab:
-            roles = [("learner", "bench-learner")] + [("sim", f"bench-w{k}") for k in range(args.workers)]
+            roles = [("learner", "bench-learner")] + [("sim", f"bench-w{k}") for k in range(workers)]
             for role, wid in roles:
                 procs.append(subprocess.Popen(
                     [sys.executable, __file__, "--role", role, "--endpoint", endpoint, "--id", wid,
@@ -118,39 +137,34 @@ def main() -> int:
             spec = spec_from_data({
                 "name": "dispatch", "robot": {"name": "cartpole"}, "task": {"name": "balance", "duration_s": 0.1},
                 "algorithm": {"kind": "random", "bounds": [[0, 1]] * 4, "batch_size": 1},
-                "budget": {"max_trials": args.trials}})
+                "budget": {"max_trials": trials}})
             exp = lab.submit(spec)
             final = exp.wait(timeout=600, poll_s=1.0)
         for p in procs[1:]:
             p.wait(60)
         spans = []
-        for k in range(args.workers):
+        for k in range(workers):
             spans += [tuple(x) for x in json.loads((tmp / f"bench-w{k}.json").read_text())]
         lat = sorted((b - a) * 1e3 for a, b in spans)
         wall = max(b for _, b in spans) - min(a for a, _ in spans)
+        p99 = lat[int(len(lat) * 0.99)]
         res = {
-            "benchmark": "dispatch",
+            "workers": workers,
             "trials": len(spans),
             "experiment_state": final.state,
-            "workers": args.workers,
-            "sqlite_synchronous": args.sync.upper(),
+            "sqlite_synchronous": sync.upper(),
             "throughput_trials_per_s": round(len(spans) / wall, 1),
             "latency_ms": {"p50": round(lat[len(lat) // 2], 3), "p99": round(lat[int(len(lat) * 0.99)], 3),
                            "max": round(lat[-1], 3)},
-            "targets": {"throughput_trials_per_s": 1000, "p99_ms": 5.0},
-            "meets_targets": len(spans) / wall >= 1000 and lat[int(len(lat) * 0.99)] <= 5.0,
-            "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
-            "measured": "worker-side, lease reply received -> completion acknowledged (after the durable commit)",
+            "meets_targets": len(spans) / wall >= 1000 and p99 <= 5.0,
         }
     finally:
         for p in procs:
             if p.poll() is None:
                 p.terminate()
                 p.wait(10)
-    print(json.dumps(res, indent=2))
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    args.results.write_text(json.dumps(res, indent=2) + "\n")
-    return 0
+    print(json.dumps(res), file=sys.stderr)
+    return res
 
 
 class _connect:
