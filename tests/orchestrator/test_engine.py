@@ -178,3 +178,25 @@ def test_in_memory_stats_match_the_database(tmp_path: Path) -> None:
     assert +live.counts == +fresh.counts
     assert (live.best, live.any_success, live.interaction_s, live.iteration, live.learn_open) == (
         fresh.best, fresh.any_success, fresh.interaction_s, fresh.iteration, fresh.learn_open)
+
+
+def test_learner_failures_are_retried_then_fail_the_experiment(tmp_path: Path) -> None:
+    e = open_engine(tmp_path, Clock())
+    exp = tx(e, e.submit, make_spec(max_attempts=2))
+    for attempt in (1, 2):
+        lease = tx(e, e.lease, LeaseRequest(worker=LEARN))
+        assert lease is not None and lease.attempt == attempt
+        tx(e, e.complete, Completion(lease_id=lease.lease_id, worker_id=LEARN.worker_id, outcome="failed",
+                                     failure_reason=f"RuntimeError: fit diverged ({attempt})"))
+    st = e.status(exp)[0]
+    assert st.state == "failed" and "learner failed after 2 attempt(s)" in (st.reason or "")
+    assert "fit diverged (2)" in (st.reason or "")
+    assert tx(e, e.lease, LeaseRequest(worker=LEARN)) is None
+
+
+def test_empty_proposal_stops_the_experiment(tmp_path: Path) -> None:
+    e = open_engine(tmp_path, Clock())
+    exp = tx(e, e.submit, make_spec())
+    propose(e, 0)
+    st = e.status(exp)[0]
+    assert st.state == "done" and "strategy" in (st.reason or "")
