@@ -38,18 +38,64 @@ class CartPoleConfig(Model):
     noise_std: float = Field(0.0, ge=0, le=1.0, description="measurement noise std per state dim")
 
 
-RobotConfig = Annotated[CartPoleConfig, Field(discriminator="name")]
+class ArmConfig(Model):
+    """Planar two-link arm, torque-controlled shoulder and elbow, in the horizontal plane (no gravity).
+    State ``[q1, q2, q1_dot, q2_dot]``; the reach target is given in the shoulder frame."""
+
+    name: Literal["arm"] = "arm"
+    link_lengths: tuple[float, float] = (0.5, 0.5)
+    link_masses: tuple[float, float] = (1.0, 1.0)
+    damping: float = Field(0.05, ge=0, le=100, description="joint damping, N m s/rad")
+    max_torque: float = Field(2.0, gt=0, le=1000, description="N m, |tau| bound per joint")
+    joint_limit: float = Field(2.8, gt=0, le=3.14, description="elbow limit |q2|, rad")
+    target: tuple[float, float] = Field((0.6, 0.4), description="end-effector target (x, y), m")
+    dt: float = Field(0.05, gt=0.001, le=1.0, description="control period, s")
+    substeps: int = Field(10, ge=1, le=1000)
+    noise_std: float = Field(0.0, ge=0, le=1.0)
+
+    @model_validator(mode="after")
+    def _reachable(self) -> ArmConfig:
+        reach = sum(self.link_lengths)
+        if any(v <= 0 for v in (*self.link_lengths, *self.link_masses)):
+            raise ValueError("link_lengths and link_masses must be > 0")
+        if math.hypot(*self.target) > reach:
+            raise ValueError(f"target {self.target} is out of reach (links sum to {reach:g} m)")
+        return self
+
+
+class BipedConfig(Model):
+    """Planar biped held in its plane as by a boom: torso, two legs of thigh and shank, ground contact.
+    Four actuators: left/right hip and knee."""
+
+    name: Literal["biped"] = "biped"
+    torso_mass: float = Field(4.0, gt=0, le=100)
+    thigh_mass: float = Field(1.0, gt=0, le=100)
+    shank_mass: float = Field(0.5, gt=0, le=100)
+    thigh_length: float = Field(0.4, gt=0.05, le=2)
+    shank_length: float = Field(0.4, gt=0.05, le=2)
+    max_torque: float = Field(40.0, gt=0, le=1000, description="N m per joint")
+    friction: float = Field(1.0, gt=0, le=5, description="ground sliding friction")
+    dt: float = Field(0.02, gt=0.001, le=0.2, description="control period, s")
+    substeps: int = Field(10, ge=1, le=1000)
+    noise_std: float = Field(0.0, ge=0, le=1.0)
+    start_perturbation: float = Field(0.05, ge=0, le=1.0, description="std of the random start (rad, m/s)")
+
+
+RobotConfig = Annotated[CartPoleConfig | ArmConfig | BipedConfig, Field(discriminator="name")]
 
 #: Tasks each robot supports; the spec validator refuses other pairs.
-ROBOT_TASKS: dict[str, tuple[str, ...]] = {"cartpole": ("swingup", "balance")}
-#: Control inputs and state size per robot (the policy parameter shapes follow from these).
-ROBOT_DIMS: dict[str, tuple[int, int]] = {"cartpole": (4, 1)}
+ROBOT_TASKS: dict[str, tuple[str, ...]] = {"cartpole": ("swingup", "balance"), "arm": ("reach",),
+                                           "biped": ("walk",)}
+#: (state size, control inputs) per robot (the linear-policy parameter shapes follow from these).
+ROBOT_DIMS: dict[str, tuple[int, int]] = {"cartpole": (4, 1), "arm": (4, 2), "biped": (14, 4)}
+#: Parameters of the biped's finite-state-machine gait controller (see robots/biped).
+GAIT_PARAMS = 8
 
 
 class TaskConfig(Model):
     """The task on the robot: which one, how long a trial lasts, and the cost width."""
 
-    name: Literal["swingup", "balance"]
+    name: Literal["swingup", "balance", "reach", "walk"]
     duration_s: float = Field(3.0, gt=0, le=600, description="seconds of interaction per trial")
     cost_width: float = Field(0.25, gt=0, le=10, description="width of the saturating cost, m")
 
@@ -101,7 +147,22 @@ class PilcoPolicySpec(Model):
         return v
 
 
-PolicySpec = Annotated[RandomPolicySpec | LinearPolicySpec | PilcoPolicySpec, Field(discriminator="kind")]
+class GaitPolicySpec(Model):
+    """The biped's finite-state-machine gait controller with its 8 parameters (see robots/biped)."""
+
+    kind: Literal["gait"] = "gait"
+    params: list[float] = Field(min_length=GAIT_PARAMS, max_length=GAIT_PARAMS)
+
+    @field_validator("params")
+    @classmethod
+    def _finite(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("gait parameters must be finite")
+        return v
+
+
+PolicySpec = Annotated[RandomPolicySpec | LinearPolicySpec | PilcoPolicySpec | GaitPolicySpec,
+                       Field(discriminator="kind")]
 
 
 class TrialSpec(Model):
@@ -129,8 +190,8 @@ class RandomSearchConfig(Model):
     """Baseline: linear-feedback gains drawn uniformly from a box, ``batch_size`` per iteration."""
 
     kind: Literal["random"] = "random"
-    policy: Literal["linear"] = "linear"
-    bounds: Bounds = Field(min_length=1, description="[low, high] per policy parameter, row-major W")
+    policy: Literal["linear", "gait"] = "linear"
+    bounds: Bounds = Field(min_length=1, description="[low, high] per policy parameter (row-major W, or the gait's 8)")
     batch_size: int = Field(4, ge=1, le=256)
 
     _b = field_validator("bounds")(_check_bounds)
@@ -140,8 +201,8 @@ class BOConfig(Model):
     """Bayesian optimisation of linear-feedback gains: BoTorch SingleTaskGP + an acquisition."""
 
     kind: Literal["bo"] = "bo"
-    policy: Literal["linear"] = "linear"
-    bounds: Bounds = Field(min_length=1, description="[low, high] per policy parameter, row-major W")
+    policy: Literal["linear", "gait"] = "linear"
+    bounds: Bounds = Field(min_length=1, description="[low, high] per policy parameter (row-major W, or the gait's 8)")
     initial_trials: int = Field(4, ge=1, le=256, description="Sobol points before the first GP fit")
     batch_size: int = Field(2, ge=1, le=64, description="upper bound; capped by free workers")
     acquisition: Literal["qlognei", "ucb"] = "qlognei"
@@ -203,11 +264,15 @@ class ExperimentSpec(Model):
                 f"task {self.task.name!r} is not available on {self.robot.name}; expected one of {tasks}"
             )
         s, u = ROBOT_DIMS[self.robot.name]
-        if isinstance(self.algorithm, RandomSearchConfig | BOConfig) and len(self.algorithm.bounds) != s * u:
-            raise ValueError(
-                f"algorithm.bounds has {len(self.algorithm.bounds)} entries; a linear policy on "
-                f"{self.robot.name} has {u}x{s} = {s * u} gains"
-            )
+        alg = self.algorithm
+        if isinstance(alg, RandomSearchConfig | BOConfig):
+            if alg.policy == "gait" and self.robot.name != "biped":
+                raise ValueError(f"algorithm.policy 'gait' needs the biped, not {self.robot.name}")
+            want = GAIT_PARAMS if alg.policy == "gait" else s * u
+            if len(alg.bounds) != want:
+                robot = self.robot.name
+                what = "the gait controller has" if alg.policy == "gait" else f"a linear policy on {robot} has"
+                raise ValueError(f"algorithm.bounds has {len(alg.bounds)} entries; {what} {want} parameters")
         return self
 
 

@@ -40,7 +40,7 @@ BASE = ("name: t\nrobot: {name: cartpole}\ntask: {name: balance}\n"
         (BASE.replace("{name: cartpole}", "{name: cartpole, pole_length: -1}"), "robot.cartpole.pole_length",
          "greater than"),
         (BASE.replace("{name: cartpole}", "{name: unicycle}"), "robot", "cartpole"),
-        (BASE.replace("{name: balance}", "{name: fly}"), "task.name", "'swingup' or 'balance'"),
+        (BASE.replace("{name: balance}", "{name: fly}"), "task.name", "'balance', 'reach' or 'walk'"),
         (BASE.replace("kind: random", "kind: ppo"), "algorithm", "random"),
         (BASE.replace("[[0,1],[0,1],[0,1],[0,1]]", "[[0,1]]"), "", "1 entries"),
         (BASE.replace("[[0,1],[0,1],[0,1],[0,1]]", "[[1,0],[0,1],[0,1],[0,1]]"), "algorithm.random.bounds",
