@@ -11,13 +11,6 @@ from workers.algorithms.moment_matching import moment_match
 DT = torch.float64
 FAST = GPTrainConfig(iterations=80, restarts=2, lr=0.08)
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """Tiny matrices gain nothing from intra-op threads, and they thrash on a loaded 2-core box."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 
 
 

@@ -15,13 +15,6 @@ from workers.algorithms.policies import LinearPolicy, RBFPolicy
 
 DT = torch.float64
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """Tiny matrices gain nothing from intra-op threads, and they thrash on a loaded 2-core box."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 
 
 
