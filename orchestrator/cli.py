@@ -5,7 +5,10 @@ replace this process with ``python -m workers.sim`` / ``python -m workers.learne
 commands start fast and this package never imports torch or MuJoCo). ``gplab up`` and
 ``gplab demo`` live in :mod:`orchestrator.launcher`. Every client command takes ``--connect``
 (default ``GPLAB_CONNECT`` or the local orchestrator) and ``--lab``; a refusal prints the
-orchestrator's reason and exits non-zero.
+orchestrator's reason and exits non-zero. Monitoring: ``gplab view`` opens an experiment's ``.rrd``
+files in the Rerun viewer (or prints the command without a display); ``gplab replay`` and
+``gplab report`` need MuJoCo / MCAP parsing and exec ``python -m workers.monitoring.replay`` /
+``python -m workers.monitoring.report``, like ``gplab worker``.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import argparse
 import json
 import logging
 import os
+import shlex
 import signal
 import sys
 import time
@@ -22,17 +26,26 @@ from pathlib import Path
 
 from orchestrator.bus import default_endpoint
 from schemas import keys
-from schemas.errors import GplabError, SpecError, UnavailableError
+from schemas.errors import GplabError, NotFoundError, SpecError, UnavailableError
 from schemas.messages import ExperimentStatus, ProgressEvent
 
 EXIT_REFUSED = 2
 EXIT_UNAVAILABLE = 3
+#: Commands that replace this process with a module of the ``workers`` package (torch / MuJoCo / MCAP).
+EXEC_MODULES = {"worker": "workers.sim", "learner": "workers.learner", "replay": "workers.monitoring.replay",
+                "report": "workers.monitoring.report"}
 
 
 def _client_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", default=None, help="orchestrator endpoint (default: $GPLAB_CONNECT or "
                    f"{keys.DEFAULT_ENDPOINT})")
     p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB), help="lab name (key prefix)")
+
+
+def add_rerun_url(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
+                   help="also stream the Rerun recordings live to this gRPC server (rerun+http://HOST:PORT/proxy, "
+                   "HOST:PORT or a port; default $GPLAB_RERUN_URL); .rrd files are always saved")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,10 +62,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", default=None, help="a Zenoh JSON5 config (TLS, auth) to start from")
     p.add_argument("--sync", default="full", choices=["full", "normal"],
                    help="SQLite durability: full (survives power loss, default) or normal (survives crashes)")
+    add_rerun_url(p)
 
-    for name, help_ in (("worker", "run a simulated robot worker"), ("learner", "run a learner service")):
+    for name, help_ in (("worker", "run a simulated robot worker"), ("learner", "run a learner service"),
+                        ("replay", "log a recorded trial (MCAP) to Rerun: replay TRIAL.mcap [--out F.rrd] "
+                         "[--rerun-url URL]"),
+                        ("report", "plots and a markdown summary of an experiment: report ID [--out DIR] "
+                         "[--connect EP]")):
         p = sub.add_parser(name, help=help_, add_help=False)
         p.add_argument("rest", nargs=argparse.REMAINDER)
+
+    p = sub.add_parser("view", help="open an experiment's Rerun recordings (.rrd) in the viewer")
+    p.add_argument("experiment_id")
+    p.add_argument("--data-dir", default=os.environ.get("GPLAB_DATA", "data"), type=Path)
+    p.add_argument("--print", dest="print_only", action="store_true",
+                   help="only print the viewer command (the default when there is no display)")
 
     from orchestrator.launcher import add_launcher_commands
 
@@ -87,9 +111,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_orchestrator(args: argparse.Namespace) -> int:
     from orchestrator.daemon import Orchestrator
+    from orchestrator.monitor import normalize_url
 
+    try:
+        url = normalize_url(args.rerun_url)
+    except ValueError as e:
+        raise SystemExit(f"gplab: {e}") from None
     orch = Orchestrator(args.data_dir, args.listen or [keys.DEFAULT_ENDPOINT], args.lab, args.lease_ttl,
-                        args.zenoh_config, args.sync).start()
+                        args.zenoh_config, args.sync, rerun_url=url).start()
     stop = _install_stop_handlers()
     try:
         while not stop():
@@ -206,15 +235,65 @@ def run_client(args: argparse.Namespace) -> int:
     return 0
 
 
+def has_display() -> bool:
+    """Whether a viewer window could open here (an X11 or Wayland display is set)."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def view_command(data_dir: Path, experiment_id: str) -> list[str]:
+    """The viewer command opening every saved ``.rrd`` part of one experiment.
+
+    Raises:
+        NotFoundError: no recording was saved for it under ``data_dir``.
+    """
+    from orchestrator.launcher import rerun_binary
+    from orchestrator.monitor import recording_files, rerun_dir
+
+    files = recording_files(data_dir, experiment_id)
+    if not files:
+        raise NotFoundError(f"no Rerun recordings of {experiment_id!r} in {rerun_dir(data_dir, experiment_id)}")
+    return [rerun_binary(), *map(str, files)]
+
+
+def run_view(args: argparse.Namespace) -> int:
+    cmd = view_command(args.data_dir, args.experiment_id)
+    if args.print_only or not has_display():
+        if not args.print_only:
+            print("gplab view: no display ($DISPLAY / $WAYLAND_DISPLAY unset); run this where there is one:",
+                  file=sys.stderr)
+        print(shlex.join(cmd))
+        return 0
+    os.execvp(cmd[0], cmd)
+    return 0  # not reached
+
+
+def exec_target(argv: Sequence[str]) -> tuple[str, list[str]] | None:
+    """``(module, its argv)`` when the command is one that execs a ``workers`` module, else ``None``.
+
+    Decided before argparse, which would take the module's own options (``--robot``, ``--help``)
+    for the ``gplab`` parser's. A leading ``--log-level LEVEL`` is handed on.
+    """
+    args, pre = list(argv), []
+    while args and args[0].startswith("--log-level"):
+        pre += args[:1] if "=" in args[0] else args[:2]
+        args = args[1:] if "=" in args[0] else args[2:]
+    if args and args[0] in EXEC_MODULES:
+        return EXEC_MODULES[args[0]], [*args[1:], *pre]
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    target = exec_target(sys.argv[1:] if argv is None else argv)
+    if target is not None:
+        module, rest = target
+        os.execv(sys.executable, [sys.executable, "-m", module, *rest])
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         if args.cmd == "orchestrator":
             return run_orchestrator(args)
-        if args.cmd in ("worker", "learner"):
-            module = "workers.sim" if args.cmd == "worker" else "workers.learner"
-            os.execv(sys.executable, [sys.executable, "-m", module, *args.rest])
+        if args.cmd == "view":
+            return run_view(args)
         if args.cmd in ("up", "demo"):
             from orchestrator.launcher import run_launcher
 

@@ -5,7 +5,9 @@ a burst of requests, handles each inside its own SAVEPOINT, commits the burst on
 replies and publishes progress events (group commit: durable and fast). Lease requests that find no
 work are parked (long poll) and answered when work is queued or their wait runs out. A malformed
 request is refused with a readable error; an unexpected error rolls back that one request, rebuilds
-the in-memory index from the database, and the daemon keeps serving.
+the in-memory index from the database, and the daemon keeps serving. Each published event also goes
+to :class:`~orchestrator.telemetry.Telemetry` (the experiment's Rerun recording), which only buffers
+on this thread and never raises into it.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ import zenoh
 from orchestrator.artifacts import ArtifactStore
 from orchestrator.bus import parse, router_config
 from orchestrator.engine import LEARNER, Engine
+from orchestrator.monitor import Monitor
 from orchestrator.store import Store
+from orchestrator.telemetry import Telemetry
 from schemas import keys
 from schemas.errors import GplabError, TooLargeError
 from schemas.messages import (
@@ -65,7 +69,8 @@ class Orchestrator:
     """Owns the router session, the database and the engine thread."""
 
     def __init__(self, data_dir: Path, listen: list[str] | None = None, lab: str = keys.DEFAULT_LAB,
-                 lease_ttl_s: float = 3.0, zenoh_config: str | None = None, synchronous: str = "FULL") -> None:
+                 lease_ttl_s: float = 3.0, zenoh_config: str | None = None, synchronous: str = "FULL",
+                 rerun_url: str | None = None, monitor: bool = True) -> None:
         self.data_dir = Path(data_dir)
         self.lab = lab
         self.listen = listen or [keys.DEFAULT_ENDPOINT]
@@ -74,6 +79,8 @@ class Orchestrator:
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.parked: list[Parked] = []
         self._stop = threading.Event()
+        self._telemetry_warned = False
+        self.telemetry = Telemetry(Monitor("orchestrator", self.data_dir, rerun_url)) if monitor else None
         self.session = zenoh.open(router_config(self.listen, zenoh_config))
         self._decls: list[Any] = []
         for ep in keys.ORCH_ENDPOINTS:
@@ -106,6 +113,8 @@ class Orchestrator:
                 d.undeclare()
         self.session.close()
         self.store.close()
+        if self.telemetry is not None:
+            self.telemetry.close()
 
     def _enqueue(self, endpoint: str) -> Any:
         def callback(query: zenoh.Query) -> None:
@@ -134,6 +143,7 @@ class Orchestrator:
                 self._reply_parked_empty()
                 return
             self._burst(items)
+            self._tick_telemetry()
 
     def _next_timeout(self) -> float:
         now = time.time()
@@ -283,6 +293,23 @@ class Orchestrator:
             self.session.put(keys.events(self.lab, ev.experiment_id), ev.model_dump_json().encode())
         except Exception as e:
             log.debug("event publish failed: %s", e)
+        if self.telemetry is not None:
+            try:
+                self.telemetry.on_event(ev, self.engine)
+            except Exception as e:  # monitoring is best effort: never let it disturb the engine
+                self._telemetry_failed(e)
+
+    def _tick_telemetry(self) -> None:
+        if self.telemetry is not None:
+            try:
+                self.telemetry.tick(self.engine)
+            except Exception as e:
+                self._telemetry_failed(e)
+
+    def _telemetry_failed(self, e: Exception) -> None:
+        if not self._telemetry_warned:
+            self._telemetry_warned = True
+            log.warning("rerun telemetry failed (%s); it goes on best effort, further failures are not logged", e)
 
 
 _PARKED = object()

@@ -6,13 +6,19 @@ waits for the router port, and on Ctrl-C or SIGTERM stops them in order: workers
 the orchestrator last, each with SIGTERM and a grace period before SIGKILL, so no orphan is left and
 the database is consistent. Children also exit by themselves when the launcher disappears
 (``GPLAB_PARENT_PID``). ``demo`` then submits a shipped example, shows progress and a short report.
+
+Monitoring: every child saves its Rerun recordings under ``--data-dir``; ``--rerun-url`` streams them
+live to a running viewer or hub, and ``--viewer`` first starts a headless hub (``rerun --serve-grpc``
+on loopback, in its own process group) that viewers connect to, and stops it last.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -38,6 +44,13 @@ def add_launcher_commands(sub: Any) -> None:
         p.add_argument("--listen", default=None, help=f"orchestrator endpoint (default {keys.DEFAULT_ENDPOINT})")
         p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
         p.add_argument("--lease-ttl", type=float, default=3.0)
+        p.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
+                       help="stream every process's Rerun recording live to this gRPC server "
+                       "(default $GPLAB_RERUN_URL); .rrd files are always saved under --data-dir")
+        p.add_argument("--viewer", action="store_true",
+                       help="start a headless Rerun gRPC hub (rerun --serve-grpc) and stream to it; "
+                       "watch with `rerun --connect URL`")
+        p.add_argument("--viewer-port", type=int, default=9876, help="port of the hub started by --viewer")
         if name == "demo":
             p.add_argument("--spec", type=Path, default=None, help=f"spec to run (default {DEFAULT_DEMO_SPEC})")
 
@@ -78,12 +91,65 @@ def wait_port(endpoint: str, timeout: float, proc: subprocess.Popen[bytes]) -> N
     raise SystemExit(f"gplab: the orchestrator did not open {endpoint} within {timeout:g} s")
 
 
+def rerun_binary() -> str:
+    """The ``rerun`` command of this environment (beside the interpreter), else the one on ``PATH``."""
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
+
+
+def start_hub(port: int, timeout: float = 20.0) -> tuple[subprocess.Popen[bytes], str]:
+    """Start a headless Rerun gRPC hub on ``127.0.0.1:port`` in its own process group.
+
+    Returns:
+        The process (the group leader) and the URL the SDKs and viewers connect to.
+
+    Raises:
+        SystemExit: if it does not open its port in time.
+    """
+    argv = [rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)]
+    proc = subprocess.Popen(argv, start_new_session=True, stdout=subprocess.DEVNULL)
+    log.info("started rerun hub (pid %d): %s", proc.pid, " ".join(argv))
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"gplab: the rerun hub exited with code {proc.returncode} (is port {port} taken?)")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return proc, f"rerun+http://127.0.0.1:{port}/proxy"
+        except OSError:
+            time.sleep(0.1)
+    stop_group(proc, 2.0)
+    raise SystemExit(f"gplab: the rerun hub did not open port {port} within {timeout:g} s")
+
+
+def stop_group(proc: subprocess.Popen[bytes], grace_s: float = 5.0) -> None:
+    """SIGTERM a child's whole process group, SIGKILL what is left after ``grace_s`` (e.g. the hub,
+    whose ``rerun`` launcher script runs the native server as its own child)."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    while time.monotonic() < deadline:
+        proc.poll()
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break  # every member of the group is gone
+        time.sleep(0.05)
+    else:
+        log.warning("process group %d did not stop in %g s; killing it", proc.pid, grace_s)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(grace_s)
+
+
 class Processes:
     """The children of one launcher, stopped in order."""
 
     def __init__(self) -> None:
         self.orchestrator: subprocess.Popen[bytes] | None = None
         self.others: list[tuple[str, subprocess.Popen[bytes]]] = []
+        self.hub: subprocess.Popen[bytes] | None = None
 
     def spawn(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
         env = dict(os.environ, GPLAB_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
@@ -95,6 +161,9 @@ class Processes:
         self._stop_group([p for _, p in self.others], grace_s)
         if self.orchestrator is not None:
             self._stop_group([self.orchestrator], grace_s)
+        if self.hub is not None:
+            stop_group(self.hub)
+            self.hub = None
 
     @staticmethod
     def _stop_group(procs: list[subprocess.Popen[bytes]], grace_s: float) -> None:
@@ -112,21 +181,34 @@ class Processes:
 
 
 def start_all(args: argparse.Namespace) -> tuple[Processes, str]:
+    from orchestrator.monitor import normalize_url
+
     endpoint = args.listen or keys.DEFAULT_ENDPOINT
     data_dir: Path = args.data_dir
     data_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        url = normalize_url(args.rerun_url)
+    except ValueError as e:
+        raise SystemExit(f"gplab: {e}") from None
     procs = Processes()
-    procs.orchestrator = procs.spawn("orchestrator", [
-        "orchestrator", "orchestrator", "--listen", endpoint, "--data-dir", str(data_dir), "--lab", args.lab,
-        "--lease-ttl", str(args.lease_ttl)])
-    wait_port(endpoint, 30.0, procs.orchestrator)
-    for robot, n in parse_robots(args.robots):
-        for k in range(n):
-            procs.others.append((f"{robot}-{k}", procs.spawn(
-                f"{robot} worker {k}", ["workers.sim", "--robot", robot, "--connect", endpoint, "--lab", args.lab])))
-    for k in range(args.learners):
-        procs.others.append((f"learner-{k}", procs.spawn(
-            f"learner {k}", ["workers.learner", "--connect", endpoint, "--lab", args.lab])))
+    if args.viewer:
+        procs.hub, url = start_hub(args.viewer_port)
+        args.rerun_url = url
+    common = ["--data-dir", str(data_dir), "--lab", args.lab] + (["--rerun-url", url] if url else [])
+    try:
+        procs.orchestrator = procs.spawn("orchestrator", [
+            "orchestrator", "orchestrator", "--listen", endpoint, *common, "--lease-ttl", str(args.lease_ttl)])
+        wait_port(endpoint, 30.0, procs.orchestrator)
+        for robot, n in parse_robots(args.robots):
+            for k in range(n):
+                procs.others.append((f"{robot}-{k}", procs.spawn(
+                    f"{robot} worker {k}", ["workers.sim", "--robot", robot, "--connect", endpoint, *common])))
+        for k in range(args.learners):
+            procs.others.append((f"learner-{k}", procs.spawn(
+                f"learner {k}", ["workers.learner", "--connect", endpoint, *common])))
+    except BaseException:
+        procs.stop()
+        raise
     return procs, endpoint
 
 
@@ -140,6 +222,9 @@ def run_launcher(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     procs, endpoint = start_all(args)
     code = 0
+    if args.rerun_url:
+        print(f"rerun: streaming live to {args.rerun_url}; watch with `rerun --connect {args.rerun_url}`",
+              flush=True)
     try:
         if args.cmd == "demo":
             code = run_demo(args, endpoint, stop)
@@ -203,4 +288,6 @@ def run_demo(args: argparse.Namespace, endpoint: str, stop: dict[str, bool]) -> 
             print(f"best trial: {b.index} with total cost {b.result.total_cost:.3f} ({b.spec.policy.kind} policy)")
         print(f"database: {args.data_dir / 'gplab.db'}")
         print(f"trial files (MCAP): {final.data_dir}/trials/")
+        print(f"rerun recordings: {final.data_dir}/rerun/ (gplab view {exp.id} --data-dir {args.data_dir}); "
+              f"plots: gplab report {exp.id} --connect {endpoint}")
         return 0 if final.state == "done" else 1

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from orchestrator.bus import open_client, request
@@ -34,17 +35,24 @@ class ProcGroup:
         return p
 
     def orchestrator(self, endpoint: str, data_dir: Path, name: str = "orchestrator",
-                     lease_ttl: float = 2.0) -> subprocess.Popen[bytes]:
+                     lease_ttl: float = 2.0, extra: Sequence[str] = ()) -> subprocess.Popen[bytes]:
         return self.spawn(name, "orchestrator", "orchestrator", "--listen", endpoint, "--data-dir", str(data_dir),
-                          "--lease-ttl", str(lease_ttl))
+                          "--lease-ttl", str(lease_ttl), *extra)
 
-    def worker(self, endpoint: str, name: str, robot: str = "cartpole",
-               realtime: float = 0.0) -> subprocess.Popen[bytes]:
+    def worker(self, endpoint: str, name: str, robot: str = "cartpole", realtime: float = 0.0,
+               extra: Sequence[str] = ()) -> subprocess.Popen[bytes]:
         return self.spawn(name, "workers.sim", "--robot", robot, "--connect", endpoint, "--id", name,
-                          "--realtime", str(realtime))
+                          "--realtime", str(realtime), "--data-dir", str(self.data_dir), *extra)
 
-    def learner(self, endpoint: str, name: str = "learner") -> subprocess.Popen[bytes]:
-        return self.spawn(name, "workers.learner", "--connect", endpoint, "--id", name)
+    def learner(self, endpoint: str, name: str = "learner", extra: Sequence[str] = ()) -> subprocess.Popen[bytes]:
+        return self.spawn(name, "workers.learner", "--connect", endpoint, "--id", name, "--data-dir",
+                          str(self.data_dir), *extra)
+
+    @property
+    def data_dir(self) -> Path:
+        """Where workers and learners save their Rerun recordings: ``data`` beside the log folder (the
+        orchestrator's data dir in these tests), never the checkout's ``data/``."""
+        return self.log_dir.parent / "data"
 
     def logs(self) -> str:
         return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-4000:]}" for p in self.log_dir.glob("*.log"))

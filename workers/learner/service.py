@@ -4,7 +4,10 @@
 strategy named by the spec's ``algorithm.kind``, gives it the trial records and a
 :class:`~workers.learner.strategies.TrialData` accessor that fetches recorded MCAP files from the
 orchestrator on demand, and completes the lease with the strategy's proposal. A strategy that
-raises becomes a failed, retryable completion carrying the reason.
+raises becomes a failed, retryable completion carrying the reason. Each proposal's predictions and
+diagnostics also go to the experiment's Rerun recording (:mod:`workers.monitoring.learner`; saved
+under ``--data-dir``, live to ``--rerun-url``), best effort; for BO the learner asks the strategy for
+posterior slices through the incumbent (:func:`workers.monitoring.learner.bo_slices`).
 """
 
 from __future__ import annotations
@@ -13,16 +16,21 @@ import argparse
 import logging
 import os
 import socket
+import sys
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
 
 import zenoh
 
 from orchestrator.bus import request
+from orchestrator.monitor import Monitor, normalize_url, safe_name
 from schemas import keys
 from schemas.errors import SpecError
 from schemas.messages import Completion, LearnJob, Lease, TrialDataRequest, WorkerDescriptor
-from workers.learner.strategies import TrialData, get_strategy
+from workers.learner.strategies import Strategy, TrialData, get_strategy
+from workers.monitoring.learner import bo_slices, log_proposal
 from workers.runtime import JobContext, LeaseLoop, new_worker_id, stop_on_signals
 
 log = logging.getLogger("gplab.learner")
@@ -38,7 +46,22 @@ def trial_fetcher(session: zenoh.Session, lab: str, experiment_id: str) -> Calla
     return fetch
 
 
-def learn_handler(worker_id: str, lab: str, session_of: Callable[[], zenoh.Session]):  # type: ignore[no-untyped-def]
+def safe_slices(model: Any, acquisition: Any, box: Any, incumbent: Any) -> dict[str, Any]:
+    """BO slices for monitoring; a failure leaves an error note instead of failing the learn job."""
+    try:
+        return bo_slices(model, acquisition, box, incumbent)
+    except Exception as e:
+        return {"error": f"{type(e).__name__}: {e}", "dims": []}
+
+
+def add_monitoring_hooks(strategy: Strategy) -> None:
+    """Ask strategies that offer it (BO's ``slice_hook``) for the data the monitoring draws."""
+    if hasattr(strategy, "slice_hook"):
+        strategy.slice_hook = safe_slices
+
+
+def learn_handler(worker_id: str, lab: str, session_of: Callable[[], zenoh.Session],  # type: ignore[no-untyped-def]
+                  monitor: Monitor | None = None):
     def handle(lease: Lease, ctx: JobContext) -> Completion:
         job = lease.job
         if not isinstance(job, LearnJob):
@@ -46,6 +69,8 @@ def learn_handler(worker_id: str, lab: str, session_of: Callable[[], zenoh.Sessi
                               failure_reason=f"a learner cannot run a {job.kind} job")
         t0 = time.perf_counter()
         strategy = get_strategy(job.spec.algorithm.kind)
+        if monitor is not None:
+            add_monitoring_hooks(strategy)
         data = TrialData(fetch=trial_fetcher(session_of(), lab, job.experiment_id))
         try:
             proposal = strategy.propose(job, data)
@@ -53,6 +78,8 @@ def learn_handler(worker_id: str, lab: str, session_of: Callable[[], zenoh.Sessi
             return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="failed", retryable=False,
                               failure_reason=str(e))
         proposal.diagnostics.setdefault("learn_wall_s", time.perf_counter() - t0)
+        if monitor is not None:
+            log_proposal(monitor, job, proposal)
         log.info("%s iteration %d: %d trial(s) proposed in %.2f s%s", job.experiment_id, job.iteration,
                  len(proposal.trials), time.perf_counter() - t0, f" ({proposal.message})" if proposal.message else "")
         return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done", proposal=proposal)
@@ -67,9 +94,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--id", default=None)
     ap.add_argument("--threads", type=int, default=int(os.environ.get("GPLAB_TORCH_THREADS", "1")),
                     help="torch threads for this learner (default 1)")
+    ap.add_argument("--data-dir", type=Path, default=Path(os.environ.get("GPLAB_DATA", "data")),
+                    help="where this learner saves its Rerun recordings (experiments/<id>/rerun/; default data)")
+    ap.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
+                    help="also stream to this Rerun gRPC server (default $GPLAB_RERUN_URL)")
     ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "INFO"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        url = normalize_url(args.rerun_url)
+    except ValueError as e:
+        print(f"gplab learner: {e}", file=sys.stderr)
+        return 2
     import torch
 
     # one learner = one core: BoTorch/gpytorch with several threads on a shared machine is often far
@@ -78,13 +114,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     worker_id = args.id or new_worker_id("learner")
     desc = WorkerDescriptor(worker_id=worker_id, role="learner", host=socket.gethostname(), pid=os.getpid())
     holder: list[LeaseLoop] = []
-    loop = LeaseLoop(desc, learn_handler(worker_id, args.lab, lambda: holder[0].session), connect=args.connect,
-                     lab=args.lab)
+    part = worker_id if worker_id.startswith("learner") else f"learner-{worker_id}"
+    monitor = Monitor(safe_name(part), args.data_dir, url)
+    loop = LeaseLoop(desc, learn_handler(worker_id, args.lab, lambda: holder[0].session, monitor),
+                     connect=args.connect, lab=args.lab)
     holder.append(loop)
     stop_on_signals(loop)
     try:
         loop.run()
     finally:
         loop.close()
+        monitor.close()
         log.info("learner %s stopped", worker_id)
     return 0

@@ -4,7 +4,10 @@
 Zenoh client (waiting for the router, reconnecting after a restart), leases rollout jobs for its
 robot, runs each in MuJoCo with :func:`workers.sim.rollout.run_rollout`, records the trial's MCAP
 file in memory and completes the lease with the result plus the file's bytes. No shared filesystem
-is needed between the worker's host and the orchestrator's.
+is needed between the worker's host and the orchestrator's. While it runs, each trial streams its
+geometry, states, actions and costs to the experiment's Rerun recording
+(:class:`workers.monitoring.sim.TrialStream`): always to ``<data-dir>/experiments/<id>/rerun/``, and
+live to ``--rerun-url`` when given; monitoring is best effort and never fails a trial.
 """
 
 from __future__ import annotations
@@ -17,10 +20,15 @@ import socket
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
+import numpy as np
+
+from orchestrator.monitor import Monitor, normalize_url, safe_name
 from robots.base import Robot
 from schemas import keys
 from schemas.messages import Completion, Lease, RolloutJob, WorkerDescriptor
+from workers.monitoring.sim import TrialStream
 from workers.runtime import JobContext, LeaseLoop, new_worker_id, stop_on_signals
 from workers.sim.recording import write_trial_mcap
 from workers.sim.rollout import StepCallback, run_rollout
@@ -45,13 +53,33 @@ def pacer(realtime: float) -> StepCallback | None:
     return on_step
 
 
-def rollout_handler(worker_id: str, realtime: float = 0.0):  # type: ignore[no-untyped-def]
+def chain(*hooks: StepCallback | None) -> StepCallback | None:
+    """One ``on_step`` hook calling each given hook in order (``None`` when none is given)."""
+    live = [h for h in hooks if h is not None]
+    if not live:
+        return None
+    if len(live) == 1:
+        return live[0]
+
+    def on_step(robot: Robot, k: int, state: np.ndarray, action: np.ndarray, cost: float) -> None:
+        for h in live:
+            h(robot, k, state, action, cost)
+
+    return on_step
+
+
+def rollout_handler(worker_id: str, realtime: float = 0.0, monitor: Monitor | None = None):  # type: ignore[no-untyped-def]
     def handle(lease: Lease, ctx: JobContext) -> Completion:
         job = lease.job
         if not isinstance(job, RolloutJob):
             return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="failed", retryable=False,
                               failure_reason=f"a sim worker cannot run a {job.kind} job")
-        traj = run_rollout(job, should_stop=ctx.should_stop, on_step=pacer(realtime))
+        stream = TrialStream(monitor, job.experiment_id, job.trial_index) if monitor is not None else None
+        # the pacer goes last: the stream's arrays are copied before the worker sleeps
+        hooks = chain(stream.on_step if stream is not None else None, pacer(realtime))
+        traj = run_rollout(job, should_stop=ctx.should_stop, on_step=hooks)
+        if stream is not None and len(traj.states):
+            stream.finish(initial_state=traj.states[0])
         if traj.cancelled:
             return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="failed",
                               failure_reason="cancelled", retryable=False)
@@ -73,9 +101,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--id", default=None, help="worker id (default: robot-host-pid-xxxx)")
     ap.add_argument("--realtime", type=float, default=float(os.environ.get("GPLAB_REALTIME", "0")),
                     help="pace the simulation at this multiple of real time (default 0: as fast as possible)")
+    ap.add_argument("--data-dir", type=Path, default=Path(os.environ.get("GPLAB_DATA", "data")),
+                    help="where this worker saves its Rerun recordings (experiments/<id>/rerun/; default data)")
+    ap.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
+                    help="also stream to this Rerun gRPC server (default $GPLAB_RERUN_URL)")
     ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "INFO"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        url = normalize_url(args.rerun_url)
+    except ValueError as e:
+        print(f"gplab worker: {e}", file=sys.stderr)
+        return 2
     from robots.registry import robot_names
 
     if args.robot not in robot_names():
@@ -84,11 +121,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     worker_id = args.id or new_worker_id(args.robot)
     desc = WorkerDescriptor(worker_id=worker_id, role="sim", robot=args.robot, host=socket.gethostname(),
                             pid=os.getpid())
-    loop = LeaseLoop(desc, rollout_handler(worker_id, args.realtime), connect=args.connect, lab=args.lab)
+    monitor = Monitor(f"worker-{safe_name(worker_id)}", args.data_dir, url)
+    loop = LeaseLoop(desc, rollout_handler(worker_id, args.realtime, monitor), connect=args.connect, lab=args.lab)
     stop_on_signals(loop)
     try:
         loop.run()
     finally:
         loop.close()
+        monitor.close()
         log.info("worker %s stopped", worker_id)
     return 0

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from typing import Any, cast
 
 import torch
@@ -193,6 +194,9 @@ class BOStrategy(Strategy):
     """Batch Bayesian optimisation with a GP surrogate of the trial cost."""
 
     kind = "bo"
+    #: Optional ``hook(model, acquisition, box, incumbent) -> dict`` called after the acquisition is
+    #: optimised; its result becomes ``predictions["slices"]`` (the learner sets it for monitoring).
+    slice_hook: Callable[[SingleTaskGP, AcquisitionFunction, torch.Tensor, torch.Tensor], dict[str, Any]] | None = None
 
     def propose(self, job: LearnJob, data: TrialData | None = None) -> Proposal:
         """Propose the initial Sobol design or the next acquisition-optimal batch.
@@ -301,6 +305,8 @@ class BOStrategy(Strategy):
             "posterior_std_cost": std[:q],
             "incumbent_posterior_mean_cost": mean[q],
         }
+        if self.slice_hook is not None:
+            extra["slices"] = self.slice_hook(model, acq, box, X[b])
         return candidates, extra
 
     def _proposal(

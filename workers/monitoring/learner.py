@@ -1,0 +1,233 @@
+"""What the learner logs to an experiment's Rerun recording after each proposal (step 5 of the loop).
+
+Where it sits: the learner service (:mod:`workers.learner.service`) calls :func:`log_proposal` with
+the learn job and the strategy's :class:`~schemas.messages.Proposal`; the operations go to the
+learner's :class:`~orchestrator.monitor.Monitor`. Logged (paths in :mod:`orchestrator.blueprint`):
+
+* the predicted state trajectory of the proposed policy, when ``predictions`` holds ``"means"``
+  (``(H+1) x S``) with ``"stds"`` (``(H+1) x S``) or ``"covs"`` (``(H+1) x S x S``), as mean, mean + 2σ
+  and mean − 2σ series per state dimension, on the same ``trial`` / ``sim_time`` timelines as the
+  trial's actual states (``dt`` from ``predictions["dt"]``, else the robot's control period);
+* the fit diagnostics (``proposal.diagnostics``: hyperparameters, marginal likelihood, ...);
+* for BO, ``predictions["slices"]`` as 2-D line strips: the posterior cost mean and ±2σ along each
+  parameter through the incumbent, the acquisition scaled into the same box, and the incumbent.
+
+The slices come from :func:`bo_slices`, which the learner service sets as the BO strategy's
+``slice_hook``: after the acquisition is optimised the strategy calls it with the fitted
+``SingleTaskGP``, the acquisition, the box and the incumbent, and stores the result in the
+proposal (so ``gplab report`` can plot it too). For parameter ``i`` a slice varies ``x_i`` over its
+bounds and keeps the others at the incumbent; costs are the negated model outputs; the acquisition
+scores each point as a single candidate. Pure numerics on the given model (no randomness: the
+acquisition's MC base samples are fixed); non-finite values become ``None`` (JSON-safe).
+
+The proposed trials get the indices ``len(job.trials) ..``: the orchestrator numbers the trials of a
+proposal after all existing ones (``gplab report`` uses their ``iteration`` instead).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from orchestrator.blueprint import (
+    DIAGNOSTICS,
+    LOWER,
+    MEAN,
+    SIM_TIME,
+    STATE_NAMES,
+    TRIAL,
+    UPPER,
+    part,
+    slice_path,
+    state_path,
+)
+from orchestrator.monitor import Monitor
+from schemas.messages import LearnJob, Proposal
+
+log = logging.getLogger("gplab.monitor.learner")
+
+#: Points per BO slice.
+SLICE_POINTS = 41
+#: Proposed trials that get the predicted trajectory drawn (a batch shares one prediction).
+MAX_PREDICTED_TRIALS = 8
+BAND = 2.0
+_MEAN_COLOR, _BAND_COLOR = (31, 119, 180), (140, 180, 220)
+_ACQ_COLOR, _INCUMBENT_COLOR = (44, 160, 44), (214, 39, 40)
+_LABELS = {MEAN: "predicted mean", UPPER: "predicted mean + 2σ", LOWER: "predicted mean − 2σ"}
+
+
+def predicted_trajectory(predictions: dict[str, Any], state_dim: int | None = None
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(means, stds)``, both ``(H+1) x S``, from PILCO-style predictions, or ``None`` if absent.
+
+    ``stds`` wins over ``covs`` (whose diagonal is used otherwise); negative variances are clipped.
+
+    Raises:
+        ValueError: shapes that do not fit.
+    """
+    if "means" not in predictions:
+        return None
+    means = np.asarray(predictions["means"], dtype=np.float64)
+    if means.ndim != 2 or (state_dim is not None and means.shape[1] != state_dim):
+        raise ValueError(f"predictions['means'] has shape {means.shape}; expected (H+1, S)")
+    if "stds" in predictions:
+        stds = np.asarray(predictions["stds"], dtype=np.float64)
+    elif "covs" in predictions:
+        covs = np.asarray(predictions["covs"], dtype=np.float64)
+        if covs.shape != (*means.shape, means.shape[1]):
+            raise ValueError(f"predictions['covs'] has shape {covs.shape}; expected {(*means.shape, means.shape[1])}")
+        stds = np.sqrt(np.clip(np.diagonal(covs, axis1=1, axis2=2), 0.0, None))
+    else:
+        stds = np.zeros_like(means)
+    if stds.shape != means.shape:
+        raise ValueError(f"predictions['stds'] has shape {stds.shape}; expected {means.shape}")
+    return means, np.abs(stds)
+
+
+def state_names_for(job: LearnJob, predictions: dict[str, Any], dims: int) -> list[str]:
+    """Names of the predicted dimensions: from the predictions, the robot, or ``s0 ..``."""
+    names = predictions.get("state_names") or STATE_NAMES.get(job.spec.robot.name) or []
+    names = [str(n) for n in names]
+    return names if len(names) == dims else [f"s{i}" for i in range(dims)]
+
+
+def log_prediction(rec: rr.RecordingStream, trials: Sequence[int], names: Sequence[str], means: np.ndarray,
+                   stds: np.ndarray, dt: float) -> None:
+    """Send the mean and ±2σ series of every dimension for each trial index (an op body)."""
+    times = np.arange(means.shape[0]) * dt
+    for trial in trials:
+        index = [rr.TimeColumn(TRIAL, sequence=np.full(len(times), trial, dtype=np.int64)),
+                 rr.TimeColumn(SIM_TIME, duration=times)]
+        for i, name in enumerate(names):
+            for series, values, color, width in (
+                    (MEAN, means[:, i], _MEAN_COLOR, 2.0),
+                    (UPPER, means[:, i] + BAND * stds[:, i], _BAND_COLOR, 1.0),
+                    (LOWER, means[:, i] - BAND * stds[:, i], _BAND_COLOR, 1.0)):
+                path = state_path(name, trial, series)
+                label = f"trial {trial}: {_LABELS[series]}"
+                rec.log(path, rr.SeriesLines(colors=[color], widths=[width], names=[label]), static=True)
+                rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(scalars=values))
+
+
+def _norm(values: np.ndarray, low: float, high: float) -> np.ndarray:
+    return (values - low) / (high - low) if high > low else np.zeros_like(values)
+
+
+def log_slices(rec: rr.RecordingStream, slices: dict[str, Any]) -> None:
+    """Draw BO slices as 2-D strips in a unit box per parameter (an op body; the caller sets the time).
+
+    x is the parameter scaled to ``[0, 1]`` over its bounds; y is the cost scaled to ``[0, 1]`` over the
+    band's range, drawn as ``-y`` so that higher cost is higher on screen (2-D views point y down).
+    """
+    for dim in slices.get("dims", []):
+        x = np.array([np.nan if v is None else v for v in dim["x"]], dtype=np.float64)
+        mean = np.array([np.nan if v is None else v for v in dim["mean_cost"]], dtype=np.float64)
+        std = np.array([np.nan if v is None else v for v in dim["std_cost"]], dtype=np.float64)
+        acq = np.array([np.nan if v is None else v for v in dim["acquisition"]], dtype=np.float64)
+        up, lo = mean + BAND * std, mean - BAND * std
+        finite = np.isfinite(np.concatenate([up, lo]))
+        if not finite.any():
+            continue
+        ylo, yhi = float(np.nanmin(lo)), float(np.nanmax(up))
+        xs = _norm(x, float(dim["low"]), float(dim["high"]))
+        base = slice_path(int(dim["index"]))
+        for name, ys, color in (("mean", mean, _MEAN_COLOR), ("upper", up, _BAND_COLOR), ("lower", lo, _BAND_COLOR)):
+            strip = np.column_stack([xs, -_norm(ys, ylo, yhi)])
+            rec.log(f"{base}/{name}", rr.LineStrips2D([strip], colors=[color], labels=[name]))
+        if np.isfinite(acq).any():
+            a = np.nan_to_num(acq, nan=float(np.nanmin(acq)))
+            strip = np.column_stack([xs, -_norm(a, float(a.min()), float(a.max()))])
+            rec.log(f"{base}/acquisition", rr.LineStrips2D([strip], colors=[_ACQ_COLOR], labels=["acquisition"]))
+        inc = slices.get("incumbent") or []
+        if len(inc) > int(dim["index"]) and math.isfinite(slices.get("incumbent_mean_cost", math.nan)):
+            xi = _norm(np.array([inc[int(dim["index"])]]), float(dim["low"]), float(dim["high"]))[0]
+            yi = _norm(np.array([slices["incumbent_mean_cost"]]), ylo, yhi)[0]
+            rec.log(f"{base}/incumbent", rr.Points2D([[xi, -yi]], colors=[_INCUMBENT_COLOR], radii=[0.02],
+                                                     labels=[f"incumbent {slices['incumbent_mean_cost']:.3g}"]))
+        rec.log(f"{base}/range", rr.TextDocument(
+            f"p{dim['index']} in [{dim['low']:.3g}, {dim['high']:.3g}]; cost in [{ylo:.3g}, {yhi:.3g}]"))
+
+
+# ------------------------------------------------------------------------------------------ BO slices
+
+
+def _finite(values: Any) -> list[float | None]:
+    return [float(v) if math.isfinite(v) else None for v in values.detach().reshape(-1).tolist()]
+
+
+def bo_slices(model: Any, acquisition: Any, box: Any, incumbent: Any,
+              n: int = SLICE_POINTS) -> dict[str, Any]:
+    """Posterior cost mean and std and the acquisition along each parameter through the incumbent.
+
+    Args:
+        model: The fitted BoTorch model of ``-cost`` (raw inputs; it normalises them itself).
+        acquisition: The acquisition function the candidates were optimised with.
+        box: ``2 x d`` bounds.
+        incumbent: ``(d,)`` parameters of the best observed trial.
+        n: Points per slice.
+
+    Returns:
+        ``{"incumbent": [d], "points": n, "dims": [{"index", "low", "high", "x", "mean_cost",
+        "std_cost", "acquisition"} per parameter]}`` with lists of ``n`` floats.
+    """
+    import torch  # only the learner has it loaded; the report reads this module without torch
+
+    x0 = incumbent.detach().reshape(-1).to(box)
+    d = x0.shape[0]
+    grid = torch.linspace(0.0, 1.0, n, dtype=box.dtype)
+    dims = []
+    with torch.no_grad():
+        for i in range(d):
+            X = x0.repeat(n, 1)
+            X[:, i] = box[0, i] + grid * (box[1, i] - box[0, i])
+            post = model.posterior(X)
+            mean = -post.mean.reshape(-1)
+            std = post.variance.clamp_min(0.0).sqrt().reshape(-1)
+            try:
+                acq = acquisition(X.unsqueeze(1))
+            except Exception:  # an acquisition that cannot score single points leaves the panel empty
+                acq = torch.full((n,), math.nan, dtype=box.dtype)
+            dims.append({"index": i, "low": float(box[0, i]), "high": float(box[1, i]), "x": _finite(X[:, i]),
+                         "mean_cost": _finite(mean), "std_cost": _finite(std), "acquisition": _finite(acq)})
+        at = model.posterior(x0.unsqueeze(0))
+    return {"incumbent": x0.tolist(), "incumbent_mean_cost": float(-at.mean.reshape(-1)[0]), "points": n,
+            "dims": dims}
+
+
+# ----------------------------------------------------------------------------------------- logging
+
+
+def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal) -> None:
+    """Log one proposal's predictions and diagnostics to the experiment's recording (never raises)."""
+    try:
+        first = len(job.trials)
+        trials = list(range(first, first + min(len(proposal.trials), MAX_PREDICTED_TRIALS)))
+        at = first if proposal.trials else max(first - 1, 0)
+        diagnostics = {k: float(v) for k, v in proposal.diagnostics.items() if math.isfinite(float(v))}
+        pred = proposal.predictions
+        traj = predicted_trajectory(pred)
+        names = state_names_for(job, pred, traj[0].shape[1]) if traj is not None else []
+        dt = float(pred.get("dt") or job.spec.robot.dt)
+        slices = pred.get("slices") if isinstance(pred.get("slices"), dict) else None
+    except Exception as e:
+        log.warning("rerun: could not read the predictions of %s iteration %d: %s", job.experiment_id,
+                    job.iteration, e)
+        return
+
+    def op(rec: rr.RecordingStream) -> None:
+        rec.set_time(TRIAL, sequence=at)
+        for key, value in diagnostics.items():
+            rec.log(f"{DIAGNOSTICS}/{part(key)}", rr.Scalars(value))
+        if slices is not None:
+            # also at sim_time 0: the newest slices then show on the sim_time timeline too
+            rec.set_time(SIM_TIME, duration=0.0)
+            log_slices(rec, slices)
+        if traj is not None and trials:
+            log_prediction(rec, trials, names, traj[0], traj[1], dt)
+
+    monitor.log(job.experiment_id, op)

@@ -1,0 +1,103 @@
+"""``gplab replay TRIAL.mcap``: log a recorded trial to Rerun again, with the live path's code.
+
+Where it sits: after the loop. ``gplab replay`` execs ``python -m workers.monitoring.replay``. The
+trial's MCAP file (:mod:`workers.sim.recording`) gives the robot and task configs, the states,
+actions and costs; the robot is rebuilt from the configs, put in each recorded state
+(``Robot.set_state``, forward kinematics) and fed to the same
+:class:`~workers.monitoring.sim.TrialStream` a sim worker uses, so geometry, entity paths and
+timelines match the live recording. The recording id is the trial's experiment id: opened with the
+experiment's other ``.rrd`` files, or sent to the same viewer, the replay merges into it.
+
+    gplab replay data/experiments/ID/trials/00003.mcap [--out trial-3.rrd] [--rerun-url URL]
+
+Without ``--out`` or ``--rerun-url`` the recording goes next to the MCAP file (``00003.rrd``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from orchestrator.monitor import Monitor, normalize_url
+from robots.registry import make_robot
+from workers.monitoring.sim import TrialStream
+from workers.sim.recording import TrialData, read_trial_mcap
+
+log = logging.getLogger("gplab.replay")
+
+
+def replay_trial(source: bytes | str | os.PathLike[str], monitor: Monitor, *, pose_every: int = 1) -> TrialData:
+    """Log one recorded trial through ``monitor``.
+
+    Args:
+        source: The MCAP file's bytes or path.
+        monitor: Where the recording goes (its file and/or live sink).
+        pose_every: Geometry decimation, as in the live path.
+
+    Returns:
+        The trial's data as read from the file.
+
+    Raises:
+        ValueError: if the file has no (valid) ``gplab`` metadata, so the robot cannot be rebuilt.
+    """
+    data = read_trial_mcap(source)
+    info = data.info
+    if info is None:
+        raise ValueError("the MCAP file has no valid gplab metadata record (robot, task); cannot replay it")
+    robot = make_robot(info.robot, info.task)
+    stream = TrialStream(monitor, info.experiment_id, info.trial_index, pose_every=pose_every)
+    steps = len(data.times)
+    for k in range(steps):
+        robot.set_state(data.states[k])
+        if k == 0:
+            stream.bind(robot)
+        if k < len(data.actions):
+            stream.action(float(data.times[k]), data.actions[k])
+        if k >= 1:
+            stream.cost(float(data.times[k]), float(data.costs[k - 1]))
+        stream.state(k, float(data.times[k]), data.states[k], robot.data)
+    stream.finish()
+    return data
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="gplab replay", description="log a recorded trial (MCAP) to Rerun")
+    ap.add_argument("mcap", type=Path, help="a trial file, e.g. data/experiments/ID/trials/00003.mcap")
+    ap.add_argument("--out", type=Path, default=None, help="write the recording to this .rrd file")
+    ap.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
+                    help="stream it to this Rerun gRPC server (default $GPLAB_RERUN_URL)")
+    ap.add_argument("--pose-every", type=int, default=1, help="log the geometry every n-th step")
+    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "WARNING"))
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        url = normalize_url(args.rerun_url)
+    except ValueError as e:
+        print(f"gplab replay: {e}", file=sys.stderr)
+        return 2
+    if not args.mcap.is_file():
+        print(f"gplab replay: no such file {args.mcap}", file=sys.stderr)
+        return 2
+    out: Path | None = args.out
+    if out is None and url is None:
+        out = args.mcap.with_suffix(".rrd")
+    monitor = Monitor("replay", url=url, file_for=lambda _exp: out)
+    try:
+        data = replay_trial(args.mcap, monitor, pose_every=args.pose_every)
+    except ValueError as e:
+        print(f"gplab replay: {e}", file=sys.stderr)
+        return 2
+    finally:
+        monitor.close(timeout=60.0, live_timeout=5.0)
+    assert data.info is not None
+    where = ", ".join(([str(out)] if out else []) + ([url] if url else []))
+    print(f"replayed {data.info.experiment_id} trial {data.info.trial_index} ({len(data.times)} steps) to {where}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

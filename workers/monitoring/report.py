@@ -1,0 +1,250 @@
+"""``gplab report ID``: learning-curve plots (PNG, matplotlib) and a short markdown summary of an experiment.
+
+Where it sits: after (or during) the loop, as a client. ``gplab report`` execs
+``python -m workers.monitoring.report``, which fetches everything through the SDK
+(:class:`orchestrator.sdk.Lab`: status, trials, proposals, trial MCAP files) and writes to ``--out``
+(default ``report-<id>/``):
+
+* ``cost.png``: total cost per trial, successes marked;
+* ``prediction.png``: for the latest trial whose proposal carried a predicted trajectory
+  (``predictions["means"]`` with ``"stds"`` or ``"covs"``, e.g. PILCO), the actual states against the
+  predicted mean with its ±2σ band, one panel per state dimension;
+* ``best_so_far.png``: the best cost so far against the number of evaluations (all algorithms);
+* ``bo_slices.png``: for BO, the latest posterior cost ±2σ and acquisition along each parameter;
+* ``summary.md`` linking them, and ``report.json`` with the plotted arrays, read back from the
+  figures' own line data (what is drawn is what is recorded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from orchestrator.blueprint import STATE_NAMES
+from schemas.messages import ExperimentStatus, Proposal, TrialRecord
+from workers.monitoring.learner import BAND, predicted_trajectory
+from workers.sim.recording import read_trial_mcap
+
+
+@dataclass
+class Report:
+    """What :func:`build_report` wrote: file paths and the plotted data per figure."""
+
+    out: Path
+    files: list[Path] = field(default_factory=list)
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+def lines_of(fig: Figure) -> list[dict[str, Any]]:
+    """The data of every line drawn in ``fig``: ``[{axes, label, x, y}]`` (NaN as ``None``)."""
+    out = []
+    for i, ax in enumerate(fig.axes):
+        for line in ax.get_lines():
+            x = np.asarray(line.get_xdata(), dtype=np.float64)
+            y = np.asarray(line.get_ydata(), dtype=np.float64)
+            out.append({"axes": i, "title": ax.get_title(), "label": str(line.get_label()),
+                        "x": [None if not np.isfinite(v) else float(v) for v in x],
+                        "y": [None if not np.isfinite(v) else float(v) for v in y]})
+    return out
+
+
+def cost_figure(trials: Sequence[TrialRecord]) -> Figure:
+    """Total cost per finished trial (line), successes (green markers), failed trials (red ticks)."""
+    done = [t for t in trials if t.state == "done" and t.result is not None]
+    fig = Figure(figsize=(7, 3.5), dpi=110, layout="constrained")
+    ax = fig.add_subplot()
+    x = [t.index for t in done]
+    ax.plot(x, [t.result.total_cost for t in done if t.result], "o-", color="tab:blue", label="total cost")
+    wins = [t for t in done if t.result and t.result.success]
+    ax.plot([t.index for t in wins], [t.result.total_cost for t in wins if t.result], "o", color="tab:green",
+            markersize=9, label="success")
+    failed = [t.index for t in trials if t.state == "failed"]
+    if failed:
+        ax.plot(failed, [0.0] * len(failed), "x", color="tab:red", label="failed")
+    ax.set(title="cost per trial", xlabel="trial", ylabel="total cost")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def best_so_far_figure(trials: Sequence[TrialRecord]) -> Figure:
+    """The lowest total cost among the first n finished trials (in index order) against n."""
+    done = sorted((t for t in trials if t.state == "done" and t.result and not t.result.failure_reason),
+                  key=lambda t: t.index)
+    costs = np.array([t.result.total_cost for t in done if t.result], dtype=np.float64)
+    fig = Figure(figsize=(7, 3.5), dpi=110, layout="constrained")
+    ax = fig.add_subplot()
+    ax.step(np.arange(1, len(costs) + 1), np.minimum.accumulate(costs) if len(costs) else costs, where="post",
+            color="tab:red", label="best so far")
+    ax.plot(np.arange(1, len(costs) + 1), costs, ".", color="tab:gray", label="evaluation")
+    ax.set(title="best so far vs evaluations", xlabel="evaluations", ylabel="total cost")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def prediction_figure(trial: int, times: np.ndarray, states: np.ndarray, means: np.ndarray, stds: np.ndarray,
+                      dt: float, names: Sequence[str]) -> Figure:
+    """One panel per state dimension: actual trajectory, predicted mean and its ±2σ band."""
+    s = means.shape[1]
+    fig = Figure(figsize=(4 * min(s, 4), 3.2 * ((s + 3) // 4)), dpi=110, layout="constrained")
+    t_pred = np.arange(means.shape[0]) * dt
+    for i in range(s):
+        ax = fig.add_subplot((s + 3) // 4, min(s, 4), i + 1)
+        lo, hi = means[:, i] - BAND * stds[:, i], means[:, i] + BAND * stds[:, i]
+        ax.fill_between(t_pred, lo, hi, color="tab:blue", alpha=0.2, label="predicted ±2σ")
+        ax.plot(t_pred, hi, color="tab:blue", linewidth=0.6, label="mean + 2σ")
+        ax.plot(t_pred, lo, color="tab:blue", linewidth=0.6, label="mean − 2σ")
+        ax.plot(t_pred, means[:, i], color="tab:blue", label="predicted mean")
+        ax.plot(times, states[:, i], color="tab:orange", label="actual")
+        ax.set(title=names[i], xlabel="sim time (s)")
+        ax.grid(alpha=0.3)
+    fig.axes[0].legend(loc="best", fontsize=7)
+    fig.suptitle(f"trial {trial}: predicted vs actual")
+    return fig
+
+
+def slices_figure(slices: dict[str, Any], names: Sequence[str] = (), acquisition: str = "acquisition") -> Figure:
+    """BO posterior cost mean ±2σ and the acquisition (right axis) along each parameter slice.
+
+    Args:
+        slices: ``predictions["slices"]`` of a BO proposal.
+        names: A label per parameter (e.g. the state a gain multiplies); ``p<i>`` when absent.
+        acquisition: Name of the acquisition function, for the right axis.
+    """
+    dims = slices.get("dims", [])
+    fig = Figure(figsize=(4 * max(1, len(dims)), 3.4), dpi=110, layout="constrained")
+    for k, d in enumerate(dims):
+        ax = fig.add_subplot(1, max(1, len(dims)), k + 1)
+        x = np.array(d["x"], dtype=np.float64)
+        m = np.array([np.nan if v is None else v for v in d["mean_cost"]], dtype=np.float64)
+        sd = np.array([np.nan if v is None else v for v in d["std_cost"]], dtype=np.float64)
+        ax.fill_between(x, m - BAND * sd, m + BAND * sd, color="tab:blue", alpha=0.2, label="±2σ")
+        ax.plot(x, m, color="tab:blue", label="posterior mean cost")
+        inc = slices.get("incumbent") or []
+        if len(inc) > d["index"]:
+            ax.axvline(inc[d["index"]], color="tab:red", linestyle=":", label="incumbent")
+        acq = np.array([np.nan if v is None else v for v in d["acquisition"]], dtype=np.float64)
+        if np.isfinite(acq).any():
+            twin = ax.twinx()
+            twin.plot(x, acq, color="tab:green", linewidth=0.8, label=acquisition)
+            twin.set_ylabel(acquisition, color="tab:green", fontsize=8)
+        i = int(d["index"])
+        label = names[i] if i < len(names) else f"p{i}"
+        ax.set(title=f"p{i}: {label}" if i < len(names) else label, xlabel="parameter value", ylabel="cost")
+    if dims:
+        fig.axes[0].legend(loc="upper right", fontsize=7)
+    fig.suptitle("BO posterior through the incumbent (latest proposal)")
+    return fig
+
+
+def latest_prediction(trials: Sequence[TrialRecord], proposals: Sequence[Proposal]
+                      ) -> tuple[Proposal, TrialRecord] | None:
+    """The newest proposal with a predicted trajectory whose first trial is done, and that trial."""
+    for p in sorted(proposals, key=lambda p: p.iteration, reverse=True):
+        if "means" not in p.predictions:
+            continue
+        ran = sorted((t for t in trials if t.spec.iteration == p.iteration and t.state == "done"),
+                     key=lambda t: t.index)
+        if ran:
+            return p, ran[0]
+    return None
+
+
+def build_report(status: ExperimentStatus, trials: Sequence[TrialRecord], proposals: Sequence[Proposal],
+                 fetch: Callable[[int], bytes], out: Path) -> Report:
+    """Write the figures, ``summary.md`` and ``report.json`` for one experiment into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    rep = Report(out)
+    figures: dict[str, Figure] = {"cost": cost_figure(trials), "best_so_far": best_so_far_figure(trials)}
+    pair = latest_prediction(trials, proposals)
+    if pair is not None:
+        p, t = pair
+        td = read_trial_mcap(fetch(t.index))
+        pred = predicted_trajectory(p.predictions)
+        assert pred is not None
+        means, stds = pred
+        names = [str(n) for n in (p.predictions.get("state_names") or STATE_NAMES.get(status.robot) or [])]
+        names = names if len(names) == means.shape[1] else [f"s{i}" for i in range(means.shape[1])]
+        dt = float(p.predictions.get("dt") or (td.info.dt if td.info else 1.0))
+        figures["prediction"] = prediction_figure(t.index, td.times, td.states, means, stds, dt, names)
+        rep.data["prediction_trial"] = t.index
+    with_slices = [p for p in proposals if isinstance(p.predictions.get("slices"), dict)
+                   and p.predictions["slices"].get("dims")]
+    if with_slices:
+        latest = max(with_slices, key=lambda p: p.iteration).predictions
+        state = STATE_NAMES.get(status.robot, ())
+        dims = len(latest["slices"]["dims"])
+        names = [f"gain on {n}" for n in state] if len(state) == dims else []
+        acq = {"qlognei": "log NEI", "ucb": "UCB"}.get(str(latest.get("acquisition")), "acquisition")
+        figures["bo_slices"] = slices_figure(latest["slices"], names, acq)
+    for name, fig in figures.items():
+        path = out / f"{name}.png"
+        rep.data[name] = lines_of(fig)
+        fig.savefig(path)
+        rep.files.append(path)
+    (out / "report.json").write_text(json.dumps(rep.data, indent=1, allow_nan=False) + "\n")
+    (out / "summary.md").write_text(summary_markdown(status, trials, rep))
+    rep.files += [out / "report.json", out / "summary.md"]
+    return rep
+
+
+def summary_markdown(status: ExperimentStatus, trials: Sequence[TrialRecord], rep: Report) -> str:
+    """A short markdown summary: state, counts, best trial, the figures, one row per trial."""
+    done = [t for t in trials if t.result is not None]
+    wins = sum(1 for t in done if t.result and t.result.success)
+    best = "-" if status.best_cost is None else f"{status.best_cost:.4g} (trial {status.best_trial})"
+    lines = [f"# gplab report: {status.experiment_id}", "",
+             f"- **state**: {status.state}" + (f" ({status.reason})" if status.reason else ""),
+             f"- **algorithm / robot**: {status.algorithm} on {status.robot}",
+             f"- **trials**: {status.trials_done} done of {status.max_trials}, {status.trials_failed} failed, "
+             f"{wins} successful; {status.interaction_s:.1f} s of interaction",
+             f"- **best total cost**: {best}", ""]
+    lines += [f"![{p.stem}]({p.name})" for p in rep.files if p.suffix == ".png"]
+    lines += ["", "| trial | iteration | state | total cost | success |", "|---:|---:|---|---:|---|"]
+    for t in trials:
+        cost = "-" if t.result is None else f"{t.result.total_cost:.4g}"
+        ok = "" if t.result is None else ("yes" if t.result.success else "no")
+        lines.append(f"| {t.index} | {t.spec.iteration} | {t.state} | {cost} | {ok} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from orchestrator.bus import default_endpoint
+    from orchestrator.sdk import Lab
+    from schemas import keys
+    from schemas.errors import GplabError
+
+    ap = argparse.ArgumentParser(prog="gplab report", description="plots and a summary of one experiment")
+    ap.add_argument("experiment_id")
+    ap.add_argument("--out", type=Path, default=None, help="output folder (default report-<id>)")
+    ap.add_argument("--connect", default=None, help="orchestrator endpoint (default $GPLAB_CONNECT or local)")
+    ap.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
+    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "WARNING"))
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    out = args.out or Path(f"report-{args.experiment_id}")
+    try:
+        with Lab.connect(args.connect or default_endpoint(), args.lab, timeout=30.0) as lab:
+            exp = lab.experiment(args.experiment_id)
+            status = exp.status()
+            rep = build_report(status, exp.trials(), exp.proposals(), exp.trial_data, out)
+    except GplabError as e:
+        print(f"gplab report: {e}", file=sys.stderr)
+        return 3 if e.code == "unavailable" else 2
+    print(f"report of {args.experiment_id} in {out}: " + ", ".join(p.name for p in rep.files))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,199 @@
+"""One trial's per-step stream to Rerun: robot geometry, states, actions, costs (step 4 of the loop).
+
+Where it sits: the sim worker (:mod:`workers.sim.service`) makes a :class:`TrialStream` per rollout
+job and passes :meth:`TrialStream.on_step` to :func:`workers.sim.rollout.run_rollout`;
+``gplab replay`` (:mod:`workers.monitoring.replay`) feeds the same class from a recorded MCAP file,
+so the live and the replayed trial are logged by the same code.
+
+Speed: the simulation thread only copies a few arrays per step (the moving geoms' poses, the state,
+the action and the cost) into lists. Every ``flush_s`` seconds of wall time, and at the end of the
+trial, the buffered steps go to the process's :class:`~orchestrator.monitor.Monitor` as one batch:
+one column chunk per entity, built once on the monitor's file thread and sent to every sink.
+``pose_every`` decimates the geometry (every n-th step).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+import rerun as rr
+from rerun.chunk import Chunk
+
+from orchestrator.blueprint import (
+    ACTUAL,
+    SIM_TIME,
+    TRIAL,
+    action_path,
+    state_path,
+    step_cost_path,
+)
+from orchestrator.monitor import Monitor
+from workers.monitoring.geometry import GeomScene
+
+log = logging.getLogger("gplab.monitor.sim")
+_warned: list[bool] = []
+
+
+def _warn_once(msg: str, *args: object) -> None:
+    if not _warned:
+        _warned.append(True)
+        log.warning(msg + "; further failures are not logged", *args)
+    else:
+        log.debug(msg, *args)
+
+
+class TrialStream:
+    """Buffers the steps of one trial and hands them to the monitor in batches.
+
+    Args:
+        monitor: The process's sinks.
+        experiment_id: The recording.
+        trial_index: The ``trial`` timeline value of every row.
+        pose_every: Log the geometry every this many steps.
+        flush_s: Longest wall time a step waits before it is handed over.
+    """
+
+    def __init__(self, monitor: Monitor, experiment_id: str, trial_index: int, *, pose_every: int = 1,
+                 flush_s: float = 0.25) -> None:
+        self.monitor = monitor
+        self.experiment_id = experiment_id
+        self.trial = trial_index
+        self.pose_every = max(1, pose_every)
+        self.flush_s = flush_s
+        self.scene: GeomScene | None = None
+        self.state_names: tuple[str, ...] = ()
+        self.action_names: tuple[str, ...] = ()
+        self.failed = False
+        self._bound = False
+        self._clear()
+        self._last_flush = time.monotonic()
+
+    def _clear(self) -> None:
+        self._pose_t: list[float] = []
+        self._pos: list[np.ndarray] = []
+        self._rot: list[np.ndarray] = []
+        self._state_t: list[float] = []
+        self._states: list[np.ndarray] = []
+        self._action_t: list[float] = []
+        self._actions: list[np.ndarray] = []
+        self._cost_t: list[float] = []
+        self._costs: list[float] = []
+
+    # ------------------------------------------------------------------ feeding
+    def bind(self, robot: Any) -> None:
+        """Take the geometry and the names from a robot (a :class:`robots.base.Robot`) and log the statics."""
+        self.scene = GeomScene(robot.model)
+        self.state_names = tuple(robot.state_names)
+        self.action_names = tuple(robot.action_names)
+        self._bound = True
+        scene, statics = self.scene, self.scene.static_poses(robot.data)
+
+        def op(rec: rr.RecordingStream) -> None:
+            scene.log_static(rec, statics)
+
+        # the shapes are static: once per recording part (all trials of an experiment share the robot)
+        self.monitor.log_once(self.experiment_id, "geometry", op)
+
+    def state(self, k: int, t: float, state: np.ndarray, data: Any | None = None) -> None:
+        """Step ``k`` at time ``t``: the observed state and, with ``data`` (an ``MjData``), the geometry."""
+        self._state_t.append(t)
+        self._states.append(np.array(state, dtype=np.float64))
+        if data is not None and self.scene is not None and self.scene.dynamic and k % self.pose_every == 0:
+            pos, rot = self.scene.poses(data)
+            self._pose_t.append(t)
+            self._pos.append(pos)
+            self._rot.append(rot)
+        self._maybe_flush()
+
+    def action(self, t: float, action: np.ndarray) -> None:
+        """The action applied from time ``t``."""
+        self._action_t.append(t)
+        self._actions.append(np.array(action, dtype=np.float64).reshape(-1))
+
+    def cost(self, t: float, cost: float) -> None:
+        """The cost of the state reached at time ``t``."""
+        self._cost_t.append(t)
+        self._costs.append(float(cost))
+
+    def on_step(self, robot: Any, k: int, state: np.ndarray, action: np.ndarray, cost: float) -> None:
+        """The rollout's ``on_step`` hook: ``action`` from ``t_k``, ``state`` and ``cost`` at ``t_{k+1}``.
+
+        Never raises: a failure disables this stream (the first one in the process is logged).
+        """
+        if self.failed:
+            return
+        try:
+            if not self._bound:
+                self.bind(robot)
+            dt = float(robot.dt)
+            self.action(k * dt, action)
+            self.cost((k + 1) * dt, cost)
+            self.state(k + 1, (k + 1) * dt, state, robot.data)
+        except Exception as e:
+            self.failed = True
+            _warn_once("rerun trial stream of %s trial %d disabled: %s", self.experiment_id, self.trial, e)
+
+    def finish(self, initial_state: np.ndarray | None = None) -> None:
+        """Hand over what is left (the live path adds the initial state, which ``on_step`` never sees).
+
+        Never raises, like :meth:`on_step`.
+        """
+        if self.failed:
+            return
+        try:
+            if initial_state is not None:
+                self.state(0, 0.0, initial_state)
+            self.flush()
+        except Exception as e:
+            self.failed = True
+            _warn_once("rerun trial stream of %s trial %d failed: %s", self.experiment_id, self.trial, e)
+
+    # ------------------------------------------------------------------ handing over
+    def _maybe_flush(self) -> None:
+        if time.monotonic() - self._last_flush >= self.flush_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the buffered steps to the monitor as one batch of column chunks."""
+        self._last_flush = time.monotonic()
+        if not (self._state_t or self._action_t or self._cost_t):
+            return
+        trial, scene = self.trial, self.scene
+        names, action_names = self.state_names, self.action_names
+        pose_t, pos, rot = np.asarray(self._pose_t), self._stack(self._pos, 3), self._stack(self._rot, 3, 3)
+        state_t, states = np.asarray(self._state_t), self._stack(self._states, len(names))
+        action_t, actions = np.asarray(self._action_t), self._stack(self._actions, len(action_names))
+        cost_t, costs = np.asarray(self._cost_t), np.asarray(self._costs, dtype=np.float64)
+        self._clear()
+
+        def index(times: np.ndarray) -> list[rr.TimeColumn]:
+            return [rr.TimeColumn(TRIAL, sequence=np.full(len(times), trial, dtype=np.int64)),
+                    rr.TimeColumn(SIM_TIME, duration=times)]
+
+        def series(path: str, at: list[rr.TimeColumn], values: np.ndarray) -> Chunk:
+            return Chunk.from_columns(path, indexes=at, columns=rr.Scalars.columns(scalars=values))
+
+        def build() -> list[Chunk]:
+            out: list[Chunk] = []
+            if scene is not None and len(pose_t):
+                out += scene.pose_chunks(index(pose_t), pos, rot)
+            if len(state_t):
+                at = index(state_t)  # one index for all dimensions: building it costs as much as a chunk
+                out += [series(state_path(n, trial, ACTUAL), at, states[:, i])
+                        for i, n in enumerate(names[: states.shape[1]])]
+            if len(action_t):
+                at = index(action_t)
+                out += [series(action_path(n, trial), at, actions[:, i])
+                        for i, n in enumerate(action_names[: actions.shape[1]])]
+            if len(cost_t):
+                out.append(series(step_cost_path(trial), index(cost_t), costs))
+            return out
+
+        self.monitor.send(self.experiment_id, build)
+
+    @staticmethod
+    def _stack(rows: list[np.ndarray], *shape: int) -> np.ndarray:
+        return np.stack(rows) if rows else np.empty((0, *shape))
