@@ -95,6 +95,7 @@ def main() -> int:
     ap.add_argument("--workers", default="1,2,3,4", help="comma-separated worker counts to measure")
     ap.add_argument("--trials", type=int, default=5000)
     ap.add_argument("--sync", default="full", choices=["full", "normal"], help="orchestrator --sync setting")
+    ap.add_argument("--no-rerun", action="store_true", help="run the orchestrator without Rerun telemetry")
     ap.add_argument("--role", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--id", default=None, help=argparse.SUPPRESS)
@@ -104,7 +105,7 @@ def main() -> int:
     if args.role:
         trivial_worker(args.endpoint, args.id, args.role, Path(args.out), idle_exit_s=3.0)
         return 0
-    runs = [run_once(int(n), args.trials, args.sync) for n in args.workers.split(",")]
+    runs = [run_once(int(n), args.trials, args.sync, not args.no_rerun) for n in args.workers.split(",")]
     res = {
         "benchmark": "dispatch",
         "targets": {"throughput_trials_per_s": 1000, "p99_ms": 5.0},
@@ -120,12 +121,13 @@ def main() -> int:
     return 0
 
 
-def run_once(workers: int, trials: int, sync: str) -> dict[str, object]:
+def run_once(workers: int, trials: int, sync: str, rerun: bool) -> dict[str, object]:
     tmp = Path(tempfile.mkdtemp(prefix="gplab-dispatch-"))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, GPLAB_LOG="WARNING")
     procs = [subprocess.Popen([sys.executable, "-m", "orchestrator", "orchestrator", "--listen", endpoint,
-                               "--data-dir", str(tmp / "data"), "--sync", sync], cwd=ROOT, env=env)]
+                               "--data-dir", str(tmp / "data"), "--sync", sync, *([] if rerun else ["--no-rerun"])],
+                              cwd=ROOT, env=env)]
     try:
         with _connect(endpoint) as lab:
             roles = [("learner", "bench-learner")] + [("sim", f"bench-w{k}") for k in range(workers)]
@@ -153,6 +155,7 @@ def run_once(workers: int, trials: int, sync: str) -> dict[str, object]:
             "trials": len(spans),
             "experiment_state": final.state,
             "sqlite_synchronous": sync.upper(),
+            "orchestrator_rerun_telemetry": rerun,
             "throughput_trials_per_s": round(len(spans) / wall, 1),
             "latency_ms": {"p50": round(lat[len(lat) // 2], 3), "p99": round(lat[int(len(lat) * 0.99)], 3),
                            "max": round(lat[-1], 3)},

@@ -62,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", default=None, help="a Zenoh JSON5 config (TLS, auth) to start from")
     p.add_argument("--sync", default="full", choices=["full", "normal"],
                    help="SQLite durability: full (survives power loss, default) or normal (survives crashes)")
+    p.add_argument("--no-rerun", action="store_true", help="do not record the orchestrator's Rerun telemetry")
     add_rerun_url(p)
 
     for name, help_ in (("worker", "run a simulated robot worker"), ("learner", "run a learner service"),
@@ -118,7 +119,7 @@ def run_orchestrator(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise SystemExit(f"gplab: {e}") from None
     orch = Orchestrator(args.data_dir, args.listen or [keys.DEFAULT_ENDPOINT], args.lab, args.lease_ttl,
-                        args.zenoh_config, args.sync, rerun_url=url).start()
+                        args.zenoh_config, args.sync, rerun_url=url, monitor=not args.no_rerun).start()
     stop = _install_stop_handlers()
     try:
         while not stop():
