@@ -8,8 +8,11 @@ whose :meth:`Policy.act` the rollout calls once per control step. Built in:
   components of ``e`` wrapped to ``(-pi, pi]``) or zero (raw state). ``sat`` is ``clip`` to the bounds
   or PILCO's sine squash ``u_max (9 sin z + sin 3z) / 8`` (mapped onto ``[low, high]``).
 
-Later kinds (e.g. an RBF network evaluated with ``workers.algorithms`` so that the sim runs the very
-code the learner optimised) plug in with :func:`register_policy`.
+* ``pilco``: a PILCO policy (RBF network or linear, behind the sine squash) rebuilt from its JSON
+  form with :func:`workers.algorithms.policies.policy_from_dict` and evaluated with that very code,
+  so the sim runs exactly what the learner optimised (float64 torch; imported on first use).
+
+Further kinds plug in with :func:`register_policy`.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import numpy as np
 
 from robots.base import Robot
 from schemas.errors import SpecError
-from schemas.specs import LinearPolicySpec, RandomPolicySpec
+from schemas.specs import LinearPolicySpec, PilcoPolicySpec, RandomPolicySpec
 
 
 @runtime_checkable
@@ -191,5 +194,54 @@ def _linear_factory(spec: LinearPolicySpec, robot: Robot, rng: np.random.Generat
     return LinearPolicy(w, b, reference, angles, robot.action_low, robot.action_high, spec.saturation)
 
 
+class PilcoPolicy:
+    """A :mod:`workers.algorithms.policies` policy driven through numpy states.
+
+    Args:
+        policy: The rebuilt algorithms policy (``act`` on a float64 torch state).
+    """
+
+    def __init__(self, policy: Any) -> None:
+        import torch
+
+        self._torch = torch
+        self.policy = policy
+
+    def act(self, state: np.ndarray, t: int) -> np.ndarray:
+        """``policy.act(state)`` in float64 (``t`` is ignored: the policy is stationary)."""
+        x = self._torch.as_tensor(np.asarray(state, dtype=np.float64))
+        with self._torch.no_grad():
+            u: np.ndarray = self.policy.act(x).numpy().astype(np.float64, copy=True)
+        return u
+
+
+def _pilco_factory(spec: PilcoPolicySpec, robot: Robot, rng: np.random.Generator) -> Policy:
+    import torch
+
+    from workers.algorithms.policies import policy_from_dict
+
+    try:
+        policy = policy_from_dict(dict(spec.params))
+    except (ValueError, TypeError, RuntimeError, KeyError) as e:  # malformed lists, wrong shapes
+        raise SpecError(f"pilco policy params are invalid: {e}") from None
+    if policy.state_dim != robot.state_dim or policy.action_dim != robot.action_dim:
+        raise SpecError(f"pilco policy is for {policy.state_dim} states and {policy.action_dim} actions; "
+                        f"{robot.name} has {robot.state_dim} and {robot.action_dim}")
+    if tuple(policy.angle_idx) != tuple(robot.angle_indices):
+        raise SpecError(f"pilco policy treats state dims {list(policy.angle_idx)} as angles; "
+                        f"{robot.name}'s angles are {list(robot.angle_indices)}")
+    numbers = [v for v in policy.to_dict().values() if isinstance(v, list)]
+    if not all(np.all(np.isfinite(np.asarray(v, dtype=np.float64))) for v in numbers):
+        raise SpecError("pilco policy params must be finite")
+    try:  # builds the RBF weights once, so a singular kernel matrix is refused here, not mid-trial
+        probe = policy.act(torch.zeros(robot.state_dim, dtype=torch.float64))
+    except RuntimeError as e:
+        raise SpecError(f"pilco policy cannot be evaluated: {e}") from None
+    if not bool(torch.isfinite(probe).all()):
+        raise SpecError("pilco policy gives non-finite actions")
+    return PilcoPolicy(policy)
+
+
 register_policy("random", _random_factory)
 register_policy("linear", _linear_factory)
+register_policy("pilco", _pilco_factory)

@@ -1,7 +1,8 @@
 """Learner strategies: where a learn job's spec meets the numerics (step 5 of the loop).
 
-Importing this package registers the built-in strategies: ``random`` (uniform search, the baseline)
-and ``bo`` (BoTorch Bayesian optimisation; its module, and BoTorch with it, loads on first use). The
+Importing this package registers the built-in strategies: ``random`` (uniform search, the baseline),
+``bo`` (BoTorch Bayesian optimisation) and ``pilco`` (GP dynamics + policy search); the modules of the
+last two, and BoTorch / MuJoCo / the numerics with them, load on first use. The
 learner service calls ``get_strategy(job.spec.algorithm.kind).propose(job, data)``.
 """
 
@@ -29,8 +30,15 @@ def _bo_factory() -> Strategy:
     return BOStrategy()
 
 
+def _pilco_factory() -> Strategy:
+    from workers.learner.strategies.pilco import PilcoStrategy
+
+    return PilcoStrategy()
+
+
 register_strategy(RandomSearchStrategy.kind, RandomSearchStrategy)
 register_strategy("bo", _bo_factory)
+register_strategy("pilco", _pilco_factory)
 
 __all__ = [
     "RandomSearchStrategy",

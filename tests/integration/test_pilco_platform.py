@@ -1,0 +1,66 @@
+"""PILCO through the real platform: orchestrator, a cart-pole worker and a learner as processes.
+
+A tiny experiment (one random trial, then two learned ones with a token optimiser budget) must run to
+completion, and every learned proposal must carry the predicted trajectory in the shape the
+benchmark and the viewers hold against the recorded rollout.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.sdk import Lab
+from schemas.specs import PilcoPolicySpec, RandomPolicySpec, spec_from_data
+from tests.procs import ProcGroup, wait_ready
+from workers.sim.recording import read_trial_mcap
+
+pytestmark = pytest.mark.integration
+
+STEPS = 10
+
+
+@pytest.fixture
+def group(tmp_path: Path) -> Iterator[ProcGroup]:
+    g = ProcGroup(tmp_path / "logs")
+    yield g
+    g.close()
+
+
+def test_small_pilco_experiment(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:
+    group.orchestrator(endpoint, tmp_path / "data")
+    wait_ready(endpoint)
+    group.worker(endpoint, "w1")
+    group.learner(endpoint)
+    spec = spec_from_data({
+        "name": "e2e-pilco", "robot": {"name": "cartpole", "pole_length": 0.6},
+        "task": {"name": "swingup", "duration_s": STEPS * 0.1},
+        "algorithm": {"kind": "pilco", "n_basis": 6, "optimiser_iters": 3, "gp_iters": 15, "gp_restarts": 1},
+        "budget": {"max_trials": 3}, "seed": 2})
+    with Lab.connect(endpoint) as lab:
+        exp = lab.submit(spec)
+        final = exp.wait(timeout=90, poll_s=0.5)
+        assert final.state == "done", group.logs()
+        trials = exp.trials()
+        assert [t.index for t in trials] == [0, 1, 2]
+        assert isinstance(trials[0].spec.policy, RandomPolicySpec)
+        assert all(isinstance(t.spec.policy, PilcoPolicySpec) for t in trials[1:])
+        assert all(t.state == "done" and t.result is not None and t.result.failure_reason is None
+                   for t in trials), [(t.index, t.state, t.result) for t in trials]
+        props = exp.proposals()
+        assert [p.iteration for p in props] == [0, 1, 2]
+        for k, p in enumerate(props[1:], start=1):
+            assert re.fullmatch(rf"pilco: J \d+\.\d -> \d+\.\d \(iteration {k}, n={k * STEPS}\)", p.message)
+            assert p.expected_cost_after is not None and p.expected_cost_before is not None
+            means, covs = np.array(p.predictions["means"]), np.array(p.predictions["covs"])
+            assert means.shape == (STEPS + 1, 4) and covs.shape == (STEPS + 1, 4, 4)
+            assert p.predictions["dt"] == pytest.approx(0.1)
+            assert p.diagnostics["n_points"] == k * STEPS and "learn_wall_s" in p.diagnostics
+            # the prediction lines up step by step with the trial it proposed
+            rec = read_trial_mcap(exp.trial_data(k))
+            assert rec.states.shape == means.shape
+            assert trials[k].spec.policy == p.trials[0].policy
