@@ -159,7 +159,10 @@ def progress_line(ev: ProgressEvent, best: float | None, width: int = 30) -> str
     frac = ev.trials_done / ev.max_trials if ev.max_trials else 0.0
     bar = "#" * int(frac * width) + "." * (width - int(frac * width))
     b = "-" if best is None else f"{best:.3f}"
-    return f"[{bar}] {ev.trials_done}/{ev.max_trials} best {b}  {ev.message}"
+    expected = ""
+    if ev.expected_cost_before is not None and ev.expected_cost_after is not None:
+        expected = f" [expected cost {ev.expected_cost_before:.2f} -> {ev.expected_cost_after:.2f}]"
+    return f"[{bar}] {ev.trials_done}/{ev.max_trials} best {b}  {ev.message}{expected}"
 
 
 def watch(lab: object, experiment_id: str, out: object = sys.stdout) -> ExperimentStatus:

@@ -31,7 +31,7 @@ from schemas import keys
 
 log = logging.getLogger("gplab.launcher")
 
-DEFAULT_DEMO_SPEC = "examples/cartpole-bo-balance.yaml"
+DEFAULT_DEMO_SPEC = "examples/cartpole-pilco-swingup.yaml"
 
 
 def add_launcher_commands(sub: Any) -> None:
@@ -288,6 +288,13 @@ def run_demo(args: argparse.Namespace, endpoint: str, stop: dict[str, bool]) -> 
             print(f"best trial: {b.index} with total cost {b.result.total_cost:.3f} ({b.spec.policy.kind} policy)")
         print(f"database: {args.data_dir / 'gplab.db'}")
         print(f"trial files (MCAP): {final.data_dir}/trials/")
-        print(f"rerun recordings: {final.data_dir}/rerun/ (gplab view {exp.id} --data-dir {args.data_dir}); "
-              f"plots: gplab report {exp.id} --connect {endpoint}")
+        print(f"rerun recordings: {final.data_dir}/rerun/ (gplab view {exp.id} --data-dir {args.data_dir})")
+        report_dir = Path(str(final.data_dir)) / "report"
+        rep = subprocess.run([sys.executable, "-m", "workers.monitoring.report", exp.id, "--out", str(report_dir),
+                              "--connect", endpoint, "--lab", args.lab, "--log-level", "WARNING"],
+                             capture_output=True, text=True, timeout=300)
+        if rep.returncode == 0:
+            print(f"report (PNG plots + summary.md): {report_dir}/")
+        else:
+            print(f"report failed: {rep.stderr.strip()[-500:]}")
         return 0 if final.state == "done" else 1
