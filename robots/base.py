@@ -11,6 +11,13 @@ period, scoring each reached state with :meth:`Robot.cost` and the whole trial w
 * the *robot* (a :class:`Robot` subclass) maps states to and from MuJoCo's ``qpos``/``qvel`` and adds
   what is common here: action clipping, zero-order hold over ``substeps`` physics steps, measurement
   noise on the returned observation, and divergence detection.
+
+Two optional task hooks serve tasks whose objective is progress rather than a target (the biped's
+distance walked): :meth:`Task.step_cost` charges a control step from where it started to where it
+ended (default: the state cost of the reached state), and :meth:`Task.terminal` ends a trial early
+(default: never). Once a step reaches a terminal state, :attr:`Robot.terminated` is true and further
+steps hold that state without simulating and cost nothing, so a rollout that keeps stepping and one
+that stops at :attr:`Robot.terminated` report the same total cost.
 """
 
 from __future__ import annotations
@@ -62,6 +69,18 @@ class Task(abc.ABC):
     def success(self, history: np.ndarray) -> bool:
         """Success of a trial from its ``(T, S)`` reached states or its ``(T,)`` costs."""
 
+    def step_cost(self, prev_state: np.ndarray, state: np.ndarray) -> float:
+        """Cost of one control step that moved the robot from ``prev_state`` to ``state``.
+
+        The default is the state cost :meth:`cost` of the reached state; tasks that reward progress
+        override it. A trial's total cost is the sum of its step costs.
+        """
+        return self.cost(state)
+
+    def terminal(self, state: np.ndarray) -> bool:
+        """Whether reaching ``state`` ends the trial early (e.g. a fall). The default: never."""
+        return False
+
 
 class Robot(abc.ABC):
     """A simulated robot executing one task, stepped at its control period.
@@ -107,6 +126,10 @@ class Robot(abc.ABC):
         self._low = np.array(low, dtype=np.float64)
         self._high = np.array(high, dtype=np.float64)
         self._rng: np.random.Generator | None = None
+        self._last_obs: np.ndarray | None = None
+        self._last_cost: float | None = None
+        #: Whether the latest step reached a terminal state of the task (the trial is over).
+        self.terminated = False
 
     # ------------------------------------------------------------------------------ to implement
 
@@ -193,12 +216,19 @@ class Robot(abc.ABC):
         mujoco.mj_resetData(self.model, self.data)
         self._write_state(self.task.initial_state(rng))
         mujoco.mj_forward(self.model, self.data)
-        return self._observe()
+        self.terminated, self._last_cost = False, None
+        self._last_obs = self._observe()
+        return self._last_obs
 
     def set_state(self, state: np.ndarray) -> None:
-        """Place the robot at an exact ``(S,)`` state (tests, replays); time is left unchanged."""
+        """Place the robot at an exact ``(S,)`` state (tests, replays); time is left unchanged.
+
+        The trial is no longer terminated, and the next step's cost is charged from this state.
+        """
         self._write_state(np.asarray(state, dtype=np.float64))
         mujoco.mj_forward(self.model, self.data)
+        self.terminated, self._last_cost = False, None
+        self._last_obs = self._read_state()
 
     def clip_action(self, action: np.ndarray) -> np.ndarray:
         """``(U,)`` action clipped to ``[action_low, action_high]``."""
@@ -211,6 +241,11 @@ class Robot(abc.ABC):
 
     def step(self, action: np.ndarray) -> np.ndarray:
         """Apply an action for one control period (zero-order hold over :attr:`substeps` steps).
+
+        The step's cost (:attr:`last_cost`) is the task's :meth:`Task.step_cost` from the previous
+        observation to the new one; :attr:`terminated` tells whether the new state ends the trial.
+        After a step that reached a terminal state, steps simulate nothing: the robot holds that
+        state, the observation is of it and the step costs nothing.
 
         Args:
             action: ``(U,)`` finite action; it is clipped to the bounds first.
@@ -225,7 +260,11 @@ class Robot(abc.ABC):
         """
         if self._rng is None:
             raise RuntimeError("call reset(rng) before step()")
-        self.data.ctrl[:] = self.clip_action(action)
+        ctrl = self.clip_action(action)
+        if self.terminated:
+            self._last_obs, self._last_cost = self._observe(), 0.0
+            return self._last_obs
+        self.data.ctrl[:] = ctrl
         before = [int(self.data.warning[w].number) for w in _BAD_WARNINGS]
         for _ in range(self.substeps):
             mujoco.mj_step(self.model, self.data)
@@ -238,7 +277,12 @@ class Robot(abc.ABC):
         state = self._read_state()
         if not np.all(np.isfinite(state)):
             raise SimulationDiverged(f"non-finite state {state.tolist()} at t = {self.data.time:.3f} s")
-        return self._observe(state)
+        obs = self._observe(state)
+        prev = self._last_obs if self._last_obs is not None else obs
+        self._last_cost = self.task.step_cost(prev, obs)
+        self.terminated = self.task.terminal(obs)
+        self._last_obs = obs
+        return obs
 
     def _observe(self, state: np.ndarray | None = None) -> np.ndarray:
         s = self._read_state() if state is None else state
@@ -249,8 +293,23 @@ class Robot(abc.ABC):
 
     # ---------------------------------------------------------------------------------- the task
 
+    @property
+    def last_cost(self) -> float | None:
+        """Cost of the latest step (:meth:`Task.step_cost` from the observation before it to the one
+        it returned; 0 once :attr:`terminated`), or ``None`` before the first step."""
+        return self._last_cost
+
     def cost(self, state: np.ndarray) -> float:
-        """Immediate task cost of an ``(S,)`` state."""
+        """Immediate task cost of an ``(S,)`` state.
+
+        For the observation the latest :meth:`step` returned this is that step's cost
+        (:attr:`last_cost`), which for progress tasks depends on where the step started; for any
+        other state it is the task's state cost :meth:`Task.cost`. For tasks without a
+        :meth:`Task.step_cost` override the two agree.
+        """
+        last = self._last_obs
+        if self._last_cost is not None and last is not None and (state is last or np.array_equal(state, last)):
+            return self._last_cost
         return self.task.cost(state)
 
     def success(self, history: np.ndarray) -> bool:

@@ -1,19 +1,21 @@
 """Registry of robots by name: how a sim worker turns a rollout job's configs into a robot.
 
-``gplab worker --robot cartpole`` checks the name with :func:`get_robot`; each rollout then calls
-:func:`make_robot` with the job's robot and task configs. Robots live one per folder under
-``robots/`` and are listed here; :func:`register_robot` adds one at run time (tests, plug-ins).
+``gplab worker --robot cartpole`` (or ``arm``, ``biped``) checks the name with :func:`get_robot`; each
+rollout then calls :func:`make_robot` with the job's robot and task configs. Robots live one per folder
+under ``robots/`` and are listed here; :func:`register_robot` adds one at run time (tests, plug-ins).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from robots.arm import Arm
 from robots.base import Robot
+from robots.biped import Biped
 from robots.cartpole import CartPole
 from schemas.specs import TaskConfig
 
-_ROBOTS: dict[str, type[Robot]] = {CartPole.name: CartPole}
+_ROBOTS: dict[str, type[Robot]] = {cls.name: cls for cls in (CartPole, Arm, Biped)}
 
 
 def register_robot(cls: type[Robot], *, replace: bool = False) -> type[Robot]:

@@ -1,4 +1,10 @@
-"""Conformance of every registered robot on every task (dm_control style): one test suite, all robots."""
+"""Conformance of every registered robot on every task (dm_control style): one test suite, all robots.
+
+Each robot must keep finite float64 states, respect its action bounds, give the same trajectory for
+the same seed, randomise its initial state, keep noise off the physics, refuse misuse, score its
+target as a success, and survive the platform path: a ``run_rollout`` result written to MCAP with
+``write_trial_mcap`` reads back unchanged.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +13,10 @@ import pytest
 
 from robots.base import Robot
 from robots.registry import get_robot, make_robot, register_robot, robot_names
-from schemas.specs import ROBOT_DIMS, TaskConfig
+from schemas.messages import RolloutJob
+from schemas.specs import ROBOT_DIMS, RandomPolicySpec, TaskConfig, TrialSpec
+from workers.sim.recording import read_trial_mcap, write_trial_mcap
+from workers.sim.rollout import run_rollout, trial_generators
 
 CASES = [(name, task) for name in robot_names() for task in get_robot(name).tasks]
 
@@ -23,8 +32,12 @@ def rollout(robot: Robot, seed: int, actions: np.ndarray) -> np.ndarray:
     return np.array(states)
 
 
+def random_actions(robot: Robot, n: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(robot.action_low, robot.action_high, size=(n, robot.action_dim))
+
+
 def test_registry() -> None:
-    assert "cartpole" in robot_names()
+    assert {"cartpole", "arm", "biped"} <= set(robot_names())
     with pytest.raises(KeyError, match="unknown robot"):
         get_robot("toaster")
     with pytest.raises(ValueError, match="already registered"):
@@ -38,6 +51,7 @@ def test_registry() -> None:
 @pytest.mark.parametrize(("name", "task"), CASES)
 def test_dimensions_and_bounds(name: str, task: str) -> None:
     robot = build(name, task)
+    assert robot.config_type().name == name
     assert (robot.state_dim, robot.action_dim) == ROBOT_DIMS[name]
     assert len(robot.state_names) == robot.state_dim and len(robot.action_names) == robot.action_dim
     assert all(0 <= i < robot.state_dim for i in robot.angle_indices)
@@ -50,9 +64,18 @@ def test_dimensions_and_bounds(name: str, task: str) -> None:
 
 
 @pytest.mark.parametrize(("name", "task"), CASES)
+def test_states_are_finite_float64(name: str, task: str) -> None:
+    robot = build(name, task)
+    states = rollout(robot, 1, random_actions(robot, 40, 1))
+    assert states.dtype == np.float64 and states.shape == (41, robot.state_dim)
+    assert np.all(np.isfinite(states))
+    assert robot.state.dtype == np.float64
+
+
+@pytest.mark.parametrize(("name", "task"), CASES)
 def test_same_seed_same_trajectory(name: str, task: str) -> None:
     robot = build(name, task, noise_std=0.01)
-    actions = np.random.default_rng(9).uniform(robot.action_low, robot.action_high, size=(15, robot.action_dim))
+    actions = random_actions(robot, 15, 9)
     a, b = rollout(robot, 3, actions), rollout(build(name, task, noise_std=0.01), 3, actions)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, rollout(robot, 4, actions))
@@ -62,7 +85,8 @@ def test_same_seed_same_trajectory(name: str, task: str) -> None:
 def test_initial_state_is_randomised(name: str, task: str) -> None:
     robot = build(name, task)
     starts = np.array([robot.reset(np.random.default_rng(s)) for s in range(20)])
-    assert np.all(starts.std(0) > 0)
+    assert len({s.tobytes() for s in starts}) == len(starts)  # every seed gives its own start
+    assert np.count_nonzero(starts.std(0) > 0) >= robot.state_dim // 2  # most dimensions vary
     assert np.all(np.abs(starts.mean(0) - robot.target) < 10)  # sanity: finite, near the workspace
 
 
@@ -77,12 +101,13 @@ def test_actions_are_clipped_to_bounds(name: str, task: str) -> None:
     robot.step(robot.action_low * 50.0)
     np.testing.assert_array_equal(robot.data.ctrl, robot.action_low)
     np.testing.assert_array_equal(robot.clip_action(robot.action_high * 3), robot.action_high)
+    np.testing.assert_allclose(robot.model.actuator_ctrlrange, np.column_stack([robot.action_low, robot.action_high]))
 
 
 @pytest.mark.parametrize(("name", "task"), CASES)
 def test_noise_only_on_the_observation(name: str, task: str) -> None:
     clean, noisy = build(name, task), build(name, task, noise_std=0.05)
-    actions = np.random.default_rng(2).uniform(clean.action_low, clean.action_high, size=(10, clean.action_dim))
+    actions = random_actions(clean, 10, 2)
     rng_clean, rng_noisy = np.random.default_rng(7), np.random.default_rng(7)
     clean.reset(rng_clean)
     noisy.reset(rng_noisy)
@@ -105,6 +130,8 @@ def test_misuse_is_refused(name: str, task: str) -> None:
         robot.step(np.full(robot.action_dim, np.nan))
     with pytest.raises(ValueError, match="entries"):
         robot.step(np.zeros(robot.action_dim + 1))
+    with pytest.raises(ValueError, match="entries"):
+        robot.set_state(np.zeros(robot.state_dim + 1))
 
 
 @pytest.mark.parametrize(("name", "task"), CASES)
@@ -113,4 +140,42 @@ def test_cost_and_success_at_target(name: str, task: str) -> None:
     assert robot.cost(robot.target) == pytest.approx(0.0, abs=1e-12)
     assert robot.success(np.tile(robot.target, (20, 1)))
     robot.reset(np.random.default_rng(0))
-    assert 0.0 <= robot.cost(robot.state) <= 1.0
+    assert np.isfinite(robot.cost(robot.state))
+    assert robot.last_cost is None and not robot.terminated
+
+
+@pytest.mark.parametrize(("name", "task"), CASES)
+def test_step_costs_add_up_to_the_rollout_total(name: str, task: str) -> None:
+    job = job_for(name, task, seed=5, policy=RandomPolicySpec())
+    traj = run_rollout(job)
+    robot = make_robot(job.robot, job.task)
+    robot.reset(trial_generators(job.trial.seed)[0])
+    costs = []
+    for a in traj.actions:  # replay: same generator, same actions, same observations and costs
+        obs = robot.step(a)
+        assert robot.cost(obs) == robot.last_cost
+        costs.append(robot.last_cost)
+    np.testing.assert_array_equal(costs, traj.costs)
+    assert traj.result.total_cost == pytest.approx(float(np.sum(costs)), abs=1e-12)
+
+
+def job_for(name: str, task: str, *, seed: int, policy: object) -> RolloutJob:
+    cls = get_robot(name)
+    return RolloutJob(experiment_id="conformance", trial_index=3, robot=cls.config_type(noise_std=0.01),
+                      task=TaskConfig(name=task, duration_s=1.0), trial=TrialSpec(policy=policy, seed=seed))
+
+
+@pytest.mark.parametrize(("name", "task"), CASES)
+def test_mcap_round_trip(name: str, task: str) -> None:
+    job = job_for(name, task, seed=11, policy=RandomPolicySpec())
+    traj = run_rollout(job)
+    assert traj.result.failure_reason is None
+    back = read_trial_mcap(write_trial_mcap(job, traj))
+    assert not back.recovered
+    np.testing.assert_array_equal(back.states, traj.states)
+    np.testing.assert_array_equal(back.actions, traj.actions)
+    np.testing.assert_array_equal(back.costs, traj.costs)
+    assert back.result == traj.result
+    assert back.info is not None and back.info.robot == job.robot and back.info.task == job.task
+    assert back.info.state_names == list(get_robot(name).state_names)
+    assert back.info.action_names == list(get_robot(name).action_names)

@@ -131,6 +131,8 @@ def run_rollout(job: RolloutJob, should_stop: Callable[[], bool] | None = None, 
         done = k + 1
         if on_step is not None:
             on_step(robot, k, state, action, cost)
+        if robot.terminated:  # e.g. the biped fell: the fall is in the cost, the rest is not simulated
+            break
 
     states, actions, costs = states[: done + 1], actions[:done], costs[:done]
     result = TrialResult(

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+import workers.sim.gait  # noqa: F401  (registers the "gait" policy kind)
 from orchestrator.monitor import Monitor, normalize_url, safe_name
 from robots.base import Robot
 from schemas import keys

@@ -7,7 +7,8 @@ diagnostics and predictions. Strategies are pure: no I/O, no logging, randomness
 derived here from ``spec.seed`` and the iteration. Model-based strategies that need whole trajectories
 get a :class:`TrialData` accessor; the service injects it, the strategy never opens files itself.
 
-The helpers turn policy parameter vectors (row-major ``U x S`` gains) into linear policies and back,
+The helpers turn policy parameter vectors (row-major ``U x S`` gains, or the biped's 8 gait parameters
+when ``algorithm.policy == "gait"``) into policy specs and back,
 derive per-trial seeds and collect the usable observations (failed trials excluded) of a job.
 """
 
@@ -24,7 +25,7 @@ import numpy as np
 
 from schemas.errors import GplabError
 from schemas.messages import LearnJob, Proposal, TrialRecord
-from schemas.specs import ROBOT_DIMS, ExperimentSpec, LinearPolicySpec, TrialSpec
+from schemas.specs import GAIT_PARAMS, ROBOT_DIMS, ExperimentSpec, GaitPolicySpec, LinearPolicySpec, TrialSpec
 
 #: Trial seeds lie in ``[0, 2**63)`` (the range :class:`~schemas.specs.TrialSpec` accepts).
 SEED_BOUND = 2**63
@@ -171,20 +172,46 @@ def trial_seeds(spec_seed: int, iteration: int, n: int) -> list[int]:
 # ----------------------------------------------------------------------------------- policy <-> params
 
 
-def policy_shape(spec: ExperimentSpec) -> tuple[int, int]:
-    """``(U, S)``: actions and state size of the spec's robot (the linear gain matrix shape)."""
+class PolicyShape(tuple[int, int]):
+    """``(U, S)`` of the parameter matrix, tagged with the policy kind a parameter vector maps onto.
+
+    It compares, unpacks and multiplies out like the plain ``(U, S)`` tuple. ``kind`` is ``"linear"``
+    (a ``U x S`` gain matrix) or ``"gait"`` (the biped's gait controller: ``(1, GAIT_PARAMS)``).
+    """
+
+    kind: str
+
+    def __new__(cls, u: int, s: int, kind: str = "linear") -> PolicyShape:
+        obj = super().__new__(cls, (u, s))
+        obj.kind = kind
+        return obj
+
+
+def policy_shape(spec: ExperimentSpec) -> PolicyShape:
+    """``(U, S)``: actions and state size of the spec's robot (the linear gain matrix shape), or
+    ``(1, GAIT_PARAMS)`` tagged ``kind="gait"`` when ``spec.algorithm.policy == "gait"``."""
+    if getattr(spec.algorithm, "policy", "linear") == "gait":
+        return PolicyShape(1, GAIT_PARAMS, "gait")
     s, u = ROBOT_DIMS[spec.robot.name]  # same unpacking as the spec validator
-    return u, s
+    return PolicyShape(u, s)
 
 
-def params_to_policy(params: Sequence[float], shape: tuple[int, int]) -> LinearPolicySpec:
-    """Map a row-major parameter vector of length ``U * S`` onto a clipped linear policy.
+def params_to_policy(params: Sequence[float], shape: tuple[int, int]) -> LinearPolicySpec | GaitPolicySpec:
+    """Map a parameter vector onto the policy ``shape`` describes.
+
+    A plain ``(U, S)`` tuple (or a :class:`PolicyShape` of kind ``"linear"``) takes a row-major vector
+    of length ``U * S`` onto a clipped linear policy; a :class:`PolicyShape` of kind ``"gait"`` takes
+    the 8 gait parameters onto a :class:`~schemas.specs.GaitPolicySpec`.
 
     Raises:
-        StrategyError: The vector length does not match ``shape``.
+        StrategyError: The vector length does not match ``shape``, or a gait parameter is not finite.
     """
     u, s = shape
     values = [float(v) for v in params]
+    if getattr(shape, "kind", "linear") == "gait":
+        if len(values) != GAIT_PARAMS or not all(math.isfinite(v) for v in values):
+            raise StrategyError(f"expected {GAIT_PARAMS} finite gait parameters, got {values}")
+        return GaitPolicySpec(params=values)
     if len(values) != u * s:
         raise StrategyError(
             f"expected {u * s} policy parameters for a {u}x{s} gain matrix, got {len(values)}"
@@ -194,7 +221,10 @@ def params_to_policy(params: Sequence[float], shape: tuple[int, int]) -> LinearP
 
 
 def policy_to_params(policy: Any) -> list[float] | None:
-    """Row-major parameter vector of a linear policy; ``None`` for any other policy kind."""
+    """Parameter vector of a linear policy (row-major gains) or a gait policy (its 8 parameters);
+    ``None`` for any other policy kind."""
+    if isinstance(policy, GaitPolicySpec):
+        return [float(v) for v in policy.params]
     if not isinstance(policy, LinearPolicySpec):
         return None
     return [float(v) for row in policy.weights for v in row]

@@ -1,0 +1,83 @@
+"""The biped robot: joins the generated MJCF model (:mod:`.model`) and the ``walk`` task (:mod:`.task`).
+
+Built by :func:`robots.registry.make_robot` for rollout jobs whose robot is ``biped``. The state is
+MuJoCo's ``qpos`` followed by its ``qvel`` over the seven joints in the order of
+:data:`robots.biped.task.STATE_NAMES` (``rootx, rootz, pitch, hip_left, knee_left, hip_right,
+knee_right``), so ``S = 14``; the actions are the four joint torques ``[hip_left, knee_left,
+hip_right, knee_right]`` (N m), each within ``[-max_torque, max_torque]``. A fall is terminal (see
+:meth:`robots.base.Task.terminal`): after it the robot holds still and further steps cost nothing.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import mujoco
+import numpy as np
+
+from robots.base import Robot, Task
+from robots.biped.model import biped_mjcf
+from robots.biped.task import STATE_NAMES, WalkTask, leg_points
+from schemas.specs import ROBOT_TASKS, BipedConfig, TaskConfig
+
+#: Joint names in state order (positions first, then the same order for velocities).
+JOINTS = ("rootx", "rootz", "pitch", "hip_left", "knee_left", "hip_right", "knee_right")
+
+
+class Biped(Robot):
+    """Planar biped on a boom: torso, two legs of thigh and shank, point-like feet, four torque motors.
+
+    Args:
+        config: Physical parameters.
+        task_config: ``walk``.
+    """
+
+    name: ClassVar[str] = "biped"
+    config_type: ClassVar[type[BipedConfig]] = BipedConfig
+    tasks: ClassVar[tuple[str, ...]] = ROBOT_TASKS["biped"]
+    state_names: ClassVar[tuple[str, ...]] = STATE_NAMES
+    action_names: ClassVar[tuple[str, ...]] = ("hip_left", "knee_left", "hip_right", "knee_right")
+    angle_indices: ClassVar[tuple[int, ...]] = (2, 3, 4, 5, 6)
+
+    config: BipedConfig
+    task: WalkTask
+
+    def __init__(self, config: BipedConfig, task_config: TaskConfig) -> None:
+        super().__init__(config, task_config)
+        joints = [self.model.joint(n) for n in JOINTS]
+        self._q = np.array([int(j.qposadr[0]) for j in joints])
+        self._v = np.array([int(j.dofadr[0]) for j in joints])
+        actuated = [self.model.actuator(n).trnid[0] for n in self.action_names]
+        if [self.model.joint(int(j)).name for j in actuated] != list(self.action_names):
+            raise AssertionError("actuator order does not match the action names")
+
+    @property
+    def leg_length(self) -> float:
+        """``thigh_length + shank_length`` (m)."""
+        return float(self.config.thigh_length + self.config.shank_length)
+
+    def _build_model(self) -> mujoco.MjModel:
+        return mujoco.MjModel.from_xml_string(biped_mjcf(self.config))
+
+    def _make_task(self, task_config: TaskConfig) -> Task:
+        c = self.config
+        return WalkTask(task_config, c.thigh_length, c.shank_length, c.dt, c.start_perturbation)
+
+    def _read_state(self) -> np.ndarray:
+        return np.concatenate([self.data.qpos[self._q], self.data.qvel[self._v]]).astype(np.float64)
+
+    def _write_state(self, state: np.ndarray) -> None:
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.shape != (len(STATE_NAMES),):
+            raise ValueError(f"a biped state has {len(STATE_NAMES)} entries, got shape {s.shape}")
+        self.data.qpos[self._q] = s[:7]
+        self.data.qvel[self._v] = s[7:]
+
+    def foot_positions(self) -> dict[str, np.ndarray]:
+        """``(2,)`` current foot-centre positions ``(x, z)`` per side, from MuJoCo's kinematics."""
+        return {side: self.data.site(f"foot_{side}").xpos[[0, 2]].copy() for side in ("left", "right")}
+
+    def kinematic_feet(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        """``(2,)`` foot-centre positions per side computed from a state by planar kinematics."""
+        c = self.config
+        return {side: leg_points(state, c.thigh_length, c.shank_length, side)[1] for side in ("left", "right")}

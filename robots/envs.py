@@ -1,0 +1,116 @@
+"""Gymnasium environments around the robots, for users who want them outside the platform.
+
+Importing :mod:`robots` registers one environment per robot with Gymnasium (:func:`register_envs`)::
+
+    import gymnasium, robots
+    env = gymnasium.make("gplab/Biped-v0")                    # or gplab/CartPole-v0, gplab/Arm-v0
+    env = gymnasium.make("gplab/Arm-v0", robot_config={"target": (0.3, 0.6)},
+                         task={"name": "reach", "duration_s": 2.0})
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+
+:class:`RobotEnv` drives exactly the robot a sim worker drives (:func:`robots.registry.make_robot`):
+the observation is the robot's state (float64, with the configured measurement noise), the action is
+clipped to the robot's bounds, and the reward is the negated step cost (:attr:`Robot.last_cost`), so
+an episode's return is the negated total cost a platform trial reports. An episode is *terminated*
+when the task says so (the biped fell) and *truncated* after the trial's ``round(duration_s / dt)``
+control steps. All randomness (initial state, noise) comes from the environment's ``np_random``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from robots.base import Robot
+from robots.registry import get_robot, make_robot
+from schemas.specs import TaskConfig
+
+#: Environment id per robot name, and the task each environment runs by default.
+ENV_IDS: dict[str, str] = {"cartpole": "gplab/CartPole-v0", "arm": "gplab/Arm-v0", "biped": "gplab/Biped-v0"}
+DEFAULT_TASKS: dict[str, dict[str, Any]] = {
+    "cartpole": {"name": "swingup", "duration_s": 3.0},
+    "arm": {"name": "reach", "duration_s": 3.0},
+    "biped": {"name": "walk", "duration_s": 10.0},
+}
+
+
+class RobotEnv(gymnasium.Env[np.ndarray, np.ndarray]):
+    """One gplab robot and task as a Gymnasium environment.
+
+    Args:
+        robot: Registered robot name (``cartpole``, ``arm``, ``biped``).
+        robot_config: The robot's parameters: a config model or a mapping of fields (defaults: the
+            config's defaults).
+        task: The task: a :class:`~schemas.specs.TaskConfig` or a mapping of its fields (default:
+            :data:`DEFAULT_TASKS` of the robot).
+
+    Attributes:
+        robot: The underlying :class:`~robots.base.Robot`.
+        observation_space: ``Box(-inf, inf, (S,), float64)``.
+        action_space: ``Box(action_low, action_high, (U,), float64)``.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - Gymnasium's own declaration
+
+    def __init__(self, robot: str = "cartpole", robot_config: Any = None, task: Any = None) -> None:
+        cls = get_robot(robot)
+        if robot_config is None or isinstance(robot_config, dict):
+            config = cls.config_type(**(robot_config or {}))
+        else:
+            config = robot_config
+        if task is None or isinstance(task, dict):
+            task_config = TaskConfig(**(task or DEFAULT_TASKS.get(robot, {"name": cls.tasks[0]})))
+        else:
+            task_config = task
+        self.robot: Robot = make_robot(config, task_config)
+        s, low, high = self.robot.state_dim, self.robot.action_low, self.robot.action_high
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(s,), dtype=np.float64)
+        self.action_space = spaces.Box(low, high, shape=low.shape, dtype=np.float64)
+        self._k = 0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode: draw the initial state from the task with ``np_random``.
+
+        Args:
+            seed: Reseeds ``np_random`` when given (same seed, same episode for the same actions).
+            options: Unused.
+
+        Returns:
+            ``(observation, info)`` with ``info["t"] = 0.0``.
+        """
+        super().reset(seed=seed)
+        self._k = 0
+        obs = self.robot.reset(self.np_random)
+        return obs.copy(), {"t": 0.0}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply ``action`` (clipped to the bounds) for one control period.
+
+        Returns:
+            ``(observation, reward, terminated, truncated, info)``: ``reward = -cost`` of the step;
+            ``info`` holds ``cost``, ``t`` (s) and ``step``.
+
+        Raises:
+            robots.base.SimulationDiverged: if the physics became unstable.
+        """
+        obs = self.robot.step(np.asarray(action, dtype=np.float64))
+        cost = self.robot.last_cost
+        assert cost is not None
+        self._k += 1
+        terminated = bool(self.robot.terminated)
+        truncated = not terminated and self._k >= self.robot.steps
+        info = {"cost": float(cost), "t": self._k * self.robot.dt, "step": self._k}
+        return obs.copy(), -float(cost), terminated, truncated, info
+
+
+def register_envs() -> None:
+    """Register ``gplab/CartPole-v0``, ``gplab/Arm-v0`` and ``gplab/Biped-v0`` (once; idempotent)."""
+    for robot, env_id in ENV_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point="robots.envs:RobotEnv", kwargs={"robot": robot})
