@@ -9,6 +9,7 @@ lease id, so a retry after a lost reply is never counted twice, and a stale leas
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import signal
@@ -17,10 +18,12 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from pathlib import Path
 
 import zenoh
 
 from orchestrator.bus import open_client, request
+from orchestrator.monitor import Monitor
 from schemas import keys
 from schemas.errors import ConflictError, GplabError, StaleLeaseError, UnavailableError
 from schemas.messages import (
@@ -195,3 +198,29 @@ def stop_on_signals(loop: LeaseLoop) -> None:
                     loop.stop()
 
         threading.Thread(target=watch_parent, daemon=True).start()
+
+
+def service_parser(prog: str, description: str, role: str) -> argparse.ArgumentParser:
+    """The options every worker and learner process takes (``--connect``, ``--lab``, ``--id``, ...)."""
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    ap.add_argument("--connect", default=None, help="orchestrator endpoint (default $GPLAB_CONNECT or local)")
+    ap.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
+    ap.add_argument("--id", default=None, help=f"{role} id (default: derived from host and pid)")
+    ap.add_argument("--data-dir", type=Path, default=Path(os.environ.get("GPLAB_DATA", "data")),
+                    help=f"where this {role} saves its Rerun recordings (experiments/<id>/rerun/; default data)")
+    ap.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
+                    help="also stream to this Rerun gRPC server (default $GPLAB_RERUN_URL)")
+    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "INFO"))
+    return ap
+
+
+def run_service(loop: LeaseLoop, monitor: Monitor, name: str) -> int:
+    """Serve until SIGTERM/SIGINT (or the launcher vanishes), then close the session and the recordings."""
+    stop_on_signals(loop)
+    try:
+        loop.run()
+    finally:
+        loop.close()
+        monitor.close()
+        log.info("%s stopped", name)
+    return 0

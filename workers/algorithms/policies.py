@@ -26,6 +26,7 @@ the optimised parameters: RBF ``[centres, targets, log_lengthscales]`` and linea
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Sequence
 from typing import Any
 
@@ -51,7 +52,7 @@ def _t(value: Any, shape: tuple[int, ...], name: str) -> Tensor:
     return t
 
 
-class Policy:
+class Policy(abc.ABC):
     """Common squash, feature handling and (de)serialisation.
 
     Attributes:
@@ -80,22 +81,25 @@ class Policy:
         return self.u_max.shape[0]
 
     # --- to be provided by subclasses -------------------------------------------------
+    @abc.abstractmethod
     def _pre_act(self, phi: Tensor) -> Tensor:
-        raise NotImplementedError
+        """Implemented by each policy type."""
 
+    @abc.abstractmethod
     def _pre_moments(self, m: Tensor, s: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        raise NotImplementedError
+        """Implemented by each policy type."""
 
+    @abc.abstractmethod
     def to_flat(self) -> Tensor:
         """Optimised parameters as one ``(P,)`` vector."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def with_flat(self, theta: Tensor) -> Policy:
         """New policy with parameters from ``theta`` ``(P,)`` (autograd flows to ``theta``)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def _param_dict(self) -> dict[str, Any]:
-        raise NotImplementedError
+        """Implemented by each policy type."""
 
     # --- shared ---------------------------------------------------------------------------
     def _squash(self, a: Tensor) -> Tensor:

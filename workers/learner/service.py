@@ -12,14 +12,12 @@ posterior slices through the incumbent (:func:`workers.monitoring.learner.bo_sli
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import socket
 import sys
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -31,7 +29,7 @@ from schemas.errors import SpecError
 from schemas.messages import Completion, LearnJob, Lease, TrialDataRequest, WorkerDescriptor
 from workers.learner.strategies import Strategy, TrialData, get_strategy
 from workers.monitoring.learner import bo_slices, log_proposal
-from workers.runtime import JobContext, LeaseLoop, new_worker_id, stop_on_signals
+from workers.runtime import JobContext, LeaseLoop, new_worker_id, run_service, service_parser
 
 log = logging.getLogger("gplab.learner")
 
@@ -88,17 +86,9 @@ def learn_handler(worker_id: str, lab: str, session_of: Callable[[], zenoh.Sessi
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="gplab learner", description="run a learner service")
-    ap.add_argument("--connect", default=None, help="orchestrator endpoint (default $GPLAB_CONNECT or local)")
-    ap.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
-    ap.add_argument("--id", default=None)
+    ap = service_parser("gplab learner", "run a learner service", "learner")
     ap.add_argument("--threads", type=int, default=int(os.environ.get("GPLAB_TORCH_THREADS", "1")),
                     help="torch threads for this learner (default 1)")
-    ap.add_argument("--data-dir", type=Path, default=Path(os.environ.get("GPLAB_DATA", "data")),
-                    help="where this learner saves its Rerun recordings (experiments/<id>/rerun/; default data)")
-    ap.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
-                    help="also stream to this Rerun gRPC server (default $GPLAB_RERUN_URL)")
-    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "INFO"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
@@ -119,11 +109,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     loop = LeaseLoop(desc, learn_handler(worker_id, args.lab, lambda: holder[0].session, monitor),
                      connect=args.connect, lab=args.lab)
     holder.append(loop)
-    stop_on_signals(loop)
-    try:
-        loop.run()
-    finally:
-        loop.close()
-        monitor.close()
-        log.info("learner %s stopped", worker_id)
-    return 0
+    return run_service(loop, monitor, f"learner {worker_id}")

@@ -12,7 +12,6 @@ live to ``--rerun-url`` when given; monitoring is best effort and never fails a 
 
 from __future__ import annotations
 
-import argparse
 import base64
 import logging
 import os
@@ -20,17 +19,15 @@ import socket
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
 import workers.sim.gait  # noqa: F401  (registers the "gait" policy kind)
 from orchestrator.monitor import Monitor, normalize_url, safe_name
 from robots.base import Robot
-from schemas import keys
 from schemas.messages import Completion, Lease, RolloutJob, WorkerDescriptor
 from workers.monitoring.sim import TrialStream
-from workers.runtime import JobContext, LeaseLoop, new_worker_id, stop_on_signals
+from workers.runtime import JobContext, LeaseLoop, new_worker_id, run_service, service_parser
 from workers.sim.recording import write_trial_mcap
 from workers.sim.rollout import StepCallback, run_rollout
 
@@ -95,18 +92,10 @@ def rollout_handler(worker_id: str, realtime: float = 0.0, monitor: Monitor | No
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="gplab worker", description="run a simulated robot worker")
+    ap = service_parser("gplab worker", "run a simulated robot worker", "worker")
     ap.add_argument("--robot", required=True, help="robot this worker simulates (e.g. cartpole)")
-    ap.add_argument("--connect", default=None, help="orchestrator endpoint (default $GPLAB_CONNECT or local)")
-    ap.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
-    ap.add_argument("--id", default=None, help="worker id (default: robot-host-pid-xxxx)")
     ap.add_argument("--realtime", type=float, default=float(os.environ.get("GPLAB_REALTIME", "0")),
                     help="pace the simulation at this multiple of real time (default 0: as fast as possible)")
-    ap.add_argument("--data-dir", type=Path, default=Path(os.environ.get("GPLAB_DATA", "data")),
-                    help="where this worker saves its Rerun recordings (experiments/<id>/rerun/; default data)")
-    ap.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
-                    help="also stream to this Rerun gRPC server (default $GPLAB_RERUN_URL)")
-    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "INFO"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
@@ -124,11 +113,4 @@ def main(argv: Sequence[str] | None = None) -> int:
                             pid=os.getpid())
     monitor = Monitor(f"worker-{safe_name(worker_id)}", args.data_dir, url)
     loop = LeaseLoop(desc, rollout_handler(worker_id, args.realtime, monitor), connect=args.connect, lab=args.lab)
-    stop_on_signals(loop)
-    try:
-        loop.run()
-    finally:
-        loop.close()
-        monitor.close()
-        log.info("worker %s stopped", worker_id)
-    return 0
+    return run_service(loop, monitor, f"worker {worker_id}")
