@@ -23,6 +23,7 @@ that stops at :attr:`Robot.terminated` report the same total cost.
 from __future__ import annotations
 
 import abc
+import math
 from typing import Any, ClassVar
 
 import mujoco
@@ -80,6 +81,56 @@ class Task(abc.ABC):
     def terminal(self, state: np.ndarray) -> bool:
         """Whether reaching ``state`` ends the trial early (e.g. a fall). The default: never."""
         return False
+
+
+
+class DistanceTask(Task):
+    """A task scored by a distance ``d`` to a goal (pole tip, hand): PILCO's saturating cost
+    ``1 - exp(-d^2 / (2 w^2))``, and success when ``d <= success_radius`` at each of the last
+    ``success_steps`` control steps. Subclasses give :meth:`distances` and set ``width``,
+    ``success_radius`` and ``success_steps``.
+    """
+
+    width: float
+    success_radius: float
+    success_steps: int
+
+    @abc.abstractmethod
+    def distances(self, states: np.ndarray) -> np.ndarray:
+        """``(...)`` distance (m) to the goal for ``(..., S)`` states."""
+
+    def costs(self, states: np.ndarray) -> np.ndarray:
+        """Saturating cost of each of ``(..., S)`` states, in ``[0, 1)``."""
+        d = self.distances(states)
+        return 1.0 - np.exp(-(d**2) / (2.0 * self.width**2))
+
+    def cost(self, state: np.ndarray) -> float:
+        """Saturating cost of one ``(S,)`` state."""
+        return float(self.costs(np.asarray(state, dtype=np.float64)))
+
+    @property
+    def success_cost(self) -> float:
+        """Cost at the success radius: a state is within it exactly when its cost is at most this."""
+        return float(1.0 - math.exp(-(self.success_radius**2) / (2.0 * self.width**2)))
+
+    def success(self, history: np.ndarray) -> bool:
+        """Whether the distance stayed within ``success_radius`` over the last ``success_steps`` steps.
+
+        Args:
+            history: ``(T, S)`` reached states or ``(T,)`` per-step costs, in time order (the cost is
+                monotone in the distance, so both forms agree).
+
+        Returns:
+            ``False`` when the history is shorter than the success window.
+        """
+        h = np.asarray(history, dtype=np.float64)
+        n = self.success_steps
+        if h.ndim == 2:
+            return h.shape[0] >= n and bool(np.all(self.distances(h[-n:]) <= self.success_radius))
+        if h.ndim == 1:
+            # A tiny slack keeps the equivalence with the distance test despite rounding in exp().
+            return h.shape[0] >= n and bool(np.all(h[-n:] <= self.success_cost + 1e-12))
+        raise ValueError(f"history must be (T, S) states or (T,) costs, got shape {h.shape}")
 
 
 class Robot(abc.ABC):

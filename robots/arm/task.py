@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from robots.base import Task
+from robots.base import DistanceTask
 from schemas.specs import TaskConfig
 
 #: Success radius around the target (m).
@@ -65,7 +65,7 @@ def inverse_kinematics(point: tuple[float, float], link_lengths: tuple[float, fl
     return q1, q2
 
 
-class ReachTask(Task):
+class ReachTask(DistanceTask):
     """Bring the hand to a fixed target and hold it there.
 
     Args:
@@ -85,6 +85,7 @@ class ReachTask(Task):
         self.hand_target = np.array([float(target[0]), float(target[1])])
         self.joint_limit = float(joint_limit)
         self.width = float(config.cost_width)
+        self.success_radius = SUCCESS_RADIUS
         self.success_steps = max(1, round(SUCCESS_TIME / dt))
         q1, q2 = inverse_kinematics((target[0], target[1]), self.link_lengths)
         self._target_state = np.array([q1, q2, 0.0, 0.0])
@@ -111,35 +112,3 @@ class ReachTask(Task):
         """``(...)`` distance (m) of the hand to the target for ``(..., 4)`` states."""
         d: np.ndarray = np.linalg.norm(hand_position(states, self.link_lengths) - self.hand_target, axis=-1)
         return d
-
-    def costs(self, states: np.ndarray) -> np.ndarray:
-        """Saturating cost ``1 - exp(-d^2 / (2 w^2))`` of each of ``(..., 4)`` states, in ``[0, 1)``."""
-        d = self.distances(states)
-        return 1.0 - np.exp(-(d**2) / (2.0 * self.width**2))
-
-    def cost(self, state: np.ndarray) -> float:
-        """Saturating cost of one ``(4,)`` state."""
-        return float(self.costs(np.asarray(state, dtype=np.float64)))
-
-    @property
-    def success_cost(self) -> float:
-        """Cost at the success radius: a state is within it exactly when its cost is at most this."""
-        return float(1.0 - math.exp(-(SUCCESS_RADIUS**2) / (2.0 * self.width**2)))
-
-    def success(self, history: np.ndarray) -> bool:
-        """Whether the hand stayed within :data:`SUCCESS_RADIUS` over the last :data:`SUCCESS_TIME`.
-
-        Args:
-            history: ``(T, 4)`` reached states or ``(T,)`` per-step costs, in time order (the cost
-                is monotone in the distance, so both forms agree).
-
-        Returns:
-            ``False`` when the history is shorter than the success window.
-        """
-        h = np.asarray(history, dtype=np.float64)
-        n = self.success_steps
-        if h.ndim == 2:
-            return h.shape[0] >= n and bool(np.all(self.distances(h[-n:]) <= SUCCESS_RADIUS))
-        if h.ndim == 1:
-            return h.shape[0] >= n and bool(np.all(h[-n:] <= self.success_cost + 1e-12))
-        raise ValueError(f"history must be (T, 4) states or (T,) costs, got shape {h.shape}")

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from robots.base import Task
+from robots.base import DistanceTask
 from schemas.specs import TaskConfig
 
 #: Success radius around the upright tip position (m).
@@ -71,7 +71,7 @@ def tip_distance(states: np.ndarray, pole_length: float) -> np.ndarray:
     return d
 
 
-class CartPoleTask(Task):
+class CartPoleTask(DistanceTask):
     """One cart-pole task (``swingup`` or ``balance``): PILCO's saturating tip-distance cost.
 
     Args:
@@ -86,6 +86,8 @@ class CartPoleTask(Task):
         super().__init__(config, dt)
         self.pole_length = float(pole_length)
         self.width = float(config.cost_width)
+        self.success_radius = SUCCESS_RADIUS
+        self.success_steps = SUCCESS_STEPS
         self._mean, self._std = _INITIAL[config.name]
 
     @property
@@ -114,46 +116,6 @@ class CartPoleTask(Task):
         """
         return self._mean + self._std * rng.standard_normal(4)
 
-    def costs(self, states: np.ndarray) -> np.ndarray:
-        """Saturating cost ``1 - exp(-d^2 / (2 w^2))`` of each state.
-
-        Args:
-            states: ``(..., 4)`` states.
-
-        Returns:
-            ``(...)`` costs in ``[0, 1)``.
-        """
-        d = tip_distance(states, self.pole_length)
-        return 1.0 - np.exp(-(d**2) / (2.0 * self.width**2))
-
-    def cost(self, state: np.ndarray) -> float:
-        """Saturating cost of one ``(4,)`` state."""
-        return float(self.costs(np.asarray(state, dtype=np.float64)))
-
-    @property
-    def success_cost(self) -> float:
-        """Cost at the success radius: a state is within it exactly when its cost is at most this."""
-        return float(1.0 - math.exp(-(SUCCESS_RADIUS**2) / (2.0 * self.width**2)))
-
-    def success(self, history: np.ndarray) -> bool:
-        """Whether the tip stayed within :data:`SUCCESS_RADIUS` over the last :data:`SUCCESS_STEPS`.
-
-        Args:
-            history: Either ``(T, 4)`` states or ``(T,)`` per-step costs, in time order, one per
-                control step (the states reached by the actions, excluding the initial state). The
-                cost is monotone in the tip distance, so both forms give the same answer.
-
-        Returns:
-            ``False`` when fewer than :data:`SUCCESS_STEPS` entries are given.
-        """
-        h = np.asarray(history, dtype=np.float64)
-        if h.ndim == 2:
-            if h.shape[0] < SUCCESS_STEPS:
-                return False
-            return bool(np.all(tip_distance(h[-SUCCESS_STEPS:], self.pole_length) <= SUCCESS_RADIUS))
-        if h.ndim == 1:
-            if h.shape[0] < SUCCESS_STEPS:
-                return False
-            # A tiny slack keeps the equivalence with the distance test despite rounding in exp().
-            return bool(np.all(h[-SUCCESS_STEPS:] <= self.success_cost + 1e-12))
-        raise ValueError(f"history must be (T, 4) states or (T,) costs, got shape {h.shape}")
+    def distances(self, states: np.ndarray) -> np.ndarray:
+        """``(...)`` distance (m) of the pole tip to the upright tip for ``(..., 4)`` states."""
+        return tip_distance(states, self.pole_length)
