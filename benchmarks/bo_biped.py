@@ -21,9 +21,8 @@ Targets: BO finds a gait that walks without falling within the budget (every see
 best speed of BO is >= 1.5x that of random search. Prints JSON and writes
 ``benchmarks/results/bo_biped.json``.
 
-The sim worker does not import the ``gait`` policy plug-in by itself yet, so the workers are started
-with a launcher that imports ``workers.sim.gait`` and then runs ``workers.sim.service.main`` with the
-usual ``--robot biped --connect ...`` arguments (see ``WORKER_LAUNCHER``; that is all it adds).
+The workers are plain ``python -m workers.sim --robot biped`` processes (the sim worker registers
+the ``gait`` policy kind itself).
 """
 
 from __future__ import annotations
@@ -56,8 +55,6 @@ from schemas.specs import ExperimentSpec, TrialSpec, load_spec, spec_from_data  
 from workers.sim.recording import read_trial_mcap  # noqa: E402
 
 EXAMPLE = ROOT / "examples" / "biped-bo-gait.yaml"
-#: How the benchmark starts a sim worker: ``python -c WORKER_LAUNCHER --robot biped --connect EP ...``.
-WORKER_LAUNCHER = "import sys, workers.sim.gait; from workers.sim.service import main; sys.exit(main(sys.argv[1:]))"
 ROBUST_SEED_BASE = 10_000
 
 
@@ -79,7 +76,7 @@ class Platform:
                                      "--data-dir", str(tmp / "data")])
         self._spawn("learner", [py, "-m", "workers.learner", "--connect", self.endpoint, "--id", "bench-learner"])
         for k in range(workers):
-            self._spawn(f"biped-{k}", [py, "-c", WORKER_LAUNCHER, "--robot", "biped", "--connect", self.endpoint,
+            self._spawn(f"biped-{k}", [py, "-m", "workers.sim", "--robot", "biped", "--connect", self.endpoint,
                                        "--id", f"bench-biped-{k}"])
 
     def _spawn(self, name: str, argv: list[str]) -> None:
@@ -225,7 +222,7 @@ def main() -> int:
                     "bo": example.model_dump(mode="json"), "random": {"kind": "random", "policy": "gait",
                                                                      "batch_size": example.batch_size},
                     "walk_definition": f"task success: >= {SUCCESS_DISTANCE} m without falling",
-                    "worker_command": f"python -c {WORKER_LAUNCHER!r} --robot biped --connect EP"},
+                    "worker_command": "python -m workers.sim --robot biped --connect EP"},
         "targets": {"bo_walks_without_falling_within_budget": "every seed", "median_speed_ratio_bo_over_random": 1.5},
         "measured": {
             "bo_seeds_that_walk": f"{sum(bo_walks)}/{len(bo_walks)}",
