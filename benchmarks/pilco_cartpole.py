@@ -24,14 +24,8 @@ import json
 import math
 import os
 import platform
-import shutil
-import signal
-import socket
 import statistics
-import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -40,14 +34,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.bus import wait_ready  # noqa: E402
-from orchestrator.sdk import Lab  # noqa: E402
-from schemas import keys  # noqa: E402
-from schemas.messages import Proposal, TrialRecord  # noqa: E402
-from schemas.specs import ExperimentSpec, spec_from_data  # noqa: E402
-from workers.sim.recording import read_trial_mcap  # noqa: E402
+from pilco_common import run_seed  # noqa: E402
 
-LAB = keys.DEFAULT_LAB
+from schemas.specs import ExperimentSpec, spec_from_data  # noqa: E402
+
 INTERACTION_LIMIT_S = 30.0
 TARGETS = {"seeds_succeeding_within_30s": "at least 9 of 10 (90 %)", "median_interaction_to_success_s": 15.0,
            "wall_clock_per_seed_s": 300.0}
@@ -55,12 +45,6 @@ TARGETS = {"seeds_succeeding_within_30s": "at least 9 of 10 (90 %)", "median_int
 ALGORITHM: dict[str, Any] = {"kind": "pilco", "policy": "rbf", "n_basis": 50, "initial_random_trials": 1,
                              "optimiser_iters": 100, "restarts": 1, "gp_iters": 150, "gp_restarts": 2,
                              "cost_width": 0.25}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def make_spec(seed: int, duration_s: float, algorithm: dict[str, Any]) -> ExperimentSpec:
@@ -72,96 +56,6 @@ def make_spec(seed: int, duration_s: float, algorithm: dict[str, Any]) -> Experi
         "budget": {"max_trials": math.floor(INTERACTION_LIMIT_S / duration_s + 1e-9), "stop_on_success": True},
         "seed": seed,
     })
-
-
-def calibration(proposal: Proposal, states: np.ndarray) -> float | None:
-    """Fraction of the entries of ``states`` ``(T+1, S)`` within the predicted mean +- 2 sigma."""
-    pred = proposal.predictions
-    if "means" not in pred:
-        return None
-    mu, sd = np.asarray(pred["means"]), np.asarray(pred["stds"])
-    k = min(len(mu), len(states))
-    return float(np.mean(np.abs(states[:k] - mu[:k]) <= 2.0 * sd[:k]))
-
-
-def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposal], files: dict[int, bytes],
-                   wall_s: float, state: str) -> dict[str, Any]:
-    by_iteration = {p.iteration: p for p in proposals}
-    rows, interaction, first = [], 0.0, None
-    calib_all: list[float] = []
-    for t in trials:
-        r = t.result
-        interaction += r.interaction_s if r is not None else 0.0
-        p = by_iteration.get(t.spec.iteration)
-        c = calibration(p, read_trial_mcap(files[t.index]).states) if p is not None and t.index in files else None
-        if c is not None:
-            calib_all.append(c)
-        rows.append({"trial": t.index, "policy": t.spec.policy.kind, "cost": r.total_cost if r else None,
-                     "success": bool(r and r.success), "interaction_s": round(interaction, 3),
-                     "expected_cost_before": p.expected_cost_before if p else None,
-                     "expected_cost_after": p.expected_cost_after if p else None,
-                     "calibration_2sigma": c})
-        if first is None and r is not None and r.success:
-            first = (t.index + 1, round(interaction, 3))
-    learn = [{"iteration": p.iteration, "learn_wall_s": round(p.diagnostics.get("learn_wall_s", math.nan), 2),
-              "gp_s": round(p.diagnostics.get("gp_seconds", 0.0), 2),
-              "opt_s": round(p.diagnostics.get("opt_seconds", 0.0), 2),
-              "evaluations": p.diagnostics.get("evaluations"), "n_points": p.diagnostics.get("n_points"),
-              "message": p.message} for p in proposals]
-    return {
-        "seed": seed,
-        "state": state,
-        "success": first is not None,
-        "trials_to_success": first[0] if first else None,
-        "interaction_s_to_success": first[1] if first else None,
-        "success_within_30s": first is not None and first[1] <= INTERACTION_LIMIT_S + 1e-9,
-        "trials": len(trials),
-        "wall_s": round(wall_s, 1),
-        "learn_wall_s_total": round(sum(x["learn_wall_s"] for x in learn if math.isfinite(x["learn_wall_s"])), 1),
-        "calibration_2sigma": round(float(np.mean(calib_all)), 3) if calib_all else None,
-        "iterations": learn,
-        "per_trial": rows,
-    }
-
-
-def run_seed(seed: int, duration_s: float, algorithm: dict[str, Any], timeout_s: float) -> dict[str, Any]:
-    tmp = Path(tempfile.mkdtemp(prefix="gplab-pilco-bench-"))
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    env = dict(os.environ, GPLAB_LOG="WARNING", PYTHONUNBUFFERED="1")
-    logs = [open(tmp / f"{n}.log", "wb") for n in ("orchestrator", "worker", "learner")]  # noqa: SIM115
-    argvs = [["orchestrator", "orchestrator", "--listen", endpoint, "--data-dir", str(tmp / "data")],
-             ["workers.sim", "--robot", "cartpole", "--connect", endpoint, "--id", "bench-w1"],
-             ["workers.learner", "--connect", endpoint, "--id", "bench-learner"]]
-    procs: list[subprocess.Popen[bytes]] = []
-    try:
-        for argv, log in zip(argvs, logs, strict=True):
-            procs.append(subprocess.Popen([sys.executable, "-m", *argv], cwd=ROOT, env=env, stdout=log,
-                                          stderr=subprocess.STDOUT, start_new_session=True))
-        lab = _connect(endpoint)
-        try:
-            _wait_for_workers(lab, {"bench-w1", "bench-learner"})
-            t0 = time.perf_counter()
-            exp = lab.submit(make_spec(seed, duration_s, algorithm))
-            final = exp.wait(timeout=timeout_s, poll_s=0.5)
-            wall = time.perf_counter() - t0
-            trials, proposals = exp.trials(), exp.proposals()
-            files = {t.index: exp.trial_data(t.index) for t in trials if t.result is not None}
-        finally:
-            lab.close()
-        return summarise_seed(seed, trials, proposals, files, wall, final.state)
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        for log in logs:
-            log.close()
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def summary(seeds: list[dict[str, Any]], duration_s: float) -> dict[str, Any]:
@@ -210,7 +104,8 @@ def main() -> int:
     seeds = []
     for seed in range(args.seed_offset, args.seed_offset + args.seeds):
         load_before = os.getloadavg()[0]
-        res = run_seed(seed, args.duration, algorithm, args.timeout)
+        res = run_seed(make_spec(seed, args.duration, algorithm), args.timeout)
+        res["success_within_30s"] = res["success"] and res["interaction_s_to_success"] <= INTERACTION_LIMIT_S + 1e-9
         res["load_avg_1min"] = {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)}
         seeds.append(res)
         brief = ("seed", "success", "trials_to_success", "interaction_s_to_success", "wall_s", "calibration_2sigma",
@@ -235,31 +130,6 @@ def main() -> int:
     args.results.parent.mkdir(parents=True, exist_ok=True)
     args.results.write_text(json.dumps(res, indent=2) + "\n")
     return 0
-
-
-def _connect(endpoint: str) -> Lab:
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            lab = Lab.connect(endpoint)
-            break
-        except Exception:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
-    wait_ready(lab.session, LAB)
-    return lab
-
-
-def _wait_for_workers(lab: Lab, ids: set[str], timeout: float = 120.0) -> None:
-    """Until the worker and the learner have registered (so start-up is not counted as learning time)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        seen = {w.descriptor.worker_id for w in lab.workers() if w.alive}
-        if ids <= seen:
-            return
-        time.sleep(0.2)
-    raise TimeoutError(f"workers {sorted(ids)} did not register within {timeout} s")
 
 
 if __name__ == "__main__":

@@ -95,6 +95,16 @@ class ReachTask(DistanceTask):
         """``(4,)`` the arm at rest with the hand on the target."""
         return self._target_state.copy()
 
+    @property
+    def initial_mean(self) -> np.ndarray:
+        """``(4,)`` mean of the initial state distribution (the stretched arm at rest)."""
+        return np.zeros(4)
+
+    @property
+    def initial_std(self) -> np.ndarray:
+        """``(4,)`` per-dimension std of the (diagonal Gaussian) initial state distribution."""
+        return INITIAL_STD.copy()
+
     def initial_state(self, rng: np.random.Generator) -> np.ndarray:
         """Draw ``s0 ~ N(0, diag(INITIAL_STD^2))`` with the elbow clipped inside its limit.
 

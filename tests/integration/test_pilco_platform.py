@@ -64,3 +64,28 @@ def test_small_pilco_experiment(tmp_path: Path, endpoint: str, group: ProcGroup)
             rec = read_trial_mcap(exp.trial_data(k))
             assert rec.states.shape == means.shape
             assert trials[k].spec.policy == p.trials[0].policy
+
+
+def test_arm_pilco_through_the_platform(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:
+    """The arm's reach task learns through an arm worker: the learned trial runs the shipped policy."""
+    group.orchestrator(endpoint, tmp_path / "data")
+    wait_ready(endpoint)
+    group.worker(endpoint, "arm1", robot="arm")
+    group.learner(endpoint)
+    spec = spec_from_data({
+        "name": "e2e-pilco-arm", "robot": {"name": "arm", "dt": 0.1},
+        "task": {"name": "reach", "duration_s": 1.0},
+        "algorithm": {"kind": "pilco", "n_basis": 5, "optimiser_iters": 3, "gp_iters": 15, "gp_restarts": 1},
+        "budget": {"max_trials": 2}, "seed": 4})
+    with Lab.connect(endpoint) as lab:
+        exp = lab.submit(spec)
+        final = exp.wait(timeout=90, poll_s=0.5)
+        assert final.state == "done", group.logs()
+        trials = exp.trials()
+        assert [type(t.spec.policy) for t in trials] == [RandomPolicySpec, PilcoPolicySpec]
+        assert all(t.result is not None and t.result.failure_reason is None for t in trials)
+        p = exp.proposals()[1]
+        assert p.predictions["state_names"] == ["q1", "q2", "q1_dot", "q2_dot"]
+        rec = read_trial_mcap(exp.trial_data(1))
+        assert rec.states.shape == np.array(p.predictions["means"]).shape == (STEPS + 1, 4)
+        assert rec.actions.shape == (STEPS, 2) and np.all(np.abs(rec.actions) <= 2.0 + 1e-12)

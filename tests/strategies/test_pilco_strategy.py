@@ -186,3 +186,44 @@ def test_budget_spent_and_missing_data() -> None:
     assert get_strategy("pilco").propose(spent).stop
     with pytest.raises(StrategyError, match="trial trajectories"):
         get_strategy("pilco").propose(loop.job(), None)
+
+
+def arm_spec(seed: int = 0, **alg: Any) -> ExperimentSpec:
+    algorithm = {"kind": "pilco", "n_basis": 6, "optimiser_iters": 6, "gp_iters": 20, "gp_restarts": 1} | alg
+    return ExperimentSpec.model_validate({
+        "name": "pilco-arm-test", "robot": {"name": "arm", "dt": 0.1, "target": [0.6, 0.4]},
+        "task": {"name": "reach", "duration_s": 1.5, "cost_width": 0.25}, "algorithm": algorithm,
+        "budget": {"max_trials": 10, "stop_on_success": True}, "seed": seed})
+
+
+def test_arm_learn_job_predicts_with_the_hand_cost() -> None:
+    """The arm's wiring: both joints are angles, two torques, the hand cost; learning itself is
+    measured by ``benchmarks/pilco_arm.py`` (a token optimiser budget here)."""
+    loop = Loop(arm_spec(seed=3))
+    loop.step()  # the random trial
+    p = loop.step()
+    steps = 15
+    assert isinstance(p.trials[0].policy, PilcoPolicySpec)
+    params = p.trials[0].policy.params
+    assert params["angle_idx"] == [0, 1] and params["u_max"] == [2.0, 2.0] and len(params["centres"][0]) == 6
+    pred = p.predictions
+    assert pred["state_names"] == ["q1", "q2", "q1_dot", "q2_dot"] and pred["dt"] == pytest.approx(0.1)
+    assert np.array(pred["means"]).shape == (steps + 1, 4) and np.array(pred["covs"]).shape == (steps + 1, 4, 4)
+    np.testing.assert_allclose(np.array(pred["covs"])[0], 0.05**2 * np.eye(4))
+    assert {"gp_q1_log_ls_sin_q2", "gp_q2_dot_log_ls_elbow", "gp_mll"} <= set(p.diagnostics)
+    assert p.expected_cost_before is not None and p.expected_cost_after is not None
+    assert p.expected_cost_after < p.expected_cost_before
+    # J is the hand cost summed over the horizon: each step's expected cost is in [0, 1]
+    assert len(pred["expected_costs"]) == steps and all(0.0 <= c <= 1.0 for c in pred["expected_costs"])
+    assert sum(pred["expected_costs"]) == pytest.approx(p.expected_cost_after)
+    learned = loop.trials[-1]
+    assert learned.result is not None and learned.result.failure_reason is None and learned.result.steps == steps
+
+
+def test_pilco_refuses_a_robot_it_has_no_model_of() -> None:
+    spec = ExperimentSpec.model_validate({
+        "name": "pilco-biped", "robot": {"name": "biped"}, "task": {"name": "walk", "duration_s": 1.0},
+        "algorithm": {"kind": "pilco"}, "budget": {"max_trials": 3}, "seed": 0})
+    job = LearnJob(experiment_id="x", iteration=0, spec=spec, trials=[], remaining_trials=3)
+    with pytest.raises(StrategyError, match=r"pilco knows no model of robot 'biped'; known: \['arm', 'cartpole'\]"):
+        get_strategy("pilco").propose(job)

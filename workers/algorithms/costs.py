@@ -5,11 +5,13 @@ over the predicted state Gaussians to get the policy objective ``J``; the
 simulation worker or the learner may call ``cost(x)`` on real states to report
 the incurred cost with exactly the same definition.
 
-The cost acts on ``z = [x, trig(x)]`` (``features.trig_augment``, length
-``S + 2A``): ``y = A z``, ``c(x) = 1 - exp(-(y - target)^T W (y - target) / (2 width^2))``.
-Its expectation under ``x ~ N(m, s)`` uses the moment-matched joint of ``z``
-(``features.joint_with_trig``) and the closed form of
-``moment_match.expected_saturating_cost``, as in PILCO's loss_cp.m.
+The cost acts on ``z = [r, trig(r)]`` (``features.trig_augment``, length
+``R + 2A``) of ``r = T x``, a linear map of the state (``T`` defaults to the identity, ``r = x``):
+``y = A z``, ``c(x) = 1 - exp(-(y - target)^T W (y - target) / (2 width^2))``.
+The map ``T`` lets the cost see sums of angles, e.g. the two-link arm's ``q1 + q2``, whose sine and
+cosine place the hand. Its expectation under ``x ~ N(m, s)`` is exact up to the trig step: ``r ~ N(T m,
+T s T^T)``, then the moment-matched joint of ``z`` (``features.joint_with_trig``) and the closed form
+of ``moment_match.expected_saturating_cost``, as in PILCO's loss_cp.m.
 """
 
 from __future__ import annotations
@@ -28,15 +30,16 @@ DTYPE = torch.float64
 
 @dataclass(frozen=True, eq=False)
 class SaturatingCost:
-    """``c(x) = 1 - exp(-|A z(x) - target|_W^2 / (2 width^2))``.
+    """``c(x) = 1 - exp(-|A z(T x) - target|_W^2 / (2 width^2))``.
 
     Attributes:
         target: ``(K,)`` target of ``y = A z``.
         W: ``(K, K)`` symmetric PSD weight.
         width: length scale of the saturation (same units as ``y``).
-        state_dim: ``S``.
-        angle_idx: angle dims whose sin/cos are appended to the state (``z``).
-        A: ``(K, S + 2A)`` linear map; ``None`` means identity (``K = S + 2A``).
+        state_dim: ``S``, the raw state length.
+        angle_idx: angle dims of ``r = T x`` whose sin/cos are appended to ``r`` (``z``).
+        A: ``(K, R + 2A)`` linear map; ``None`` means identity (``K = R + 2A``).
+        state_map: ``T``, ``(R, S)``; ``None`` means identity (``R = S``).
     """
 
     target: Tensor
@@ -45,13 +48,25 @@ class SaturatingCost:
     state_dim: int
     angle_idx: tuple[int, ...] = ()
     A: Tensor | None = field(default=None)
+    state_map: Tensor | None = field(default=None)
+    _mapped: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "angle_idx", normalise_angle_idx(self.angle_idx, self.state_dim))
-        zdim = self.state_dim + 2 * len(self.angle_idx)
+        object.__setattr__(self, "_mapped", self.state_map is not None)
+        if self.state_map is None:
+            t = torch.eye(self.state_dim, dtype=DTYPE)
+        else:
+            t = torch.as_tensor(self.state_map, dtype=DTYPE)
+            if t.dim() != 2 or t.shape[1] != self.state_dim or t.shape[0] < 1:
+                raise ValueError(f"state_map must be (R, {self.state_dim}) for S={self.state_dim}, "
+                                 f"got {tuple(t.shape)}")
+        object.__setattr__(self, "state_map", t)
+        rdim = t.shape[0]
+        object.__setattr__(self, "angle_idx", normalise_angle_idx(self.angle_idx, rdim))
+        zdim = rdim + 2 * len(self.angle_idx)
         a = torch.eye(zdim, dtype=DTYPE) if self.A is None else torch.as_tensor(self.A, dtype=DTYPE)
         if a.dim() != 2 or a.shape[1] != zdim:
-            raise ValueError(f"A must be (K, {zdim}) for S={self.state_dim} and {len(self.angle_idx)} angles, "
+            raise ValueError(f"A must be (K, {zdim}) for R={rdim} mapped dims and {len(self.angle_idx)} angles, "
                              f"got {tuple(a.shape)}")
         k = a.shape[0]
         target, w = torch.as_tensor(self.target, dtype=DTYPE), torch.as_tensor(self.W, dtype=DTYPE)
@@ -68,11 +83,17 @@ class SaturatingCost:
         assert self.A is not None
         return self.A
 
+    @property
+    def _t(self) -> Tensor:
+        assert self.state_map is not None
+        return self.state_map
+
     def __call__(self, x: Tensor) -> Tensor:
         """Deterministic cost of state(s) ``x`` ``(S,)`` or ``(N, S)`` → scalar or ``(N,)``."""
         if x.dim() not in (1, 2) or x.shape[-1] != self.state_dim:
             raise ValueError(f"state must be ({self.state_dim},) or (N, {self.state_dim}), got {tuple(x.shape)}")
-        d = trig_augment(x.to(DTYPE), self.angle_idx) @ self._a.T - self.target
+        r = x.to(DTYPE) @ self._t.T if self._mapped else x.to(DTYPE)
+        d = trig_augment(r, self.angle_idx) @ self._a.T - self.target
         return 1.0 - torch.exp(-0.5 * ((d @ self.W) * d).sum(-1) / self.width**2)
 
     def expected(self, m: Tensor, s: Tensor) -> Tensor:
@@ -82,6 +103,9 @@ class SaturatingCost:
     def moments(self, m: Tensor, s: Tensor) -> tuple[Tensor, Tensor]:
         """Mean and variance of ``c(x)`` for ``x ~ N(m, s)`` (scalars)."""
         check_gaussian(m, s, self.state_dim, "state")
+        if self._mapped:
+            t = self._t
+            m, s = t @ m, t @ s @ t.T
         mz, sz, _ = joint_with_trig(m, s, self.angle_idx)
         a = self._a
         out = expected_saturating_cost(a @ mz, a @ sz @ a.T, self.target, self.W / self.width**2, return_var=True)
@@ -114,6 +138,37 @@ def cartpole_cost(pole_length: float = 0.5, width: float = 0.25, state_dim: int 
     a[1, state_dim + 1] = -pole_length  # cos(theta) at S + 1
     target = torch.tensor([0.0, pole_length], dtype=DTYPE)
     return SaturatingCost(target, torch.eye(2, dtype=DTYPE), width, state_dim, (theta_index,), a)
+
+
+def arm_reach_cost(link_lengths: tuple[float, float], target: Sequence[float], width: float = 0.25,
+                   state_dim: int = 4, q1_index: int = 0, q2_index: int = 1) -> SaturatingCost:
+    """Saturating cost on the two-link arm's hand distance to a target.
+
+    The hand sits at ``(l1 cos q1 + l2 cos(q1 + q2), l1 sin q1 + l2 sin(q1 + q2))``: linear in the
+    sines and cosines of ``r = T x = (q1, q1 + q2)``, so the cost uses that state map, angles ``(0, 1)``
+    of ``r``, ``z = [q1, q12, sin q1, cos q1, sin q12, cos q12]`` and ``y = A z`` the hand position.
+
+    Args:
+        link_lengths: ``(l1, l2)`` in metres.
+        target: ``(x, y)`` of the hand target in the shoulder frame (m).
+        width: cost width in metres.
+        state_dim, q1_index, q2_index: state layout (shoulder and elbow angles).
+
+    Returns:
+        A ``SaturatingCost`` with a ``(2, S)`` state map.
+    """
+    l1, l2 = float(link_lengths[0]), float(link_lengths[1])
+    t = torch.zeros(2, state_dim, dtype=DTYPE)
+    t[0, q1_index] = 1.0
+    t[1, q1_index] = 1.0
+    t[1, q2_index] = 1.0
+    a = torch.zeros(2, 6, dtype=DTYPE)
+    a[0, 3], a[0, 5] = l1, l2  # x = l1 cos q1 + l2 cos q12
+    a[1, 2], a[1, 4] = l1, l2  # y = l1 sin q1 + l2 sin q12
+    goal = torch.as_tensor([float(v) for v in target], dtype=DTYPE)
+    if goal.shape != (2,):
+        raise ValueError(f"target must be (x, y), got {list(goal.shape)}")
+    return SaturatingCost(goal, torch.eye(2, dtype=DTYPE), width, state_dim, (0, 1), a, t)
 
 
 def quadratic_target_cost(target_state: Sequence[float] | Tensor, weights: Sequence[float] | Tensor,

@@ -34,7 +34,7 @@ from robots.base import Robot
 from robots.registry import make_robot
 from schemas.messages import LearnJob, Proposal, TrialRecord
 from schemas.specs import PilcoConfig, PilcoPolicySpec, RandomPolicySpec, TrialSpec
-from workers.algorithms.costs import SaturatingCost, cartpole_cost
+from workers.algorithms.costs import SaturatingCost, arm_reach_cost, cartpole_cost
 from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
 from workers.algorithms.moment_matching import se_kernel
 from workers.algorithms.pilco import PolicyOptResult, optimise_policy
@@ -69,7 +69,8 @@ class RobotModel:
     cost: Callable[[Robot, float], SaturatingCost]
 
 
-def _cartpole_initial(robot: Robot) -> tuple[Tensor, Tensor]:
+def _task_initial(robot: Robot) -> tuple[Tensor, Tensor]:
+    """The task's diagonal Gaussian start, ``N(task.initial_mean, diag(task.initial_std^2))``."""
     task: Any = robot.task
     m0 = torch.as_tensor(task.initial_mean, dtype=DTYPE)
     s0 = torch.diag(torch.as_tensor(task.initial_std, dtype=DTYPE) ** 2)
@@ -81,8 +82,17 @@ def _cartpole_cost(robot: Robot, width: float) -> SaturatingCost:
                          theta_index=robot.angle_indices[0])
 
 
+def _arm_cost(robot: Robot, width: float) -> SaturatingCost:
+    c: Any = robot.config
+    return arm_reach_cost(tuple(c.link_lengths), tuple(c.target), width, state_dim=robot.state_dim,
+                          q1_index=robot.angle_indices[0], q2_index=robot.angle_indices[1])
+
+
 #: Per robot name: initial state distribution and cost builder.
-ROBOT_MODELS: dict[str, RobotModel] = {"cartpole": RobotModel(_cartpole_initial, _cartpole_cost)}
+ROBOT_MODELS: dict[str, RobotModel] = {
+    "cartpole": RobotModel(_task_initial, _cartpole_cost),
+    "arm": RobotModel(_task_initial, _arm_cost),
+}
 
 # ------------------------------------------------------------------------------ trajectory cache
 
