@@ -38,7 +38,9 @@ def add_launcher_commands(sub: Any) -> None:
     for name, help_ in (("up", "start orchestrator, workers and a learner on this machine"),
                         ("demo", "`up`, then run an example experiment and report on it")):
         p = sub.add_parser(name, help=help_)
-        p.add_argument("--robots", default="cartpole=2", help="robot=count[,robot=count] (default cartpole=2)")
+        p.add_argument("--robots", default=None,
+                       help="robot=count[,robot=count] (default: cartpole=2 for up; for demo, workers of the "
+                       "spec's robot, 2 or the BO batch size up to 4)")
         p.add_argument("--learners", type=int, default=1)
         p.add_argument("--data-dir", type=Path, default=Path(os.environ.get("GPLAB_DATA", "data")))
         p.add_argument("--listen", default=None, help=f"orchestrator endpoint (default {keys.DEFAULT_ENDPOINT})")
@@ -53,6 +55,12 @@ def add_launcher_commands(sub: Any) -> None:
         p.add_argument("--viewer-port", type=int, default=9876, help="port of the hub started by --viewer")
         if name == "demo":
             p.add_argument("--spec", type=Path, default=None, help=f"spec to run (default {DEFAULT_DEMO_SPEC})")
+
+
+def demo_robots(spec: Any) -> str:
+    """The ``--robots`` value a demo of ``spec`` needs: its robot, two workers or the BO batch size (up to 4)."""
+    batch = int(getattr(spec.algorithm, "batch_size", 1) or 1)
+    return f"{spec.robot.name}={min(max(2, batch), 4)}"
 
 
 def parse_robots(text: str) -> list[tuple[str, int]]:
@@ -218,6 +226,20 @@ def run_launcher(args: argparse.Namespace) -> int:
     def on_signal(signum: int, frame: object) -> None:
         stop["now"] = True
 
+    spec = None
+    if args.cmd == "demo":  # a bad spec is refused before anything starts
+        from schemas.errors import SpecError
+        from schemas.specs import load_spec
+
+        args.spec = args.spec or Path(DEFAULT_DEMO_SPEC)
+        try:
+            spec = load_spec(args.spec)
+        except (SpecError, OSError) as e:
+            raise SystemExit(f"gplab: {e}") from None
+        if args.robots is None:
+            args.robots = demo_robots(spec)
+    if args.robots is None:
+        args.robots = "cartpole=2"
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     procs, endpoint = start_all(args)
@@ -226,8 +248,8 @@ def run_launcher(args: argparse.Namespace) -> int:
         print(f"rerun: streaming live to {args.rerun_url}; watch with `rerun --connect {args.rerun_url}`",
               flush=True)
     try:
-        if args.cmd == "demo":
-            code = run_demo(args, endpoint, stop)
+        if spec is not None:
+            code = run_demo(args, spec, endpoint, stop)
         else:
             print(f"gplab is up on {endpoint} (lab {args.lab!r}, data in {args.data_dir}); Ctrl-C stops it",
                   flush=True)
@@ -250,14 +272,12 @@ def run_launcher(args: argparse.Namespace) -> int:
     return code
 
 
-def run_demo(args: argparse.Namespace, endpoint: str, stop: dict[str, bool]) -> int:
+def run_demo(args: argparse.Namespace, spec: Any, endpoint: str, stop: dict[str, bool]) -> int:
     from orchestrator.bus import wait_ready
     from orchestrator.cli import format_status, progress_line
     from orchestrator.sdk import Lab
-    from schemas.specs import load_spec
 
-    spec_path = args.spec or Path(DEFAULT_DEMO_SPEC)
-    spec = load_spec(spec_path)
+    spec_path = args.spec
     with Lab.connect(endpoint, args.lab) as lab:
         wait_ready(lab.session, args.lab)
         exp = lab.submit(spec)

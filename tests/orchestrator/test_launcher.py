@@ -1,0 +1,39 @@
+"""`gplab demo` starts workers of the spec's robot and refuses a bad spec before starting anything."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.launcher import demo_robots, parse_robots
+from schemas.specs import load_spec
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+@pytest.mark.parametrize(("example", "robots"), [
+    ("cartpole-pilco-swingup.yaml", "cartpole=2"),
+    ("arm-pilco-reach.yaml", "arm=2"),
+    ("biped-bo-gait.yaml", "biped=4"),
+])
+def test_demo_starts_workers_of_the_specs_robot(example: str, robots: str) -> None:
+    spec = load_spec(EXAMPLES / example)
+    assert demo_robots(spec) == robots
+    assert parse_robots(robots) == [(spec.robot.name, int(robots.split("=")[1]))]
+
+
+def test_demo_refuses_a_bad_spec_before_starting(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import orchestrator.launcher as launcher
+
+    def never(*args: object) -> None:
+        raise AssertionError("processes were started for a bad spec")
+
+    monkeypatch.setattr(launcher, "start_all", never)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nrobot: {name: arm, link_lengths: [0.5]}\n")
+    with pytest.raises(SystemExit, match="link_lengths"):
+        main(["demo", "--spec", str(bad), "--data-dir", str(tmp_path / "data")])
+    with pytest.raises(SystemExit, match="cannot read spec"):
+        main(["demo", "--spec", str(tmp_path / "missing.yaml"), "--data-dir", str(tmp_path / "data")])
