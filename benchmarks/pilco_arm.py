@@ -19,10 +19,7 @@ within 8 trials.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
-import platform
 import statistics
 import sys
 from pathlib import Path
@@ -33,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pilco_common import run_seed  # noqa: E402
+from pilco_common import add_arguments, overrides, run_seeds, write_results  # noqa: E402
 
 from schemas.specs import ExperimentSpec, load_spec  # noqa: E402
 
@@ -78,28 +75,11 @@ def summary(seeds: list[dict[str, Any]]) -> dict[str, Any]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", type=int, default=5, help="number of seeds")
-    ap.add_argument("--seed-offset", type=int, default=0, help="first seed")
-    ap.add_argument("--timeout", type=float, default=1800.0, help="give up on a seed after this many seconds")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override an algorithm setting (JSON value), e.g. --set optimiser_iters=150")
-    ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "pilco_arm.json")
+    add_arguments(ap, ROOT / "benchmarks" / "results" / "pilco_arm.json", seeds=5, timeout_s=1800.0)
     args = ap.parse_args()
-    overrides: dict[str, Any] = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        overrides[key] = json.loads(value)
-    seeds = []
-    for seed in range(args.seed_offset, args.seed_offset + args.seeds):
-        load_before = os.getloadavg()[0]
-        spec = make_spec(seed, overrides)
-        res = run_seed(spec, args.timeout)
-        res["load_avg_1min"] = {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)}
-        seeds.append(res)
-        brief = ("seed", "success", "trials_to_success", "interaction_s_to_success", "wall_s", "calibration_2sigma",
-                 "load_avg_1min")
-        print(json.dumps({k: res[k] for k in brief}), file=sys.stderr, flush=True)
-    spec = make_spec(args.seed_offset, overrides)
+    changes = overrides(args.set)
+    seeds = run_seeds(args, lambda seed: make_spec(seed, changes))
+    spec = make_spec(args.seed_offset, changes)
     res = {
         "benchmark": "pilco_arm",
         "settings": {"spec_file": str(SPEC_FILE.relative_to(ROOT)), "robot": spec.robot.model_dump(),
@@ -111,12 +91,8 @@ def main() -> int:
         "summary": summary(seeds),
         "targets": TARGETS,
         "per_seed": seeds,
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
-                    "note": "shared machine: other work may run beside the benchmark (see load_avg_1min per seed)"},
     }
-    print(json.dumps(res, indent=2))
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    args.results.write_text(json.dumps(res, indent=2) + "\n")
+    write_results(res, args.results)
     return 0
 
 

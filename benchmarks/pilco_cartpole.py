@@ -20,10 +20,7 @@ succeed within 30 s of interaction; median interaction until success <= 15 s; <=
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
-import platform
 import statistics
 import sys
 from pathlib import Path
@@ -34,7 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pilco_common import run_seed  # noqa: E402
+from pilco_common import add_arguments, overrides, run_seeds, write_results  # noqa: E402
 
 from schemas.specs import ExperimentSpec, spec_from_data  # noqa: E402
 
@@ -89,28 +86,15 @@ def summary(seeds: list[dict[str, Any]], duration_s: float) -> dict[str, Any]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", type=int, default=10, help="number of seeds")
-    ap.add_argument("--seed-offset", type=int, default=0, help="first seed")
     ap.add_argument("--duration", type=float, default=3.0, choices=[3.0, 4.0], help="trial length (s)")
-    ap.add_argument("--timeout", type=float, default=900.0, help="give up on a seed after this many seconds")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override an algorithm setting (JSON value), e.g. --set optimiser_iters=150")
-    ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "pilco_cartpole.json")
+    add_arguments(ap, ROOT / "benchmarks" / "results" / "pilco_cartpole.json", seeds=10, timeout_s=900.0)
     args = ap.parse_args()
-    algorithm = dict(ALGORITHM)
-    for item in args.set:
-        key, _, value = item.partition("=")
-        algorithm[key] = json.loads(value)
-    seeds = []
-    for seed in range(args.seed_offset, args.seed_offset + args.seeds):
-        load_before = os.getloadavg()[0]
-        res = run_seed(make_spec(seed, args.duration, algorithm), args.timeout)
+    algorithm = ALGORITHM | overrides(args.set)
+
+    def within_limit(res: dict[str, Any]) -> None:
         res["success_within_30s"] = res["success"] and res["interaction_s_to_success"] <= INTERACTION_LIMIT_S + 1e-9
-        res["load_avg_1min"] = {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)}
-        seeds.append(res)
-        brief = ("seed", "success", "trials_to_success", "interaction_s_to_success", "wall_s", "calibration_2sigma",
-                 "load_avg_1min")
-        print(json.dumps({k: res[k] for k in brief}), file=sys.stderr, flush=True)
+
+    seeds = run_seeds(args, lambda seed: make_spec(seed, args.duration, algorithm), within_limit)
     res = {
         "benchmark": "pilco_cartpole",
         "settings": {"robot": "cartpole", "pole_length_m": 0.6, "dt_s": 0.1, "trial_length_s": args.duration,
@@ -123,12 +107,8 @@ def main() -> int:
         "summary": summary(seeds, args.duration),
         "targets": TARGETS,
         "per_seed": seeds,
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
-                    "note": "shared machine: other work may run beside the benchmark (see load_avg_1min per seed)"},
     }
-    print(json.dumps(res, indent=2))
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    args.results.write_text(json.dumps(res, indent=2) + "\n")
+    write_results(res, args.results)
     return 0
 
 

@@ -10,8 +10,11 @@ inside the predicted mean +- 2 sigma of the proposal that produced the trial).
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
 import os
+import platform
 import shutil
 import signal
 import socket
@@ -19,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -138,6 +142,55 @@ def run_seed(spec: ExperimentSpec, timeout_s: float) -> dict[str, Any]:
         for log in logs:
             log.close()
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def add_arguments(ap: argparse.ArgumentParser, results: Path, seeds: int, timeout_s: float) -> None:
+    """The options every PILCO benchmark takes: seeds, first seed, timeout, algorithm overrides, results file."""
+    ap.add_argument("--seeds", type=int, default=seeds, help="number of seeds")
+    ap.add_argument("--seed-offset", type=int, default=0, help="first seed")
+    ap.add_argument("--timeout", type=float, default=timeout_s, help="give up on a seed after this many seconds")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override an algorithm setting (JSON value), e.g. --set optimiser_iters=150")
+    ap.add_argument("--results", type=Path, default=results)
+
+
+def overrides(items: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` items as a dict (values parsed as JSON)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        out[key] = json.loads(value)
+    return out
+
+
+def run_seeds(args: argparse.Namespace, make_spec: Callable[[int], ExperimentSpec],
+              extra: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """Run seeds ``seed_offset .. seed_offset + seeds - 1`` one after the other, each on fresh processes.
+
+    ``extra(res)`` may add figures to a seed's result; the load average before and after is recorded,
+    and one line per seed goes to stderr as it finishes.
+    """
+    seeds = []
+    for seed in range(args.seed_offset, args.seed_offset + args.seeds):
+        load_before = os.getloadavg()[0]
+        res = run_seed(make_spec(seed), args.timeout)
+        if extra is not None:
+            extra(res)
+        res["load_avg_1min"] = {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)}
+        seeds.append(res)
+        brief = ("seed", "success", "trials_to_success", "interaction_s_to_success", "wall_s", "calibration_2sigma",
+                 "load_avg_1min")
+        print(json.dumps({k: res[k] for k in brief}), file=sys.stderr, flush=True)
+    return seeds
+
+
+def write_results(res: dict[str, Any], path: Path) -> None:
+    """Add the machine, print the JSON and write it to ``path``."""
+    res["machine"] = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
+                      "note": "shared machine: other work may run beside the benchmark (see load_avg_1min per seed)"}
+    print(json.dumps(res, indent=2))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=2) + "\n")
 
 
 def _connect(endpoint: str) -> Lab:
