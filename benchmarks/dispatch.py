@@ -11,6 +11,11 @@ Each worker count is a fresh orchestrator. Workers run a closed loop, so by Litt
 latency is about ``workers / throughput``: more workers raise throughput until the orchestrator's
 engine thread saturates, then only add queueing delay. Prints JSON and writes
 ``benchmarks/results/dispatch.json``. Targets: >= 1000 trials/s and p99 <= 5 ms.
+
+With ``--sync full`` every acknowledged trial has waited for one fsync of SQLite's write-ahead log, so
+the disk's fsync latency bounds the trial latency from below; the script measures it on the data
+dir's file system (``fsync_ms``, 4 KiB appends) and records it beside the load average, so that a run
+on a slow or busy disk reads as such.
 """
 
 from __future__ import annotations
@@ -45,6 +50,25 @@ from schemas.messages import (  # noqa: E402
 from schemas.specs import RandomPolicySpec, TrialSpec, spec_from_data  # noqa: E402
 
 LAB = keys.DEFAULT_LAB
+
+
+def fsync_latency(directory: Path, n: int = 300) -> dict[str, float]:
+    """Percentiles (ms) of ``fsync`` after a 4 KiB append, in ``directory``."""
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / "fsync-probe"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    times = []
+    try:
+        for _ in range(n):
+            os.write(fd, b"\0" * 4096)
+            t0 = time.perf_counter()
+            os.fsync(fd)
+            times.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        os.close(fd)
+        path.unlink()
+    times.sort()
+    return {"p50": round(times[n // 2], 3), "p99": round(times[int(n * 0.99)], 3), "max": round(times[-1], 3)}
 
 
 def free_port() -> int:
@@ -128,6 +152,8 @@ def run_once(workers: int, trials: int, sync: str, rerun: bool) -> dict[str, obj
     procs = [subprocess.Popen([sys.executable, "-m", "orchestrator", "orchestrator", "--listen", endpoint,
                                "--data-dir", str(tmp / "data"), "--sync", sync, *([] if rerun else ["--no-rerun"])],
                               cwd=ROOT, env=env)]
+    fsync_ms = fsync_latency(tmp / "probe")
+    load_before = os.getloadavg()[0]
     try:
         with _connect(endpoint) as lab:
             roles = [("learner", "bench-learner")] + [("sim", f"bench-w{k}") for k in range(workers)]
@@ -160,6 +186,8 @@ def run_once(workers: int, trials: int, sync: str, rerun: bool) -> dict[str, obj
             "latency_ms": {"p50": round(lat[len(lat) // 2], 3), "p99": round(lat[int(len(lat) * 0.99)], 3),
                            "max": round(lat[-1], 3)},
             "meets_targets": len(spans) / wall >= 1000 and p99 <= 5.0,
+            "fsync_ms": fsync_ms,
+            "load_avg_1min": {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)},
         }
     finally:
         for p in procs:
