@@ -4,9 +4,13 @@ Runs the real platform on loopback: an orchestrator process, ``--workers`` biped
 processes and one learner process. For every seed it submits two experiments built from
 ``examples/biped-bo-gait.yaml``: the shipped batch BO, and random search over the same box
 (``kind: random, policy: gait``, the same batch size). Every evaluation is one 10 s trial from a
-perturbed standing start; its cost is ``-(distance) + 10 * fell``.
+perturbed standing start; both methods see the same task cost,
+``-(distance) - 1 * (seconds survived) + 10 * fell``.
 
-    python benchmarks/bo_biped.py [--seeds 5] [--budget 40] [--workers 4]
+    python benchmarks/bo_biped.py [--seeds 5] [--seed-offset 0] [--budget 40] [--workers 4]
+
+``--seed-offset K`` runs seeds ``K .. K + N - 1`` (held-out seeds for a design tuned on 0..4); give
+it a separate ``--results`` file.
 
 What it reports, per method and seed, from the trials' MCAP files as the orchestrator stored them:
 
@@ -179,6 +183,7 @@ def summarise(exp: Experiment, spec: ExperimentSpec, starts: int) -> dict[str, A
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=5, help="experiments per method (seeds 0..N-1)")
+    ap.add_argument("--seed-offset", type=int, default=0, help="first seed (seeds OFFSET..OFFSET+N-1)")
     ap.add_argument("--budget", type=int, default=40, help="evaluations per experiment")
     ap.add_argument("--workers", type=int, default=4, help="biped sim worker processes")
     ap.add_argument("--duration", type=float, default=10.0, help="trial length, s")
@@ -186,6 +191,8 @@ def main() -> int:
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds to wait for all experiments")
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "bo_biped.json")
     args = ap.parse_args()
+    if args.seeds < 1 or args.seed_offset < 0 or args.budget < 1 or args.workers < 1:
+        ap.error("--seeds, --budget and --workers must be positive and --seed-offset non-negative")
 
     t0 = time.monotonic()
     tmp = Path(tempfile.mkdtemp(prefix="gplab-bo-biped-"))
@@ -195,7 +202,7 @@ def main() -> int:
         lab = plat.connect()
         try:
             submitted = []
-            for seed in range(args.seeds):
+            for seed in range(args.seed_offset, args.seed_offset + args.seeds):
                 for method, spec in make_specs(seed, args.budget, args.duration).items():
                     submitted.append((method, seed, spec, lab.submit(spec)))
             deadline = time.monotonic() + args.timeout
@@ -218,7 +225,8 @@ def main() -> int:
     example = load_spec(EXAMPLE).algorithm
     res = {
         "benchmark": "bo_biped",
-        "setting": {"seeds": args.seeds, "budget": args.budget, "workers": args.workers, "duration_s": args.duration,
+        "setting": {"seeds": args.seeds, "seed_offset": args.seed_offset, "budget": args.budget,
+                    "workers": args.workers, "duration_s": args.duration,
                     "bo": example.model_dump(mode="json"), "random": {"kind": "random", "policy": "gait",
                                                                      "batch_size": example.batch_size},
                     "walk_definition": f"task success: >= {SUCCESS_DISTANCE} m without falling",

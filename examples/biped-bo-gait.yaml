@@ -1,8 +1,11 @@
 # Batch Bayesian optimisation of the biped's 8-parameter finite-state-machine gait (after Calandra
 # et al., "Bayesian Gait Optimization for Bipedal Locomotion", 2014). Four biped workers evaluate
 # four candidates at a time. Each trial walks for 10 s from a perturbed standing start; its total
-# cost is -(distance walked, m) + 10 * fell: a fall ends the trial and adds a penalty worth 10 m of
-# walking, so the GP models falls as part of the objective rather than losing those trials.
+# cost is -(distance walked, m) - 1 * (seconds survived) + 10 * fell: a fall ends the trial and adds
+# a penalty worth 10 m of walking, and the survival term grades falls (falling late beats falling
+# early), so the GP models falls as part of the objective rather than losing those trials. On top,
+# survival_constraint: a second GP models the fraction of the trial survived before the fall, and
+# qLogNEI only counts improvement where that model expects the gait to stay up (a constraint).
 #
 # Gait parameters (robots.biped.GAIT_BOUNDS, in this order):
 #   swing_time  [0.10, 0.50] s    early-swing duration (the phase-switch threshold)
@@ -29,6 +32,7 @@ algorithm:
   acquisition: qlognei
   num_restarts: 16                 # acquisition optimiser: 8 dimensions need more starts than the default
   raw_samples: 1024
+  survival_constraint: true        # falls as an outcome: a GP on the survival fraction, constrained qLogNEI
 budget:
   max_trials: 40
 seed: 0

@@ -209,8 +209,19 @@ class BOConfig(Model):
     ucb_beta: float = Field(2.0, gt=0)
     num_restarts: int = Field(8, ge=1, le=128)
     raw_samples: int = Field(256, ge=8, le=8192)
+    survival_constraint: bool = Field(
+        False,
+        description="model the fraction of each trial survived before a terminal state (the biped's fall) "
+                    "with a second GP and require a full trial (constrained qLogNEI)",
+    )
 
     _b = field_validator("bounds")(_check_bounds)
+
+    @model_validator(mode="after")
+    def _constraint_needs_nei(self) -> BOConfig:
+        if self.survival_constraint and self.acquisition != "qlognei":
+            raise ValueError("survival_constraint needs acquisition 'qlognei' (UCB takes no outcome constraint)")
+        return self
 
 
 class PilcoConfig(Model):

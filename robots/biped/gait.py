@@ -18,11 +18,11 @@ over the rear foot), and each step has two phases:
 
 Throughout, the stance knee holds ``stance_knee``; the swing thigh tracks the world-frame angle
 ``swing_hip + c_d d + c_v v`` (``d``: centre of mass ahead of the stance foot, ``v``: its velocity;
-the foot-placement feedback that balances the gait), and the stance hip holds the torso at pitch
-``torso_lean``: its torque is the torso's PD torque minus the swing hip's. The torso comes first:
-its torque is clipped to ``max_torque`` and the swing hip gets only what keeps the stance hip within
-the bound. All loops are PD with stiffness ``gain * KP_*`` and damping ``sqrt(gain) * KD_*``; the
-stance knee is stiffer than the swing knee (it carries the robot).
+the foot-placement feedback that balances the gait), clipped to :data:`SWING_TARGET_RANGE`, and the
+stance hip holds the torso at pitch ``torso_lean``: its torque is the torso's PD torque minus the
+swing hip's. The torso comes first: its torque is clipped to ``max_torque`` and the swing hip gets
+only what keeps the stance hip within the bound. All loops are PD with stiffness ``gain * KP_*`` and
+damping ``sqrt(gain) * KD_*``; the stance knee is stiffer than the swing knee (it carries the robot).
 
 Parameters, in order, with their search bounds :data:`GAIT_BOUNDS`:
 
@@ -78,6 +78,13 @@ KP_KNEE, KD_KNEE = 80.0, 3.0
 KP_STANCE_KNEE, KD_STANCE_KNEE = 300.0, 10.0
 #: Torso PD gains (through the stance hip) at ``gain = 1``.
 KP_TORSO, KD_TORSO = 200.0, 12.0
+#: Range (rad, world frame) the swing-thigh target is clipped to after the foot-placement feedback.
+#: Without it, large ``c_d``/``c_v`` gains command the swing foot far ahead or behind and the legs
+#: split until the hip drops below the fall height: that was the most common fall over the gait box
+#: (about 55 % of 400 Sobol gaits). With the clip, the share of the box that walks 10 s rose from 13 to
+#: 21 of the same 400 gaits. It equals the search range of ``swing_hip`` (the nominal target): the
+#: feedback may move the target anywhere a nominal target could be, never beyond.
+SWING_TARGET_RANGE = (-0.2, 0.8)
 #: Longest late-swing phase before the legs swap anyway (s).
 LATE_SWING_TIMEOUT = 0.4
 #: A foot is in contact when its lowest point is within this height of the ground (m).
@@ -200,6 +207,7 @@ class GaitController:
 
         com, v = center_of_mass_x(s, self.masses, self.thigh, self.shank)
         thigh_target = self.swing_hip + self.c_d * (com - feet[1 - self.swing][0]) + self.c_v * v
+        thigh_target = min(max(thigh_target, SWING_TARGET_RANGE[0]), SWING_TARGET_RANGE[1])
         thigh_angle = s[IDX[f"hip_{sw}"]] - pitch
         thigh_rate = s[IDX[f"hip_{sw}_dot"]] - pitch_dot
         tau_swing_hip = kp * KP_HIP * (thigh_target - thigh_angle) - kd * KD_HIP * thigh_rate

@@ -14,11 +14,18 @@ It *fell* when the hip is lower than :data:`FALL_HEIGHT` leg lengths or the tors
 :data:`FALL_PITCH`; a fall is terminal: the trial ends there. The cost is charged per control step as
 a transition cost::
 
-    step_cost(s_k, s_k+1) = -(x_k+1 - x_k) + FALL_PENALTY * fell(s_k+1)
+    step_cost(s_k, s_k+1) = -(x_k+1 - x_k) - SURVIVAL_REWARD * dt * (1 - fell(s_k+1))
+                            + FALL_PENALTY * fell(s_k+1)
 
-so the total cost of a trial telescopes to ``-(x_final - x_start) + FALL_PENALTY * fell`` (m): the
-negated distance walked, plus a penalty when the trial ended in a fall. The state cost of a step that
-does not move, ``cost(s) = step_cost(s, s)``, is the fall penalty alone. Success: the trial did not
+so the total cost of a trial telescopes to
+``-(x_final - x_start) - SURVIVAL_REWARD * t_survived + FALL_PENALTY * fell``: the negated distance
+walked, minus a reward for every second the robot stayed up, plus a penalty when the trial ended in
+a fall. The survival term grades falls: without it every early fall costs about the same
+``FALL_PENALTY`` and a Bayesian optimiser sees a flat plateau over most of the gait box; with it a
+gait that falls late beats one that falls early, which gives the optimiser a slope towards gaits that
+stay up. A walk that never falls still beats every fall (it earns the whole survival reward and pays
+no penalty). The state cost ``cost(s)`` (of a state on its own, which has moved nowhere and survived
+no time) is the fall penalty for a fallen state and 0 otherwise. Success: the trial did not
 fall and the hip ended at least :data:`SUCCESS_DISTANCE` ahead of the start (``x_start = 0``).
 
 Start state: standing on both feet, legs split by :data:`STANCE_SPLIT`, knees slightly bent, with
@@ -47,6 +54,8 @@ FALL_HEIGHT = 0.6
 FALL_PITCH = 0.8
 #: Penalty added to the total cost of a trial that ends in a fall (m of walking).
 FALL_PENALTY = 10.0
+#: Reward per second the robot stays up (m of walking per s): grades falls by the time survived.
+SURVIVAL_REWARD = 1.0
 #: Distance (m) a successful trial must walk without falling.
 SUCCESS_DISTANCE = 1.0
 #: Hip angles of the nominal start: the left leg this far forward, the right leg as far back (rad).
@@ -111,6 +120,7 @@ class WalkTask(Task):
         self.thigh, self.shank = float(thigh), float(shank)
         self.leg_length = self.thigh + self.shank
         self.perturbation = float(perturbation)
+        self.dt = float(dt)
 
     def standing_height(self, state: np.ndarray) -> float:
         """Hip height at which the lower foot of ``state``'s pose touches the ground (m)."""
@@ -163,13 +173,24 @@ class WalkTask(Task):
         return bool(self.fallen(state))
 
     def step_cost(self, prev_state: np.ndarray, state: np.ndarray) -> float:
-        """``-(x' - x) + FALL_PENALTY * fell(s')`` for a control step from ``prev_state`` to ``state``."""
+        """Cost of a control step from ``prev_state`` to ``state`` (see the module docstring).
+
+        ``-(x' - x) + FALL_PENALTY`` when ``state`` is a fall, ``-(x' - x) - SURVIVAL_REWARD * dt``
+        otherwise.
+        """
         s, p = np.asarray(state, dtype=np.float64), np.asarray(prev_state, dtype=np.float64)
-        return float(-(s[IDX["x"]] - p[IDX["x"]]) + FALL_PENALTY * float(self.fallen(s)))
+        progress = -(s[IDX["x"]] - p[IDX["x"]])
+        if bool(self.fallen(s)):
+            return float(progress + FALL_PENALTY)
+        return float(progress - SURVIVAL_REWARD * self.dt)
 
     def cost(self, state: np.ndarray) -> float:
-        """State cost ``step_cost(s, s)``: :data:`FALL_PENALTY` for a fallen state, else 0."""
-        return self.step_cost(state, state)
+        """State cost: :data:`FALL_PENALTY` for a fallen state, else 0 (the target costs nothing).
+
+        Walking and surviving are rewards of a *step* (:meth:`step_cost`), not of a state: a state
+        on its own has moved nowhere and survived no time.
+        """
+        return FALL_PENALTY if bool(self.fallen(state)) else 0.0
 
     def success(self, history: np.ndarray) -> bool:
         """Whether the trial walked :data:`SUCCESS_DISTANCE` without falling.
@@ -177,7 +198,8 @@ class WalkTask(Task):
         Args:
             history: Either ``(T, 14)`` reached states (the hip must end at ``x >= SUCCESS_DISTANCE``;
                 the start is at ``x = 0``) or ``(T,)`` per-step costs (no step charged the fall
-                penalty and the negated sum, the distance walked, is at least ``SUCCESS_DISTANCE``).
+                penalty and the distance walked, the negated sum less the survival reward of the
+                ``T`` steps, is at least ``SUCCESS_DISTANCE``).
 
         Returns:
             ``False`` for an empty history.
@@ -190,5 +212,6 @@ class WalkTask(Task):
         if h.ndim == 1:
             if h.shape[0] == 0:
                 return False
-            return bool(np.all(h < FALL_PENALTY / 2.0) and -float(np.sum(h)) >= SUCCESS_DISTANCE)
+            walked = -float(np.sum(h)) - SURVIVAL_REWARD * self.dt * h.shape[0]
+            return bool(np.all(h < FALL_PENALTY / 2.0) and walked >= SUCCESS_DISTANCE - 1e-9)
         raise ValueError(f"history must be (T, 14) states or (T,) costs, got shape {h.shape}")

@@ -1,16 +1,18 @@
-"""The biped: generated model, kinematics against MuJoCo, start state, falls, distance cost, success."""
+"""The biped: generated model, kinematics against MuJoCo, start state, falls, graded cost, success."""
 
 from __future__ import annotations
+
+import itertools
 
 import mujoco
 import numpy as np
 import pytest
 
 from robots.biped import Biped
-from robots.biped.gait import center_of_mass_x
+from robots.biped.gait import SWING_TARGET_RANGE, GaitController, center_of_mass_x
 from robots.biped.model import FOOT_RADIUS, HIP_RANGE, KNEE_MAX, TORSO_LENGTH, biped_mjcf
 from robots.biped.robot import JOINTS
-from robots.biped.task import FALL_PENALTY, IDX, STATE_NAMES, SUCCESS_DISTANCE, fallen
+from robots.biped.task import FALL_PENALTY, IDX, STATE_NAMES, SUCCESS_DISTANCE, SURVIVAL_REWARD, fallen
 from schemas.specs import BipedConfig, TaskConfig
 
 
@@ -110,7 +112,8 @@ def test_zero_torque_falls_and_the_fall_ends_the_trial() -> None:
     fall = robot.state.copy()
     assert robot.data.time < 2.0
     assert costs[-1] == pytest.approx(-(states[-1][0] - states[-2][0]) + FALL_PENALTY)
-    assert sum(costs) == pytest.approx(-(fall[0] - s0[0]) + FALL_PENALTY)
+    survived = (len(costs) - 1) * robot.dt
+    assert sum(costs) == pytest.approx(-(fall[0] - s0[0]) - SURVIVAL_REWARD * survived + FALL_PENALTY)
     time = robot.data.time
     for _ in range(5):  # after the fall nothing is simulated and nothing is charged
         obs = robot.step(np.full(4, 40.0))
@@ -122,15 +125,39 @@ def test_zero_torque_falls_and_the_fall_ends_the_trial() -> None:
     assert not robot.terminated
 
 
-def test_step_cost_is_distance_and_state_cost_is_the_penalty() -> None:
+def test_step_cost_is_distance_survival_and_the_penalty() -> None:
     task = biped().task
     a = task.nominal_state(0.0)
     b = task.nominal_state(0.3)
-    assert task.step_cost(a, b) == pytest.approx(-0.3)
-    assert task.cost(b) == 0.0
+    assert task.step_cost(a, b) == pytest.approx(-0.3 - SURVIVAL_REWARD * task.dt)
+    assert task.cost(b) == 0.0  # a state on its own walked nowhere and survived no time
     b[IDX["pitch"]] = 1.0
-    assert task.step_cost(a, b) == pytest.approx(-0.3 + FALL_PENALTY)
+    assert task.step_cost(a, b) == pytest.approx(-0.3 + FALL_PENALTY)  # a fall earns no survival reward
     assert task.cost(b) == FALL_PENALTY
+
+
+def total_cost(task, xs: np.ndarray, fall_at: int | None) -> float:
+    """Total cost of a synthetic walk through hip positions ``xs`` that falls at step ``fall_at``."""
+    states = [task.nominal_state(x) for x in xs]
+    if fall_at is not None:
+        states = states[: fall_at + 1]
+        states[-1][IDX["z"]] = 0.1  # the hip dropped: a fall, which ends the trial
+    return sum(task.step_cost(p, s) for p, s in itertools.pairwise(states))
+
+
+def test_cost_grades_falls_by_the_time_survived() -> None:
+    task = biped(duration=10.0).task
+    steps = task.steps
+    still = np.zeros(steps + 1)  # the same (zero) distance in every case: only survival differs
+    early, late = total_cost(task, still, 20), total_cost(task, still, 400)
+    stood = total_cost(task, still, None)
+    assert stood < late < early  # falling late beats falling early; not falling beats both
+    assert early - late == pytest.approx(SURVIVAL_REWARD * 380 * task.dt)
+    assert stood == pytest.approx(-SURVIVAL_REWARD * steps * task.dt)
+    # walking a little without falling beats a long dash that ends in a fall near the end
+    walk = total_cost(task, np.linspace(0.0, 1.0, steps + 1), None)
+    dash = total_cost(task, np.linspace(0.0, 8.0, steps + 1), steps - 1)
+    assert walk < dash
 
 
 def test_success_needs_distance_without_a_fall() -> None:
@@ -141,8 +168,9 @@ def test_success_needs_distance_without_a_fall() -> None:
     stumbled = walk.copy()
     stumbled[30, IDX["z"]] = 0.1
     assert not task.success(stumbled)
-    costs = np.diff(np.concatenate([[0.0], walk[:, 0]])) * -1.0
+    costs = np.diff(np.concatenate([[0.0], walk[:, 0]])) * -1.0 - SURVIVAL_REWARD * task.dt
     assert task.success(costs) and -costs.sum() >= SUCCESS_DISTANCE
+    assert not task.success(costs[:40])  # the survival reward does not count as distance
     costs[-1] += FALL_PENALTY
     assert not task.success(costs)
     assert not task.success(np.zeros((0, 14))) and not task.success(np.zeros(0))
@@ -153,3 +181,20 @@ def test_success_needs_distance_without_a_fall() -> None:
 def test_unknown_task_refused() -> None:
     with pytest.raises(ValueError, match="not available"):
         Biped(BipedConfig(), TaskConfig(name="reach"))
+
+
+def test_swing_target_is_clipped_to_its_range() -> None:
+    """A large foot-placement gain cannot command the swing thigh beyond SWING_TARGET_RANGE (the
+    legs would split): the torques equal those of a gait whose nominal target is the range's end."""
+    robot = biped()
+    s = robot.reset(np.random.default_rng(3))
+    base = [0.2, 0.3, 0.8, 0.2, 0.0, 0.0, 0.0, 0.05]  # soft gains: no torque saturates
+    for c_d, end in ((60.0, SWING_TARGET_RANGE[1]), (-60.0, SWING_TARGET_RANGE[0])):
+        pushed = GaitController([*base[:5], c_d, *base[6:]], robot)
+        at_end = GaitController([base[0], end, *base[2:]], robot)
+        tau = pushed.act(s, 0)
+        assert np.all(np.abs(tau) < robot.config.max_torque)
+        np.testing.assert_allclose(tau, at_end.act(s, 0), atol=1e-12)
+    # inside the range the feedback still acts
+    gentle = GaitController([*base[:5], 0.5, *base[6:]], robot)
+    assert not np.allclose(gentle.act(s, 0), GaitController(base, robot).act(s, 0))

@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import robots
-from robots.biped.task import FALL_PENALTY
+from robots.biped.task import FALL_PENALTY, SURVIVAL_REWARD
 from robots.envs import ENV_IDS, RobotEnv
 
 IDS = ["gplab/CartPole-v0", "gplab/Arm-v0", "gplab/Biped-v0"]
@@ -62,12 +62,14 @@ def test_options_and_biped_fall_terminates() -> None:
     assert env.robot.config.max_torque == 5.0 and env.robot.steps == 250
     np.testing.assert_array_equal(env.action_space.high, [5.0] * 4)
     obs0, _ = env.reset(seed=0)
-    total, terminated, truncated, info = 0.0, False, False, {}
+    total, terminated, truncated, info, steps = 0.0, False, False, {}, 0
     while not (terminated or truncated):
         obs, reward, terminated, truncated, info = env.step(np.zeros(4))  # limp: it falls
         total += reward
+        steps += 1
     assert terminated and not truncated and info["t"] < 5.0
-    assert -total == pytest.approx(-(obs[0] - obs0[0]) + FALL_PENALTY)
+    survived = (steps - 1) * env.robot.dt  # the steps before the falling one
+    assert -total == pytest.approx(-(obs[0] - obs0[0]) - SURVIVAL_REWARD * survived + FALL_PENALTY)
 
 
 def test_arm_defaults() -> None:

@@ -7,7 +7,7 @@ import pytest
 
 import workers.sim.gait as sim_gait
 from robots.biped import GAIT_BOUNDS, GAIT_PARAM_NAMES, REFERENCE_GAIT, Biped, GaitController
-from robots.biped.task import FALL_PENALTY
+from robots.biped.task import FALL_PENALTY, SURVIVAL_REWARD
 from robots.cartpole import CartPole
 from schemas.errors import SpecError
 from schemas.messages import RolloutJob
@@ -80,7 +80,7 @@ def test_reference_gait_walks_without_falling() -> None:
         distance = traj.states[-1, 0] - traj.states[0, 0]
         assert traj.result.failure_reason is None and traj.result.success
         assert distance / 5.0 >= 0.3, distance
-        assert traj.result.total_cost == pytest.approx(-distance)
+        assert traj.result.total_cost == pytest.approx(-distance - SURVIVAL_REWARD * 5.0)  # 5 s survived
 
 
 def test_falls_are_in_the_cost() -> None:
@@ -89,7 +89,9 @@ def test_falls_are_in_the_cost() -> None:
     fall = np.flatnonzero(traj.costs > FALL_PENALTY / 2)
     assert len(fall) == 1  # charged once, at the step that fell
     x = traj.states[:, 0]
-    assert traj.result.total_cost == pytest.approx(-(x[-1] - x[0]) + FALL_PENALTY)
+    survived = fall[0] * traj.dt  # every step before the fall earned the survival reward
+    assert traj.result.total_cost == pytest.approx(-(x[-1] - x[0]) - SURVIVAL_REWARD * survived + FALL_PENALTY)
+    assert traj.result.steps == fall[0] + 1  # the rollout stops at the fall
     np.testing.assert_array_equal(traj.costs[fall[0] + 1 :], 0.0)  # nothing after the fall
 
 

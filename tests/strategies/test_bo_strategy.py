@@ -192,3 +192,63 @@ def test_bo_beats_random_search_on_a_bowl(toy):
         rnd.append(toy.best_cost(toy.run_loop(toy.make_spec("random", seed=seed), budget)[0]))
     assert statistics.median(bo) < 0.35, (bo, rnd)
     assert statistics.median(bo) < 0.5 * statistics.median(rnd), (bo, rnd)
+
+
+# ------------------------------------------------------------------------ falls as an outcome constraint
+
+
+def survival_records(spec, rows, costs, survived):
+    """Finished trials whose results ran ``survived`` of the horizon's control steps."""
+    from schemas.messages import TrialRecord, TrialResult
+    from workers.learner.strategies.base import make_trials
+
+    horizon = round(spec.task.duration_s / spec.robot.dt)
+    trials = make_trials(rows, spec, iteration=0)
+    return [TrialRecord(index=i, state="done", spec=t,
+                        result=TrialResult(total_cost=c, success=False, steps=round(f * horizon),
+                                           interaction_s=f * spec.task.duration_s))
+            for i, (t, c, f) in enumerate(zip(trials, costs, survived, strict=True))]
+
+
+def test_survival_fractions_read_steps_over_the_horizon(toy):
+    spec = toy.make_spec("bo", survival_constraint=True)
+    records = survival_records(spec, [[0.0] * 4] * 3, [1.0, 2.0, 3.0], [1.0, 0.25, 0.5])
+    horizon = round(spec.task.duration_s / spec.robot.dt)
+    expected = [round(f * horizon) / horizon for f in (0.5, 1.0, 0.25)]
+    assert bo_module.survival_fractions(records, [2, 0, 1], horizon) == pytest.approx(expected)
+    assert bo_module.survival_fractions(records, [0], horizon // 2) == [1.0]  # clipped to a full trial
+    with pytest.raises(ValueError, match="horizon"):
+        bo_module.survival_fractions(records, [0], 0)
+    with pytest.raises(ValueError, match="no result"):
+        bo_module.survival_fractions(records, [7], horizon)
+
+
+def test_survival_constraint_needs_nei(toy):
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="survival_constraint needs acquisition 'qlognei'"):
+        toy.make_spec("bo", acquisition="ucb", survival_constraint=True)
+
+
+def test_survival_constraint_keeps_candidates_where_trials_survive(toy):
+    """The cost falls towards x0 = 2 (the upper edge), but every trial beyond x0 = 0 ends early in a
+    fall. Unconstrained, BO chases the low cost to the edge; with the survival GP as a constraint it
+    stays where trials ran to the end, and it reports the survival it expects there."""
+    rows = [[float(v) for v in r] for r in bo_module.sobol_points(bo_module.box_tensor(toy.BOX), 20, 3).tolist()]
+    costs = [-r[0] for r in rows]
+    survived = [1.0 if r[0] < 0.0 else 0.1 for r in rows]
+    picks = {}
+    for constrained in (False, True):
+        spec = toy.make_spec("bo", seed=2, batch_size=1, survival_constraint=constrained, num_restarts=4,
+                             raw_samples=128)
+        job = toy.make_job(spec, survival_records(spec, rows, costs, survived), parallelism=1)
+        proposal = get_strategy("bo").propose(job)
+        picks[constrained] = proposal
+    free = [r[0] for r in toy.params_of(picks[False])]
+    safe = [r[0] for r in toy.params_of(picks[True])]
+    assert max(free) > 0.5  # the unconstrained optimum lies among the falls
+    assert max(safe) < 0.3  # the constrained one stays (nearly) where trials survive
+    survival = picks[True].predictions["posterior_mean_survival"]
+    assert len(survival) == 1 and min(survival) > 0.7
+    assert picks[True].diagnostics["n_survived"] == sum(f == 1.0 for f in survived)
+    assert "survival_noise" in picks[True].diagnostics and "posterior_mean_survival" not in picks[False].predictions

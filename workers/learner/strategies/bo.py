@@ -6,6 +6,15 @@ negated total costs of the successful trials, and optimise ``qLogNoisyExpectedIm
 ``qUpperConfidenceBound``) for ``q = min(batch_size, parallelism, remaining_trials)`` candidates.
 With fewer than two usable observations the Sobol sequence continues instead.
 
+Falls as an outcome (``survival_constraint``). A trial can end early in a terminal state (the biped's
+fall); ``result.steps`` then counts the steps before it. With ``survival_constraint`` a second
+``SingleTaskGP`` models the *survival fraction* ``steps / round(duration_s / dt)`` (1 for a trial that
+ran to the end) and qLogNEI becomes constrained: a candidate's improvement is weighted by the
+posterior probability that its survival fraction exceeds :data:`SURVIVAL_FEASIBLE` (BoTorch's smoothed
+feasibility indicator, temperature :data:`CONSTRAINT_ETA`). So BO knows which gaits fall and how
+early, instead of seeing falls only through the cost; the graded survival outcome gives it a slope
+towards gaits that stay up even while every observed gait falls.
+
 Determinism without global seeds: every random stream (Sobol scrambling, MC base samples, baseline
 pruning, raw samples and restart selection of the acquisition optimiser, refit initialisations) is
 seeded from ``(spec.seed, iteration)``. BoTorch's built-in restart selection and ``prune_baseline``
@@ -24,10 +33,12 @@ import torch
 from botorch.acquisition.acquisition import AcquisitionFunction
 from botorch.acquisition.logei import qLogNoisyExpectedImprovement
 from botorch.acquisition.monte_carlo import qUpperConfidenceBound
+from botorch.acquisition.objective import GenericMCObjective
 from botorch.acquisition.utils import prune_inferior_points
 from botorch.exceptions.errors import ModelFittingError
 from botorch.fit import fit_gpytorch_mll
 from botorch.models import SingleTaskGP
+from botorch.models.model_list_gp_regression import ModelListGP
 from botorch.models.transforms import Normalize, Standardize
 from botorch.optim.initializers import TGenInitialConditions
 from botorch.optim.optimize import optimize_acqf
@@ -38,7 +49,7 @@ from gpytorch.mlls import ExactMarginalLogLikelihood
 from linear_operator.utils.errors import NotPSDError
 from torch.quasirandom import SobolEngine
 
-from schemas.messages import LearnJob, Proposal
+from schemas.messages import LearnJob, Proposal, TrialRecord
 from schemas.specs import BOConfig
 from workers.learner.strategies.base import (
     Observations,
@@ -57,6 +68,50 @@ PRUNE_SAMPLES = 1024  # QMC samples used to prune the NEI baseline
 FIT_MAXITER = 200  # L-BFGS-B iterations per GP fit attempt
 FIT_ATTEMPTS = 3  # first from the default initialisation, then seeded re-initialisations
 ACQF_MAXITER = 200  # L-BFGS-B iterations per acquisition restart
+#: Survival fraction above which a trial counts as not fallen under ``survival_constraint``. Below 1 on
+#: purpose: the GP's posterior at a gait that survived is about 1 give or take its noise, so a
+#: threshold of 1 would call even observed walkers feasible only half the time; falls that matter
+#: happen early (the median fall over the biped's gait box comes after under 1 s of a 10 s trial).
+SURVIVAL_FEASIBLE = 0.9
+#: Temperature of the smoothed feasibility indicator (survival-fraction units).
+CONSTRAINT_ETA = 0.02
+
+
+def objective_output(Z: torch.Tensor, X: torch.Tensor | None = None) -> torch.Tensor:
+    """The objective of the two-output model (negated cost, survival fraction): its first output."""
+    return Z[..., 0]
+
+
+def survival_slack(Z: torch.Tensor) -> torch.Tensor:
+    """Outcome constraint ``SURVIVAL_FEASIBLE - survival <= 0`` on the second output (BoTorch's sign)."""
+    return SURVIVAL_FEASIBLE - Z[..., 1]
+
+
+def survival_fractions(trials: list[TrialRecord], indices: list[int], horizon: int) -> list[float]:
+    """Fraction of its ``horizon`` control steps each trial in ``indices`` ran before it ended.
+
+    Args:
+        trials: The job's trials (each index in ``indices`` must be among them, with a result).
+        indices: Trial indices of the observations, in observation order.
+        horizon: Control steps of a full trial, ``round(duration_s / dt)``.
+
+    Returns:
+        One fraction in ``[0, 1]`` per index: 1 for a trial that ran to the end, less for one a
+        terminal state (a fall) ended early.
+
+    Raises:
+        ValueError: if ``horizon`` is not positive or an index has no result.
+    """
+    if horizon < 1:
+        raise ValueError(f"a trial needs at least one control step, got horizon {horizon}")
+    by_index = {t.index: t for t in trials}
+    out = []
+    for i in indices:
+        r = by_index[i].result if i in by_index else None
+        if r is None:
+            raise ValueError(f"trial {i} has no result to read its survival from")
+        out.append(min(max(r.steps / horizon, 0.0), 1.0))
+    return out
 
 
 def box_tensor(bounds: list[tuple[float, float]]) -> torch.Tensor:
@@ -255,6 +310,21 @@ class BOStrategy(Strategy):
         Y = -torch.tensor(obs.costs, dtype=DTYPE).unsqueeze(-1)
         X_pending = torch.tensor(obs.pending, dtype=DTYPE) if obs.pending else None
         model, attempts, ok = fit_gp(X, Y, box, stream_seed(seed, it, "bo.fit"))
+        acq_model: SingleTaskGP | ModelListGP = model
+        objective: GenericMCObjective | None = None
+        constraints: list[Callable[[torch.Tensor], torch.Tensor]] | None = None
+        survival_model: SingleTaskGP | None = None
+        survival_diag: dict[str, float] = {}
+        if config.survival_constraint:
+            horizon = round(job.spec.task.duration_s / job.spec.robot.dt)
+            S = torch.tensor(survival_fractions(job.trials, obs.indices, horizon), dtype=DTYPE).unsqueeze(-1)
+            survival_model, s_attempts, s_ok = fit_gp(X, S, box, stream_seed(seed, it, "bo.fit.survival"))
+            acq_model = ModelListGP(model, survival_model)
+            objective = GenericMCObjective(objective_output)
+            constraints = [survival_slack]
+            survival_diag = {f"survival_{k}": v for k, v in gp_diagnostics(survival_model).items()}
+            survival_diag.update({"survival_fit_attempts": float(s_attempts), "survival_fit_ok": float(s_ok),
+                                  "n_survived": float((S.squeeze(-1) >= SURVIVAL_FEASIBLE).sum())})
         sampler = SobolQMCNormalSampler(
             sample_shape=torch.Size([MC_SAMPLES]), seed=stream_seed(seed, it, "bo.mc")
         )
@@ -264,10 +334,12 @@ class BOStrategy(Strategy):
             prune_sampler = SobolQMCNormalSampler(
                 sample_shape=torch.Size([PRUNE_SAMPLES]), seed=stream_seed(seed, it, "bo.prune")
             )
-            baseline = prune_inferior_points(model, X, sampler=prune_sampler)
+            baseline = prune_inferior_points(acq_model, X, objective=objective, constraints=constraints,
+                                             sampler=prune_sampler)
             n_baseline = baseline.shape[0]
             acq = qLogNoisyExpectedImprovement(
-                model, X_baseline=baseline, sampler=sampler, X_pending=X_pending, prune_baseline=False
+                acq_model, X_baseline=baseline, sampler=sampler, objective=objective, X_pending=X_pending,
+                constraints=constraints, eta=CONSTRAINT_ETA, prune_baseline=False,
             )
         else:
             acq = qUpperConfidenceBound(model, beta=config.ucb_beta, sampler=sampler, X_pending=X_pending)
@@ -288,7 +360,9 @@ class BOStrategy(Strategy):
             post = model.posterior(torch.cat([candidates, X[b : b + 1]]))
             mean = (-post.mean.squeeze(-1)).tolist()
             std = post.variance.clamp_min(0.0).sqrt().squeeze(-1).tolist()
+            survival = None if survival_model is None else survival_model.posterior(candidates).mean.squeeze(-1)
         diagnostics = gp_diagnostics(model)
+        diagnostics.update(survival_diag)
         diagnostics.update(
             {
                 "fit_attempts": float(attempts),
@@ -305,6 +379,8 @@ class BOStrategy(Strategy):
             "posterior_std_cost": std[:q],
             "incumbent_posterior_mean_cost": mean[q],
         }
+        if survival is not None:
+            extra["posterior_mean_survival"] = survival.tolist()
         if self.slice_hook is not None:
             extra["slices"] = self.slice_hook(model, acq, box, X[b])
         return candidates, extra
