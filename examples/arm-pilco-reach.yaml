@@ -2,7 +2,10 @@
 # two-link arm from scratch: one random-torque trial, then policy-search iterations.
 # State [q1, q2, q1_dot, q2_dot] (shoulder, elbow; rad), action: shoulder and elbow torques (N m).
 # Cost 1 - exp(-d^2 / (2 w^2)) of the hand's distance d to the target; success: the hand within
-# 2 cm of the target over the last 0.5 s of a trial.
+# 2 cm of the target over the last 0.5 s of a trial. The cost sees the hand through sin/cos of
+# q1 and q1 + q2 (a linear state map before the trig features). Typically the first or second
+# learned policy succeeds (benchmarks/pilco_arm.py: 10/10 seeds within 2-4 trials), after about
+# 1-2.5 min of learning per iteration on one core (60-step horizon).
 name: arm-pilco-reach
 robot:
   name: arm
