@@ -83,10 +83,13 @@ class Telemetry:
 
     Args:
         monitor: The orchestrator's sinks.
-        flush_s: Longest time a row waits before it is handed over.
+        flush_s: Longest time a row waits before it is handed over. One second keeps the viewer live
+            for people and costs the engine little: at 0.25 s, 2 closed-loop workers completing
+            ~1000 trivial trials/s saw a p99 trial latency of 4.3-5.3 ms, at 1 s 3.9-4.8 ms
+            (``benchmarks/dispatch.py``, 3 alternating runs each).
     """
 
-    def __init__(self, monitor: Monitor, flush_s: float = 0.25) -> None:
+    def __init__(self, monitor: Monitor, flush_s: float = 1.0) -> None:
         self.monitor = monitor
         self.flush_s = flush_s
         self._buffers: dict[str, _Buffer] = {}
