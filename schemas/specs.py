@@ -58,8 +58,17 @@ class ArmConfig(Model):
         reach = sum(self.link_lengths)
         if any(v <= 0 for v in (*self.link_lengths, *self.link_masses)):
             raise ValueError("link_lengths and link_masses must be > 0")
-        if math.hypot(*self.target) > reach:
+        r = math.hypot(*self.target)
+        if r > reach:
             raise ValueError(f"target {self.target} is out of reach (links sum to {reach:g} m)")
+        l1, l2 = self.link_lengths
+        if r < abs(l1 - l2):
+            raise ValueError(f"target {self.target} is too close to the shoulder: the hand cannot come nearer "
+                             f"than |l1 - l2| = {abs(l1 - l2):g} m")
+        elbow = math.acos(min(1.0, max(-1.0, (r * r - l1 * l1 - l2 * l2) / (2.0 * l1 * l2))))
+        if elbow > self.joint_limit:
+            raise ValueError(f"target {self.target} needs an elbow angle of {elbow:.3f} rad, beyond joint_limit "
+                             f"{self.joint_limit:g} rad")
         return self
 
 

@@ -29,6 +29,8 @@ def test_example_set_is_complete() -> None:
     assert {"cartpole-bo-balance.yaml", "cartpole-random-balance.yaml"} <= names
 
 
+ARM = ("name: t\nrobot: {{name: arm, link_lengths: [0.6, 0.4], joint_limit: 2.5, target: {target}}}\n"
+       "task: {{name: reach}}\nalgorithm: {{kind: pilco}}\n")
 BASE = ("name: t\nrobot: {name: cartpole}\ntask: {name: balance}\n"
         "algorithm: {kind: random, bounds: [[0,1],[0,1],[0,1],[0,1]]}\n")
 
@@ -48,6 +50,9 @@ BASE = ("name: t\nrobot: {name: cartpole}\ntask: {name: balance}\n"
         (BASE + "budget: {max_trials: 0}\n", "budget.max_trials", "greater than or equal to 1"),
         (BASE + "colour: blue\n", "colour", "Extra inputs are not permitted"),
         (BASE + "schema_version: 2\n", "schema_version", "1"),
+        (ARM.format(target="[1.2, 0.0]"), "robot.arm", "out of reach"),
+        (ARM.format(target="[0.1, 0.0]"), "robot.arm", "too close to the shoulder"),
+        (ARM.format(target="[0.25, 0.0]"), "robot.arm", "beyond joint_limit"),
     ],
 )
 def test_bad_specs_name_the_field(text: str, field: str, expect: str) -> None:
