@@ -25,9 +25,12 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from schemas import keys
+
+if TYPE_CHECKING:
+    from schemas.specs import ExperimentSpec
 
 log = logging.getLogger("gplab.launcher")
 
@@ -57,7 +60,7 @@ def add_launcher_commands(sub: Any) -> None:
             p.add_argument("--spec", type=Path, default=None, help=f"spec to run (default {DEFAULT_DEMO_SPEC})")
 
 
-def demo_robots(spec: Any) -> str:
+def demo_robots(spec: ExperimentSpec) -> str:
     """The ``--robots`` value a demo of ``spec`` needs: its robot, two workers or the BO batch size (up to 4)."""
     batch = int(getattr(spec.algorithm, "batch_size", 1) or 1)
     return f"{spec.robot.name}={min(max(2, batch), 4)}"
@@ -226,7 +229,7 @@ def run_launcher(args: argparse.Namespace) -> int:
     def on_signal(signum: int, frame: object) -> None:
         stop["now"] = True
 
-    spec = None
+    spec: ExperimentSpec | None = None
     if args.cmd == "demo":  # a bad spec is refused before anything starts
         from schemas.errors import SpecError
         from schemas.specs import load_spec
@@ -272,7 +275,7 @@ def run_launcher(args: argparse.Namespace) -> int:
     return code
 
 
-def run_demo(args: argparse.Namespace, spec: Any, endpoint: str, stop: dict[str, bool]) -> int:
+def run_demo(args: argparse.Namespace, spec: ExperimentSpec, endpoint: str, stop: dict[str, bool]) -> int:
     from orchestrator.bus import wait_ready
     from orchestrator.cli import format_status, progress_line
     from orchestrator.sdk import Lab
