@@ -29,7 +29,7 @@ from orchestrator.bus import parse, router_config
 from orchestrator.engine import LEARNER, Engine
 from orchestrator.monitor import Monitor
 from orchestrator.store import Store
-from orchestrator.telemetry import Telemetry
+from orchestrator.telemetry import Telemetry, warm_up
 from schemas import keys
 from schemas.errors import GplabError, TooLargeError
 from schemas.messages import (
@@ -81,6 +81,13 @@ class Orchestrator:
         self._stop = threading.Event()
         self._telemetry_warned = False
         self.telemetry = Telemetry(Monitor("orchestrator", self.data_dir, rerun_url)) if monitor else None
+        if self.telemetry is not None:
+            try:
+                t0 = time.perf_counter()
+                warm_up()
+                log.debug("rerun warm-up took %.3f s", time.perf_counter() - t0)
+            except Exception as e:  # best effort, like all monitoring
+                log.debug("rerun warm-up failed: %s", e)
         self.session = zenoh.open(router_config(self.listen, zenoh_config))
         self._decls: list[Any] = []
         for ep in keys.ORCH_ENDPOINTS:

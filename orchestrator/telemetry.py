@@ -13,6 +13,7 @@ the series), and the default blueprint on submit.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,7 +21,7 @@ import rerun as rr
 
 from orchestrator.blueprint import EVENTS, LAB, TRIAL, TRIALS, default_blueprint
 from orchestrator.engine import Engine
-from orchestrator.monitor import Monitor
+from orchestrator.monitor import APPLICATION_ID, Monitor
 from schemas.messages import ProgressEvent
 from schemas.specs import ExperimentSpec
 
@@ -151,36 +152,63 @@ class Telemetry:
         self.monitor.log(exp_id, op)
 
     def _flush(self, exp_id: str, buf: _Buffer, status: LabStatus, now: float | None = None) -> None:
-        trials = np.asarray(buf.trials, dtype=np.int64)
-        cols = {"cost": np.asarray(buf.costs), "success": np.asarray(buf.success), "best_so_far": np.asarray(buf.best)}
-        order = sorted(buf.bars)
-        bars = np.array([buf.bars[i] for i in order]) if order and order[-1] + 1 == len(order) else None
-        if bars is None and order:  # gaps (failed trials): NaN bars keep the index on the x axis
-            bars = np.full(order[-1] + 1, np.nan)
-            bars[order] = [buf.bars[i] for i in order]
-        texts, skipped, last = list(buf.texts), buf.skipped_texts, buf.last_trial
-
-        def op(rec: rr.RecordingStream) -> None:
-            if len(trials):
-                index = [rr.TimeColumn(TRIAL, sequence=trials)]
-                for name, values in cols.items():
-                    rec.send_columns(f"{TRIALS}/{name}", indexes=index, columns=rr.Scalars.columns(scalars=values))
-            if bars is not None:
-                rec.log(f"{TRIALS}/cost_bars", rr.BarChart(bars), static=True)
-            rec.set_time(TRIAL, sequence=last)
-            rec.log(f"{LAB}/experiments_running", rr.Scalars(float(status.experiments_running)))
-            rec.log(f"{LAB}/workers_busy", rr.Scalars(float(status.workers_busy)))
-            rec.log(f"{LAB}/workers_idle", rr.Scalars(float(status.workers_idle)))
-            for trial, level, text in texts:
-                if trial is None:
-                    rec.reset_time()
-                else:
-                    rec.set_time(TRIAL, sequence=trial)
-                rec.log(EVENTS, rr.TextLog(text, level=level))
-            if skipped:
-                rec.log(EVENTS, rr.TextLog(f"({skipped} progress message(s) not logged)", level="DEBUG"))
-
-        self.monitor.log(exp_id, op)
+        self.monitor.log(exp_id, _flush_op(buf, status))
         buf.trials, buf.costs, buf.success, buf.best, buf.texts = [], [], [], [], []
         buf.skipped_texts, buf.dirty = 0, False
         buf.last_flush = time.monotonic() if now is None else now
+
+
+def warm_up() -> float:
+    """Run each kind of operation the orchestrator logs once, on a throwaway in-memory stream.
+
+    Rerun's Python SDK initialises its converters on first use (about 50 ms for the first bar chart
+    and the first column batch, with the GIL held), which would otherwise stall the engine's first
+    trials. The daemon calls this before it serves.
+
+    Returns:
+        The size (bytes) of the recording it made and dropped.
+    """
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id="gplab-warm-up")
+    memory = rec.memory_recording()
+    buf = _Buffer(trials=[0, 1], costs=[1.0, 0.5], success=[0.0, 1.0], best=[1.0, 0.5],
+                  texts=[(None, "INFO", "warm-up"), (1, "WARN", "warm-up")], skipped_texts=1, bars={0: 1.0, 1: 0.5})
+    _style(rec)
+    _flush_op(buf, LabStatus(1, 1, 0))(rec)
+    rec.flush()
+    size = len(memory.drain_as_bytes())  # read back, so that nothing is reported as dropped
+    rec.disconnect()
+    return size
+
+
+def _flush_op(buf: _Buffer, status: LabStatus) -> Callable[[rr.RecordingStream], None]:
+    """The operation that logs ``buf``'s rows (built on the engine thread, run on a sink thread)."""
+    trials = np.asarray(buf.trials, dtype=np.int64)
+    cols = {"cost": np.asarray(buf.costs), "success": np.asarray(buf.success), "best_so_far": np.asarray(buf.best)}
+    order = sorted(buf.bars)
+    bars = np.array([buf.bars[i] for i in order]) if order and order[-1] + 1 == len(order) else None
+    if bars is None and order:  # gaps (failed trials): NaN bars keep the index on the x axis
+        bars = np.full(order[-1] + 1, np.nan)
+        bars[order] = [buf.bars[i] for i in order]
+    texts, skipped, last = list(buf.texts), buf.skipped_texts, buf.last_trial
+
+    def op(rec: rr.RecordingStream) -> None:
+        if len(trials):
+            index = [rr.TimeColumn(TRIAL, sequence=trials)]
+            for name, values in cols.items():
+                rec.send_columns(f"{TRIALS}/{name}", indexes=index, columns=rr.Scalars.columns(scalars=values))
+        if bars is not None:
+            rec.log(f"{TRIALS}/cost_bars", rr.BarChart(bars), static=True)
+        rec.set_time(TRIAL, sequence=last)
+        rec.log(f"{LAB}/experiments_running", rr.Scalars(float(status.experiments_running)))
+        rec.log(f"{LAB}/workers_busy", rr.Scalars(float(status.workers_busy)))
+        rec.log(f"{LAB}/workers_idle", rr.Scalars(float(status.workers_idle)))
+        for trial, level, text in texts:
+            if trial is None:
+                rec.reset_time()
+            else:
+                rec.set_time(TRIAL, sequence=trial)
+            rec.log(EVENTS, rr.TextLog(text, level=level))
+        if skipped:
+            rec.log(EVENTS, rr.TextLog(f"({skipped} progress message(s) not logged)", level="DEBUG"))
+
+    return op

@@ -12,7 +12,7 @@ from rerun.chunk import RrdReader
 
 from orchestrator.blueprint import STATE_NAMES, default_blueprint, state_path
 from orchestrator.monitor import Monitor, recording_files
-from orchestrator.telemetry import Telemetry, lab_status
+from orchestrator.telemetry import Telemetry, lab_status, warm_up
 from schemas.messages import ProgressEvent, WorkerDescriptor
 from tests.conftest import make_spec
 from tests.rrd import read_rows, scalars
@@ -71,3 +71,10 @@ def test_blueprint_per_algorithm() -> None:
         assert isinstance(bp, rrb.Blueprint)
     assert state_path("theta", 3, "mean") == "state/theta/trial_0003_mean"
     assert STATE_NAMES["cartpole"] == ("x", "x_dot", "theta", "theta_dot")
+
+
+def test_warm_up_runs_every_operation_in_memory(tmp_path: Path, monkeypatch) -> None:
+    """The start-up warm-up logs each kind of row once and leaves no file behind."""
+    monkeypatch.chdir(tmp_path)
+    assert warm_up() > 1000  # bytes of the in-memory recording: every row kind was encoded
+    assert list(tmp_path.iterdir()) == []
