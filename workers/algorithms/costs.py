@@ -9,9 +9,10 @@ The cost acts on ``z = [r, trig(r)]`` (``features.trig_augment``, length
 ``R + 2A``) of ``r = T x``, a linear map of the state (``T`` defaults to the identity, ``r = x``):
 ``y = A z``, ``c(x) = 1 - exp(-(y - target)^T W (y - target) / (2 width^2))``.
 The map ``T`` lets the cost see sums of angles, e.g. the two-link arm's ``q1 + q2``, whose sine and
-cosine place the hand. Its expectation under ``x ~ N(m, s)`` is exact up to the trig step: ``r ~ N(T m,
-T s T^T)``, then the moment-matched joint of ``z`` (``features.joint_with_trig``) and the closed form
-of ``moment_match.expected_saturating_cost``, as in PILCO's loss_cp.m.
+cosine place the hand. Its expectation under ``x ~ N(m, s)``: ``r ~ N(T m, T s T^T)`` exactly, the
+exact mean and covariance of ``z`` (``features.joint_with_trig``), then ``y = A z`` is treated as
+Gaussian with those moments (moment matching) in the closed form of
+``moment_match.expected_saturating_cost``, as in PILCO's loss_cp.m.
 """
 
 from __future__ import annotations
