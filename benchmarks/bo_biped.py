@@ -35,10 +35,7 @@ import argparse
 import json
 import os
 import platform
-import signal
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -50,67 +47,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.bus import wait_ready  # noqa: E402
-from orchestrator.sdk import Experiment, Lab  # noqa: E402
+from harness import Platform  # noqa: E402
+
+from orchestrator.sdk import Experiment  # noqa: E402
 from robots.biped.task import SUCCESS_DISTANCE, fallen  # noqa: E402
-from schemas import keys  # noqa: E402
 from schemas.messages import RolloutJob, TrialRecord  # noqa: E402
 from schemas.specs import ExperimentSpec, TrialSpec, load_spec, spec_from_data  # noqa: E402
 from workers.sim.recording import read_trial_mcap  # noqa: E402
 
 EXAMPLE = ROOT / "examples" / "biped-bo-gait.yaml"
 ROBUST_SEED_BASE = 10_000
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class Platform:
-    """Orchestrator, biped workers and a learner as child processes; logs under ``tmp``."""
-
-    def __init__(self, tmp: Path, workers: int) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.tmp = tmp
-        self.procs: list[subprocess.Popen[bytes]] = []
-        py = sys.executable
-        self._spawn("orchestrator", [py, "-m", "orchestrator", "orchestrator", "--listen", self.endpoint,
-                                     "--data-dir", str(tmp / "data")])
-        self._spawn("learner", [py, "-m", "workers.learner", "--connect", self.endpoint, "--id", "bench-learner"])
-        for k in range(workers):
-            self._spawn(f"biped-{k}", [py, "-m", "workers.sim", "--robot", "biped", "--connect", self.endpoint,
-                                       "--id", f"bench-biped-{k}"])
-
-    def _spawn(self, name: str, argv: list[str]) -> None:
-        log = open(self.tmp / f"{name}.log", "ab")  # noqa: SIM115 - lives as long as the child
-        env = dict(os.environ, PYTHONUNBUFFERED="1", GPLAB_LOG="WARNING", OMP_NUM_THREADS="1")
-        self.procs.append(subprocess.Popen(argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                           start_new_session=True))
-
-    def connect(self, timeout: float = 60.0) -> Lab:
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                lab = Lab.connect(self.endpoint, timeout=30.0)
-                wait_ready(lab.session, keys.DEFAULT_LAB)
-                return lab
-            except Exception:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.3)
-
-    def close(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
 
 
 def make_specs(seed: int, budget: int, duration: float) -> dict[str, ExperimentSpec]:
@@ -196,7 +142,7 @@ def main() -> int:
 
     t0 = time.monotonic()
     tmp = Path(tempfile.mkdtemp(prefix="gplab-bo-biped-"))
-    plat = Platform(tmp, args.workers)
+    plat = Platform(tmp, "biped", args.workers)
     runs: dict[str, list[dict[str, Any]]] = {"bo": [], "random": []}
     try:
         lab = plat.connect()

@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 import platform
-import socket
 import subprocess
 import sys
 import tempfile
@@ -34,8 +33,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.bus import open_client, request, wait_ready  # noqa: E402
-from orchestrator.sdk import Lab  # noqa: E402
+from harness import connect, free_port  # noqa: E402
+
+from orchestrator.bus import open_client, request  # noqa: E402
 from schemas import keys  # noqa: E402
 from schemas.messages import (  # noqa: E402
     Completion,
@@ -69,12 +69,6 @@ def fsync_latency(directory: Path, n: int = 300) -> dict[str, float]:
         path.unlink()
     times.sort()
     return {"p50": round(times[n // 2], 3), "p99": round(times[int(n * 0.99)], 3), "max": round(times[-1], 3)}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def trivial_worker(endpoint: str, worker_id: str, role: str, out: Path, idle_exit_s: float) -> None:
@@ -155,7 +149,7 @@ def run_once(workers: int, trials: int, sync: str, rerun: bool) -> dict[str, obj
     fsync_ms = fsync_latency(tmp / "probe")
     load_before = os.getloadavg()[0]
     try:
-        with _connect(endpoint) as lab:
+        with connect(endpoint, timeout=30.0) as lab:
             roles = [("learner", "bench-learner")] + [("sim", f"bench-w{k}") for k in range(workers)]
             for role, wid in roles:
                 procs.append(subprocess.Popen(
@@ -196,26 +190,6 @@ def run_once(workers: int, trials: int, sync: str, rerun: bool) -> dict[str, obj
                 p.wait(10)
     print(json.dumps(res), file=sys.stderr)
     return res
-
-
-class _connect:
-    def __init__(self, endpoint: str) -> None:
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                self.lab = Lab.connect(endpoint)
-                break
-            except Exception:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
-        wait_ready(self.lab.session, LAB)
-
-    def __enter__(self) -> Lab:
-        return self.lab
-
-    def __exit__(self, *exc: object) -> None:
-        self.lab.close()
 
 
 if __name__ == "__main__":

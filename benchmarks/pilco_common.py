@@ -1,7 +1,7 @@
 """What the PILCO benchmarks share: one seed through the real platform, and its per-trial summary.
 
-:func:`run_seed` starts a fresh orchestrator, one worker of the robot and one learner on a free
-loopback port, submits the spec, waits for the experiment's end and reads back every trial, every
+:func:`run_seed` starts a fresh :class:`harness.Platform` (orchestrator, one worker of the robot and
+one learner on a free loopback port), submits the spec, waits for the experiment's end and reads back every trial, every
 proposal and every trial's MCAP file. :func:`summarise_seed` turns that into the figures a PILCO
 benchmark reports: trials and interaction seconds until the first success, wall clock per learning
 iteration and for the run, and the calibration of the predictions (the fraction of real states
@@ -16,9 +16,6 @@ import math
 import os
 import platform
 import shutil
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -32,20 +29,11 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from orchestrator.bus import wait_ready  # noqa: E402
-from orchestrator.sdk import Lab  # noqa: E402
-from schemas import keys  # noqa: E402
+from harness import Platform  # noqa: E402
+
 from schemas.messages import Proposal, TrialRecord  # noqa: E402
 from schemas.specs import ExperimentSpec  # noqa: E402
 from workers.sim.recording import read_trial_mcap  # noqa: E402
-
-LAB = keys.DEFAULT_LAB
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def calibration(proposal: Proposal, states: np.ndarray) -> float | None:
@@ -106,20 +94,11 @@ def run_seed(spec: ExperimentSpec, timeout_s: float) -> dict[str, Any]:
         (the processes' start-up is left out).
     """
     tmp = Path(tempfile.mkdtemp(prefix="gplab-pilco-bench-"))
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    env = dict(os.environ, GPLAB_LOG="WARNING", PYTHONUNBUFFERED="1")
-    logs = [open(tmp / f"{n}.log", "wb") for n in ("orchestrator", "worker", "learner")]  # noqa: SIM115
-    argvs = [["orchestrator", "orchestrator", "--listen", endpoint, "--data-dir", str(tmp / "data")],
-             ["workers.sim", "--robot", spec.robot.name, "--connect", endpoint, "--id", "bench-w1"],
-             ["workers.learner", "--connect", endpoint, "--id", "bench-learner"]]
-    procs: list[subprocess.Popen[bytes]] = []
+    platform_ = Platform(tmp, spec.robot.name, workers=1)
     try:
-        for argv, log in zip(argvs, logs, strict=True):
-            procs.append(subprocess.Popen([sys.executable, "-m", *argv], cwd=ROOT, env=env, stdout=log,
-                                          stderr=subprocess.STDOUT, start_new_session=True))
-        lab = _connect(endpoint)
+        lab = platform_.connect()
         try:
-            _wait_for_workers(lab, {"bench-w1", "bench-learner"})
+            platform_.wait_for_workers(lab)
             t0 = time.perf_counter()
             exp = lab.submit(spec)
             final = exp.wait(timeout=timeout_s, poll_s=0.5)
@@ -130,17 +109,7 @@ def run_seed(spec: ExperimentSpec, timeout_s: float) -> dict[str, Any]:
             lab.close()
         return summarise_seed(spec.seed, trials, proposals, files, wall, final.state)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        for log in logs:
-            log.close()
+        platform_.close()
         shutil.rmtree(tmp, ignore_errors=True)
 
 
@@ -191,28 +160,3 @@ def write_results(res: dict[str, Any], path: Path) -> None:
     print(json.dumps(res, indent=2))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=2) + "\n")
-
-
-def _connect(endpoint: str) -> Lab:
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            lab = Lab.connect(endpoint)
-            break
-        except Exception:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
-    wait_ready(lab.session, LAB)
-    return lab
-
-
-def _wait_for_workers(lab: Lab, ids: set[str], timeout: float = 120.0) -> None:
-    """Until the worker and the learner have registered (so start-up is not counted as learning time)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        seen = {w.descriptor.worker_id for w in lab.workers() if w.alive}
-        if ids <= seen:
-            return
-        time.sleep(0.2)
-    raise TimeoutError(f"workers {sorted(ids)} did not register within {timeout} s")

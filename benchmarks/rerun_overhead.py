@@ -37,6 +37,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from harness import free_port  # noqa: E402
+
 from orchestrator.monitor import Monitor  # noqa: E402
 from schemas.messages import RolloutJob  # noqa: E402
 from schemas.specs import CartPoleConfig, RandomPolicySpec, TaskConfig, TrialSpec  # noqa: E402
@@ -44,12 +46,6 @@ from workers.monitoring.sim import TrialStream  # noqa: E402
 from workers.sim.rollout import run_rollout  # noqa: E402
 
 TARGET_RATIO = 0.5
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def job(index: int, duration: float) -> RolloutJob:

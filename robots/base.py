@@ -51,7 +51,7 @@ class Task(abc.ABC):
     def __init__(self, config: TaskConfig, dt: float) -> None:
         self.config = config
         self.name = config.name
-        self.steps = round(config.duration_s / dt)
+        self.steps = config.steps(dt)
 
     @property
     @abc.abstractmethod

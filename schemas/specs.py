@@ -108,6 +108,10 @@ class TaskConfig(Model):
     duration_s: float = Field(3.0, gt=0, le=600, description="seconds of interaction per trial")
     cost_width: float = Field(0.25, gt=0, le=10, description="width of the saturating cost, m")
 
+    def steps(self, dt: float) -> int:
+        """Control steps of one full trial at control period ``dt``: ``round(duration_s / dt)``."""
+        return round(self.duration_s / dt)
+
 
 # ------------------------------------------------------------------------------------------- policies
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from tests.algorithms.mc import assert_cov, assert_mean, sample
 from workers.algorithms.moment_matching import (
     expected_saturating_cost,
     gp_posterior,
@@ -17,9 +18,6 @@ from workers.algorithms.moment_matching import (
 )
 
 DT = torch.float64
-N_MC = 200_000
-
-
 
 
 def _gen(seed: int) -> torch.Generator:
@@ -29,23 +27,6 @@ def _gen(seed: int) -> torch.Generator:
 def _spd(d: int, g: torch.Generator, scale: float = 0.3) -> torch.Tensor:
     a = torch.randn(d, d, generator=g, dtype=DT)
     return scale * (a @ a.T / d + 0.2 * torch.eye(d, dtype=DT))
-
-
-def _sample(m: torch.Tensor, s: torch.Tensor, g: torch.Generator, n: int = N_MC) -> torch.Tensor:
-    return m + torch.randn(n, m.shape[0], generator=g, dtype=DT) @ torch.linalg.cholesky(s).T
-
-
-def _assert_mean(samples: torch.Tensor, expected: torch.Tensor, k: float = 5.0) -> None:
-    """Each column of ``samples`` must average to ``expected`` within ``k`` standard errors."""
-    se = samples.std(0) / samples.shape[0] ** 0.5
-    err = (samples.mean(0) - expected).abs()
-    assert torch.all(err <= k * se + 1e-10), f"err {err} > {k} se {se}"
-
-
-def _assert_cov(a: torch.Tensor, b: torch.Tensor, expected: torch.Tensor, k: float = 5.0) -> None:
-    """cov[a, b] (columns) must match ``expected`` within ``k`` standard errors per entry."""
-    prods = (a - a.mean(0))[:, :, None] * (b - b.mean(0))[:, None, :]
-    _assert_mean(prods.reshape(a.shape[0], -1), expected.reshape(-1), k)
 
 
 def _toy_gp(g: torch.Generator, n: int = 12, d: int = 2, e: int = 2):
@@ -61,14 +42,14 @@ def test_moment_match_monte_carlo() -> None:
     m = torch.tensor([0.2, -0.1], dtype=DT)
     s = _spd(2, g)
     mean, cov, v = moment_match(x, y, log_hyp, m, s)
-    xs = _sample(m, s, g)
+    xs = sample(m, s, g)
     mu, var = gp_posterior(x, y, log_hyp, xs)
-    _assert_mean(mu, mean)
+    assert_mean(mu, mean)
     # law of total covariance: independent GPs add their latent variance on the diagonal
     total = torch.cov(mu.T) + torch.diag(var.mean(0))
     assert torch.allclose(cov, total, atol=4e-3, rtol=0.0)
-    _assert_cov(mu, mu, cov - torch.diag(var.mean(0)))
-    _assert_cov(xs, mu, s @ v)
+    assert_cov(mu, mu, cov - torch.diag(var.mean(0)))
+    assert_cov(xs, mu, s @ v)
 
 
 def test_mean_only_variant_monte_carlo() -> None:
@@ -78,11 +59,11 @@ def test_mean_only_variant_monte_carlo() -> None:
     m = torch.tensor([-0.3, 0.4], dtype=DT)
     s = _spd(2, g)
     mean, cov, v = moment_match_precomputed(x, beta, None, log_hyp, m, s)
-    xs = _sample(m, s, g)
+    xs = sample(m, s, g)
     f = (se_kernel(xs, x, log_hyp) @ beta.T[:, :, None])[..., 0].T
-    _assert_mean(f, mean)
-    _assert_cov(f, f, cov)
-    _assert_cov(xs, f, s @ v)
+    assert_mean(f, mean)
+    assert_cov(f, f, cov)
+    assert_cov(xs, f, s @ v)
 
 
 def test_moment_match_zero_input_variance_is_gp_posterior() -> None:
@@ -124,11 +105,11 @@ def test_trig_moments_monte_carlo() -> None:
     s = _spd(3, g, scale=0.8)
     idx = [2, 0]
     mean, cov, c = trig_moments(m, s, idx)
-    xs = _sample(m, s, g)
+    xs = sample(m, s, g)
     trig = torch.stack([torch.sin(xs[:, 2]), torch.cos(xs[:, 2]), torch.sin(xs[:, 0]), torch.cos(xs[:, 0])], 1)
-    _assert_mean(trig, mean)
-    _assert_cov(trig, trig, cov)
-    _assert_cov(xs, trig, s @ c)
+    assert_mean(trig, mean)
+    assert_cov(trig, trig, cov)
+    assert_cov(xs, trig, s @ c)
     assert torch.all(c[1] == 0)
 
 
@@ -139,11 +120,11 @@ def test_squash_moments_monte_carlo_and_limit() -> None:
     e = torch.tensor([2.0, 0.5], dtype=DT)
     idx = [1, 2]
     mean, cov, c = squash_moments(m, s, idx, e)
-    xs = _sample(m, s, g)
+    xs = sample(m, s, g)
     u = e * (9 * torch.sin(xs[:, idx]) + torch.sin(3 * xs[:, idx])) / 8
-    _assert_mean(u, mean)
-    _assert_cov(u, u, cov)
-    _assert_cov(xs, u, s @ c)
+    assert_mean(u, mean)
+    assert_cov(u, u, cov)
+    assert_cov(xs, u, s @ c)
     m0, s0, _ = squash_moments(m, torch.zeros(3, 3, dtype=DT), idx, e)
     assert torch.allclose(m0, e * (9 * torch.sin(m[idx]) + torch.sin(3 * m[idx])) / 8)
     assert torch.allclose(s0, torch.zeros(2, 2, dtype=DT), atol=1e-12)
@@ -157,10 +138,10 @@ def test_expected_saturating_cost_monte_carlo() -> None:
     a = torch.randn(2, 3, generator=g, dtype=DT)
     w = a.T @ a  # singular PSD weight
     mean, var = expected_saturating_cost(m, s, z, w, return_var=True)
-    xs = _sample(m, s, g)
+    xs = sample(m, s, g)
     d = xs - z
     cost = 1 - torch.exp(-0.5 * ((d @ w) * d).sum(1))
-    _assert_mean(cost[:, None], mean.reshape(1))
+    assert_mean(cost[:, None], mean.reshape(1))
     assert abs(cost.var() - var) < 5e-3 * var + 1e-6
 
 

@@ -7,32 +7,15 @@ import json
 import pytest
 import torch
 
+from tests.algorithms.mc import assert_cov, assert_mean, sample
 from workers.algorithms.features import joint_with_trig, state_features
 from workers.algorithms.policies import LinearPolicy, RBFPolicy, policy_from_dict
 
 DT = torch.float64
-N_MC = 200_000
-
-
 
 
 def _gen(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
-
-
-def _sample(m: torch.Tensor, s: torch.Tensor, g: torch.Generator) -> torch.Tensor:
-    return m + torch.randn(N_MC, m.shape[0], generator=g, dtype=DT) @ torch.linalg.cholesky(s).T
-
-
-def _assert_mean(samples: torch.Tensor, expected: torch.Tensor, k: float = 5.0) -> None:
-    se = samples.std(0) / samples.shape[0] ** 0.5
-    err = (samples.mean(0) - expected).abs()
-    assert torch.all(err <= k * se + 1e-10), f"err {err} > {k} se {se}"
-
-
-def _assert_cov(a: torch.Tensor, b: torch.Tensor, expected: torch.Tensor, k: float = 5.0) -> None:
-    prods = (a - a.mean(0))[:, :, None] * (b - b.mean(0))[:, None, :]
-    _assert_mean(prods.reshape(a.shape[0], -1), expected.reshape(-1), k)
 
 
 def _rbf(g: torch.Generator, target_scale: float = 0.8) -> RBFPolicy:
@@ -54,11 +37,11 @@ def test_linear_policy_moments_monte_carlo() -> None:
     a = torch.randn(4, 4, generator=g, dtype=DT)
     s = 0.2 * a @ a.T + 0.05 * torch.eye(4, dtype=DT)
     mean, cov, c = pol.moments_features(m, s)
-    phi = _sample(m, s, g)
+    phi = sample(m, s, g)
     u = pol.act_features(phi)
-    _assert_mean(u, mean)
-    _assert_cov(u, u, cov)
-    _assert_cov(phi, u, s @ c)
+    assert_mean(u, mean)
+    assert_cov(u, u, cov)
+    assert_cov(phi, u, s @ c)
 
 
 def test_rbf_policy_moments_monte_carlo() -> None:
@@ -66,13 +49,13 @@ def test_rbf_policy_moments_monte_carlo() -> None:
     pol = _rbf(g, target_scale=0.3)
     m = torch.tensor([0.1, 0.2, 0.4, 0.8], dtype=DT)
     s = 0.05 * torch.eye(4, dtype=DT) + 0.02
-    phi = _sample(m, s, g)
+    phi = sample(m, s, g)
     # the RBF network itself is matched exactly ...
     mp, sp, cp = pol._pre_moments(m, s)
     pre = pol._pre_act(phi)
-    _assert_mean(pre, mp)
-    _assert_cov(pre, pre, sp)
-    _assert_cov(phi, pre, s @ cp)
+    assert_mean(pre, mp)
+    assert_cov(pre, pre, sp)
+    assert_cov(phi, pre, s @ cp)
     # ... the squash treats the network output as Gaussian, which is close but not exact
     mean, cov, c = pol.moments_features(m, s)
     u = pol.act_features(phi)
@@ -102,7 +85,7 @@ def test_state_moments_close_to_monte_carlo() -> None:
     m = torch.tensor([0.2, 0.4, -0.1], dtype=DT)
     s = torch.diag(torch.tensor([0.002, 0.005, 0.003], dtype=DT))
     mean, cov, c = pol.moments(m, s)
-    x = _sample(m, s, g)
+    x = sample(m, s, g)
     u = pol.act(x)
     assert torch.allclose(mean, u.mean(0), atol=3e-3)
     assert torch.allclose(cov, torch.cov(u.T), atol=1e-3, rtol=0.05)

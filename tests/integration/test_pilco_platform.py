@@ -31,11 +31,16 @@ def group(tmp_path: Path) -> Iterator[ProcGroup]:
     g.close()
 
 
-def test_small_pilco_experiment(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:
-    group.orchestrator(endpoint, tmp_path / "data")
+def start(group: ProcGroup, endpoint: str, data: Path, robot: str) -> None:
+    """An orchestrator, one worker of ``robot`` and a learner."""
+    group.orchestrator(endpoint, data)
     wait_ready(endpoint)
-    group.worker(endpoint, "w1")
+    group.worker(endpoint, f"{robot}1", robot=robot)
     group.learner(endpoint)
+
+
+def test_small_pilco_experiment(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:
+    start(group, endpoint, tmp_path / "data", "cartpole")
     spec = spec_from_data({
         "name": "e2e-pilco", "robot": {"name": "cartpole", "pole_length": 0.6},
         "task": {"name": "swingup", "duration_s": STEPS * 0.1},
@@ -68,10 +73,7 @@ def test_small_pilco_experiment(tmp_path: Path, endpoint: str, group: ProcGroup)
 
 def test_arm_pilco_through_the_platform(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:
     """The arm's reach task learns through an arm worker: the learned trial runs the shipped policy."""
-    group.orchestrator(endpoint, tmp_path / "data")
-    wait_ready(endpoint)
-    group.worker(endpoint, "arm1", robot="arm")
-    group.learner(endpoint)
+    start(group, endpoint, tmp_path / "data", "arm")
     spec = spec_from_data({
         "name": "e2e-pilco-arm", "robot": {"name": "arm", "dt": 0.1},
         "task": {"name": "reach", "duration_s": 1.0},

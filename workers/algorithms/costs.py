@@ -40,7 +40,7 @@ class SaturatingCost:
         state_dim: ``S``, the raw state length.
         angle_idx: angle dims of ``r = T x`` whose sin/cos are appended to ``r`` (``z``).
         A: ``(K, R + 2A)`` linear map; ``None`` means identity (``K = R + 2A``).
-        state_map: ``T``, ``(R, S)``; ``None`` means identity (``R = S``).
+        state_map: ``T``, ``(R, S)``; ``None`` means identity (``R = S``, no map applied).
     """
 
     target: Tensor
@@ -50,19 +50,16 @@ class SaturatingCost:
     angle_idx: tuple[int, ...] = ()
     A: Tensor | None = field(default=None)
     state_map: Tensor | None = field(default=None)
-    _mapped: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_mapped", self.state_map is not None)
-        if self.state_map is None:
-            t = torch.eye(self.state_dim, dtype=DTYPE)
-        else:
+        rdim = self.state_dim
+        if self.state_map is not None:
             t = torch.as_tensor(self.state_map, dtype=DTYPE)
             if t.dim() != 2 or t.shape[1] != self.state_dim or t.shape[0] < 1:
                 raise ValueError(f"state_map must be (R, {self.state_dim}) for S={self.state_dim}, "
                                  f"got {tuple(t.shape)}")
-        object.__setattr__(self, "state_map", t)
-        rdim = t.shape[0]
+            object.__setattr__(self, "state_map", t)
+            rdim = t.shape[0]
         object.__setattr__(self, "angle_idx", normalise_angle_idx(self.angle_idx, rdim))
         zdim = rdim + 2 * len(self.angle_idx)
         a = torch.eye(zdim, dtype=DTYPE) if self.A is None else torch.as_tensor(self.A, dtype=DTYPE)
@@ -84,16 +81,11 @@ class SaturatingCost:
         assert self.A is not None
         return self.A
 
-    @property
-    def _t(self) -> Tensor:
-        assert self.state_map is not None
-        return self.state_map
-
     def __call__(self, x: Tensor) -> Tensor:
         """Deterministic cost of state(s) ``x`` ``(S,)`` or ``(N, S)`` → scalar or ``(N,)``."""
         if x.dim() not in (1, 2) or x.shape[-1] != self.state_dim:
             raise ValueError(f"state must be ({self.state_dim},) or (N, {self.state_dim}), got {tuple(x.shape)}")
-        r = x.to(DTYPE) @ self._t.T if self._mapped else x.to(DTYPE)
+        r = x.to(DTYPE) if self.state_map is None else x.to(DTYPE) @ self.state_map.T
         d = trig_augment(r, self.angle_idx) @ self._a.T - self.target
         return 1.0 - torch.exp(-0.5 * ((d @ self.W) * d).sum(-1) / self.width**2)
 
@@ -104,8 +96,8 @@ class SaturatingCost:
     def moments(self, m: Tensor, s: Tensor) -> tuple[Tensor, Tensor]:
         """Mean and variance of ``c(x)`` for ``x ~ N(m, s)`` (scalars)."""
         check_gaussian(m, s, self.state_dim, "state")
-        if self._mapped:
-            t = self._t
+        if self.state_map is not None:
+            t = self.state_map
             m, s = t @ m, t @ s @ t.T
         mz, sz, _ = joint_with_trig(m, s, self.angle_idx)
         a = self._a

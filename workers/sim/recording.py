@@ -53,7 +53,7 @@ def metadata_for_job(job: RolloutJob) -> TrialMetadata:
         task=job.task,
         trial=job.trial,
         dt=job.robot.dt,
-        steps=round(job.task.duration_s / job.robot.dt),
+        steps=job.task.steps(job.robot.dt),
         state_names=list(robot.state_names),
         action_names=list(robot.action_names),
     )

@@ -316,7 +316,7 @@ class BOStrategy(Strategy):
         survival_model: SingleTaskGP | None = None
         survival_diag: dict[str, float] = {}
         if config.survival_constraint:
-            horizon = round(job.spec.task.duration_s / job.spec.robot.dt)
+            horizon = job.spec.task.steps(job.spec.robot.dt)
             S = torch.tensor(survival_fractions(job.trials, obs.indices, horizon), dtype=DTYPE).unsqueeze(-1)
             survival_model, s_attempts, s_ok = fit_gp(X, S, box, stream_seed(seed, it, "bo.fit.survival"))
             acq_model = ModelListGP(model, survival_model)
