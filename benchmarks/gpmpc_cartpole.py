@@ -49,7 +49,7 @@ from workers.recording import read_trial_mcap  # noqa: E402
 WALL_X = -0.70
 #: GP-MPC settings of the benchmark (they match examples/cartpole-gpmpc-safe.yaml).
 GPMPC: dict[str, Any] = {"kind": "gpmpc", "horizon": 15, "delta": 0.05, "sparse_points": 100,
-                         "initial_random_trials": 1, "max_iters": 10}
+                         "initial_random_trials": 1, "max_iters": 3}
 PILCO: dict[str, Any] = {"kind": "pilco", "policy": "rbf", "n_basis": 50, "initial_random_trials": 1,
                          "optimiser_iters": 100, "restarts": 1, "gp_iters": 150, "gp_restarts": 2}
 TARGETS = {"var_violations_per_100_trials": 1, "var_seeds_successful_by_trial_3": 0.9,

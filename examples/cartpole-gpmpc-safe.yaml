@@ -23,7 +23,7 @@ algorithm:
   delta: 0.05
   sparse_points: 100
   initial_random_trials: 1
-  max_iters: 10
+  max_iters: 3
 budget:
   max_trials: 10
   stop_on_success: false

@@ -72,8 +72,20 @@ class GPMPCPolicySpec(Model):
     delta: float = Field(0.05, gt=0, le=0.5)
     constraints: list[StateConstraint] = Field(default_factory=list, max_length=16)
     cost_width: float = Field(gt=0, le=10)
-    max_iters: int = Field(20, ge=1, le=1000, description="SQP iterations per control step")
+    max_iters: int = Field(3, ge=1, le=1000, description="SQP iterations per control step (3 plans in real time)")
     condition_every: int = Field(1, ge=1, le=1000, description="control steps between GP updates in a trial")
+    guide: list[list[float]] | None = Field(
+        None, max_length=100_000,
+        description="a plan of the whole trial (T x U controls) from the learner's long solve: the worker's "
+                    "warm starts follow it (the first solve starts from it, later ones take the step entering "
+                    "the horizon from it)")
+
+    @field_validator("guide")
+    @classmethod
+    def _finite_guide(cls, v: list[list[float]] | None) -> list[list[float]] | None:
+        if v is not None and (not v or any(len(row) != len(v[0]) or not row for row in v)):
+            raise ValueError("guide must be a non-empty T x U matrix")
+        return v
 
 
 class GPMPCConfig(Model):
@@ -94,6 +106,9 @@ class GPMPCConfig(Model):
     initial_random_trials: int = Field(1, ge=0, le=100)
     gp_iters: int = Field(150, ge=1, le=5000)
     gp_restarts: int = Field(2, ge=1, le=20)
-    max_iters: int = Field(20, ge=1, le=1000, description="SQP iterations per control step")
+    max_iters: int = Field(3, ge=1, le=1000, description="SQP iterations per control step (3 plans in real time)")
     condition_every: int = Field(1, ge=1, le=1000)
+    guide_iters: int = Field(60, ge=0, le=10_000, description="iterations of the learner's whole-trial plan "
+                             "that guides the worker's warm starts (0: no guide)")
+    guide_restarts: int = Field(3, ge=1, le=50, description="starts of that plan (the last guide, zero, random)")
     cost_width: float | None = Field(None, gt=0, le=10, description="default: task.cost_width")

@@ -331,11 +331,18 @@ class MPCController:
         self.objective_scale, self.backend, self.solver, self.carry_hessian, self.curvature = (
             objective_scale, backend, solver, carry_hessian, curvature)
         self.plan: Tensor | None = None
+        #: A plan of the whole trial (``(T, U)``) the warm starts follow (see :meth:`act`), or ``None``.
+        self.guide: Tensor | None = None
         self.hessian: np.ndarray | None = None
         self._pending: list[tuple[Tensor, Tensor]] = []
 
-    def act(self, x: Tensor, obs_var: Tensor | None = None) -> tuple[Tensor, MPCSolution]:
-        """Plan from ``N(x, diag(obs_var))`` (``x`` ``(S,)``) warm-started by the shifted last plan; return ``u_0``."""
+    def act(self, x: Tensor, obs_var: Tensor | None = None, step: int | None = None) -> tuple[Tensor, MPCSolution]:
+        """Plan from ``N(x, diag(obs_var))`` (``x`` ``(S,)``) warm-started by the shifted last plan; return ``u_0``.
+
+        With a :attr:`guide` (a plan of the whole trial) and the control ``step``, the first solve starts
+        from the guide's window at ``step`` and later warm starts take the step entering the horizon from
+        the guide instead of repeating the last one.
+        """
         if x.dim() != 1:
             raise ValueError(f"x must be a state (S,), got {tuple(x.shape)}")
         x = x.detach().to(DTYPE)
@@ -347,6 +354,12 @@ class MPCController:
         else:
             s0 = torch.diag(obs_var.detach().to(DTYPE))
         warm = None if self.plan is None or not self.warm_start else shift_plan(self.plan, self.fill)
+        window = self._guide_window(step)
+        if window is not None:
+            if warm is None:
+                warm = window
+            else:
+                warm[-1] = window[-1]
         hess = None
         if self.hessian is not None and self.carry_hessian and self.warm_start:
             hess = shift_hessian(self.hessian, self.u_low.shape[0])
@@ -356,6 +369,14 @@ class MPCController:
                         backend=self.backend, solver=self.solver, hessian=hess, curvature=self.curvature)
         self.plan, self.hessian = sol.controls, sol.hessian
         return sol.controls[0].clone(), sol
+
+    def _guide_window(self, step: int | None) -> Tensor | None:
+        """The guide's controls for steps ``step .. step + H - 1`` (its last control repeated past its end)."""
+        if self.guide is None or step is None:
+            return None
+        g = self.guide
+        idx = torch.clamp(torch.arange(step, step + self.horizon), max=g.shape[0] - 1)
+        return g[idx].clone()
 
     def observe(self, x: Tensor, u: Tensor, x_next: Tensor) -> None:
         """Record the transition ``(x, u) -> x_next``; condition the model every ``condition_every`` calls."""

@@ -61,7 +61,7 @@ class GPMPCPolicy:
         if self._prev is not None and t > 0:
             self.controller.observe(self._prev[0], self._prev[1], x)
         t1 = time.perf_counter()
-        u, sol = self.controller.act(x, self.obs_var)
+        u, sol = self.controller.act(x, self.obs_var, step=t)
         t2 = time.perf_counter()
         self._prev = (x, u)
         pred = sol.prediction
@@ -108,6 +108,11 @@ def build_gpmpc_policy(spec: Any, robot: Robot, rng: np.random.Generator, contex
         art.dynamics, robot.angle_indices, cost, spec.horizon, torch.as_tensor(robot.action_low, dtype=DTYPE),
         torch.as_tensor(robot.action_high, dtype=DTYPE), rows, spec.mode,
         spec.delta, spec.max_iters, condition_every=spec.condition_every)
+    if spec.guide is not None:
+        guide = torch.tensor(spec.guide, dtype=DTYPE)
+        if guide.shape[1] != robot.action_dim:
+            raise SpecError(f"the guide has {guide.shape[1]} controls per step; {robot.name} has {robot.action_dim}")
+        controller.guide = torch.minimum(torch.maximum(guide, controller.u_low), controller.u_high)
     noise = robot.noise_std
     obs_var = torch.full((robot.state_dim,), noise**2, dtype=DTYPE) if noise > 0 else None
     return GPMPCPolicy(controller, obs_var)

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 import torch
+from torch import Tensor
 
+import workers.algorithms.gpmpc as gpmpc_module
 from tests.workers.algorithms.mc import N_MC, assert_cov, assert_mean, sample
 from workers.algorithms.costs import cartpole_cost, quadratic_target_cost
 from workers.algorithms.features import state_features
@@ -392,3 +395,28 @@ def test_controller_observe_layout_and_errors() -> None:
         lin.observe(torch.zeros(1, dtype=DT), torch.zeros(1, dtype=DT), torch.zeros(1, dtype=DT))
     with pytest.raises(ValueError, match="condition_every"):
         MPCController(LIN, (), Upward(), 3, LOW, HIGH, condition_every=0)
+
+
+def test_controller_follows_a_guide_plan(monkeypatch: pytest.MonkeyPatch) -> None:
+    ctl = MPCController(LIN, (), Upward(), 3, LOW, HIGH, WALL, "chance", 0.05, max_iters=1)
+    guide = torch.tensor([[0.1], [0.2], [0.3], [0.4]], dtype=DT)
+    assert ctl._guide_window(0) is None  # no guide: the shifted last plan alone
+    ctl.guide = guide
+    assert ctl._guide_window(None) is None  # no step: nothing to follow
+    assert torch.equal(ctl._guide_window(0), guide[:3])
+    assert torch.equal(ctl._guide_window(2), torch.tensor([[0.3], [0.4], [0.4]], dtype=DT))  # last one repeated
+    assert torch.equal(ctl._guide_window(9), guide[[3, 3, 3]])
+    # the first solve starts from the guide, a later one takes the entering step from it
+    seen: list[Tensor] = []
+    real = gpmpc_module.solve_mpc
+
+    def spy(*args: Any, **kw: Any) -> Any:
+        seen.append(args[11].clone())
+        return real(*args, **kw)
+
+    monkeypatch.setattr(gpmpc_module, "solve_mpc", spy)
+    ctl.act(torch.tensor([-0.5], dtype=DT), step=0)
+    first_plan = ctl.plan.clone()  # type: ignore[union-attr]
+    ctl.act(torch.tensor([-0.4], dtype=DT), step=1)
+    assert torch.equal(seen[0], guide[:3])
+    assert torch.equal(seen[1][:2], first_plan[1:]) and float(seen[1][2, 0]) == pytest.approx(0.4)

@@ -38,7 +38,7 @@ from workers.algorithms.gpmpc import MPCSolution, solve_mpc
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
 from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
 from workers.learner.strategies.observations import is_usable
-from workers.learner.strategies.seeding import trial_seeds
+from workers.learner.strategies.seeding import stream_seed, trial_seeds
 from workers.model_artifacts import model_ref, model_to_bytes
 from workers.robot_models import ROBOT_MODELS, planning_constraint, robot_model, wall_constraints
 
@@ -86,21 +86,29 @@ class GPMPCStrategy(Strategy[GPMPCConfig]):
         blob = model_to_bytes(dyn, robot.state_dim, robot.angle_indices)
         width = config.cost_width if config.cost_width is not None else job.spec.task.cost_width
         constraints = [*config.constraints, *wall_constraints(job.spec.task)]
-        spec = GPMPCPolicySpec(model=model_ref(blob, it), horizon=config.horizon, mode=config.constraint_mode,
-                               delta=config.delta, constraints=constraints, cost_width=width,
-                               max_iters=config.max_iters, condition_every=config.condition_every)
         model = robot_model(robot.name, "gpmpc")
         m0, s0 = model.initial(robot)
+        cost = model.cost(robot, width)
         low = torch.as_tensor(robot.action_low, dtype=DTYPE)
         high = torch.as_tensor(robot.action_high, dtype=DTYPE)
         rows = planning_constraint(constraints if config.constraint_mode != "none" else [], robot.state_dim)
-        plan = solve_mpc(m0, s0, dyn, robot.angle_indices, model.cost(robot, width), config.horizon, low, high,
-                         rows, config.constraint_mode, config.delta, max_iters=config.max_iters)
+        guide = None
+        if config.guide_iters > 0:
+            guide = whole_trial_plan(job, config, dyn, robot.angle_indices, cost, robot.steps, low, high, rows, m0, s0)
+        spec = GPMPCPolicySpec(model=model_ref(blob, it), horizon=config.horizon, mode=config.constraint_mode,
+                               delta=config.delta, constraints=constraints, cost_width=width,
+                               max_iters=config.max_iters, condition_every=config.condition_every,
+                               guide=None if guide is None else guide.controls.tolist())
+        warm = None if guide is None else guide.controls[: config.horizon]
+        plan = solve_mpc(m0, s0, dyn, robot.angle_indices, cost, config.horizon, low, high,
+                         rows, config.constraint_mode, config.delta, warm_start=warm, max_iters=config.max_iters)
         t_plan = time.perf_counter()
         diagnostics = fit_diagnostics(dyn, robot, n_trials)
         diagnostics.update({"gp_seconds": t_gp - t0, "first_plan_seconds": t_plan - t_gp,
                             "learn_seconds": time.perf_counter() - t0, "model_bytes": float(len(blob)),
                             "first_plan_feasible": float(plan.feasible), "horizon_steps": float(config.horizon)})
+        if guide is not None:
+            diagnostics.update({"guide_expected_cost": guide.expected_cost, "guide_feasible": float(guide.feasible)})
         n = int(dyn.inputs.shape[0])
         return Proposal(
             iteration=it,
@@ -112,6 +120,40 @@ class GPMPCStrategy(Strategy[GPMPCConfig]):
             predictions=plan_report(plan, robot.dt, robot.state_names),
             model_b64=base64.b64encode(blob).decode(),
         )
+
+
+def whole_trial_plan(job: LearnJob, config: GPMPCConfig, dyn: Any, angles: tuple[int, ...], cost: Any, steps: int,
+                     low: torch.Tensor, high: torch.Tensor, rows: Any, m0: torch.Tensor,
+                     s0: torch.Tensor) -> MPCSolution:
+    """The open-loop plan of the whole trial from the start distribution that guides the worker's warm starts.
+
+    A receding horizon of ``horizon`` steps cannot see far enough ahead to pump energy into a hanging
+    pole (the saturating cost is flat far from the goal), so the learner, which has seconds, solves the
+    whole trial once with ``guide_iters`` iterations from ``guide_restarts`` starts (the last guide, zero
+    controls, then uniform draws seeded from the spec's seed and the iteration) and keeps the best
+    feasible plan (else the least violating one). The worker still plans every step itself.
+    """
+    gen = torch.Generator().manual_seed(stream_seed(job.spec.seed, job.iteration, "gpmpc.guide"))
+    starts: list[torch.Tensor] = []
+    for t in reversed(job.trials):
+        pol = t.spec.policy
+        if isinstance(pol, GPMPCPolicySpec) and pol.guide is not None:
+            prev = torch.tensor(pol.guide, dtype=DTYPE)
+            if prev.shape == (steps, low.shape[0]):
+                starts.append(prev)
+            break
+    starts.append(torch.zeros(steps, low.shape[0], dtype=DTYPE))
+    while len(starts) < config.guide_restarts:
+        starts.append(low + (high - low) * torch.rand(steps, low.shape[0], generator=gen, dtype=DTYPE))
+    best: MPCSolution | None = None
+    for warm in starts[: config.guide_restarts]:
+        sol = solve_mpc(m0, s0, dyn, angles, cost, steps, low, high, rows, config.constraint_mode, config.delta,
+                        warm_start=warm, max_iters=config.guide_iters)
+        if best is None or (sol.feasible, -sol.max_violation, -sol.expected_cost) > (
+                best.feasible, -best.max_violation, -best.expected_cost):
+            best = sol
+    assert best is not None
+    return best
 
 
 def plan_report(plan: MPCSolution, dt: float, state_names: tuple[str, ...]) -> dict[str, Any]:

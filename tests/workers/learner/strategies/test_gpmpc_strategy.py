@@ -87,7 +87,11 @@ def test_first_a_random_trial_then_a_model_the_worker_plans_with() -> None:
     assert pred["kind"] == "gpmpc-first-plan" and np.array(pred["means"]).shape == (6, 4)
     assert np.array(pred["controls"]).shape == (5, 1) and np.all(np.abs(pred["controls"]) <= 10.0)
     assert p1.expected_cost_after == pytest.approx(sum(pred["expected_costs"]))
+    # the learner's plan of the whole trial guides the worker's warm starts; the first plan starts from it
+    guide = np.array(spec.guide)
+    assert guide.shape == (STEPS, 1) and np.all(np.abs(guide) <= 10.0)
     d = p1.diagnostics
+    assert d["guide_feasible"] in (0.0, 1.0) and d["guide_expected_cost"] >= 0
     assert d["n_points"] == STEPS and d["model_bytes"] == len(blob) and all(math.isfinite(v) for v in d.values())
     # the worker ran it: every step planned, within the bounds, reported in the trial file
     back = read_trial_mcap(loop.data.files[1]).trajectory
@@ -140,3 +144,21 @@ def test_other_robots_are_refused_with_the_known_ones() -> None:
     job = LearnJob(experiment_id="e", iteration=0, spec=spec, trials=[], remaining_trials=3)
     with pytest.raises(StrategyError, match=r"known: \['arm', 'cartpole'\]"):
         get_strategy("gpmpc").propose(job)
+
+
+def test_guide_off_and_a_bad_guide_refused() -> None:
+    loop = Loop(make_spec(guide_iters=0))
+    loop.step()
+    p = loop.step()
+    assert p.trials[0].policy.guide is None and "guide_feasible" not in p.diagnostics  # type: ignore[union-attr]
+    spec = p.trials[0].policy.model_dump()  # type: ignore[union-attr]
+    for bad in ([], [[1.0], [1.0, 2.0]], [[]]):
+        with pytest.raises(ValueError, match="T x U matrix"):
+            GPMPCPolicySpec.model_validate(spec | {"guide": bad})
+    with pytest.raises(ValueError, match="finite"):
+        GPMPCPolicySpec.model_validate(spec | {"guide": [[float("nan")]]})
+    # a guide with the wrong number of controls fails the trial with a reason
+    ts = p.trials[0].model_copy(update={"policy": GPMPCPolicySpec.model_validate(spec | {"guide": [[1.0, 2.0]]})})
+    job = RolloutJob(experiment_id="e", trial_index=9, robot=loop.spec.robot, task=loop.spec.task, trial=ts)
+    with pytest.raises(SpecError, match="controls per step"):
+        run_rollout(job, context=PolicyContext(model=loop.models[1]))
