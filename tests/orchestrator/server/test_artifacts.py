@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import errno
 from pathlib import Path
 
 import pytest
 
+from orchestrator.server import artifacts
 from orchestrator.server.artifacts import ArtifactStore
 from schemas.errors import NotFoundError, TooLargeError
 
@@ -22,9 +24,10 @@ def test_an_ungrouped_write_is_in_place_at_once(tmp_path: Path) -> None:
         a.write_trial("../escape", 0, b"x")  # names come only from validated ids
 
 
-def test_grouped_writes_appear_at_publish_and_a_rollback_discards_its_own(tmp_path: Path) -> None:
+@pytest.mark.parametrize("use_syncfs", [True, False], ids=["syncfs", "fsync-per-file"])
+def test_grouped_writes_appear_at_publish_and_a_rollback_discards_its_own(tmp_path: Path, use_syncfs: bool) -> None:
     a = ArtifactStore(tmp_path)
-    a.grouped = True
+    a.grouped, a.use_syncfs = True, use_syncfs
     a.write_trial("e-1", 0, b"first")
     mark = a.mark()
     a.write_trial("e-1", 1, b"rolled back")
@@ -39,6 +42,29 @@ def test_grouped_writes_appear_at_publish_and_a_rollback_discards_its_own(tmp_pa
     assert not list(folder.rglob("*.tmp")) and a.publish() == 0
     with pytest.raises(NotFoundError):
         a.read_model("e-1", 2)
+
+
+def test_the_c_library_has_syncfs_here() -> None:
+    assert artifacts._SYNCFS is not None  # Linux with glibc: the fast path is the one measured
+
+
+def test_a_failed_sync_removes_every_file_of_the_burst(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    a = ArtifactStore(tmp_path)
+    a.grouped = True
+    a.write_trial("e-1", 0, b"a")
+    a.write_model("e-1", 1, b"m")
+
+    def full(folder: Path) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(artifacts, "_syncfs", full)
+    with pytest.raises(OSError) as err:
+        a.publish()
+    assert artifacts.disk_full(err.value)
+    assert [p for p in tmp_path.rglob("*") if p.is_file()] == []  # neither the temporary nor the placed names
+    monkeypatch.undo()
+    a.write_trial("e-1", 0, b"again")  # the retry of the burst
+    assert a.publish() == 1 and a.read_trial("e-1", 0) == b"again"
 
 
 def test_orphans_of_a_cut_off_write_are_swept(tmp_path: Path) -> None:
