@@ -4,13 +4,18 @@ Three experiments run at once (random search on the cart-pole, trials of 1 s pac
 attempts allowed) on 4 sim workers and 2 learners, while a seeded generator injects faults: SIGKILL of
 a worker, a learner or the orchestrator (each restarted after a moment), SIGSTOP of a busy worker for
 a few seconds (then SIGCONT), and a full data disk for a few seconds (the data dir is a tmpfs the
-script mounts, as root). When every experiment has ended it stops the orchestrator and checks:
+script mounts, as root). A fault starts every ``--gap`` seconds on average and runs in its own thread,
+so faults overlap (never two on one target). When every experiment has ended it stops the
+orchestrator and checks:
 
 * every experiment ended ``done`` with its whole budget of trials ``done`` (0 trials lost);
 * no trial has more than one completed job (0 counted twice);
 * every trial's MCAP file has the size and sha256 recorded at commit (``gplab orchestrator --check``);
 * a SIGSTOP of a worker holding a lease requeues it within lease TTL + 0.5 s (p99; measured from the
-  SIGSTOP to the orchestrator's "requeued" event for that worker).
+  SIGSTOP to the orchestrator's "requeued" event for that worker), over the stops during which the
+  orchestrator could requeue: it was not down (a restart starts every TTL afresh, since deadlines are
+  monotonic) and its disk not full (a requeue is a commit too). The figure over all stops is beside it;
+* all ``--faults`` faults were injected before the experiments ended.
 
     python benchmarks/chaos.py [--faults 100] [--trials 200] [--seed 0] [--ttl 2.0]
 
@@ -140,56 +145,125 @@ def busy_workers(lab: Lab | None) -> list[str]:
         return []
 
 
-def inject(rng: random.Random, procs: Lab3, lab: Lab, mnt: Path | None, log: list[dict[str, Any]],
-           stops: list[tuple[float, str]]) -> None:
-    kinds = [k for k in FAULTS if mnt is not None or k != "disk_full"]
-    kind = rng.choices(kinds, weights=[FAULTS[k] for k in kinds])[0]
-    t = time.time()
-    entry: dict[str, Any] = {"t": round(t, 3), "kind": kind}
-    if kind == "kill_worker" or kind == "kill_learner":
-        prefix = "worker" if kind == "kill_worker" else "learner"
-        name = rng.choice([n for n in procs.names if n.startswith(prefix)])
-        procs.kill(name)
-        time.sleep(rng.uniform(0.2, 1.0))
-        procs.start(name)
-        entry["target"] = name
-    elif kind == "kill_orchestrator":
-        procs.kill("orchestrator")
-        time.sleep(rng.uniform(0.3, 1.5))
-        procs.start("orchestrator")
-    elif kind == "stop_worker":
-        busy = busy_workers(lab)
-        name = rng.choice([f"worker-{w.split('-')[-1]}" for w in busy] or
-                          [n for n in procs.names if n.startswith("worker")])
-        held = f"chaos-{name}" in busy
-        procs.signal(name, signal.SIGSTOP)
-        if held:
-            stops.append((t, f"chaos-{name}"))
-        time.sleep(rng.uniform(procs.ttl + 0.6, procs.ttl + 1.5))
-        procs.signal(name, signal.SIGCONT)
-        entry.update(target=name, held_a_lease=held)
-    else:
-        assert mnt is not None
-        st = os.statvfs(mnt)
-        filler = mnt / f"filler-{uuid.uuid4().hex[:6]}"
+class Injector:
+    """Draws faults from a seeded generator and runs each in its own thread, so faults overlap (a worker
+    stopped while another is killed and the disk is full), never two at once on the same target."""
+
+    def __init__(self, rng: random.Random, procs: Lab3, lab: Lab, mnt: Path | None) -> None:
+        self.rng, self.procs, self.lab, self.mnt = rng, procs, lab, mnt
+        self.log: list[dict[str, Any]] = []
+        self.stops: list[tuple[float, float, str]] = []  # (SIGSTOP, SIGCONT, worker id)
+        self.blocked: list[tuple[float, float]] = []  # orchestrator killed .. restarted, disk filled .. freed
+        self.busy: set[str] = set()
+        self.lock = threading.Lock()
+        self.threads: list[threading.Thread] = []
+
+    def inject(self) -> bool:
+        """Start one fault (``False`` when the drawn kind has no free target; the draw counts as nothing)."""
+        kinds = [k for k in FAULTS if self.mnt is not None or k != "disk_full"]
+        kind = self.rng.choices(kinds, weights=[FAULTS[k] for k in kinds])[0]
+        with self.lock:
+            if kind in ("kill_worker", "stop_worker", "kill_learner"):
+                prefix = "learner" if kind == "kill_learner" else "worker"
+                free = [n for n in self.procs.names if n.startswith(prefix) and n not in self.busy]
+                if kind == "stop_worker":
+                    held = [f"worker-{w.split('-')[-1]}" for w in busy_workers(self.lab)]
+                    free = [n for n in held if n not in self.busy] or free
+                target = self.rng.choice(free) if free else None
+            else:
+                target = "orchestrator" if kind == "kill_orchestrator" else "disk"
+                target = None if target in self.busy else target
+            if target is None:
+                return False
+            self.busy.add(target)
+            # the durations are drawn here, in the one thread, so a seed gives one sequence of faults
+            pause = {"kill_worker": (0.2, 1.0), "kill_learner": (0.2, 1.0), "kill_orchestrator": (0.3, 1.5),
+                     "stop_worker": (self.procs.ttl + 0.6, self.procs.ttl + 1.5), "disk_full": (1.5, 3.0)}[kind]
+            hold = self.rng.uniform(*pause)
+        th = threading.Thread(target=self._run, args=(kind, target, hold), daemon=True)
+        th.start()
+        self.threads.append(th)
+        return True
+
+    def _run(self, kind: str, target: str, hold: float) -> None:
+        t = time.time()
+        entry: dict[str, Any] = {"t": round(t, 3), "kind": kind, "target": target, "hold_s": round(hold, 2)}
         try:
-            with open(filler, "wb") as f:
-                f.write(b"\0" * (st.f_bavail * st.f_frsize))
-        except OSError:
-            pass  # full: as intended
-        time.sleep(rng.uniform(1.5, 3.0))
-        filler.unlink(missing_ok=True)
-    log.append(entry)
+            if kind in ("kill_worker", "kill_learner"):
+                self.procs.kill(target)
+                time.sleep(hold)
+                self.procs.start(target)
+            elif kind == "kill_orchestrator":
+                self.procs.kill(target)
+                time.sleep(hold)
+                self.procs.start(target)
+                with self.lock:
+                    self.blocked.append((t, time.time() + 1.0))  # + its start-up
+            elif kind == "stop_worker":
+                held = f"chaos-{target}" in busy_workers(self.lab)
+                self.procs.signal(target, signal.SIGSTOP)
+                time.sleep(hold)
+                self.procs.signal(target, signal.SIGCONT)
+                if held:
+                    with self.lock:
+                        self.stops.append((t, time.time(), f"chaos-{target}"))
+                entry["held_a_lease"] = held
+            else:
+                assert self.mnt is not None
+                st = os.statvfs(self.mnt)
+                filler = self.mnt / f"filler-{uuid.uuid4().hex[:6]}"
+                try:
+                    with open(filler, "wb") as f:
+                        f.write(b"\0" * (st.f_bavail * st.f_frsize))
+                except OSError:
+                    pass  # full: as intended
+                time.sleep(hold)
+                filler.unlink(missing_ok=True)
+                with self.lock:
+                    self.blocked.append((t, time.time() + 1.0))  # + the orchestrator's probe for space (1 s)
+        finally:
+            with self.lock:
+                self.busy.discard(target)
+                self.log.append(entry)
+
+    def join(self) -> None:
+        for th in self.threads:
+            th.join(30)
 
 
-def requeue_latencies(stops: list[tuple[float, str]], requeued: list[tuple[float, str]]) -> list[float]:
-    """Seconds from each SIGSTOP of a busy worker to the first requeue of a lease of that worker after it."""
-    out = []
-    for t, wid in stops:
-        after = [r for r, msg in requeued if r >= t and wid in msg]
-        if after:
-            out.append(min(after) - t)
-    return out
+def requeue_latencies(stops: list[tuple[float, float, str]], requeued: list[tuple[float, str]],
+                      blocked: list[tuple[float, float]]) -> tuple[list[tuple[float, bool]], int]:
+    """Per SIGSTOP of a busy worker: seconds to the first requeue of a lease of that worker while it was
+    stopped (up to 1 s after its SIGCONT), and whether the orchestrator could not requeue at some moment in
+    between (``blocked``: killed and not yet restarted, or its disk full). Also the number of stops with no
+    requeue in that window (the worker had finished its trial between the status read and the SIGSTOP)."""
+    out, none = [], 0
+    for t, until, wid in stops:
+        after = [r for r, msg in requeued if t <= r <= until + 1.0 and wid in msg]
+        if not after:
+            none += 1
+            continue
+        r = min(after)
+        out.append((r - t, any(k <= r and back >= t for k, back in blocked)))
+    return out, none
+
+
+def most_at_once(faults: list[dict[str, Any]]) -> int:
+    """The most faults in effect at one moment."""
+    edges = sorted([(f["t"], 1) for f in faults] + [(f["t"] + f["hold_s"], -1) for f in faults])
+    now = most = 0
+    for _, d in edges:
+        now += d
+        most = max(most, now)
+    return most
+
+
+def percentiles(xs: list[float], target: float) -> dict[str, Any]:
+    xs = sorted(xs)
+    p99 = xs[min(len(xs) - 1, int(len(xs) * 0.99))] if xs else None
+    return {"n": len(xs), "p50": round(xs[len(xs) // 2], 3) if xs else None,
+            "p99": round(p99, 3) if p99 is not None else None, "max": round(xs[-1], 3) if xs else None,
+            "target_p99": target, "met": p99 is None or p99 <= target}
 
 
 def verify(data: Path, budgets: dict[str, int]) -> dict[str, Any]:
@@ -233,6 +307,7 @@ def main() -> int:
     ap.add_argument("--learners", type=int, default=2)
     ap.add_argument("--ttl", type=float, default=2.0, help="the orchestrator's lease TTL (s)")
     ap.add_argument("--timeout", type=float, default=1800.0)
+    ap.add_argument("--gap", type=float, default=0.4, help="mean seconds between fault starts (faults overlap)")
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "chaos.json")
     args = ap.parse_args()
     rng = random.Random(args.seed)
@@ -241,13 +316,12 @@ def main() -> int:
     data = (mnt or tmp) / "data"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     load_before = os.getloadavg()[0]
-    faults: list[dict[str, Any]] = []
-    stops: list[tuple[float, str]] = []
     procs = Lab3(tmp, data, endpoint, args.workers, args.learners, args.ttl)
     t0 = time.monotonic()
     client = Client.connect(endpoint, timeout=10.0, wait_forever=True)
     lab = Lab(client)
     events = Events(client)
+    chaos = Injector(rng, procs, lab, mnt)
     try:
         todo = specs(args.trials, args.seed)
         budgets = {s.name: s.budget.max_trials for s in todo}
@@ -265,22 +339,25 @@ def main() -> int:
                 states = ["running"]
             if states and all(s != "running" for s in states):
                 break
-            if len(faults) < args.faults:
-                time.sleep(rng.expovariate(1.0 / 0.3))
-                inject(rng, procs, lab, mnt, faults, stops)
+            if len(chaos.threads) < args.faults:
+                time.sleep(rng.expovariate(1.0 / args.gap))
+                chaos.inject()
             else:
                 time.sleep(0.5)
         wall = time.monotonic() - t0
+        chaos.join()
         time.sleep(args.ttl + 1.0)  # late requeue events of the last stops
         with events.lock:
-            lat = sorted(requeue_latencies(stops, events.requeued))
+            lat, not_requeued = requeue_latencies(chaos.stops, events.requeued, chaos.blocked)
     finally:
         with contextlib.suppress(Exception):
             events.sub.undeclare()
         client.close()
         procs.close()
     checks = verify(data, budgets)
-    p99 = lat[min(len(lat) - 1, int(len(lat) * 0.99))] if lat else None
+    faults = sorted(chaos.log, key=lambda f: f["t"])
+    requeue = percentiles([x for x, _ in lat], args.ttl + 0.5)
+    requeue_up = percentiles([x for x, blocked in lat if not blocked], args.ttl + 0.5)
     kinds: dict[str, int] = {}
     for f in faults:
         kinds[f["kind"]] = kinds.get(f["kind"], 0) + 1
@@ -290,14 +367,20 @@ def main() -> int:
                      "learners": args.learners, "lease_ttl_s": args.ttl, "data_dir_on_tmpfs": mnt is not None},
         "faults_injected": len(faults), "faults_by_kind": kinds, "wall_s": round(wall, 1),
         "checks": checks,
-        "requeue_after_sigstop_s": {"n": len(lat), "p50": round(lat[len(lat) // 2], 3) if lat else None,
-                                    "p99": round(p99, 3) if p99 is not None else None,
-                                    "max": round(lat[-1], 3) if lat else None, "target_p99": args.ttl + 0.5},
+        "requeue_after_sigstop_s": requeue,
+        # a restarted orchestrator starts every lease's TTL afresh (deadlines are monotonic, so it cannot know
+        # how long a lease was silent before it died), and a full disk holds every commit, a requeue too:
+        # the stops during which neither happened are reported beside
+        "requeue_after_sigstop_orchestrator_able_s": requeue_up,
+        "stops_without_a_requeue": not_requeued,
+        "most_faults_at_once": most_at_once(faults),
+        "faults": faults,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
                     "load_avg_1min": {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)}},
     }
     res["passed"] = bool(checks["all_done"] and checks["trials_lost"] == 0 and checks["trials_counted_twice"] == 0
-                         and checks["files_check_exit_code"] == 0 and (p99 is None or p99 <= args.ttl + 0.5))
+                         and checks["files_check_exit_code"] == 0 and requeue_up["met"]
+                         and len(faults) == args.faults)
     if mnt is not None:
         subprocess.run(["umount", "-l", str(mnt)], check=False)
     print(json.dumps(res, indent=2))

@@ -55,8 +55,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     p = sub.add_parser("orchestrator", help="run the orchestrator daemon (Zenoh router + SQLite)")
-    p.add_argument("--listen", action="append", default=None, help=f"endpoint to listen on (default "
-                   f"{keys.DEFAULT_ENDPOINT}; repeatable)")
+    p.add_argument("--listen", action="append", default=None, help=f"endpoint to listen on, added to the "
+                   f"--zenoh-config file's (default {keys.DEFAULT_ENDPOINT}; repeatable). A plain tcp/udp/ws "
+                   "endpoint beyond loopback is refused without TLS or a password (see --insecure)")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
     p.add_argument("--data-dir", default=os.environ.get("GPLAB_DATA", "data"), type=Path)
     p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
     p.add_argument("--lease-ttl", type=float, default=3.0, help="seconds a lease lives without renewal")
@@ -115,7 +118,39 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("workers", help="workers and learners known to the orchestrator")
     p.add_argument("--json", action="store_true")
     _client_args(p)
+    add_certs_command(sub)
     return ap
+
+
+def add_certs_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``gplab certs init|issue|show``: the lab CA and one certificate per role and host (mutual TLS)."""
+    from orchestrator.security import ROLES
+
+    dir_help = "certificate directory (default $GPLAB_TLS_DIR, else /etc/gplab/tls)"
+    p = sub.add_parser("certs", help="the lab CA and one TLS certificate per role and host",
+                       description="Certificates for Zenoh's mutual TLS: `init` makes the lab CA, `issue` one "
+                       "identity (subject CN = NAME, OU = role) signed by it, `show` what a certificate says.")
+    csub = p.add_subparsers(dest="certs_cmd", required=True)
+    c = csub.add_parser("init", help="create the lab CA (ca.pem 0644, ca-key.pem 0600)")
+    c.add_argument("--dir", default=None, help=dir_help)
+    c.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB),
+                   help="lab name, recorded as O='gplab LAB' (default $GPLAB_LAB, else default)")
+    c.add_argument("--days", type=int, default=3650, help="validity of the CA in days (default 3650)")
+    c.add_argument("--force", action="store_true", help="replace an existing CA (its certificates stop being trusted)")
+    c = csub.add_parser("issue", help="issue NAME.pem (0644) and NAME-key.pem (0600), signed by the CA in --dir")
+    c.add_argument("name", metavar="NAME", help="the identity: the certificate's CN and its file names")
+    c.add_argument("--role", required=True, choices=ROLES,
+                   help="its role, recorded as the subject's OU (access rules key on it)")
+    c.add_argument("--dir", default=None, help=dir_help)
+    c.add_argument("--host", dest="hosts", action="extend", nargs="+", default=[], metavar="HOSTNAME_OR_IP",
+                   help="a DNS name or IP address peers dial (repeatable; default NAME, plus localhost and "
+                   "127.0.0.1 for the orchestrator and router roles)")
+    c.add_argument("--days", type=int, default=825, help="validity in days (default 825)")
+    c.add_argument("--owner", default=None, metavar="USER[:GROUP]",
+                   help="chown both files to the service's user (the key stays 0600)")
+    c.add_argument("--force", action="store_true", help="replace an existing NAME.pem / NAME-key.pem")
+    c = csub.add_parser("show", help="print a certificate's CN, role, issuer, SANs and expiry")
+    c.add_argument("file", type=Path, metavar="FILE")
 
 
 # ---------------------------------------------------------------------------------------- commands
@@ -137,6 +172,7 @@ def run_check(data_dir: Path) -> int:
 
 
 def run_orchestrator(args: argparse.Namespace) -> int:
+    from orchestrator.client.bus import OpenBindError
     from orchestrator.client.monitor import normalize_url
     from orchestrator.server.check import DataDirBusy
     from orchestrator.server.daemon import Orchestrator
@@ -150,9 +186,12 @@ def run_orchestrator(args: argparse.Namespace) -> int:
     try:
         limits = Limits(max_inbox=args.max_inbox, max_parked=args.max_parked, max_workers=args.max_workers,
                         max_running_experiments=args.max_running_experiments)
-        orch = Orchestrator(args.data_dir, args.listen or [keys.DEFAULT_ENDPOINT], args.lab, args.lease_ttl,
+        orch = Orchestrator(args.data_dir, args.listen, args.lab, args.lease_ttl,
                             args.zenoh_config, args.sync, rerun_url=url, monitor=not args.no_rerun,
-                            limits=limits).start()
+                            limits=limits, insecure=args.insecure).start()
+    except OpenBindError as e:
+        print(f"gplab: {e}", file=sys.stderr)
+        return 2
     except (DataDirBusy, ValueError) as e:
         raise SystemExit(f"gplab: {e}") from None
     return serve(orch, _install_stop_handlers())
@@ -251,6 +290,29 @@ def run_client(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_certs(args: argparse.Namespace) -> int:
+    """``gplab certs``: 0 when done, 2 (with the reason on stderr) when refused or failed."""
+    from orchestrator.security import certs
+
+    d = Path(args.dir) if getattr(args, "dir", None) else certs.default_dir()
+    try:
+        if args.certs_cmd == "init":
+            ca = certs.init_ca(d, args.lab, args.days, force=args.force)
+            print(f"wrote {d / certs.CA_KEY} (CA key, 0600: keep it offline once the lab's certificates are issued)")
+            print(f"wrote {ca} (CA certificate, 0644: copy it to every host of the lab)")
+        elif args.certs_cmd == "issue":
+            cert, key = certs.issue(d, args.name, args.role, args.hosts, args.days, args.owner, args.force)
+            print(f"wrote {key} (private key, 0600)")
+            print(f"wrote {cert} ({args.role} certificate, 0644)")
+        else:
+            for line in certs.describe(args.file.read_bytes()):
+                print(line)
+    except (ValueError, OSError) as e:
+        print(f"gplab certs: {e}", file=sys.stderr)
+        return EXIT_REFUSED
+    return 0
+
+
 def has_display() -> bool:
     """Whether a viewer window could open here (an X11 or Wayland display is set)."""
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -310,6 +372,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return run_orchestrator(args)
         if args.cmd == "view":
             return run_view(args)
+        if args.cmd == "certs":
+            return run_certs(args)
         if args.cmd in ("up", "demo"):
             from orchestrator.launcher import run_launcher
 

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from orchestrator.client.bus import is_loopback
 from schemas import keys
 
 if TYPE_CHECKING:
@@ -85,6 +86,9 @@ def _host_port(endpoint: str) -> tuple[str, int]:
     host, _, port = addr.rpartition(":")
     if proto not in ("tcp", "tls") or not port.isdigit():
         raise SystemExit(f"gplab: --listen {endpoint!r}: expected tcp/HOST:PORT")
+    if proto == "tcp" and not is_loopback(host.strip("[]").lower()):
+        raise SystemExit(f"gplab: --listen {endpoint!r}: `up` and `demo` run the whole lab on this host and listen on "
+                         "loopback only; for other hosts run `gplab orchestrator` with TLS (deploy/README.md)")
     return host.strip("[]"), int(port)
 
 

@@ -10,7 +10,9 @@ SDK, the lease loop and the learner's trial fetcher hold).
 
 from __future__ import annotations
 
+import ipaddress
 import json
+import logging
 import os
 import time
 from typing import Any, TypeVar
@@ -40,8 +42,90 @@ def _base_config(config_file: str | None) -> zenoh.Config:
     return zenoh.Config.from_file(path) if path else zenoh.Config()
 
 
+class OpenBindError(ValueError):
+    """A router would listen beyond this host without TLS or a password (``--insecure`` allows it)."""
+
+
+#: Link protocols that encrypt and authenticate (TLS underneath); the others are plain.
+SECURE_PROTOCOLS = ("tls", "quic")
+#: Link protocols that never leave the host.
+LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe", "vsock")
+
+
+def _configured_listen(conf: zenoh.Config) -> list[str]:
+    """The listen endpoints a config file names (none when it keeps Zenoh's default, which binds every address)."""
+    value = json.loads(conf.get_json("listen/endpoints"))
+    if value == json.loads(zenoh.Config().get_json("listen/endpoints")):
+        return []
+    if isinstance(value, dict):  # per-mode endpoints: this process is a router
+        value = value.get("router", [])
+    return [str(v) for v in value or []]
+
+
+def listen_endpoints(listen: list[str] | None, config_file: str | None = None) -> list[str]:
+    """What a router listens on: the config file's ``listen/endpoints`` plus every ``listen`` one (``--listen``
+    adds, it never replaces), or the loopback default when both are empty."""
+    out = _configured_listen(_base_config(config_file))
+    out += [e for e in listen or [] if e not in out]
+    return out or [DEFAULT_ENDPOINT]
+
+
+def _host_of(endpoint: str) -> tuple[str, str]:
+    """``(protocol, host)`` of a Zenoh endpoint ``proto/host:port[?meta][#conf]``."""
+    proto, _, rest = endpoint.partition("/")
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    if address.startswith("["):
+        host = address[1:].split("]", 1)[0]
+    else:
+        host = address.rsplit(":", 1)[0] if ":" in address else address
+    return proto.lower(), host.lower()
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # any other name may resolve to an address others reach
+
+
+def has_password(conf: zenoh.Config) -> bool:
+    """Whether the config authenticates links with ``transport/auth/usrpwd`` (a user and password, or a dictionary)."""
+    auth = json.loads(conf.get_json("transport/auth/usrpwd"))
+    return bool(auth and (auth.get("dictionary_file") or (auth.get("user") and auth.get("password"))))
+
+
+def open_binds(endpoints: list[str], config_file: str | None = None) -> list[str]:
+    """The endpoints others could reach with neither TLS nor a password: plain links on non-loopback addresses."""
+    if has_password(_base_config(config_file)):
+        return []
+    out = []
+    for ep in endpoints:
+        proto, host = _host_of(ep)
+        if proto in SECURE_PROTOCOLS or proto in LOCAL_PROTOCOLS or is_loopback(host):
+            continue
+        out.append(ep)
+    return out
+
+
+def check_listen(endpoints: list[str], config_file: str | None = None, insecure: bool = False) -> None:
+    """Refuse (:class:`OpenBindError`) a plain bind beyond loopback unless ``insecure`` (then log a warning)."""
+    bad = open_binds(endpoints, config_file)
+    if not bad:
+        return
+    if not insecure:
+        raise OpenBindError(
+            f"refusing to listen on {', '.join(bad)} without TLS or a password: anyone who reaches it could "
+            "submit, cancel, read every trial and forge results. Use a tls/ endpoint with --zenoh-config "
+            "(see deploy/README.md), or --insecure on a network you trust")
+    logging.getLogger("gplab.bus").warning(
+        "--insecure: listening on %s with neither TLS nor a password; anyone who reaches it has the whole lab",
+        ", ".join(bad))
+
+
 def router_config(listen: list[str], config_file: str | None = None) -> zenoh.Config:
-    """A router listening on ``listen`` (loopback by default).
+    """A router listening on exactly ``listen`` (see :func:`listen_endpoints` for the config file's own).
 
     ``config_file`` (or ``GPLAB_ZENOH_CONFIG``) is a Zenoh JSON5 file to start from, for TLS and
     authentication (see ``deploy/``); the mode, ``listen`` endpoints and scouting are set on top.

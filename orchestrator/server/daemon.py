@@ -29,7 +29,7 @@ from typing import Any
 import zenoh
 from pydantic import BaseModel
 
-from orchestrator.client.bus import router_config
+from orchestrator.client.bus import check_listen, listen_endpoints, router_config
 from orchestrator.client.monitor import Monitor
 from orchestrator.server.artifacts import ArtifactStore, disk_full
 from orchestrator.server.check import data_dir_lock
@@ -104,11 +104,13 @@ class Orchestrator:
 
     def __init__(self, data_dir: Path, listen: list[str] | None = None, lab: str = keys.DEFAULT_LAB,
                  lease_ttl_s: float = 3.0, zenoh_config: str | None = None, synchronous: str = "FULL",
-                 rerun_url: str | None = None, monitor: bool = True, limits: Limits | None = None) -> None:
+                 rerun_url: str | None = None, monitor: bool = True, limits: Limits | None = None,
+                 insecure: bool = False) -> None:
         self.limits = limits or Limits()
         self.data_dir = Path(data_dir)
         self.lab = lab
-        self.listen = listen or [keys.DEFAULT_ENDPOINT]
+        self.listen = listen_endpoints(listen, zenoh_config)  # the config file's endpoints, then --listen
+        check_listen(self.listen, zenoh_config, insecure)  # no open bind by accident: before anything is opened
         self._lock = contextlib.ExitStack()
         self._lock.enter_context(data_dir_lock(self.data_dir))  # one orchestrator per data dir
         artifacts = ArtifactStore(self.data_dir)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -21,19 +22,15 @@ from tests.procs import ROOT, ProcGroup
 pytestmark = pytest.mark.integration
 
 
-def openssl(*args: str, cwd: Path) -> None:
-    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
+def gplab_certs(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "orchestrator", "certs", *args], cwd=ROOT, check=True, capture_output=True)
 
 
 def make_certs(d: Path) -> None:
-    openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "2",
-            "-subj", "/CN=gplab test CA", cwd=d)
-    for name in ("orchestrator", "worker"):
-        openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}-key.pem", "-out", f"{name}.csr",
-                "-subj", "/CN=localhost", cwd=d)
-        (d / f"{name}.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
-        openssl("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial",
-                "-out", f"{name}.pem", "-days", "2", "-extfile", f"{name}.ext", cwd=d)
+    """The deploy guide's recipe (deploy/README.md, step 1), with the test's own directory."""
+    gplab_certs("init", "--dir", str(d))
+    gplab_certs("issue", "orchestrator", "--role", "orchestrator", "--dir", str(d), "--host", "localhost", "127.0.0.1")
+    gplab_certs("issue", "worker", "--role", "worker", "--dir", str(d))
 
 
 def templated(src: Path, dst: Path, certs: Path, endpoint: str) -> Path:
