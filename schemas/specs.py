@@ -56,6 +56,10 @@ class RandomPolicySpec(Model):
     """Actions drawn uniformly within the action bounds, from the trial's seed."""
 
     kind: Literal["random"] = "random"
+    wall_guard: bool = Field(
+        True, description="with a wall on the track (task.wall_x), push away from it at full force whenever the "
+        "cart could no longer stop before it (braking distance at half the most force over the total mass, plus a "
+        "step and 0.15 m): exploration keeps off a wall it knows of")
 
 
 class LinearPolicySpec(Model):

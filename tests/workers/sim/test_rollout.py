@@ -185,3 +185,17 @@ def test_the_wall_is_refused_off_the_cartpole_and_at_the_origin() -> None:
     with pytest.raises(SpecError, match="no track"):
         spec_from_data({"name": "a", "robot": {"name": "arm"}, "task": {"name": "reach", "wall_x": -0.7},
                         "algorithm": {"kind": "random", "bounds": [[0, 1]] * 8}})
+
+
+def test_random_exploration_keeps_off_a_known_wall() -> None:
+    wall = TaskConfig(name="swingup", duration_s=3.0, wall_x=-0.7)
+    guarded, free, moved = 0, 0, 0.0
+    for seed in range(40):
+        g = run_rollout(job(RandomPolicySpec(), seed=seed).model_copy(update={"task": wall})).result
+        f = run_rollout(job(RandomPolicySpec(wall_guard=False), seed=seed).model_copy(update={"task": wall}))
+        assert g is not None and f.result is not None
+        guarded += g.violated
+        free += f.result.violated
+        moved = max(moved, float(np.abs(f.states[:, 0]).max()))
+    assert guarded <= 1  # a hard-swinging pole can still push the cart over (1 in 200 in a longer check)
+    assert free >= 3 and moved > 0.7  # without the guard, uniform pushes reach the wall now and then
