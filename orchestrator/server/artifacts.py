@@ -24,14 +24,27 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import errno
+import hashlib
 import os
+import secrets
 import sqlite3
+from dataclasses import dataclass
 from pathlib import Path
 
 from schemas.errors import NotFoundError, TooLargeError
 from schemas.gpmpc import MAX_MODEL_BYTES
 from schemas.keys import check_name
 from schemas.messages import MAX_ARTIFACT_BYTES
+
+
+@dataclass
+class Incoming:
+    """A trial file written and synced under ``incoming/`` before the engine saw its completion."""
+
+    path: Path
+    size: int
+    sha256: str
+    adopted: bool = False  # moved to its trial's path by :meth:`ArtifactStore.adopt_trial`
 
 
 class ArtifactStore:
@@ -47,6 +60,9 @@ class ArtifactStore:
                  max_model_bytes: int = MAX_MODEL_BYTES) -> None:
         self.root = data_dir / "experiments"
         self.root.mkdir(parents=True, exist_ok=True)
+        #: Trial files received ahead of their completion's turn at the engine (see :meth:`receive`).
+        self.incoming = data_dir / "incoming"
+        self.incoming.mkdir(parents=True, exist_ok=True)
         self.max_bytes = max_bytes
         self.max_model_bytes = max_model_bytes
         #: Stage writes until :meth:`publish` (the daemon's group commit); ``False``: every write is durable at once.
@@ -61,28 +77,103 @@ class ArtifactStore:
         return len(self._staged)
 
     def discard(self, mark: int = 0) -> None:
-        """Drop the writes staged after ``mark``: their temporary files go."""
-        for fd, tmp, _ in self._staged[mark:]:
+        """Drop the writes staged after ``mark``: their temporary files go (an adopted file goes from its place)."""
+        for fd, tmp, path in self._staged[mark:]:
+            if fd < 0:  # adopted: already at its final name, which no committed row names
+                with contextlib.suppress(OSError):
+                    path.unlink()
+                continue
             with contextlib.suppress(OSError):
                 os.close(fd)
             with contextlib.suppress(OSError):
                 tmp.unlink()
         del self._staged[mark:]
 
-    def publish(self) -> int:
-        """Make every staged write durable: fsync the files, rename them into place, fsync each folder once.
+    # ------------------------------------------------------------------ files received ahead
+    def receive(self, blobs: list[bytes]) -> list[Incoming]:
+        """Write trial files as their completions arrive, off the engine thread: each under
+        ``incoming/<sha256>-<random>.mcap``, all made durable by one sync before this returns.
 
-        Returns:
-            The number of files published.
+        The engine then only renames a file into place (:meth:`adopt_trial`) in the burst that commits
+        its trial; that rename need not be synced before the commit, because a lost one is redone at the
+        next start from the sha256 the commit recorded (``check.recover_incoming``).
 
         Raises:
-            OSError: a sync or rename failed (a full disk); every staged file is discarded.
+            TooLargeError: a file exceeds :attr:`max_bytes` (nothing is written).
+            OSError: a write or the sync failed (a full disk); nothing is left behind.
         """
-        staged, self._staged = self._staged, []
-        if not staged:
-            return 0
-        if self.use_syncfs and _SYNCFS is not None:
-            return self._publish_syncfs(staged)
+        for data in blobs:
+            if len(data) > self.max_bytes:
+                raise TooLargeError(f"trial artifact of {len(data)} bytes exceeds the bound of {self.max_bytes}")
+        out: list[Incoming] = []
+        fds: list[int] = []
+        try:
+            for data in blobs:
+                digest = hashlib.sha256(data).hexdigest()
+                path = self.incoming / f"{digest}-{secrets.token_hex(4)}.mcap"
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+                fds.append(fd)
+                out.append(Incoming(path, len(data), digest))
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(fd, view):]
+            if self.use_syncfs and _SYNCFS is not None:
+                _syncfs(self.incoming)
+            else:
+                for fd in fds:
+                    os.fsync(fd)
+                _fsync_dir(self.incoming)
+        except BaseException:
+            for inc in out:
+                with contextlib.suppress(OSError):
+                    inc.path.unlink()
+            raise
+        finally:
+            for fd in fds:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        return out
+
+    def adopt_trial(self, experiment_id: str, index: int, incoming: Incoming) -> Path:
+        """Move a received file to its trial's path (a rename, no sync: see :meth:`receive`).
+
+        Staged like a write: a rollback of the burst (:meth:`discard`) removes it again.
+        """
+        path = self.trial_path(experiment_id, index)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(incoming.path, path)
+        incoming.adopted = True
+        if self.grouped:
+            self._staged.append((-1, incoming.path, path))
+        return path
+
+    def publish(self) -> int:
+        """Make every staged write durable: sync the files, rename them into place, sync the folders.
+
+        Files adopted from ``incoming/`` are in place already and were synced when they arrived.
+
+        Returns:
+            The number of files published (adopted ones included).
+
+        Raises:
+            OSError: a sync or rename failed (a full disk); every file of the burst is removed.
+        """
+        everything, self._staged = self._staged, []
+        staged = [s for s in everything if s[0] >= 0]
+        try:
+            if staged and self.use_syncfs and _SYNCFS is not None:
+                self._publish_syncfs(staged)
+            elif staged:
+                self._publish_fsync(staged)
+        except BaseException:
+            for fd, _, path in everything:
+                if fd < 0:
+                    with contextlib.suppress(OSError):
+                        path.unlink()
+            raise
+        return len(everything)
+
+    def _publish_fsync(self, staged: list[tuple[int, Path, Path]]) -> None:
         try:
             for fd, _, _ in staged:
                 os.fsync(fd)
@@ -99,9 +190,8 @@ class ArtifactStore:
                 folders.append(path.parent)
         for folder in folders:
             _fsync_dir(folder)
-        return len(staged)
 
-    def _publish_syncfs(self, staged: list[tuple[int, Path, Path]]) -> int:
+    def _publish_syncfs(self, staged: list[tuple[int, Path, Path]]) -> None:
         for fd, _, _ in staged:
             os.close(fd)
         placed: list[Path] = []
@@ -118,7 +208,6 @@ class ArtifactStore:
                 with contextlib.suppress(OSError):
                     path.unlink()
             raise
-        return len(staged)
 
     def experiment_dir(self, experiment_id: str) -> Path:
         return self.root / check_name(experiment_id, "experiment id")

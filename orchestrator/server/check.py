@@ -4,12 +4,13 @@ Where it sits: beside the daemon, on the same data dir, while no orchestrator ru
 dir's lock says so). It checks SQLite's own integrity, then every finished trial's MCAP file against
 the size and sha256 the orchestrator recorded when it committed the trial, and every GP-MPC trial's
 model artifact against the digest its spec names; it removes ``*.tmp`` files, which only a write cut
-off before its rename leaves behind (a committed file is always renamed before its commit). The
-daemon sweeps the same temporary files when it starts.
+off before its rename leaves behind, and empties ``incoming/`` after redoing the renames of received
+trial files that a crash lost (:func:`recover_incoming`). The daemon does both when it starts.
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import os
@@ -61,6 +62,7 @@ class CheckReport:
     trials_checked: int = 0
     models_checked: int = 0
     swept: list[Path] = field(default_factory=list)
+    recovered: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -68,6 +70,7 @@ class CheckReport:
 
     def lines(self) -> list[str]:
         out = [f"checked the database, {self.trials_checked} trial file(s), {self.models_checked} model file(s)"]
+        out += self.recovered
         out += [f"removed orphan temporary file {p}" for p in self.swept]
         out += [f"PROBLEM: {p}" for p in self.problems] or ["no problems"]
         return out
@@ -81,6 +84,48 @@ def sha256_of(path: Path) -> str:
     return h.hexdigest()
 
 
+def recover_incoming(artifacts: ArtifactStore, store: Store) -> tuple[list[str], list[Path]]:
+    """Redo the renames a crash lost, then empty ``incoming/``; only while no orchestrator serves.
+
+    A trial file is written and synced under ``incoming/<sha256>-<random>.mcap`` before its completion
+    reaches the engine, which renames it into place without a sync and commits the trial with the
+    file's size and sha256. If the machine went down before that rename reached the disk, the file is
+    still in ``incoming/`` and its trial names it by digest: it is moved into place (its content checked
+    first). Every other file there belongs to a completion that was refused or never committed.
+
+    Returns:
+        A line per file moved into place, and the files removed.
+    """
+    files = sorted(p for p in artifacts.incoming.iterdir() if p.is_file())
+    moved: list[str] = []
+    removed: list[Path] = []
+    by_digest: dict[str, list[Path]] = {}
+    for p in files:
+        by_digest.setdefault(p.name.split("-", 1)[0], []).append(p)
+    for digest, candidates in by_digest.items():
+        rows = store.db.execute("SELECT experiment_id, idx, mcap_size FROM trials WHERE state='done' AND mcap_sha256=?",
+                                (digest,)).fetchall()
+        for exp_id, idx, size in rows:
+            path = artifacts.trial_path(str(exp_id), int(idx))
+            if path.is_file() and path.stat().st_size == size:
+                continue
+            for cand in list(candidates):
+                if cand.stat().st_size == size and sha256_of(cand) == digest:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(cand, path)
+                    candidates.remove(cand)
+                    moved.append(f"moved the received file of trial {idx} of {exp_id} into place ({cand.name})")
+                    break
+    for cands in by_digest.values():
+        for p in cands:
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+                removed.append(p)
+    if moved or removed:
+        os.sync()  # the moves and removals are durable before anything new is served (start-up only)
+    return moved, removed
+
+
 def check(data_dir: Path, sweep: bool = True) -> CheckReport:
     """Verify ``data_dir`` (see the module docstring); the caller holds the data dir's lock."""
     rep = CheckReport()
@@ -89,6 +134,9 @@ def check(data_dir: Path, sweep: bool = True) -> CheckReport:
         rep.swept = artifacts.sweep_temporary()
     store = Store(data_dir / "gplab.db")
     try:
+        if sweep:
+            rep.recovered, removed = recover_incoming(artifacts, store)
+            rep.swept += removed
         result = store.db.execute("PRAGMA integrity_check").fetchone()
         if result is None or result[0] != "ok":
             rep.problems.append(f"SQLite integrity check: {result[0] if result else 'no answer'}")

@@ -14,6 +14,7 @@ keeps serving. Each published event also goes to :class:`~orchestrator.server.te
 
 from __future__ import annotations
 
+import base64
 import collections
 import contextlib
 import logging
@@ -31,8 +32,8 @@ from pydantic import BaseModel
 
 from orchestrator.client.bus import check_listen, listen_endpoints, router_config
 from orchestrator.client.monitor import Monitor
-from orchestrator.server.artifacts import ArtifactStore, disk_full
-from orchestrator.server.check import data_dir_lock
+from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
+from orchestrator.server.check import data_dir_lock, recover_incoming
 from orchestrator.server.engine import Engine
 from orchestrator.server.index import capability
 from orchestrator.server.limits import Limits
@@ -83,6 +84,21 @@ SWITCH_INTERVAL_S = 0.0002
 
 
 @dataclass
+class Prepared:
+    """A completion the file receiver decoded, with its trial file already durable under ``incoming/``."""
+
+    query: zenoh.Query
+    request: Completion
+    incoming: Incoming | None
+
+    def drop_file(self) -> None:
+        """Remove the received file unless the engine moved it to its trial."""
+        if self.incoming is not None and not self.incoming.adopted:
+            with contextlib.suppress(OSError):
+                self.incoming.path.unlink()
+
+
+@dataclass
 class Parked:
     """A lease request that found no work, answered when work is queued or at ``until``."""
 
@@ -119,8 +135,15 @@ class Orchestrator:
         if swept:
             log.warning("removed %d orphan temporary file(s) of writes cut off before a restart", len(swept))
         self.store = Store(self.data_dir / "gplab.db", synchronous)
+        moved, removed = recover_incoming(artifacts, self.store)
+        for line in moved:
+            log.warning("%s (its rename was lost before a restart)", line)
+        if removed:
+            log.info("removed %d received trial file(s) of completions that were never committed", len(removed))
         self.engine = Engine(self.store, artifacts, lease_ttl_s=lease_ttl_s, limits=self.limits)
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(self.limits.max_inbox)
+        #: Completions on their way to the inbox through the file receiver (:meth:`_receive_files`).
+        self.arriving: queue.Queue[zenoh.Query] = queue.Queue(self.limits.max_inbox)
         self._presence: collections.deque[tuple[str, Any]] = collections.deque(maxlen=self.limits.max_workers)
         self.refused_busy = 0
         self.parked: list[Parked] = []
@@ -147,6 +170,7 @@ class Orchestrator:
         self._decls.append(self.session.liveliness().declare_subscriber(
             keys.alive_all(lab), self._on_liveliness, history=True))
         self._thread = threading.Thread(target=self._run, name="gplab-engine", daemon=True)
+        self._receiver = threading.Thread(target=self._run_receiver, name="gplab-files", daemon=True)
         self._crashed: BaseException | None = None
         self._next_sweep = time.monotonic() + 60.0
         self._storage_logged = False
@@ -160,6 +184,7 @@ class Orchestrator:
         # thread; the default 5 ms switch interval would then dominate the request latency.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._thread.start()
+        self._receiver.start()
         log.info("orchestrator for lab %r listening on %s, data in %s", self.lab, ", ".join(self.listen),
                  self.data_dir)
         return self
@@ -174,6 +199,8 @@ class Orchestrator:
             self.inbox.put_nowait(("stop", None))
         if self._thread.is_alive():
             self._thread.join(10)
+        if self._receiver.is_alive():
+            self._receiver.join(10)
         for d in self._decls:
             with contextlib.suppress(Exception):
                 d.undeclare()
@@ -186,7 +213,10 @@ class Orchestrator:
     def _enqueue(self, endpoint: str) -> Any:
         def callback(query: zenoh.Query) -> None:
             try:
-                self.inbox.put_nowait((endpoint, query))
+                if endpoint == COMPLETE.name:  # its trial file is written and synced before the engine sees it
+                    self.arriving.put_nowait(query)
+                else:
+                    self.inbox.put_nowait((endpoint, query))
             except queue.Full:  # the engine is behind: refuse at once, on this thread, without waiting
                 self.refused_busy += 1
                 _send(query, ErrorReply(code="busy", message=f"{self.limits.max_inbox} requests are waiting at "
@@ -216,6 +246,72 @@ class Orchestrator:
             log.critical("the engine thread died (%s: %s); the orchestrator exits", type(e).__name__, e,
                          exc_info=True)
 
+    def _run_receiver(self) -> None:
+        try:
+            while not self._stop.is_set():
+                try:
+                    batch = [self.arriving.get(timeout=0.2)]
+                except queue.Empty:
+                    continue
+                while len(batch) < BURST:
+                    try:
+                        batch.append(self.arriving.get_nowait())
+                    except queue.Empty:
+                        break
+                self._receive(batch)
+            while True:  # stopping: what is still arriving goes to the next orchestrator
+                try:
+                    _send(self.arriving.get_nowait(), ErrorReply(code="unavailable",
+                                                                 message="the orchestrator is stopping"))
+                except queue.Empty:
+                    break
+        except BaseException as e:  # as fatal as the engine's death: nothing would complete any more
+            self._crashed = e
+            log.critical("the file receiver died (%s: %s); the orchestrator exits", type(e).__name__, e,
+                         exc_info=True)
+
+    def _receive(self, batch: list[zenoh.Query]) -> None:
+        """Decode a batch of completions, write and sync their trial files in one go, pass them to the engine.
+
+        Anything this stage cannot take (a request that does not decode, bad base64, a file over the
+        bound, a full disk) goes to the engine as it came, which refuses it or writes the file itself, with
+        the reasons it always gives: this stage only moves work off the engine thread.
+        """
+        ready: list[tuple[zenoh.Query, Prepared | None]] = []
+        blobs: list[bytes] = []
+        owners: list[tuple[zenoh.Query, Completion]] = []
+        for q in batch:
+            try:
+                req = COMPLETE.decode_request(q.payload.to_bytes() if q.payload is not None else b"")
+                if req.mcap_b64 is None:
+                    ready.append((q, Prepared(q, req, None)))
+                    continue
+                data = base64.b64decode(req.mcap_b64, validate=True)
+                if len(data) > self.engine.artifacts.max_bytes:
+                    raise ValueError("too large")
+            except Exception:
+                ready.append((q, None))
+                continue
+            blobs.append(data)
+            owners.append((q, req))
+        if blobs:
+            try:
+                received = self.engine.artifacts.receive(blobs)
+            except Exception as e:
+                log.debug("receiving %d trial file(s) failed (%s); the engine writes them", len(blobs), e)
+                ready += [(q, None) for q, _ in owners]
+            else:
+                ready += [(q, Prepared(q, req, inc)) for (q, req), inc in zip(owners, received, strict=True)]
+        for q, prepared in ready:
+            try:
+                self.inbox.put_nowait((COMPLETE.name, q if prepared is None else prepared))
+            except queue.Full:
+                self.refused_busy += 1
+                if prepared is not None:
+                    prepared.drop_file()
+                _send(q, ErrorReply(code="busy", message=f"{self.limits.max_inbox} requests are waiting at "
+                                    "the orchestrator; retry shortly"))
+
     def _serve(self) -> None:
         while not self._stop.is_set():
             timeout = self._next_timeout()
@@ -233,6 +329,9 @@ class Orchestrator:
             if self._stop.is_set() or any(k == "stop" for k, _ in items):
                 for kind, obj in items:  # refuse what came with the stop: clients retry at the next orchestrator
                     if kind not in ("alive", "lost", "stop"):
+                        if isinstance(obj, Prepared):
+                            obj.drop_file()
+                            obj = obj.query
                         _send(obj, ErrorReply(code="unavailable", message="the orchestrator is stopping"))
                 break
             self._burst(items)
@@ -313,11 +412,18 @@ class Orchestrator:
                     if n:
                         log.warning("worker %s lost; %d lease(s) requeued", obj, n)
             return []
-        q: zenoh.Query = obj
+        prepared = obj if isinstance(obj, Prepared) else None
+        try:
+            return self._request(kind, obj.query if prepared is not None else obj, prepared)
+        finally:
+            if prepared is not None:
+                prepared.drop_file()  # refused, a duplicate, or rolled back: its received file goes
+
+    def _request(self, kind: str, q: zenoh.Query, prepared: Prepared | None) -> list[Reply]:
         mark = self.engine.artifacts.mark()
         try:
             with self.store.savepoint():
-                body = self._dispatch(kind, q)
+                body = self._dispatch(kind, q, prepared)
         except GplabError as e:
             self.engine.artifacts.discard(mark)  # the request rolled back: so do its files
             return [(q, ErrorReply(code=e.code, message=str(e)))]
@@ -331,8 +437,13 @@ class Orchestrator:
             return [(q, ErrorReply(code="error", message=f"unexpected error handling {kind}: {e}"))]
         return [] if body is None else [(q, body)]
 
-    def _dispatch(self, kind: str, q: zenoh.Query) -> BaseModel | bytes | None:
-        """Decode the request through the endpoint table and run its handler (``None``: the query was parked)."""
+    def _dispatch(self, kind: str, q: zenoh.Query, prepared: Prepared | None = None) -> BaseModel | bytes | None:
+        """Decode the request through the endpoint table and run its handler (``None``: the query was parked).
+
+        A completion the file receiver prepared comes decoded, with its trial file received.
+        """
+        if prepared is not None:
+            return self._complete(prepared.request, q, prepared.incoming)
         endpoint, handler = ENDPOINTS.get(kind), self._handlers.get(kind)
         if endpoint is None or handler is None:
             raise GplabError(f"unknown endpoint {kind}")
@@ -380,9 +491,9 @@ class Orchestrator:
     def _renew(self, req: RenewRequest, q: zenoh.Query) -> RenewReply:
         return self.engine.renew(req)
 
-    def _complete(self, req: Completion, q: zenoh.Query) -> CompletionReply:
+    def _complete(self, req: Completion, q: zenoh.Query, incoming: Incoming | None = None) -> CompletionReply:
         """Complete a lease and, when the worker asked for it, lease its next job in the same round trip."""
-        ack = self.engine.complete(req)
+        ack = self.engine.complete(req, incoming)
         if req.next_lease is not None and not ack.duplicate:
             try:  # the completion stands even if the piggybacked lease fails
                 with self.store.savepoint():

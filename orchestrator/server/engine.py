@@ -27,7 +27,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from orchestrator.server import scheduler
-from orchestrator.server.artifacts import ArtifactStore, disk_full
+from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
 from orchestrator.server.index import LEARNER, Census, Index, LiveLease, Presence, capability
 from orchestrator.server.limits import Limits
 from orchestrator.server.queries import Queries
@@ -237,8 +237,11 @@ class Engine:
         self._renew_lease(live)
         return RenewReply(ttl_s=self.lease_ttl_s)
 
-    def complete(self, c: Completion) -> CompletionReply:
+    def complete(self, c: Completion, incoming: Incoming | None = None) -> CompletionReply:
         """Close a lease exactly once: a result, a proposal or a failure.
+
+        ``incoming``: the completion's trial file, already received and synced (the daemon's file
+        receiver); it is moved into place instead of written from ``c.mcap_b64``.
 
         Raises:
             StaleLeaseError: the lease is not current (requeued or expired).
@@ -258,19 +261,23 @@ class Engine:
         if c.outcome == "failed":
             self._fail_attempt(job, c.failure_reason or "worker reported a failure", c.retryable)
         elif job.kind == "rollout":
-            self._complete_rollout(job, c)
+            self._complete_rollout(job, c, incoming)
         else:
             self._complete_learn(job, c)
         return CompletionReply(accepted=True)
 
-    def _complete_rollout(self, job: JobRow, c: Completion) -> None:
+    def _complete_rollout(self, job: JobRow, c: Completion, incoming: Incoming | None = None) -> None:
         if c.result is None:
             raise SpecError("result: a rollout completion with outcome 'done' must carry a TrialResult")
         assert job.trial_idx is not None
         path: Path | None = None
         size: int | None = None
         digest: str | None = None
-        if c.mcap_b64 is not None:
+        if incoming is not None:
+            idx = job.trial_idx
+            path = self._write(lambda: self.artifacts.adopt_trial(job.experiment_id, idx, incoming))
+            size, digest = incoming.size, incoming.sha256
+        elif c.mcap_b64 is not None:
             try:
                 data = base64.b64decode(c.mcap_b64, validate=True)
             except (binascii.Error, ValueError):

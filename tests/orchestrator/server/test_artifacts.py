@@ -73,3 +73,54 @@ def test_orphans_of_a_cut_off_write_are_swept(tmp_path: Path) -> None:
     a.write_trial("e-1", 0, b"never published")  # the process dies before publish
     b = ArtifactStore(tmp_path)  # the next start
     assert [p.name for p in b.sweep_temporary()] == ["00000.mcap.tmp"] and not list(tmp_path.rglob("*.tmp"))
+
+
+def test_received_files_are_synced_once_adopted_by_a_rename_and_rolled_back(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    a = ArtifactStore(tmp_path)
+    a.grouped = True
+    syncs: list[Path] = []
+    real = artifacts._syncfs
+    monkeypatch.setattr(artifacts, "_syncfs", lambda folder: (syncs.append(folder), real(folder))[1])
+    one, two = a.receive([b"first", b"second"])
+    assert syncs == [a.incoming]  # one sync for the batch
+    assert one.path.read_bytes() == b"first" and one.path.name.startswith(one.sha256 + "-") and one.size == 5
+    mark = a.mark()
+    a.adopt_trial("e-1", 0, one)
+    assert one.adopted and a.read_trial("e-1", 0) == b"first" and not one.path.exists()
+    a.adopt_trial("e-1", 1, two)
+    a.discard(a.mark() - 1)  # the second request rolled back: its file goes from its place
+    assert not a.trial_path("e-1", 1).exists()
+    assert a.publish() == 1 and syncs == [a.incoming]  # adopted files need no second sync
+    assert a.read_trial("e-1", 0) == b"first" and mark == 0
+    with pytest.raises(TooLargeError):
+        ArtifactStore(tmp_path, max_bytes=3).receive([b"four"])
+
+
+def test_a_failed_receive_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    a = ArtifactStore(tmp_path)
+
+    def full(folder: Path) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(artifacts, "_syncfs", full)
+    with pytest.raises(OSError):
+        a.receive([b"x", b"y"])
+    assert list(a.incoming.iterdir()) == []
+
+
+def test_a_failed_publish_removes_the_adopted_files_of_the_burst_too(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    a = ArtifactStore(tmp_path)
+    a.grouped = True
+    (inc,) = a.receive([b"adopted"])
+    a.adopt_trial("e-1", 0, inc)
+    a.write_model("e-1", 1, b"model")
+
+    def full(folder: Path) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(artifacts, "_syncfs", full)
+    with pytest.raises(OSError):
+        a.publish()
+    assert [p for p in tmp_path.rglob("*") if p.is_file()] == []

@@ -111,3 +111,35 @@ def test_refusals_and_an_empty_long_poll(daemon: tuple[Orchestrator, Client]) ->
         c.call(LEASE, LeaseRequest(worker=WorkerDescriptor(worker_id="x", role="sim"), wait_s=0))
     (st,) = c.call(CANCEL, CancelRequest(experiment_id=exp)).experiments
     assert st.state == "cancelled"
+
+
+def test_trial_files_are_received_ahead_and_refused_ones_leave_nothing(daemon: tuple[Orchestrator, Client]) -> None:
+    orch, c = daemon
+    incoming = orch.data_dir / "incoming"
+    exp = c.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 2}))).experiment_id
+    learn = c.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease
+    assert learn is not None
+    proposal = Proposal(iteration=0, trials=[TrialSpec(policy=RandomPolicySpec(), seed=k) for k in range(2)])
+    assert c.call(COMPLETE, Completion(lease_id=learn.lease_id, worker_id=LEARN.worker_id, outcome="done",
+                                       proposal=proposal)).accepted
+    result = TrialResult(total_cost=1.0, success=False, steps=10, interaction_s=1.0)
+    first = c.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease
+    assert first is not None
+    data = b"a trial file" * 100
+    done = Completion(lease_id=first.lease_id, worker_id=SIM.worker_id, outcome="done", result=result,
+                      mcap_b64=base64.b64encode(data).decode())
+    assert c.call(COMPLETE, done).accepted and c.call(COMPLETE, done).duplicate  # the duplicate's copy is dropped
+    assert orch.engine.artifacts.trial_path(exp, first.job.trial_index).read_bytes() == data  # type: ignore[union-attr]
+    # refused: a forged lease, bad base64, another worker's lease -- each refused, no file stays behind
+    second = c.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease
+    assert second is not None
+    for bad, error in ((done.model_copy(update={"lease_id": "forged-lease"}), StaleLeaseError),
+                       (done.model_copy(update={"lease_id": second.lease_id, "mcap_b64": "not*base64"}), SpecError),
+                       (done.model_copy(update={"lease_id": second.lease_id, "worker_id": "sim-2"}), StaleLeaseError)):
+        with pytest.raises(error):
+            c.call(COMPLETE, bad)
+    assert sorted(incoming.iterdir()) == []
+    ok = done.model_copy(update={"lease_id": second.lease_id, "mcap_b64": base64.b64encode(b"second").decode()})
+    assert c.call(COMPLETE, ok).accepted
+    assert c.call(TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=second.job.trial_index)) == b"second"  # type: ignore[union-attr]
+    assert sorted(incoming.iterdir()) == []
