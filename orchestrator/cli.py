@@ -119,6 +119,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     _client_args(p)
     add_certs_command(sub)
+
+    p = sub.add_parser("router", help="run a plain Zenoh router between a room of workers and the orchestrator",
+                       description="zenohd's role: routes a room of workers to the orchestrator, holds no state. "
+                       "Listens on the --zenoh-config file's endpoints plus --listen, connects to its "
+                       "connect/endpoints plus --connect (see deploy/README.md).")
+    p.add_argument("--zenoh-config", default=None,
+                   help="a Zenoh JSON5 config (TLS, auth), e.g. deploy/zenoh/lab-router.json5")
+    p.add_argument("--listen", action="append", default=None,
+                   help=f"endpoint to listen on, added to the config file's (default {keys.DEFAULT_ENDPOINT})")
+    p.add_argument("--connect", action="append", default=None,
+                   help="the orchestrator's endpoint (added to the config file's connect/endpoints)")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
     return ap
 
 
@@ -206,10 +219,10 @@ class Served(Protocol):
     def close(self) -> None: ...
 
 
-def serve(orch: Served, stop: Callable[[], bool], poll_s: float = 0.2) -> int:
+def serve(orch: Served, stop: Callable[[], bool], poll_s: float = 0.2, name: str = "orchestrator") -> int:
     """Run until asked to stop (0) or until the engine thread dies (1, within ``poll_s``: a supervisor
     such as systemd then restarts the orchestrator instead of leaving a router that answers nothing)."""
-    log = logging.getLogger("gplab.orchestrator")
+    log = logging.getLogger(f"gplab.{name}")
     code = 0
     try:
         while not stop():
@@ -220,9 +233,9 @@ def serve(orch: Served, stop: Callable[[], bool], poll_s: float = 0.2) -> int:
     finally:
         orch.close()
         if code:
-            log.critical("orchestrator stopped: its engine thread died (%s)", orch.crashed)
+            log.critical("%s stopped: its engine thread died (%s)", name, orch.crashed)
         else:
-            log.info("orchestrator stopped cleanly")
+            log.info("%s stopped cleanly", name)
     return code
 
 
@@ -288,6 +301,19 @@ def run_client(args: argparse.Namespace) -> int:
             for w in [] if args.json else ws:
                 print(format_worker(w))
     return 0
+
+
+def run_router(args: argparse.Namespace) -> int:
+    """``gplab router``: 0 when stopped, 2 when its config is refused."""
+    from orchestrator.client.bus import OpenBindError
+    from orchestrator.router import Router
+
+    try:
+        router = Router(args.listen, args.connect, args.zenoh_config, args.insecure)
+    except (OpenBindError, ValueError) as e:
+        print(f"gplab: {e}", file=sys.stderr)
+        return EXIT_REFUSED
+    return serve(router, _install_stop_handlers(), name="router")
 
 
 def run_certs(args: argparse.Namespace) -> int:
@@ -374,6 +400,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return run_view(args)
         if args.cmd == "certs":
             return run_certs(args)
+        if args.cmd == "router":
+            return run_router(args)
         if args.cmd in ("up", "demo"):
             from orchestrator.launcher import run_launcher
 

@@ -37,7 +37,7 @@ def default_endpoint() -> str:
     return os.environ.get("GPLAB_CONNECT", DEFAULT_ENDPOINT)
 
 
-def _base_config(config_file: str | None) -> zenoh.Config:
+def base_config(config_file: str | None) -> zenoh.Config:
     path = config_file or os.environ.get("GPLAB_ZENOH_CONFIG")
     return zenoh.Config.from_file(path) if path else zenoh.Config()
 
@@ -65,7 +65,7 @@ def _configured_listen(conf: zenoh.Config) -> list[str]:
 def listen_endpoints(listen: list[str] | None, config_file: str | None = None) -> list[str]:
     """What a router listens on: the config file's ``listen/endpoints`` plus every ``listen`` one (``--listen``
     adds, it never replaces), or the loopback default when both are empty."""
-    out = _configured_listen(_base_config(config_file))
+    out = _configured_listen(base_config(config_file))
     out += [e for e in listen or [] if e not in out]
     return out or [DEFAULT_ENDPOINT]
 
@@ -98,7 +98,7 @@ def has_password(conf: zenoh.Config) -> bool:
 
 def open_binds(endpoints: list[str], config_file: str | None = None) -> list[str]:
     """The endpoints others could reach with neither TLS nor a password: plain links on non-loopback addresses."""
-    if has_password(_base_config(config_file)):
+    if has_password(base_config(config_file)):
         return []
     out = []
     for ep in endpoints:
@@ -130,7 +130,7 @@ def router_config(listen: list[str], config_file: str | None = None) -> zenoh.Co
     ``config_file`` (or ``GPLAB_ZENOH_CONFIG``) is a Zenoh JSON5 file to start from, for TLS and
     authentication (see ``deploy/``); the mode, ``listen`` endpoints and scouting are set on top.
     """
-    conf = _base_config(config_file)
+    conf = base_config(config_file)
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -144,7 +144,7 @@ def client_config(connect: list[str], wait_forever: bool = False, config_file: s
     it restarts; without it (SDK, CLI) opening fails at once when no router answers.
     ``config_file`` (or ``GPLAB_ZENOH_CONFIG``) is a Zenoh JSON5 file to start from (TLS, auth).
     """
-    conf = _base_config(config_file)
+    conf = base_config(config_file)
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -33,8 +33,14 @@ def make_certs(d: Path) -> None:
     gplab_certs("issue", "worker", "--role", "worker", "--dir", str(d))
 
 
-def templated(src: Path, dst: Path, certs: Path, endpoint: str) -> Path:
+def templated(src: Path, dst: Path, certs: Path, endpoint: str, plain: str | None = None) -> Path:
+    """A shipped config with the test's certificates and endpoints: the lab's TLS endpoint (the one peers
+    dial and the one the orchestrator listens on) becomes ``endpoint``, its loopback one ``plain`` (a free
+    port unless given): the shipped ports are never bound by a test."""
     text = src.read_text().replace("/etc/gplab/tls", str(certs)).replace("tls/orchestrator.lab:7448", endpoint)
+    text = text.replace("tls/0.0.0.0:7448", endpoint)
+    text = text.replace("tcp/127.0.0.1:7447", plain or f"tcp/127.0.0.1:{free_port()}")
+    assert ":7447" not in text and ":7448" not in text, text
     dst.write_text(text)
     return dst
 
