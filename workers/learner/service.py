@@ -12,6 +12,7 @@ alone (for BO, ``predictions["slices"]``, the posterior slices through the incum
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import socket
@@ -120,11 +121,15 @@ def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink],  # 
     return handle
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = service_parser("gplab learner", "run a learner service", "learner")
     ap.add_argument("--threads", type=int, default=int(os.environ.get("GPLAB_TORCH_THREADS", "1")),
                     help="torch threads for this learner (default 1)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         url = normalize_url(args.rerun_url)

@@ -12,6 +12,7 @@ live to ``--rerun-url`` when given; monitoring is best effort and never fails a 
 
 from __future__ import annotations
 
+import argparse
 import base64
 import logging
 import os
@@ -181,12 +182,16 @@ def rollout_handler(worker_id: str, realtime: float = 0.0, monitor: Monitor | No
     return handle
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = service_parser("gplab worker", "run a simulated robot worker", "worker")
     ap.add_argument("--robot", required=True, help="robot this worker simulates (e.g. cartpole)")
     ap.add_argument("--realtime", type=float, default=float(os.environ.get("GPLAB_REALTIME", "0")),
                     help="pace the simulation at this multiple of real time (default 0: as fast as possible)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         url = normalize_url(args.rerun_url)
