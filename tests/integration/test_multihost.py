@@ -58,7 +58,8 @@ class Lab:
         self.orch_ep = [f"tls/{self.uplink.a_ip}:{PORT}", f"tls/{self.user_link.a_ip}:{PORT}"]
         self.conf("orchestrator", {"listen": {"endpoints": ["tcp/127.0.0.1:7447", *self.orch_ep]},
                                    **tls(ca, "orchestrator", True, False)})
-        self.conf("room", {"listen": {"endpoints": [f"tls/{self.w1_link.a_ip}:{PORT}", f"tls/{self.w2_link.a_ip}:{PORT}"]},
+        room = [f"tls/{self.w1_link.a_ip}:{PORT}", f"tls/{self.w2_link.a_ip}:{PORT}"]
+        self.conf("room", {"listen": {"endpoints": room},
                            "connect": {"endpoints": [self.orch_ep[0]]}, **tls(ca, "room", True, True)})
         for name in ("w1", "w2", "alice"):
             self.conf(name, tls(ca, name, False, True))
@@ -71,8 +72,9 @@ class Lab:
 
     def start(self, realtime: float = 1.0) -> None:
         h = self.h
-        h.spawn("lab", "orchestrator", "orchestrator", "orchestrator", "--zenoh-config", str(self.tmp / "orchestrator.json5"),
-                "--data-dir", str(self.tmp / "data"), "--lease-ttl", str(TTL), "--no-rerun")
+        h.spawn("lab", "orchestrator", "orchestrator", "orchestrator", "--zenoh-config",
+                str(self.tmp / "orchestrator.json5"), "--data-dir", str(self.tmp / "data"), "--lease-ttl", str(TTL),
+                "--no-rerun")
         h.spawn("lab", "learner", "workers.learner", "--connect", "tcp/127.0.0.1:7447", "--id", "learner",
                 "--data-dir", str(self.tmp / "rrd"))
         h.spawn("room", "router", "orchestrator", "router", "--zenoh-config", str(self.tmp / "room.json5"))
@@ -119,8 +121,8 @@ class Lab:
         raise AssertionError(f"{exp} still running after {timeout} s\n{self.h.logs()}")
 
     def counted_once(self, exp: str, trials: int) -> None:
-        done = self.query("SELECT trial_idx, COUNT(*) FROM jobs WHERE experiment_id=? AND kind='rollout' AND state='done'"
-                          " GROUP BY trial_idx", exp)
+        done = self.query("SELECT trial_idx, COUNT(*) FROM jobs WHERE experiment_id=? AND kind='rollout'"
+                          " AND state='done' GROUP BY trial_idx", exp)
         assert sorted(done) == [(k, 1) for k in range(trials)], done
 
 
