@@ -11,14 +11,22 @@ a per-process tag so that concurrent runs never collide.
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+from orchestrator.security import certs
 
 ROOT = Path(__file__).resolve().parents[1]
+TTL = 2.0  # the orchestrator's lease TTL in the multi-host lab
+PORT = 7448
 _COUNTER = itertools.count()
 
 
@@ -122,3 +130,124 @@ class Hosts:
         for ns in self.hosts.values():  # deleting a namespace deletes its ends of the veth pairs
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
         self.hosts.clear()
+
+
+def tls(ca: Path, name: str, listen: bool, connect: bool) -> dict[str, Any]:
+    d = ca.parent
+    out: dict[str, Any] = {"root_ca_certificate": str(ca), "enable_mtls": True}
+    if listen:
+        out |= {"listen_private_key": str(d / f"{name}-key.pem"), "listen_certificate": str(d / f"{name}.pem")}
+    if connect:
+        out |= {"connect_private_key": str(d / f"{name}-key.pem"), "connect_certificate": str(d / f"{name}.pem")}
+    return {"transport": {"link": {"tls": out}}}
+
+
+class FiveHosts:
+    """The five hosts, their certificates and configs, and the processes on them."""
+
+    def __init__(self, tmp: Path, hosts: Hosts) -> None:
+        self.tmp, self.h = tmp, hosts
+        for name in ("lab", "room", "w1", "w2", "user"):
+            hosts.add_host(name)
+        self.uplink = hosts.link("lab", "room")
+        self.w1_link = hosts.link("room", "w1")
+        self.w2_link = hosts.link("room", "w2")
+        self.user_link = hosts.link("lab", "user")
+        d = tmp / "certs"
+        certs.init_ca(d, "multihost")
+        certs.issue(d, "orchestrator", "orchestrator", hosts=(self.uplink.a_ip, self.user_link.a_ip))
+        certs.issue(d, "room", "router", hosts=(self.w1_link.a_ip, self.w2_link.a_ip))
+        for name, role in (("w1", "worker"), ("w2", "worker"), ("alice", "user")):
+            certs.issue(d, name, role)
+        ca = d / "ca.pem"
+        self.orch_ep = [f"tls/{self.uplink.a_ip}:{PORT}", f"tls/{self.user_link.a_ip}:{PORT}"]
+        self.conf("orchestrator", {"listen": {"endpoints": ["tcp/127.0.0.1:7447", *self.orch_ep]},
+                                   **tls(ca, "orchestrator", True, False)})
+        room = [f"tls/{self.w1_link.a_ip}:{PORT}", f"tls/{self.w2_link.a_ip}:{PORT}"]
+        self.conf("room", {"listen": {"endpoints": room},
+                           "connect": {"endpoints": [self.orch_ep[0]]}, **tls(ca, "room", True, True)})
+        for name in ("w1", "w2", "alice"):
+            self.conf(name, tls(ca, name, False, True))
+        self.db = tmp / "data" / "gplab.db"
+
+    def conf(self, name: str, body: dict[str, Any]) -> Path:
+        path = self.tmp / f"{name}.json5"
+        path.write_text(json.dumps(body))
+        return path
+
+    def start(self, realtime: float = 1.0) -> None:
+        h = self.h
+        h.spawn("lab", "orchestrator", "orchestrator", "orchestrator", "--zenoh-config",
+                str(self.tmp / "orchestrator.json5"), "--data-dir", str(self.tmp / "data"), "--lease-ttl", str(TTL),
+                "--no-rerun")
+        h.spawn("lab", "learner", "workers.learner", "--connect", "tcp/127.0.0.1:7447", "--id", "learner",
+                "--data-dir", str(self.tmp / "rrd"))
+        h.spawn("room", "router", "orchestrator", "router", "--zenoh-config", str(self.tmp / "room.json5"))
+        for name, link in (("w1", self.w1_link), ("w2", self.w2_link)):
+            self.worker(name, link, realtime)
+
+    def worker(self, name: str, link: Link, realtime: float) -> None:
+        self.h.spawn(name, name, "workers.sim", "--robot", "cartpole", "--connect", f"tls/{link.a_ip}:{PORT}", "--id",
+                     name, "--realtime", str(realtime), "--data-dir", str(self.tmp / "rrd"),
+                     env={"GPLAB_ZENOH_CONFIG": str(self.tmp / f"{name}.json5")})
+
+    def user(self, *argv: str, timeout: float = 60.0) -> Any:
+        """The CLI on the user's host, over mutual TLS to the orchestrator."""
+        return self.h.run("user", "orchestrator", *argv, "--connect", self.orch_ep[1], timeout=timeout,
+                          env={"GPLAB_ZENOH_CONFIG": str(self.tmp / "alice.json5")})
+
+    def submit(self, trials: int, duration: float = 1.0, batch: int = 2) -> str:
+        spec = self.tmp / "spec.json"
+        spec.write_text(json.dumps({
+            "name": "multihost", "robot": {"name": "cartpole"}, "task": {"name": "balance", "duration_s": duration},
+            "algorithm": {"kind": "random", "bounds": [[-20, 20]] * 4, "batch_size": batch},
+            "budget": {"max_trials": trials}, "max_attempts": 5}))
+        deadline = time.monotonic() + 60
+        while True:  # the orchestrator, router and workers may still be starting
+            r = self.user("submit", str(spec))
+            if r.returncode == 0:
+                return r.stdout.strip().split()[-1]
+            if time.monotonic() > deadline:
+                raise AssertionError(f"submit failed: {r.stdout} {r.stderr}\n{self.h.logs()}")
+            time.sleep(0.5)
+
+    def query(self, sql: str, *args: Any) -> list[tuple[Any, ...]]:
+        with sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=5) as db:
+            return db.execute(sql, args).fetchall()
+
+    def wait_done(self, exp: str, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            (state,), = self.query("SELECT state FROM experiments WHERE id=?", exp)
+            if state != "running":
+                assert state == "done", self.h.logs()
+                return
+            time.sleep(0.3)
+        raise AssertionError(f"{exp} still running after {timeout} s\n{self.h.logs()}")
+
+    def cut_w1_mid_trial(self, exp: str, timeout: float = 60.0) -> tuple[int, str, float]:
+        """Cut ``w1``'s link while it holds a lease; the trial and lease it held at the cut, and the cut's time.
+
+        The held lease is read after the cut (w1 can change nothing then): read before, w1 might have
+        finished that trial and taken the next one in between.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.query("SELECT 1 FROM jobs WHERE experiment_id=? AND kind='rollout' AND state='leased' AND "
+                          "worker_id='w1'", exp):
+                time.sleep(0.3)  # into the trial
+                self.h.set_link(self.w1_link, up=False)
+                cut = time.monotonic()
+                held = self.query("SELECT trial_idx, lease_id FROM jobs WHERE experiment_id=? AND kind='rollout' AND "
+                                  "state='leased' AND worker_id='w1'", exp)
+                if held:
+                    return int(held[0][0]), str(held[0][1]), cut
+                self.h.set_link(self.w1_link, up=True)  # between two jobs: try again
+                time.sleep(1.0)
+            time.sleep(0.05)
+        raise AssertionError(f"w1 never held a lease\n{self.h.logs()}")
+
+    def counted_once(self, exp: str, trials: int) -> None:
+        done = self.query("SELECT trial_idx, COUNT(*) FROM jobs WHERE experiment_id=? AND kind='rollout'"
+                          " AND state='done' GROUP BY trial_idx", exp)
+        assert sorted(done) == [(k, 1) for k in range(trials)], done
