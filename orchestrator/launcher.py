@@ -165,11 +165,23 @@ class Processes:
         self.orchestrator: subprocess.Popen[bytes] | None = None
         self.others: list[tuple[str, subprocess.Popen[bytes]]] = []
         self.hub: subprocess.Popen[bytes] | None = None
+        #: Where the children's output goes (``<dir>/<name>.log``); ``None``: this terminal (``up``).
+        self.log_dir: Path | None = None
 
     def spawn(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
         env = dict(os.environ, GPLAB_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
-        proc = subprocess.Popen([sys.executable, "-m", *argv], env=env, start_new_session=True)
-        log.info("started %s (pid %d)", name, proc.pid)
+        out = None
+        if self.log_dir is not None:  # the demo's terminal shows its progress and report only
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            out = open(self.log_dir / f"{name.replace(' ', '-')}.log", "ab")  # noqa: SIM115 - the child's
+        try:
+            proc = subprocess.Popen([sys.executable, "-m", *argv], env=env, start_new_session=True, stdout=out,
+                                    stderr=subprocess.STDOUT if out is not None else None)
+        finally:
+            if out is not None:
+                out.close()  # the child holds its own descriptor
+        log.info("started %s (pid %d)%s", name, proc.pid,
+                 f", log in {self.log_dir / (name.replace(' ', '-') + '.log')}" if self.log_dir else "")
         return proc
 
     def stop(self, grace_s: float = 10.0) -> None:
@@ -206,6 +218,8 @@ def start_all(args: argparse.Namespace) -> tuple[Processes, str]:
     except ValueError as e:
         raise SystemExit(f"gplab: {e}") from None
     procs = Processes()
+    if args.cmd == "demo":
+        procs.log_dir = data_dir / "logs"
     if args.viewer:
         procs.hub, url = start_hub(args.viewer_port)
         args.rerun_url = url

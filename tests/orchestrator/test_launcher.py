@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.launcher import demo_robots, parse_robots
+from orchestrator.launcher import Processes, demo_robots, parse_robots
 from schemas.specs import load_spec
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -37,3 +37,15 @@ def test_demo_refuses_a_bad_spec_before_starting(tmp_path: Path, monkeypatch: py
         main(["demo", "--spec", str(bad), "--data-dir", str(tmp_path / "data")])
     with pytest.raises(SystemExit, match="cannot read spec"):
         main(["demo", "--spec", str(tmp_path / "missing.yaml"), "--data-dir", str(tmp_path / "data")])
+
+
+def test_the_demo_keeps_its_childrens_logs_off_the_terminal(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    procs = Processes()
+    procs.log_dir = tmp_path / "logs"
+    p = procs.spawn("cartpole worker 0", ["platform"])  # any module that prints
+    assert p.wait(30) == 0
+    assert capfd.readouterr().out == ""  # nothing on this terminal
+    assert "Linux" in (tmp_path / "logs" / "cartpole-worker-0.log").read_text()
+    shown = Processes()  # `up`: the children share the terminal
+    assert shown.spawn("learner 0", ["platform"]).wait(30) == 0
+    assert "Linux" in capfd.readouterr().out
