@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "endpoint beyond loopback is refused without TLS or a password (see --insecure)")
     p.add_argument("--insecure", action="store_true",
                    help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
+    p.add_argument("--acl", default=None, metavar="FILE",
+                   help="the bus's access control (JSON from `gplab acl`): only the orchestrator serves orch/* "
+                   "and publishes events")
     p.add_argument("--data-dir", default=os.environ.get("GPLAB_DATA", "data"), type=Path)
     p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
     p.add_argument("--lease-ttl", type=float, default=3.0, help="seconds a lease lives without renewal")
@@ -120,6 +123,14 @@ def build_parser() -> argparse.ArgumentParser:
     _client_args(p)
     add_certs_command(sub)
 
+    p = sub.add_parser("acl", help="write the bus's access control for the lab's routers (--acl of orchestrator "
+                       "and router)")
+    p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
+    p.add_argument("--certs", type=Path, default=None, metavar="DIR",
+                   help="restrict every identity certificate in DIR but the orchestrator's")
+    p.add_argument("--username", action="append", default=[], help="also restrict this usrpwd user (repeatable)")
+    p.add_argument("--out", type=Path, default=None, help="write here (default: print)")
+
     p = sub.add_parser("router", help="run a plain Zenoh router between a room of workers and the orchestrator",
                        description="zenohd's role: routes a room of workers to the orchestrator, holds no state. "
                        "Listens on the --zenoh-config file's endpoints plus --listen, connects to its "
@@ -132,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the orchestrator's endpoint (added to the config file's connect/endpoints)")
     p.add_argument("--insecure", action="store_true",
                    help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
+    p.add_argument("--acl", default=None, metavar="FILE",
+                   help="the bus's access control (JSON from `gplab acl`): only the orchestrator serves orch/* "
+                   "and publishes events")
     return ap
 
 
@@ -201,7 +215,7 @@ def run_orchestrator(args: argparse.Namespace) -> int:
                         max_running_experiments=args.max_running_experiments)
         orch = Orchestrator(args.data_dir, args.listen, args.lab, args.lease_ttl,
                             args.zenoh_config, args.sync, rerun_url=url, monitor=not args.no_rerun,
-                            limits=limits, insecure=args.insecure).start()
+                            limits=limits, insecure=args.insecure, acl_file=args.acl).start()
     except OpenBindError as e:
         print(f"gplab: {e}", file=sys.stderr)
         return 2
@@ -303,13 +317,31 @@ def run_client(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_acl(args: argparse.Namespace) -> int:
+    """``gplab acl``: 0 when written, 2 when there is nothing to restrict or the certificates cannot be read."""
+    from orchestrator.security.acl import lab_acl, lab_identities
+
+    try:
+        cns = lab_identities(args.certs) if args.certs is not None else []
+        text = json.dumps(lab_acl(args.lab, cns, args.username), indent=2) + "\n"
+    except (ValueError, OSError) as e:
+        print(f"gplab acl: {e}", file=sys.stderr)
+        return EXIT_REFUSED
+    if args.out is None:
+        sys.stdout.write(text)
+    else:
+        args.out.write_text(text)
+        print(f"wrote {args.out}: {len(cns) + len(args.username)} identities may not serve orch/* or publish events")
+    return 0
+
+
 def run_router(args: argparse.Namespace) -> int:
     """``gplab router``: 0 when stopped, 2 when its config is refused."""
     from orchestrator.client.bus import OpenBindError
     from orchestrator.router import Router
 
     try:
-        router = Router(args.listen, args.connect, args.zenoh_config, args.insecure)
+        router = Router(args.listen, args.connect, args.zenoh_config, args.insecure, args.acl)
     except (OpenBindError, ValueError) as e:
         print(f"gplab: {e}", file=sys.stderr)
         return EXIT_REFUSED
@@ -402,6 +434,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return run_certs(args)
         if args.cmd == "router":
             return run_router(args)
+        if args.cmd == "acl":
+            return run_acl(args)
         if args.cmd in ("up", "demo"):
             from orchestrator.launcher import run_launcher
 

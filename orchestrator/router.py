@@ -17,7 +17,7 @@ from typing import Any
 
 import zenoh
 
-from orchestrator.client.bus import base_config, check_listen, listen_endpoints
+from orchestrator.client.bus import base_config, check_listen, insert_acl, listen_endpoints
 
 log = logging.getLogger("gplab.router")
 
@@ -30,7 +30,8 @@ def _configured_connect(conf: zenoh.Config) -> list[str]:
 
 
 def router_session_config(listen: list[str] | None, connect: list[str] | None, config_file: str | None,
-                          insecure: bool = False) -> tuple[zenoh.Config, list[str], list[str]]:
+                          insecure: bool = False,
+                          acl_file: str | None = None) -> tuple[zenoh.Config, list[str], list[str]]:
     """The router's Zenoh config, what it listens on and what it connects to.
 
     Raises:
@@ -51,6 +52,7 @@ def router_session_config(listen: list[str] | None, connect: list[str] | None, c
     conf.insert_json5("connect/timeout_ms", "-1")  # wait for the orchestrator, and reconnect after it restarts
     conf.insert_json5("connect/exit_on_failure", "false")
     conf.insert_json5("scouting/multicast/enabled", "false")
+    insert_acl(conf, acl_file)
     return conf, endpoints, upstream
 
 
@@ -58,8 +60,8 @@ class Router:
     """A running router: open it, watch it, close it."""
 
     def __init__(self, listen: list[str] | None = None, connect: list[str] | None = None,
-                 config_file: str | None = None, insecure: bool = False) -> None:
-        conf, self.listen, self.upstream = router_session_config(listen, connect, config_file, insecure)
+                 config_file: str | None = None, insecure: bool = False, acl_file: str | None = None) -> None:
+        conf, self.listen, self.upstream = router_session_config(listen, connect, config_file, insecure, acl_file)
         self.session: Any = zenoh.open(conf)
         log.info("router listening on %s, connected to %s", ", ".join(self.listen), ", ".join(self.upstream))
 

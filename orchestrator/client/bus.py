@@ -124,7 +124,21 @@ def check_listen(endpoints: list[str], config_file: str | None = None, insecure:
         ", ".join(bad))
 
 
-def router_config(listen: list[str], config_file: str | None = None) -> zenoh.Config:
+def insert_acl(conf: zenoh.Config, acl_file: str | None) -> None:
+    """Put the ``access_control`` section of ``acl_file`` (JSON, as ``gplab acl`` writes it) into ``conf``."""
+    if acl_file is None:
+        return
+    try:
+        with open(acl_file, encoding="utf-8") as f:
+            section = json.loads(f.read())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"--acl {acl_file}: {e}") from None
+    if not isinstance(section, dict) or "rules" not in section:
+        raise ValueError(f"--acl {acl_file}: expected an access_control section (write it with `gplab acl`)")
+    conf.insert_json5("access_control", json.dumps(section))
+
+
+def router_config(listen: list[str], config_file: str | None = None, acl_file: str | None = None) -> zenoh.Config:
     """A router listening on exactly ``listen`` (see :func:`listen_endpoints` for the config file's own).
 
     ``config_file`` (or ``GPLAB_ZENOH_CONFIG``) is a Zenoh JSON5 file to start from, for TLS and
@@ -134,6 +148,7 @@ def router_config(listen: list[str], config_file: str | None = None) -> zenoh.Co
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    insert_acl(conf, acl_file)
     return conf
 
 

@@ -121,7 +121,7 @@ class Orchestrator:
     def __init__(self, data_dir: Path, listen: list[str] | None = None, lab: str = keys.DEFAULT_LAB,
                  lease_ttl_s: float = 3.0, zenoh_config: str | None = None, synchronous: str = "FULL",
                  rerun_url: str | None = None, monitor: bool = True, limits: Limits | None = None,
-                 insecure: bool = False) -> None:
+                 insecure: bool = False, acl_file: str | None = None) -> None:
         self.limits = limits or Limits()
         self.data_dir = Path(data_dir)
         self.lab = lab
@@ -163,7 +163,7 @@ class Orchestrator:
                 log.debug("rerun warm-up took %.3f s", time.perf_counter() - t0)
             except Exception as e:  # best effort, like all monitoring
                 log.debug("rerun warm-up failed: %s", e)
-        self.session = zenoh.open(router_config(self.listen, zenoh_config))
+        self.session = zenoh.open(router_config(self.listen, zenoh_config, acl_file))
         self._decls: list[Any] = []
         for ep in keys.ORCH_ENDPOINTS:
             self._decls.append(self.session.declare_queryable(keys.orch(lab, ep), self._enqueue(ep)))
