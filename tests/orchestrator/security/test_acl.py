@@ -42,7 +42,8 @@ def test_the_section_restricts_every_listed_identity(tmp_path: Path) -> None:
     out = tmp_path / "acl.json"
     run = subprocess.run([sys.executable, "-m", "orchestrator", "acl", "--lab", "mylab", "--certs", str(d), "--out",
                           str(out)], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert run.returncode == 0 and json.loads(out.read_text())["subjects"][0]["cert_common_names"] == ["bob", "room", "w1"]
+    (subject,) = json.loads(out.read_text())["subjects"]
+    assert run.returncode == 0 and subject["cert_common_names"] == ["bob", "room", "w1"]
     empty = subprocess.run([sys.executable, "-m", "orchestrator", "acl"], cwd=ROOT, capture_output=True, text=True,
                            timeout=60)
     assert empty.returncode == 2 and "no identity to restrict" in empty.stderr
