@@ -101,5 +101,8 @@ def test_the_worker_unit_runs_as_written_and_keeps_its_recordings(tmp_path: Path
         assert list((state / "recordings").rglob("*.rrd")), group.logs()
     finally:
         worker.terminate()
-        assert worker.wait(30) == 0  # SIGTERM: it finishes and exits cleanly
-        group.close()
+        try:
+            code = worker.wait(30)
+        finally:
+            group.close()  # never leave the orchestrator and learner behind, whatever failed
+    assert code == 0  # SIGTERM: the worker finishes and exits cleanly
