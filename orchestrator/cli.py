@@ -26,11 +26,11 @@ from pathlib import Path
 from typing import Protocol
 
 from orchestrator.client.bus import default_endpoint
+from orchestrator.lab_commands import EXIT_REFUSED, add_lab_commands, run_acl, run_certs
 from orchestrator.server.limits import Limits
 from schemas import keys
 from schemas.errors import GplabError, NotFoundError, SpecError, UnavailableError
 
-EXIT_REFUSED = 2
 EXIT_UNAVAILABLE = 3
 #: Commands that replace this process with a module of the ``workers`` package (torch / MuJoCo / MCAP).
 EXEC_MODULES = {"worker": "workers.sim", "learner": "workers.learner", "replay": "workers.monitoring.replay",
@@ -121,63 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("workers", help="workers and learners known to the orchestrator")
     p.add_argument("--json", action="store_true")
     _client_args(p)
-    add_certs_command(sub)
-
-    p = sub.add_parser("acl", help="write the bus's access control for the lab's routers (--acl of orchestrator "
-                       "and router)")
-    p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
-    p.add_argument("--certs", type=Path, default=None, metavar="DIR",
-                   help="restrict every identity certificate in DIR but the orchestrator's")
-    p.add_argument("--username", action="append", default=[], help="also restrict this usrpwd user (repeatable)")
-    p.add_argument("--out", type=Path, default=None, help="write here (default: print)")
-
-    p = sub.add_parser("router", help="run a plain Zenoh router between a room of workers and the orchestrator",
-                       description="zenohd's role: routes a room of workers to the orchestrator, holds no state. "
-                       "Listens on the --zenoh-config file's endpoints plus --listen, connects to its "
-                       "connect/endpoints plus --connect (see deploy/README.md).")
-    p.add_argument("--zenoh-config", default=None,
-                   help="a Zenoh JSON5 config (TLS, auth), e.g. deploy/zenoh/lab-router.json5")
-    p.add_argument("--listen", action="append", default=None,
-                   help=f"endpoint to listen on, added to the config file's (default {keys.DEFAULT_ENDPOINT})")
-    p.add_argument("--connect", action="append", default=None,
-                   help="the orchestrator's endpoint (added to the config file's connect/endpoints)")
-    p.add_argument("--insecure", action="store_true",
-                   help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
-    p.add_argument("--acl", default=None, metavar="FILE",
-                   help="the bus's access control (JSON from `gplab acl`): only the orchestrator serves orch/* "
-                   "and publishes events")
+    add_lab_commands(sub)
     return ap
-
-
-def add_certs_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """``gplab certs init|issue|show``: the lab CA and one certificate per role and host (mutual TLS)."""
-    from orchestrator.security import ROLES
-
-    dir_help = "certificate directory (default $GPLAB_TLS_DIR, else /etc/gplab/tls)"
-    p = sub.add_parser("certs", help="the lab CA and one TLS certificate per role and host",
-                       description="Certificates for Zenoh's mutual TLS: `init` makes the lab CA, `issue` one "
-                       "identity (subject CN = NAME, OU = role) signed by it, `show` what a certificate says.")
-    csub = p.add_subparsers(dest="certs_cmd", required=True)
-    c = csub.add_parser("init", help="create the lab CA (ca.pem 0644, ca-key.pem 0600)")
-    c.add_argument("--dir", default=None, help=dir_help)
-    c.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB),
-                   help="lab name, recorded as O='gplab LAB' (default $GPLAB_LAB, else default)")
-    c.add_argument("--days", type=int, default=3650, help="validity of the CA in days (default 3650)")
-    c.add_argument("--force", action="store_true", help="replace an existing CA (its certificates stop being trusted)")
-    c = csub.add_parser("issue", help="issue NAME.pem (0644) and NAME-key.pem (0600), signed by the CA in --dir")
-    c.add_argument("name", metavar="NAME", help="the identity: the certificate's CN and its file names")
-    c.add_argument("--role", required=True, choices=ROLES,
-                   help="its role, recorded as the subject's OU (access rules key on it)")
-    c.add_argument("--dir", default=None, help=dir_help)
-    c.add_argument("--host", dest="hosts", action="extend", nargs="+", default=[], metavar="HOSTNAME_OR_IP",
-                   help="a DNS name or IP address peers dial (repeatable; default NAME, plus localhost and "
-                   "127.0.0.1 for the orchestrator and router roles)")
-    c.add_argument("--days", type=int, default=825, help="validity in days (default 825)")
-    c.add_argument("--owner", default=None, metavar="USER[:GROUP]",
-                   help="chown both files to the service's user (the key stays 0600)")
-    c.add_argument("--force", action="store_true", help="replace an existing NAME.pem / NAME-key.pem")
-    c = csub.add_parser("show", help="print a certificate's CN, role, issuer, SANs and expiry")
-    c.add_argument("file", type=Path, metavar="FILE")
 
 
 # ---------------------------------------------------------------------------------------- commands
@@ -317,24 +262,6 @@ def run_client(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_acl(args: argparse.Namespace) -> int:
-    """``gplab acl``: 0 when written, 2 when there is nothing to restrict or the certificates cannot be read."""
-    from orchestrator.security.acl import lab_acl, lab_identities
-
-    try:
-        cns = lab_identities(args.certs) if args.certs is not None else []
-        text = json.dumps(lab_acl(args.lab, cns, args.username), indent=2) + "\n"
-    except (ValueError, OSError) as e:
-        print(f"gplab acl: {e}", file=sys.stderr)
-        return EXIT_REFUSED
-    if args.out is None:
-        sys.stdout.write(text)
-    else:
-        args.out.write_text(text)
-        print(f"wrote {args.out}: {len(cns) + len(args.username)} identities may not serve orch/* or publish events")
-    return 0
-
-
 def run_router(args: argparse.Namespace) -> int:
     """``gplab router``: 0 when stopped, 2 when its config is refused."""
     from orchestrator.client.bus import OpenBindError
@@ -346,29 +273,6 @@ def run_router(args: argparse.Namespace) -> int:
         print(f"gplab: {e}", file=sys.stderr)
         return EXIT_REFUSED
     return serve(router, _install_stop_handlers(), name="router")
-
-
-def run_certs(args: argparse.Namespace) -> int:
-    """``gplab certs``: 0 when done, 2 (with the reason on stderr) when refused or failed."""
-    from orchestrator.security import certs
-
-    d = Path(args.dir) if getattr(args, "dir", None) else certs.default_dir()
-    try:
-        if args.certs_cmd == "init":
-            ca = certs.init_ca(d, args.lab, args.days, force=args.force)
-            print(f"wrote {d / certs.CA_KEY} (CA key, 0600: keep it offline once the lab's certificates are issued)")
-            print(f"wrote {ca} (CA certificate, 0644: copy it to every host of the lab)")
-        elif args.certs_cmd == "issue":
-            cert, key = certs.issue(d, args.name, args.role, args.hosts, args.days, args.owner, args.force)
-            print(f"wrote {key} (private key, 0600)")
-            print(f"wrote {cert} ({args.role} certificate, 0644)")
-        else:
-            for line in certs.describe(args.file.read_bytes()):
-                print(line)
-    except (ValueError, OSError) as e:
-        print(f"gplab certs: {e}", file=sys.stderr)
-        return EXIT_REFUSED
-    return 0
 
 
 def has_display() -> bool:

@@ -1,6 +1,7 @@
 """The orchestrator daemon: Zenoh router, queryables, liveliness, and the engine thread.
 
-Zenoh callbacks never do work: they put the query on one inbox queue. A single engine thread takes
+Zenoh callbacks never do work: they put the query on one inbox queue (a completion first passes the
+file receiver, :mod:`orchestrator.server.receiver`, which makes its trial file durable). A single engine thread takes
 a burst of requests, handles each inside its own SAVEPOINT, commits the burst once, and only then
 replies and publishes progress events (group commit: durable and fast). Each request is decoded in
 one place through the endpoint table (:data:`schemas.endpoints.ENDPOINTS`), handled by the one small
@@ -14,7 +15,6 @@ keeps serving. Each published event also goes to :class:`~orchestrator.server.te
 
 from __future__ import annotations
 
-import base64
 import collections
 import contextlib
 import logging
@@ -37,6 +37,8 @@ from orchestrator.server.check import data_dir_lock, recover_incoming
 from orchestrator.server.engine import Engine
 from orchestrator.server.index import capability
 from orchestrator.server.limits import Limits
+from orchestrator.server.receiver import BURST, FileReceiver, Prepared, busy
+from orchestrator.server.receiver import send_reply as _send
 from orchestrator.server.store import Store
 from orchestrator.server.telemetry import Telemetry, warm_up
 from schemas import keys
@@ -79,23 +81,7 @@ from schemas.messages import (
 
 log = logging.getLogger("gplab.orchestrator")
 
-BURST = 512
 SWITCH_INTERVAL_S = 0.0002
-
-
-@dataclass
-class Prepared:
-    """A completion the file receiver decoded, with its trial file already durable under ``incoming/``."""
-
-    query: zenoh.Query
-    request: Completion
-    incoming: Incoming | None
-
-    def drop_file(self) -> None:
-        """Remove the received file unless the engine moved it to its trial."""
-        if self.incoming is not None and not self.incoming.adopted:
-            with contextlib.suppress(OSError):
-                self.incoming.path.unlink()
 
 
 @dataclass
@@ -142,8 +128,6 @@ class Orchestrator:
             log.info("removed %d received trial file(s) of completions that were never committed", len(removed))
         self.engine = Engine(self.store, artifacts, lease_ttl_s=lease_ttl_s, limits=self.limits)
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(self.limits.max_inbox)
-        #: Completions on their way to the inbox through the file receiver (:meth:`_receive_files`).
-        self.arriving: queue.Queue[zenoh.Query] = queue.Queue(self.limits.max_inbox)
         self._presence: collections.deque[tuple[str, Any]] = collections.deque(maxlen=self.limits.max_workers)
         self.refused_busy = 0
         self.parked: list[Parked] = []
@@ -170,7 +154,8 @@ class Orchestrator:
         self._decls.append(self.session.liveliness().declare_subscriber(
             keys.alive_all(lab), self._on_liveliness, history=True))
         self._thread = threading.Thread(target=self._run, name="gplab-engine", daemon=True)
-        self._receiver = threading.Thread(target=self._run_receiver, name="gplab-files", daemon=True)
+        #: Completions reach the inbox through it, their trial files already durable.
+        self.receiver = FileReceiver(artifacts, self.inbox, self.limits.max_inbox, self._stop)
         self._crashed: BaseException | None = None
         self._next_sweep = time.monotonic() + 60.0
         self._storage_logged = False
@@ -184,7 +169,7 @@ class Orchestrator:
         # thread; the default 5 ms switch interval would then dominate the request latency.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._thread.start()
-        self._receiver.start()
+        self.receiver.start()
         log.info("orchestrator for lab %r listening on %s, data in %s", self.lab, ", ".join(self.listen),
                  self.data_dir)
         return self
@@ -199,8 +184,7 @@ class Orchestrator:
             self.inbox.put_nowait(("stop", None))
         if self._thread.is_alive():
             self._thread.join(10)
-        if self._receiver.is_alive():
-            self._receiver.join(10)
+        self.receiver.join(10)
         for d in self._decls:
             with contextlib.suppress(Exception):
                 d.undeclare()
@@ -214,13 +198,12 @@ class Orchestrator:
         def callback(query: zenoh.Query) -> None:
             try:
                 if endpoint == COMPLETE.name:  # its trial file is written and synced before the engine sees it
-                    self.arriving.put_nowait(query)
+                    self.receiver.arriving.put_nowait(query)
                 else:
                     self.inbox.put_nowait((endpoint, query))
             except queue.Full:  # the engine is behind: refuse at once, on this thread, without waiting
                 self.refused_busy += 1
-                _send(query, ErrorReply(code="busy", message=f"{self.limits.max_inbox} requests are waiting at "
-                                        "the orchestrator; retry shortly"))
+                _send(query, busy(self.limits.max_inbox))
 
         return callback
 
@@ -236,7 +219,7 @@ class Orchestrator:
     @property
     def crashed(self) -> BaseException | None:
         """What killed the engine thread, or ``None`` while it runs (or after a clean stop)."""
-        return self._crashed
+        return self._crashed or self.receiver.crashed
 
     def _run(self) -> None:
         try:
@@ -245,72 +228,6 @@ class Orchestrator:
             self._crashed = e
             log.critical("the engine thread died (%s: %s); the orchestrator exits", type(e).__name__, e,
                          exc_info=True)
-
-    def _run_receiver(self) -> None:
-        try:
-            while not self._stop.is_set():
-                try:
-                    batch = [self.arriving.get(timeout=0.2)]
-                except queue.Empty:
-                    continue
-                while len(batch) < BURST:
-                    try:
-                        batch.append(self.arriving.get_nowait())
-                    except queue.Empty:
-                        break
-                self._receive(batch)
-            while True:  # stopping: what is still arriving goes to the next orchestrator
-                try:
-                    _send(self.arriving.get_nowait(), ErrorReply(code="unavailable",
-                                                                 message="the orchestrator is stopping"))
-                except queue.Empty:
-                    break
-        except BaseException as e:  # as fatal as the engine's death: nothing would complete any more
-            self._crashed = e
-            log.critical("the file receiver died (%s: %s); the orchestrator exits", type(e).__name__, e,
-                         exc_info=True)
-
-    def _receive(self, batch: list[zenoh.Query]) -> None:
-        """Decode a batch of completions, write and sync their trial files in one go, pass them to the engine.
-
-        Anything this stage cannot take (a request that does not decode, bad base64, a file over the
-        bound, a full disk) goes to the engine as it came, which refuses it or writes the file itself, with
-        the reasons it always gives: this stage only moves work off the engine thread.
-        """
-        ready: list[tuple[zenoh.Query, Prepared | None]] = []
-        blobs: list[bytes] = []
-        owners: list[tuple[zenoh.Query, Completion]] = []
-        for q in batch:
-            try:
-                req = COMPLETE.decode_request(q.payload.to_bytes() if q.payload is not None else b"")
-                if req.mcap_b64 is None:
-                    ready.append((q, Prepared(q, req, None)))
-                    continue
-                data = base64.b64decode(req.mcap_b64, validate=True)
-                if len(data) > self.engine.artifacts.max_bytes:
-                    raise ValueError("too large")
-            except Exception:
-                ready.append((q, None))
-                continue
-            blobs.append(data)
-            owners.append((q, req))
-        if blobs:
-            try:
-                received = self.engine.artifacts.receive(blobs)
-            except Exception as e:
-                log.debug("receiving %d trial file(s) failed (%s); the engine writes them", len(blobs), e)
-                ready += [(q, None) for q, _ in owners]
-            else:
-                ready += [(q, Prepared(q, req, inc)) for (q, req), inc in zip(owners, received, strict=True)]
-        for q, prepared in ready:
-            try:
-                self.inbox.put_nowait((COMPLETE.name, q if prepared is None else prepared))
-            except queue.Full:
-                self.refused_busy += 1
-                if prepared is not None:
-                    prepared.drop_file()
-                _send(q, ErrorReply(code="busy", message=f"{self.limits.max_inbox} requests are waiting at "
-                                    "the orchestrator; retry shortly"))
 
     def _serve(self) -> None:
         while not self._stop.is_set():
@@ -560,17 +477,3 @@ class Orchestrator:
         if not self._telemetry_warned:
             self._telemetry_warned = True
             log.warning("rerun telemetry failed (%s); it goes on best effort, further failures are not logged", e)
-
-
-def _send(q: zenoh.Query, body: BaseModel | bytes) -> None:
-    """Answer a query, once, and release it: an :class:`ErrorReply` as an error reply, bytes as they are."""
-    try:
-        payload = body if isinstance(body, bytes) else encode(body)
-        if isinstance(body, ErrorReply):
-            q.reply_err(payload)
-        else:
-            q.reply(q.key_expr, payload)  # zenoh ignores (and deprecates) a congestion_control argument here
-    except Exception as e:
-        log.debug("reply failed: %s", e)
-    finally:
-        q.drop()
