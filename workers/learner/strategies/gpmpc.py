@@ -32,13 +32,13 @@ import torch
 from robots.registry import make_robot
 from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec
 from schemas.messages import LearnJob, Proposal
-from schemas.specs import RandomPolicySpec, TrialSpec
+from schemas.specs import TrialSpec
 from workers.algorithms.gp_dynamics import GPTrainConfig
 from workers.algorithms.gpmpc import MPCSolution, solve_mpc
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
 from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
 from workers.learner.strategies.observations import is_usable
-from workers.learner.strategies.seeding import stream_seed, trial_seeds
+from workers.learner.strategies.seeding import random_first, stream_seed, trial_seeds
 from workers.model_artifacts import model_ref, model_to_bytes
 from workers.robot_models import ROBOT_MODELS, planning_constraint, robot_model, wall_constraints
 
@@ -63,14 +63,7 @@ class GPMPCStrategy(Strategy[GPMPCConfig]):
                                 f"known: {sorted(ROBOT_MODELS)}")
         usable = [t for t in job.trials if is_usable(t)]  # a trial that hit the wall is data too
         if job.iteration == 0 or not usable:
-            n_random = sum(isinstance(t.spec.policy, RandomPolicySpec) for t in usable)
-            n = min(max(config.initial_random_trials - n_random, 1), job.remaining_trials)
-            seeds = trial_seeds(job.spec.seed, job.iteration, n)
-            return Proposal(iteration=job.iteration,
-                            trials=[TrialSpec(policy=RandomPolicySpec(), seed=s, iteration=job.iteration)
-                                    for s in seeds],
-                            message=f"gpmpc: {n} random trial(s) (iteration {job.iteration})",
-                            diagnostics={"n_trials_used": float(len(usable))})
+            return random_first(job, config.initial_random_trials, usable, "gpmpc")
         if data is None:
             raise StrategyError("gpmpc needs the trial trajectories (a TrialData accessor)")
         return self._learn(job, config, usable, data)

@@ -32,14 +32,14 @@ import torch
 from robots.base import Robot
 from robots.registry import make_robot
 from schemas.messages import LearnJob, Proposal, TrialRecord
-from schemas.specs import PilcoConfig, PilcoPolicySpec, RandomPolicySpec, TrialSpec
+from schemas.specs import PilcoConfig, PilcoPolicySpec, TrialSpec
 from workers.algorithms.gp_dynamics import GPTrainConfig
 from workers.algorithms.pilco import PolicyOptResult, optimise_policy
 from workers.algorithms.policies import LinearPolicy, Policy, RBFPolicy, policy_from_dict
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
 from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
 from workers.learner.strategies.observations import is_usable
-from workers.learner.strategies.seeding import stream_seed, trial_seeds
+from workers.learner.strategies.seeding import random_first, stream_seed, trial_seeds
 from workers.robot_models import ROBOT_MODELS, robot_model, task_cost
 
 DTYPE = torch.float64
@@ -85,15 +85,8 @@ class PilcoStrategy(Strategy[PilcoConfig]):
             raise StrategyError(f"pilco knows no model of robot {job.spec.robot.name!r}; "
                                 f"known: {sorted(ROBOT_MODELS)}")
         usable = [t for t in job.trials if is_usable(t)]
-        n_random_done = sum(isinstance(t.spec.policy, RandomPolicySpec) for t in usable)
         if job.iteration == 0 or not usable:
-            n = min(max(config.initial_random_trials - n_random_done, 1), job.remaining_trials)
-            seeds = trial_seeds(job.spec.seed, job.iteration, n)
-            return Proposal(iteration=job.iteration,
-                            trials=[TrialSpec(policy=RandomPolicySpec(), seed=s, iteration=job.iteration)
-                                    for s in seeds],
-                            message=f"pilco: {n} random trial(s) (iteration {job.iteration})",
-                            diagnostics={"n_trials_used": float(len(usable))})
+            return random_first(job, config.initial_random_trials, usable, "pilco")
         if data is None:
             raise StrategyError("pilco needs the trial trajectories (a TrialData accessor)")
         return self._learn(job, config, usable, data)

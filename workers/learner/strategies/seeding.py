@@ -10,8 +10,12 @@ therefore always gets the same proposal.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Sequence
 
 import numpy as np
+
+from schemas.messages import LearnJob, Proposal, TrialRecord
+from schemas.specs import RandomPolicySpec, TrialSpec
 
 #: Trial seeds lie in ``[0, 2**63)`` (the range :class:`~schemas.specs.TrialSpec` accepts).
 SEED_BOUND = 2**63
@@ -48,3 +52,15 @@ def trial_seeds(spec_seed: int, iteration: int, n: int) -> list[int]:
             seeds.append(s)
         k += 1
     return seeds
+
+
+def random_first(job: LearnJob, initial_random_trials: int, usable: Sequence[TrialRecord], method: str) -> Proposal:
+    """The proposal of the random trials a model-based method starts from: what is left of
+    ``initial_random_trials`` (at least one, at most the trials left), seeded from the spec's seed."""
+    done = sum(isinstance(t.spec.policy, RandomPolicySpec) for t in usable)
+    n = min(max(initial_random_trials - done, 1), job.remaining_trials)
+    seeds = trial_seeds(job.spec.seed, job.iteration, n)
+    return Proposal(iteration=job.iteration,
+                    trials=[TrialSpec(policy=RandomPolicySpec(), seed=s, iteration=job.iteration) for s in seeds],
+                    message=f"{method}: {n} random trial(s) (iteration {job.iteration})",
+                    diagnostics={"n_trials_used": float(len(usable))})
