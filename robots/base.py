@@ -114,7 +114,8 @@ class DistanceTask(Task):
     def costs(self, states: np.ndarray) -> np.ndarray:
         """Saturating cost of each of ``(..., S)`` states, in ``[0, 1)``."""
         d = self.distances(states)
-        return 1.0 - np.exp(-(d**2) / (2.0 * self.width**2))
+        out: np.ndarray = 1.0 - np.exp(-(d**2) / (2.0 * self.width**2))
+        return out
 
     def cost(self, state: np.ndarray) -> float:
         """Saturating cost of one ``(S,)`` state."""

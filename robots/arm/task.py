@@ -114,7 +114,7 @@ class ReachTask(DistanceTask):
         Returns:
             ``(4,)`` initial state.
         """
-        s = self.initial_mean + self.initial_std * rng.standard_normal(4)
+        s: np.ndarray = self.initial_mean + self.initial_std * rng.standard_normal(4)
         s[1] = np.clip(s[1], -self.joint_limit, self.joint_limit)
         return s
 

@@ -116,7 +116,8 @@ class CartPoleTask(DistanceTask):
         Returns:
             ``(4,)`` initial state.
         """
-        return self._mean + self._std * rng.standard_normal(4)
+        out: np.ndarray = self._mean + self._std * rng.standard_normal(4)
+        return out
 
     def distances(self, states: np.ndarray) -> np.ndarray:
         """``(...)`` distance (m) of the pole tip to the upright tip for ``(..., 4)`` states."""

@@ -52,7 +52,8 @@ class Geom:
 def _rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
     mat = int(model.geom_matid[g])
     rgba = model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[g]
-    return np.clip(np.round(np.asarray(rgba) * 255), 0, 255).astype(np.uint8)
+    out: np.ndarray = np.clip(np.round(np.asarray(rgba) * 255), 0, 255).astype(np.uint8)
+    return out
 
 
 def shape(model: mujoco.MjModel, g: int) -> rr.AsComponents:
