@@ -1,27 +1,51 @@
 # gplab: `make demo` runs the main job on the embedded default; `make test` runs the whole suite.
 # Both create .venv on a fresh machine; torch==2.13.0 (CPU) is installed first so nothing pulls a CUDA build.
 
+SHELL   := /bin/bash
 PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 DEVSTAMP:= $(VENV)/.installed-dev
 TORCH   := torch==2.13.0
+LOCK    := requirements.lock
+DEVLOCK := requirements-dev.lock
+LOCKENV := .lock-venv
 
-.PHONY: demo test lint unit integration bench clean
+.PHONY: demo test lint unit integration bench clean lock
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
-$(STAMP): $(BIN)/python pyproject.toml
+# The pinned versions of requirements.lock (and requirements-dev.lock for the test tools), then gplab itself
+# without resolving anything again; `make lock` re-resolves the pins from pyproject.toml's ranges.
+$(STAMP): $(BIN)/python pyproject.toml $(LOCK)
 	$(BIN)/pip install -q $(TORCH)
-	$(BIN)/pip install -q -e .
+	$(BIN)/pip install -q -r $(LOCK)
+	$(BIN)/pip install -q --no-deps -e .
 	touch $@
 
-$(DEVSTAMP): $(STAMP)
-	$(BIN)/pip install -q -e '.[dev]'
+$(DEVSTAMP): $(STAMP) $(DEVLOCK)
+	$(BIN)/pip install -q -r $(DEVLOCK)
 	touch $@
+
+# Re-resolve the lock files in a scratch venv: the newest releases pyproject.toml's ranges admit (torch stays
+# 2.13.0, the CPU wheel). Review the diff, run `make test`, commit both files.
+lock:
+	rm -rf $(LOCKENV)
+	$(PY) -m venv $(LOCKENV)
+	$(LOCKENV)/bin/python -m pip install -q --upgrade pip
+	$(LOCKENV)/bin/pip install -q $(TORCH)
+	$(LOCKENV)/bin/pip install -q .
+	{ echo "# gplab's runtime pins, written by 'make lock' from pyproject.toml's ranges; do not edit by hand."; \
+	  $(LOCKENV)/bin/pip freeze --exclude-editable | grep -v '^gplab[= @]' | sed 's/^torch==.*/torch==2.13.0/' \
+	  | LC_ALL=C sort; } > $(LOCK)
+	$(LOCKENV)/bin/pip install -q '.[dev]'
+	{ echo "# gplab's test and lint tools, written by 'make lock'; do not edit by hand."; echo "-r $(LOCK)"; \
+	  $(LOCKENV)/bin/pip freeze --exclude-editable | grep -v '^gplab[= @]' | sed 's/^torch==.*/torch==2.13.0/' \
+	  | LC_ALL=C sort | LC_ALL=C comm -13 <(grep -v '^#' $(LOCK)) -; } > $(DEVLOCK)
+	rm -rf $(LOCKENV)
 
 demo: $(STAMP)
 	$(BIN)/gplab demo --data-dir data/demo
