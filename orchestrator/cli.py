@@ -121,6 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("workers", help="workers and learners known to the orchestrator")
     p.add_argument("--json", action="store_true")
     _client_args(p)
+    p = sub.add_parser("models", help="the named models (meta-RL): who holds each, the artifact it points to")
+    p.add_argument("name", nargs="?", help="only this model")
+    p.add_argument("--json", action="store_true")
+    _client_args(p)
     add_lab_commands(sub)
     return ap
 
@@ -217,7 +221,7 @@ def _install_stop_handlers() -> Callable[[], bool]:
 
 
 def run_client(args: argparse.Namespace) -> int:
-    from orchestrator.client.console import format_status, format_trial, format_worker, watch
+    from orchestrator.client.console import format_models, format_status, format_trial, format_worker, watch
     from orchestrator.client.sdk import Lab
 
     with Lab.connect(args.connect or default_endpoint(), args.lab) as lab:
@@ -259,6 +263,14 @@ def run_client(args: argparse.Namespace) -> int:
                 print("no workers have connected")
             for w in [] if args.json else ws:
                 print(format_worker(w))
+        elif args.cmd == "models":
+            models = lab.models(args.name)
+            if args.json:
+                print(json.dumps([m.model_dump(mode="json") for m in models], indent=2))
+            elif not models:
+                print("no named models yet (a spec registers one with model: {save_as: NAME})")
+            for line in [] if args.json or not models else format_models(models):
+                print(line)
     return 0
 
 

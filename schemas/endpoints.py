@@ -29,6 +29,8 @@ from schemas.messages import (
     LeaseReply,
     LeaseRequest,
     ModelDataRequest,
+    ModelsReply,
+    ModelsRequest,
     RenewReply,
     RenewRequest,
     StatusReply,
@@ -146,8 +148,10 @@ RENEW = Endpoint("renew", RenewRequest, RenewReply, "renew a lease; tells a work
 COMPLETE = Endpoint("complete", Completion, CompletionReply, "finish a lease (exactly once); may lease the next")
 TRIAL_DATA = Endpoint("trial-data", TrialDataRequest, bytes, "one trial's recorded MCAP file")
 MODEL_DATA = Endpoint("model-data", ModelDataRequest, bytes, "a model artifact a learn iteration stored")
+MODELS = Endpoint("models", ModelsRequest, ModelsReply, "the named models: who holds each, the artifact it names")
 
 #: Every endpoint by name, in the order of :data:`schemas.keys.ORCH_ENDPOINTS`.
 ENDPOINTS: dict[str, Endpoint[Any, Any]] = {
-    e.name: e for e in (SUBMIT, STATUS, TRIALS, CANCEL, WORKERS, LEASE, RENEW, COMPLETE, TRIAL_DATA, MODEL_DATA)
+    e.name: e for e in (SUBMIT, STATUS, TRIALS, CANCEL, WORKERS, LEASE, RENEW, COMPLETE, TRIAL_DATA, MODEL_DATA,
+                        MODELS)
 }

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from schemas.base import Model
 
@@ -58,6 +58,34 @@ class ModelRef(Model):
     size: int = Field(gt=0, le=MAX_MODEL_BYTES, description="bytes")
 
 
+class LatentPrior(Model):
+    """Meta-RL: the belief ``N(mean, diag(var))`` about a robot configuration's latent ``h`` a trial starts from.
+
+    The planner carries ``h`` as static state dims, so the predicted states carry ``cov[x, h]``; every
+    ``update_every`` control steps (0: never) the worker re-infers ``q(h)`` from the trial's transitions so
+    far with the shared GP fixed, starting from this belief as its prior.
+    """
+
+    mean: list[float] = Field(min_length=1, max_length=8)
+    var: list[float] = Field(min_length=1, max_length=8)
+    update_every: int = Field(5, ge=0, le=1000, description="control steps between online updates of q(h)")
+
+    @field_validator("mean", "var")
+    @classmethod
+    def _finite(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(c) for c in v):
+            raise ValueError("must be finite")
+        return v
+
+    @model_validator(mode="after")
+    def _same_length(self) -> LatentPrior:
+        if len(self.mean) != len(self.var):
+            raise ValueError(f"mean has {len(self.mean)} entries, var {len(self.var)}")
+        if not all(1e-12 <= v <= 1e6 for v in self.var):
+            raise ValueError("var must lie in [1e-12, 1e6]")
+        return self
+
+
 class GPMPCPolicySpec(Model):
     """The controller one GP-MPC trial runs on the sim worker (built by the learner).
 
@@ -74,6 +102,8 @@ class GPMPCPolicySpec(Model):
     cost_width: float = Field(gt=0, le=10)
     max_iters: int = Field(3, ge=1, le=1000, description="SQP iterations per control step (3 plans in real time)")
     condition_every: int = Field(1, ge=1, le=1000, description="control steps between GP updates in a trial")
+    model_index: int = Field(0, ge=0, le=63, description="which model of a bundle artifact (one per configuration)")
+    latent: LatentPrior | None = Field(None, description="meta-RL: the belief about this configuration's latent h")
     guide: list[list[float]] | None = Field(
         None, max_length=100_000,
         description="a plan of the whole trial (T x U controls) from the learner's long solve: the worker's "
@@ -111,4 +141,50 @@ class GPMPCConfig(Model):
     guide_iters: int = Field(60, ge=0, le=10_000, description="iterations of the learner's whole-trial plan "
                              "that guides the worker's warm starts (0: no guide)")
     guide_restarts: int = Field(3, ge=1, le=50, description="starts of that plan (the last guide, zero, random)")
+    cost_width: float | None = Field(None, gt=0, le=10, description="default: task.cost_width")
+
+
+MetaMode = Literal["meta", "independent", "aggregated"]
+
+
+class MetaGPMPCConfig(Model):
+    """Meta-RL across robot configurations (Saemundsson, Hofmann & Deisenroth, UAI 2018) on GP-MPC.
+
+    The experiment's configurations are ``spec.robot_variants`` (or the one ``spec.robot``). ``mode``:
+
+    * ``meta``: one latent-variable sparse variational GP ``f(x, u, h)`` on every configuration's data, with a
+      latent ``h_p ~ N(0, I)`` per configuration; each trial plans with its configuration's ``q(h_p)`` as an
+      uncertain input and refines it online. With ``spec.model.meta`` the shared GP comes from that named
+      model and is not retrained (unless ``retrain``): only each configuration's ``q(h)`` is inferred, and the
+      first trials plan from the prior, without random trials.
+    * ``independent``: GP-MPC from scratch per configuration (one GP each); ``aggregated``: one GP on all
+      configurations' data, without latents. Both are the paper's baselines.
+
+    After each batch (one trial per configuration not yet solved) the learner refits and ships one model
+    artifact for the batch; a configuration counts as solved at its first successful trial and gets no more
+    trials when ``stop_when_solved``.
+    """
+
+    kind: Literal["gpmpc_meta"] = "gpmpc_meta"
+    mode: MetaMode = "meta"
+    horizon: int = Field(10, ge=1, le=100, description="control steps planned ahead (the reference: 10)")
+    constraint_mode: ConstraintMode = "none"
+    delta: float = Field(0.05, gt=0, le=0.5)
+    constraints: list[StateConstraint] = Field(default_factory=list, max_length=16)
+    latent_dim: int = Field(2, ge=1, le=8)
+    inducing_points: int = Field(150, ge=10, le=1000, description="inducing points of the latent-variable GP")
+    train_iters: int = Field(600, ge=1, le=20_000, description="optimiser steps of the ELBO per learn job")
+    mc_samples: int = Field(1, ge=1, le=256, description="Monte Carlo samples of q(h) per datum and step")
+    latent_update_every: int = Field(5, ge=0, le=1000, description="control steps between the worker's online "
+                                     "updates of q(h) (0: the learner's belief only)")
+    retrain: bool = Field(False, description="with spec.model.meta: also refit the shared GP on the new data")
+    initial_random_trials: int = Field(1, ge=0, le=100, description="per configuration, without a meta model")
+    stop_when_solved: bool = True
+    sparse_points: int = Field(100, ge=10, le=2000, description="FITC inducing points of the baselines' GPs")
+    gp_iters: int = Field(150, ge=1, le=5000)
+    gp_restarts: int = Field(2, ge=1, le=20)
+    max_iters: int = Field(3, ge=1, le=1000, description="SQP iterations per control step")
+    guide_iters: int = Field(60, ge=0, le=10_000, description="iterations of the learner's whole-trial plan per "
+                             "configuration that guides the worker's warm starts (0: no guide)")
+    guide_restarts: int = Field(3, ge=1, le=50)
     cost_width: float | None = Field(None, gt=0, le=10, description="default: task.cost_width")

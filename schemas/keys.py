@@ -16,6 +16,7 @@ gplab/<lab>/orch/renew                      queryable  RenewRequest -> RenewRepl
 gplab/<lab>/orch/complete                   queryable  Completion -> CompletionReply
 gplab/<lab>/orch/trial-data                 queryable  TrialDataRequest -> raw MCAP bytes
 gplab/<lab>/orch/model-data                 queryable  ModelDataRequest -> raw model artifact bytes
+gplab/<lab>/orch/models                     queryable  ModelsRequest -> ModelsReply (named models)
 gplab/<lab>/alive/<worker_id>               liveness   (token; presence of a worker)
 gplab/<lab>/events/<experiment_id>          pub/sub    ProgressEvent
 ==========================================  =========  ==========================================
@@ -30,7 +31,7 @@ DEFAULT_LAB = "default"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 ORCH_ENDPOINTS = ("submit", "status", "trials", "cancel", "workers", "lease", "renew", "complete",
-                  "trial-data", "model-data")
+                  "trial-data", "model-data", "models")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 

@@ -3,7 +3,9 @@
 A worker sends a :class:`LeaseRequest` (long poll) and receives a :class:`LeaseReply` holding a
 :class:`Lease` for a :class:`RolloutJob` or a :class:`LearnJob`. It renews with :class:`RenewRequest`
 and finishes with a :class:`Completion` carrying a :class:`TrialResult` (+ MCAP bytes) or a
-:class:`Proposal`. Refusals travel as :class:`ErrorReply`.
+:class:`Proposal`. Refusals travel as :class:`ErrorReply`. Named model artifacts (meta-RL) are listed
+as :class:`NamedModel` records; a learn job of an experiment that starts from one carries its pin, a
+:class:`NamedModelRef`.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, StringConstraints, field_validator
 
 from schemas.base import SCHEMA_VERSION, Ident, Model, Text, finite_json
+from schemas.gpmpc import MAX_MODEL_BYTES
+from schemas.keys import check_name
 from schemas.robots import RobotConfig
 from schemas.specs import ExperimentSpec, TaskConfig, TrialSpec
 
@@ -59,6 +63,29 @@ class TrialRecord(Model):
     worker_id: Ident | None = None
     mcap_path: str | None = None
     failure_reason: Text | None = None
+    variant_overrides: dict[str, float | int] | None = Field(
+        None, description="what the trial's robot variant (spec.variant) overrides of the experiment's robot; "
+                          "None for a trial without a variant")
+
+
+class NamedModelRef(Model):
+    """One named model artifact, exactly: the experiment and learn iteration that stored it, its digest and size.
+
+    An experiment whose spec starts from a named model (``model.meta``) is pinned to this at submit; its
+    learn jobs carry it (:attr:`LearnJob.base_model`) and the learner fetches the bytes through
+    ``orch/model-data`` (``experiment_id``, ``iteration``) and checks them against ``sha256`` and ``size``.
+    """
+
+    name: str
+    experiment_id: Ident
+    iteration: int = Field(ge=0, lt=2**63)
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    size: int = Field(gt=0, le=MAX_MODEL_BYTES, description="bytes")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        return check_name(v, "model name")
 
 
 class RolloutJob(Model):
@@ -88,6 +115,8 @@ class LearnJob(Model):
     first_trial: int = Field(0, ge=0, description="index of the first trial in trials; earlier ones are known")
     parallelism: int = Field(1, ge=1, description="live workers of this robot when the job was queued")
     remaining_trials: int = Field(ge=0)
+    base_model: NamedModelRef | None = Field(
+        None, description="the named model the experiment starts from (spec.model.meta), as pinned at submit")
 
 
 Job = Annotated[RolloutJob | LearnJob, Field(discriminator="kind")]
@@ -251,10 +280,50 @@ class TrialDataRequest(Model):
 
 
 class ModelDataRequest(Model):
-    """Ask for the model artifact a learn iteration of an experiment stored (GP-MPC's GP)."""
+    """Ask for the model artifact a learn iteration of an experiment stored (GP-MPC's GP, a named model)."""
 
     experiment_id: Ident
     iteration: int = Field(ge=0, lt=2**63)
+
+
+class NamedModel(Model):
+    """A model name as the orchestrator keeps it: the experiment that holds it and the artifact it points to.
+
+    The name is held from the submit of the experiment that registers it (``model.save_as``); until that
+    experiment's learner ships a model artifact, ``iteration``, ``sha256`` and ``size`` are ``None``.
+    """
+
+    name: str
+    experiment_id: Ident
+    iteration: int | None = None
+    sha256: str | None = None
+    size: int | None = None
+    robot: str
+    algorithm: str
+    created_at: float
+    updated_at: float
+
+    def ref(self) -> NamedModelRef | None:
+        """The artifact the name points to now (``None`` before the first one)."""
+        if self.iteration is None or self.sha256 is None or self.size is None:
+            return None
+        return NamedModelRef(name=self.name, experiment_id=self.experiment_id, iteration=self.iteration,
+                             sha256=self.sha256, size=self.size)
+
+
+class ModelsRequest(Model):
+    """List the named models (or the one called ``name``)."""
+
+    name: str | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str | None) -> str | None:
+        return None if v is None else check_name(v, "model name")
+
+
+class ModelsReply(Model):
+    models: list[NamedModel]
 
 
 EventKind = Literal["submitted", "proposal", "trial_started", "trial_done", "trial_failed", "requeued",

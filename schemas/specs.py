@@ -1,7 +1,10 @@
 """Experiment specs: what a user submits (step 1 of the loop) and what each trial runs.
 
 An :class:`ExperimentSpec` names a robot with its physical parameters, a task, an algorithm config
-(a union discriminated on ``kind``), a budget, a seed and a priority. Specs load from YAML or JSON
+(a union discriminated on ``kind``), a budget, a seed and a priority. For meta-learning it may span
+several configurations of its robot (``robot_variants``: each overrides some parameters of ``robot``;
+a trial names its variant, :meth:`ExperimentSpec.robot_for` gives the config it runs) and name its
+model artifacts (``model``: register them under a name, or start from a named one). Specs load from YAML or JSON
 with :func:`load_spec` / :func:`parse_spec`; a bad spec raises :class:`schemas.errors.SpecError` whose
 message names each offending field and what was expected.
 """
@@ -10,20 +13,35 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    Field,
+    StrictFloat,
+    StrictInt,
+    StringConstraints,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from schemas.base import Model, finite_json
 from schemas.errors import SpecError
-from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec
+from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec, MetaGPMPCConfig
 from schemas.keys import check_name
 from schemas.robots import RobotConfig, robot_info
 
 #: Parameters of the biped's finite-state-machine gait controller (see robots/biped).
 GAIT_PARAMS = 8
+#: Most robot configurations (``robot_variants``) one experiment spans.
+MAX_ROBOT_VARIANTS = 32
+
+#: One robot variant: parameters of the spec's robot config and the values that replace them there
+#: (numbers only: a bool or a string is refused, not read as one).
+RobotVariant = dict[Annotated[str, StringConstraints(min_length=1, max_length=64)], StrictFloat | StrictInt]
 
 
 class TaskConfig(Model):
@@ -126,6 +144,10 @@ class TrialSpec(Model):
     policy: PolicySpec
     seed: int = Field(ge=0, lt=2**63)
     iteration: int = Field(0, ge=0)
+    variant: int | None = Field(
+        None, ge=0, lt=2**63,
+        description="the robot configuration the trial runs: an index into the spec's robot_variants "
+                    "(None: spec.robot itself)")
 
 
 # ----------------------------------------------------------------------------------------- algorithms
@@ -194,13 +216,76 @@ class PilcoConfig(Model):
     cost_width: float | None = Field(None, gt=0, description="default: task.cost_width")
 
 
-AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig | PilcoConfig | GPMPCConfig, Field(discriminator="kind")]
+AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig | PilcoConfig | GPMPCConfig | MetaGPMPCConfig,
+                            Field(discriminator="kind")]
 
 
 class Budget(Model):
     max_trials: int = Field(20, ge=1, le=100_000)
     max_interaction_s: float | None = Field(None, gt=0)
     stop_on_success: bool = False
+
+
+class ModelSource(Model):
+    """Named model artifacts (meta-RL): register what this experiment's learner ships, or start from one.
+
+    Names follow the lab's name rules (:func:`schemas.keys.check_name`). At submit the orchestrator
+    pins ``meta`` to the named model's current artifact (experiment, iteration, sha256, size), so a
+    rerun of the spec starts from the same bytes; the learn jobs carry that pin
+    (``LearnJob.base_model``). A ``save_as`` name is held by the experiment that took it first; each
+    model artifact its learner ships moves the name to that newest one.
+    """
+
+    save_as: str | None = Field(None, description="register this experiment's model artifacts under this name")
+    meta: str | None = Field(None, description="start from the model registered under this name")
+
+    @field_validator("save_as", "meta")
+    @classmethod
+    def _name(cls, v: str | None) -> str | None:
+        return None if v is None else check_name(v, "model name")
+
+    @model_validator(mode="after")
+    def _something(self) -> ModelSource:
+        if self.save_as is None and self.meta is None:
+            raise ValueError("set save_as (register this experiment's models under a name), "
+                             "meta (start from a named model), or both")
+        return self
+
+
+def format_overrides(overrides: Mapping[str, float | int]) -> str:
+    """A robot variant's overridden parameters, compact: ``pole_mass=0.4,pole_length=0.6`` (``base``: none)."""
+    return ",".join(f"{k}={v}" for k, v in overrides.items()) or "base"
+
+
+def _merge(robot: RobotConfig, overrides: Mapping[str, float | int]) -> RobotConfig:
+    """``robot`` with ``overrides`` in place of its fields, validated as a config of that robot.
+
+    Raises:
+        ValidationError: the merged config is not a valid config of the robot.
+    """
+    return type(robot).model_validate({**robot.model_dump(), **overrides})
+
+
+def _check_variant(robot: RobotConfig, i: int, overrides: Mapping[str, float | int]) -> None:
+    """Refuse robot variant ``i`` unless it overrides only parameters of ``robot`` into a valid config."""
+    params = [f for f in type(robot).model_fields if f != "name"]
+    for key in overrides:
+        if key == "name":
+            raise ValueError(f"robot_variants[{i}].name: a variant changes parameters of {robot.name}, not the "
+                             "robot itself")
+        if key not in params:
+            raise ValueError(f"robot_variants[{i}]: unknown parameter {key!r} of {robot.name}; expected some of "
+                             f"{', '.join(params)}")
+    try:
+        _merge(robot, overrides)
+    except ValidationError as e:
+        lines = []
+        for err in e.errors():
+            loc = ".".join(str(p) for p in err["loc"])
+            msg = err["msg"].removeprefix("Value error, ")
+            got = "" if isinstance(err.get("input"), dict) else f" (got {err.get('input')!r})"
+            lines.append(f"robot_variants[{i}]{'.' + loc if loc else ''}: {msg}{got}")
+        raise ValueError("; ".join(lines)) from None
 
 
 class ExperimentSpec(Model):
@@ -215,6 +300,12 @@ class ExperimentSpec(Model):
     seed: int = Field(0, ge=0, lt=2**63)
     priority: int = Field(0, ge=-10, le=10, description="higher runs first; equal shares fairly")
     max_attempts: int = Field(3, ge=1, le=20, description="tries per job before it fails for good")
+    robot_variants: list[RobotVariant] | None = Field(
+        None, min_length=1, max_length=MAX_ROBOT_VARIANTS,
+        description="robot configurations the experiment spans: each entry overrides parameters of robot "
+                    "(e.g. {pole_mass: 0.4, pole_length: 0.6}; {} is robot itself); a trial names its "
+                    "entry by index (TrialSpec.variant)")
+    model: ModelSource | None = Field(None, description="named model artifacts: register them, or start from one")
 
     @field_validator("name")
     @classmethod
@@ -241,12 +332,53 @@ class ExperimentSpec(Model):
                 robot = self.robot.name
                 what = "the gait controller has" if alg.policy == "gait" else f"a linear policy on {robot} has"
                 raise ValueError(f"algorithm.bounds has {len(alg.bounds)} entries; {what} {want} parameters")
-        if isinstance(alg, GPMPCConfig):
+        from_model = self.model is not None and self.model.meta is not None
+        if isinstance(alg, MetaGPMPCConfig) and from_model and alg.mode == "independent":
+            raise ValueError("model.meta: the independent baseline learns each configuration from scratch; start from "
+                             "a named model with mode meta (or aggregated)")
+        if isinstance(alg, GPMPCConfig | MetaGPMPCConfig):
             for i, c in enumerate(alg.constraints):
                 if len(c.coeffs) != s:
                     raise ValueError(f"algorithm.constraints[{i}].coeffs has {len(c.coeffs)} entries; the state of "
                                      f"{self.robot.name} has {s} ({', '.join(info.state_names)})")
+        for i, overrides in enumerate(self.robot_variants or ()):
+            _check_variant(self.robot, i, overrides)
         return self
+
+    def check_variant(self, variant: int | None) -> None:
+        """Refuse a trial's ``variant`` that names no entry of :attr:`robot_variants` (``None`` always fits).
+
+        Raises:
+            ValueError: saying how many variants the experiment has.
+        """
+        if variant is None:
+            return
+        n = len(self.robot_variants or ())
+        if n == 0:
+            raise ValueError(f"variant {variant}: the experiment has no robot_variants (a trial names none)")
+        if variant >= n:
+            raise ValueError(f"variant {variant} is out of range: the experiment has {n} robot variant(s), "
+                             f"0 to {n - 1}")
+
+    def robot_for(self, variant: int | None) -> RobotConfig:
+        """The robot config a trial of ``variant`` runs: :attr:`robot` with that variant's overrides.
+
+        Args:
+            variant: An index into :attr:`robot_variants`, or ``None`` for :attr:`robot` itself.
+
+        Raises:
+            ValueError: ``variant`` names no entry (see :meth:`check_variant`).
+        """
+        self.check_variant(variant)
+        if variant is None or self.robot_variants is None:
+            return self.robot
+        return _merge(self.robot, self.robot_variants[variant])
+
+    def variant_overrides(self, variant: int | None) -> dict[str, float | int] | None:
+        """What ``variant`` overrides of :attr:`robot` (``None``: no variant, or none by that index)."""
+        if variant is None or not self.robot_variants or variant >= len(self.robot_variants):
+            return None
+        return dict(self.robot_variants[variant])
 
 
 # -------------------------------------------------------------------------------------------- loading

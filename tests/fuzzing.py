@@ -475,10 +475,13 @@ class Target:
             "complete": ["rollout-done", "rollout-failed", "learn-done", "learn-failed"],
             "trial-data": ["home"],
             "model-data": ["home"],
+            "models": ["all"],
         }[name]
 
     def example(self, name: str, variant: str) -> Any:
         """A valid request of endpoint ``name`` as a JSON tree, with the orchestrator's real ids."""
+        if name == "models":
+            return {}
         if name == "submit":
             form, alg = variant.split("-", 1)
             spec = spec_docs()[alg]

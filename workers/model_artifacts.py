@@ -22,36 +22,90 @@ import torch
 from schemas.errors import SpecError
 from schemas.gpmpc import MAX_MODEL_BYTES, ModelRef
 from workers.algorithms.gp_dynamics import GPDynamics
+from workers.algorithms.lvgp import SparseGPDynamics
 
-#: Version of the tensor layout, stored in the artifact (``meta_version``).
-FORMAT_VERSION = 1
-#: Bounds on what an artifact may describe (training points, inputs, outputs): far above any lab's use.
-MAX_POINTS, MAX_INPUTS, MAX_OUTPUTS = 50_000, 64, 32
+#: Versions of the tensor layout, stored in the artifact (``meta_version``): 1 holds one exact or FITC model;
+#: 2 a bundle of models (``m<k>.<tensor>``, GP-MPC per robot configuration, or meta-RL's latent-variable GP).
+FORMAT_VERSION, BUNDLE_VERSION = 1, 2
+#: Bounds on what an artifact may describe (training points, inputs, outputs, models, latent dims).
+MAX_POINTS, MAX_INPUTS, MAX_OUTPUTS, MAX_MODELS, MAX_LATENT = 50_000, 64, 32, 64, 8
+#: ``m<k>.kind`` codes: an exact/FITC :class:`GPDynamics` or a sparse variational :class:`SparseGPDynamics`.
+KIND_GP, KIND_SVGP = 0, 1
+
+Dynamics = GPDynamics | SparseGPDynamics
+
+
+@dataclass(frozen=True, eq=False)
+class LatentLayout:
+    """Where meta-RL's latent configuration variable ``h`` enters the GP, and what training found.
+
+    Attributes:
+        dim: ``L``, the latent dimension; insert_at: the column of the GP input where ``h`` starts (the
+            non-angle state dims come first, so ``h`` follows them: the planner's augmented state).
+        train_mean, train_var: ``(P, L)`` ``q(h_p)`` of the configurations the model was trained on
+            (``None`` when not stored).
+    """
+
+    dim: int
+    insert_at: int
+    train_mean: torch.Tensor | None = None
+    train_var: torch.Tensor | None = None
 
 
 @dataclass(frozen=True, eq=False)
 class ModelArtifact:
-    """A GP dynamics model with the state layout it was trained on.
+    """GP dynamics model(s) with the state layout they were trained on.
 
     Attributes:
-        dynamics: The model (exact or FITC sparse).
+        models: One model, or one per robot configuration (``model_index`` of the trial's spec picks).
         state_dim: ``S``, the state length.
         angle_idx: State dimensions that enter the GP as sin/cos.
+        latent: The latent layout of a meta-RL model (``None``: no latent inputs).
     """
 
-    dynamics: GPDynamics
+    models: tuple[Dynamics, ...]
     state_dim: int
     angle_idx: tuple[int, ...]
+    latent: LatentLayout | None = None
+
+    @property
+    def dynamics(self) -> Dynamics:
+        """The first (or only) model."""
+        return self.models[0]
 
 
 def model_to_bytes(dynamics: GPDynamics, state_dim: int, angle_idx: Sequence[int]) -> bytes:
     """The safetensors form of a model: its tensors plus ``meta_version``, ``meta_state_dim``, ``meta_angle_idx``."""
     tensors = dynamics.to_tensors()
-    tensors["meta_version"] = torch.tensor([FORMAT_VERSION], dtype=torch.int64)
-    tensors["meta_state_dim"] = torch.tensor([state_dim], dtype=torch.int64)
-    tensors["meta_angle_idx"] = torch.tensor(list(angle_idx), dtype=torch.int64)
+    tensors.update(_meta(FORMAT_VERSION, state_dim, angle_idx))
     out: bytes = safetensors.torch.save(tensors)
     return out
+
+
+def bundle_to_bytes(models: Sequence[Dynamics], state_dim: int, angle_idx: Sequence[int],
+                    latent: LatentLayout | None = None) -> bytes:
+    """A bundle (format 2): model ``k``'s tensors as ``m<k>.<name>`` with its ``m<k>.kind``, and the latent layout."""
+    if not 1 <= len(models) <= MAX_MODELS:
+        raise ValueError(f"a bundle holds 1 to {MAX_MODELS} models, got {len(models)}")
+    tensors = _meta(BUNDLE_VERSION, state_dim, angle_idx)
+    tensors["meta_count"] = torch.tensor([len(models)], dtype=torch.int64)
+    for k, dyn in enumerate(models):
+        kind = KIND_SVGP if isinstance(dyn, SparseGPDynamics) else KIND_GP
+        tensors[f"m{k}.kind"] = torch.tensor([kind], dtype=torch.int64)
+        tensors.update({f"m{k}.{name}": t for name, t in dyn.to_tensors().items()})
+    if latent is not None:
+        tensors["latent_layout"] = torch.tensor([latent.dim, latent.insert_at], dtype=torch.int64)
+        if latent.train_mean is not None and latent.train_var is not None:
+            tensors["latent_train_mean"] = latent.train_mean.detach().to(torch.float64).contiguous()
+            tensors["latent_train_var"] = latent.train_var.detach().to(torch.float64).contiguous()
+    out: bytes = safetensors.torch.save(tensors)
+    return out
+
+
+def _meta(version: int, state_dim: int, angle_idx: Sequence[int]) -> dict[str, torch.Tensor]:
+    return {"meta_version": torch.tensor([version], dtype=torch.int64),
+            "meta_state_dim": torch.tensor([state_dim], dtype=torch.int64),
+            "meta_angle_idx": torch.tensor(list(angle_idx), dtype=torch.int64)}
 
 
 def model_ref(data: bytes, iteration: int) -> ModelRef:
@@ -60,7 +114,7 @@ def model_ref(data: bytes, iteration: int) -> ModelRef:
 
 
 def model_from_bytes(data: bytes, ref: ModelRef | None = None, max_bytes: int = MAX_MODEL_BYTES) -> ModelArtifact:
-    """Check and load an artifact.
+    """Check and load an artifact (format 1 or 2).
 
     Args:
         data: The artifact's bytes.
@@ -87,21 +141,77 @@ def model_from_bytes(data: bytes, ref: ModelRef | None = None, max_bytes: int = 
         raise SpecError("model artifact lacks its int64 meta tensors (meta_version, meta_state_dim, meta_angle_idx)")
     version, state_dim = int(meta["meta_version"][0]), int(meta["meta_state_dim"][0])  # type: ignore[index]
     angles = tuple(int(a) for a in meta["meta_angle_idx"].tolist())  # type: ignore[union-attr]
-    if version != FORMAT_VERSION:
-        raise SpecError(f"model artifact format {version} is not supported (expected {FORMAT_VERSION})")
+    if version not in (FORMAT_VERSION, BUNDLE_VERSION):
+        raise SpecError(f"model artifact format {version} is not supported (expected {FORMAT_VERSION} or "
+                        f"{BUNDLE_VERSION})")
     if not 1 <= state_dim <= MAX_INPUTS or len(set(angles)) != len(angles) or any(
             not 0 <= a < state_dim for a in angles):
         raise SpecError(f"model artifact has an invalid state layout: {state_dim} states, angles {list(angles)}")
     for name, t in tensors.items():
-        if t.dim() == 2 and (t.shape[0] > MAX_POINTS or t.shape[1] > max(MAX_INPUTS, MAX_OUTPUTS) + 2):
+        wide = t.dim() == 2 and (t.shape[0] > MAX_POINTS or t.shape[1] > max(MAX_INPUTS, MAX_OUTPUTS) + 2)
+        if wide or t.numel() > MAX_POINTS * (MAX_INPUTS + 2):
             raise SpecError(f"model artifact tensor {name} is too large: {tuple(t.shape)}")
+    if version == FORMAT_VERSION:
+        models: tuple[Dynamics, ...] = (_build(GPDynamics, tensors, ""),)
+        latent = None
+    else:
+        models, latent = _bundle(tensors)
+    extra = 0 if latent is None else latent.dim
+    d_expected = state_dim + extra + len(angles)  # [non-angle states, h, sin, cos] = S + L + A, then the actions
+    for k, dyn in enumerate(models):
+        if dyn.output_dim != state_dim or dyn.input_dim <= d_expected:
+            raise SpecError(f"model artifact's model {k} predicts {dyn.output_dim} outputs from {dyn.input_dim} "
+                            f"inputs; a model of {state_dim} states with {len(angles)} angle(s) and {extra} latent "
+                            f"dim(s) predicts {state_dim} from more than {d_expected}")
+    if latent is not None and not 0 <= latent.insert_at <= state_dim - len(angles):
+        raise SpecError(f"model artifact's latent dims start at input {latent.insert_at}; they must follow the "
+                        f"{state_dim - len(angles)} non-angle state dims")
+    return ModelArtifact(models, state_dim, angles, latent)
+
+
+def _build(cls: type[GPDynamics] | type[SparseGPDynamics], tensors: dict[str, torch.Tensor], prefix: str) -> Dynamics:
+    own = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix) and k != f"{prefix}kind"}
     try:
-        dyn = GPDynamics.from_tensors(tensors)
+        return cls.from_tensors(own)
     except (ValueError, RuntimeError) as e:  # shapes, dtypes, non-finite values; a singular kernel matrix
-        raise SpecError(f"model artifact does not make a GP model: {e}") from None
-    d_expected = state_dim + len(angles)  # [non-angle states, sin, cos] = S - A + 2A, then the actions
-    if dyn.output_dim != state_dim or dyn.input_dim <= d_expected:
-        raise SpecError(f"model artifact predicts {dyn.output_dim} outputs from {dyn.input_dim} inputs; a model of "
-                        f"{state_dim} states with {len(angles)} angle(s) predicts {state_dim} from more than "
-                        f"{d_expected}")
-    return ModelArtifact(dyn, state_dim, angles)
+        raise SpecError(f"model artifact does not make a GP model{' (' + prefix[:-1] + ')' if prefix else ''}: "
+                        f"{e}") from None
+
+
+def _int_meta(tensors: dict[str, torch.Tensor], name: str, length: int) -> list[int]:
+    t = tensors.get(name)
+    if t is None or t.dtype != torch.int64 or t.shape != (length,):
+        raise SpecError(f"model artifact's {name} must be {length} int64 value(s)")
+    return [int(v) for v in t.tolist()]
+
+
+def _bundle(tensors: dict[str, torch.Tensor]) -> tuple[tuple[Dynamics, ...], LatentLayout | None]:
+    (count,) = _int_meta(tensors, "meta_count", 1)
+    if not 1 <= count <= MAX_MODELS:
+        raise SpecError(f"model artifact holds {count} models; 1 to {MAX_MODELS} are allowed")
+    known = {"meta_count", "latent_layout", "latent_train_mean", "latent_train_var"}
+    stray = [k for k in tensors if k not in known and not any(k.startswith(f"m{i}.") for i in range(count))]
+    if stray:
+        raise SpecError(f"model artifact has unknown tensors: {sorted(stray)[:5]}")
+    models: list[Dynamics] = []
+    for k in range(count):
+        (kind,) = _int_meta(tensors, f"m{k}.kind", 1)
+        if kind not in (KIND_GP, KIND_SVGP):
+            raise SpecError(f"model artifact's model {k} has unknown kind {kind}")
+        models.append(_build(GPDynamics if kind == KIND_GP else SparseGPDynamics, tensors, f"m{k}."))
+    latent = None
+    if "latent_layout" in tensors:
+        dim, insert_at = _int_meta(tensors, "latent_layout", 2)
+        if not 1 <= dim <= MAX_LATENT:
+            raise SpecError(f"model artifact's latent dimension {dim} is outside 1..{MAX_LATENT}")
+        mean, var = tensors.get("latent_train_mean"), tensors.get("latent_train_var")
+        if (mean is None) != (var is None):
+            raise SpecError("model artifact has only one of latent_train_mean and latent_train_var")
+        if mean is not None and var is not None:
+            ok = (mean.dtype == var.dtype == torch.float64 and mean.dim() == 2 and mean.shape == var.shape
+                  and mean.shape[1] == dim and 1 <= mean.shape[0] <= 10_000)
+            if not ok or not bool(torch.isfinite(mean).all() and torch.isfinite(var).all() and (var > 0).all()):
+                raise SpecError(f"model artifact's latent posteriors must be finite float64 (P, {dim}) means and "
+                                "positive variances")
+        latent = LatentLayout(dim, insert_at, mean, var)
+    return tuple(models), latent

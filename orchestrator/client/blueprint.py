@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from schemas.gpmpc import GPMPCConfig
+from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
 from schemas.robots import robot_info
 from schemas.specs import BOConfig, ExperimentSpec
 
@@ -49,6 +49,7 @@ EVENTS = "events"
 DIAGNOSTICS = "learner/diagnostics"
 BO_SLICES = "bo/slice"
 PLAN = "plan"
+LATENTS = "learner/latents"
 
 #: Robots with at most this many state dimensions get one plot per dimension; larger ones one plot.
 MAX_STATE_PLOTS = 6
@@ -130,7 +131,10 @@ def default_blueprint(spec: ExperimentSpec) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin=f"/{LAB}", name="lab: experiments, workers busy / idle"),
         rrb.TextLogView(origin=f"/{EVENTS}", name="events"))
     rows: list[rrb.Container] = [robot_row, state_row, trials_row]
-    if isinstance(spec.algorithm, GPMPCConfig):
+    if isinstance(spec.algorithm, MetaGPMPCConfig):
+        rows.append(rrb.Horizontal(
+            rrb.Spatial2DView(origin=f"/{LATENTS}", name="latent embeddings q(h_p) ±2σ (green: solved)")))
+    if isinstance(spec.algorithm, GPMPCConfig | MetaGPMPCConfig):
         plans = [rrb.Spatial2DView(origin=f"/{PLAN}/{part(n)}", name=f"{n}: planned mean ±2σ over the horizon")
                  for n in names[:MAX_STATE_PLOTS]]
         rows.append(rrb.Horizontal(*plans, rrb.TimeSeriesView(origin="/plan_ms", name="planning time per step (ms)")))
@@ -145,5 +149,5 @@ def default_blueprint(spec: ExperimentSpec) -> rrb.Blueprint:
         rows.append(rrb.Horizontal(
             rrb.TimeSeriesView(origin=f"/{TRIALS}/best_so_far", name="best so far vs evaluations"),
             rrb.TimeSeriesView(origin=f"/{DIAGNOSTICS}", name="learner diagnostics (trial timeline)")))
-    return rrb.Blueprint(rrb.Vertical(*rows, row_shares=[3, 2, 2, 2, 2][: len(rows)]),
+    return rrb.Blueprint(rrb.Vertical(*rows, row_shares=[3, 2, 2, 2, 2, 2][: len(rows)]),
                          rrb.TimePanel(timeline=SIM_TIME), collapse_panels=False)

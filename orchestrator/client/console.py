@@ -1,6 +1,6 @@
-"""Lines a person reads in a terminal: experiment status, progress, trials, workers (CLI and demo).
+"""Lines a person reads in a terminal: experiment status, progress, trials, workers, models (CLI and demo).
 
-Where it sits: the client side of step 6 of the loop. ``gplab status/trials/workers/watch`` and the
+Where it sits: the client side of step 6 of the loop. ``gplab status/trials/workers/models/watch`` and the
 demo of :mod:`orchestrator.launcher` print what these functions format from the messages the SDK
 returns; :func:`watch` follows one experiment's progress events until it ends.
 """
@@ -8,10 +8,12 @@ returns; :func:`watch` follows one experiment's progress events until it ends.
 from __future__ import annotations
 
 import sys
+import time
 from typing import TextIO
 
 from orchestrator.client.sdk import Lab
-from schemas.messages import ExperimentStatus, ProgressEvent, TrialRecord, WorkerStatus
+from schemas.messages import ExperimentStatus, NamedModel, ProgressEvent, TrialRecord, WorkerStatus
+from schemas.specs import format_overrides
 
 #: Event kinds that get a line of their own (the others only redraw the progress bar on a terminal).
 LINE_EVENTS = ("trial_done", "trial_failed", "proposal", "requeued", "finished")
@@ -37,13 +39,31 @@ def progress_line(ev: ProgressEvent, best: float | None, width: int = 30) -> str
 
 
 def format_trial(t: TrialRecord) -> str:
-    """One line per trial: index, state, iteration, policy kind, cost, success, violation, failure reason."""
+    """One line per trial: index, state, iteration, policy kind, robot variant and what it overrides (a trial
+    of an experiment with ``robot_variants``), cost, success, violation, failure reason."""
     cost = "-" if t.result is None else f"{t.result.total_cost:.3f}"
     ok = "" if t.result is None else (" success" if t.result.success else "")
     if t.result is not None and t.result.violated:
         ok += f" VIOLATED at step {t.result.violation_step}"
-    return (f"{t.index:>4} {t.state:<9} it {t.spec.iteration:<3} {t.spec.policy.kind:<7} cost {cost}{ok}"
+    variant = ""
+    if t.spec.variant is not None:
+        variant = f"variant {t.spec.variant} ({format_overrides(t.variant_overrides or {})}) "
+    return (f"{t.index:>4} {t.state:<9} it {t.spec.iteration:<3} {t.spec.policy.kind:<7} {variant}cost {cost}{ok}"
             + (f"  ({t.failure_reason})" if t.failure_reason else ""))
+
+
+MODEL_COLUMNS = ("name", "experiment", "iteration", "robot", "algorithm", "size", "updated")
+
+
+def format_models(models: list[NamedModel]) -> list[str]:
+    """A table of the named models: a header, then one row each (``-``: no artifact shipped yet)."""
+    rows = [MODEL_COLUMNS]
+    for m in models:
+        updated = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(m.updated_at))
+        rows.append((m.name, m.experiment_id, "-" if m.iteration is None else str(m.iteration), m.robot,
+                     m.algorithm, "-" if m.size is None else f"{m.size} B", updated))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(MODEL_COLUMNS))]
+    return ["  ".join(cell.ljust(w) for cell, w in zip(r, widths, strict=True)).rstrip() for r in rows]
 
 
 def format_worker(w: WorkerStatus) -> str:

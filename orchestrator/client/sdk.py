@@ -25,11 +25,13 @@ import zenoh
 
 from orchestrator.client.bus import Client
 from schemas import keys
-from schemas.endpoints import CANCEL, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS, parse
+from schemas.endpoints import CANCEL, MODELS, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS, parse
 from schemas.errors import GplabError
 from schemas.messages import (
     CancelRequest,
     ExperimentStatus,
+    ModelsRequest,
+    NamedModel,
     ProgressEvent,
     Proposal,
     StatusReply,
@@ -118,6 +120,15 @@ class Lab:
     def workers(self) -> list[WorkerStatus]:
         return self.client.call(WORKERS, WorkersRequest()).workers
 
+    def models(self, name: str | None = None) -> list[NamedModel]:
+        """The named models (meta-RL), by name: who holds each and the artifact it points to now
+        (``NamedModel.ref()``; ``None`` until the holder's learner ships one).
+
+        Raises:
+            NotFoundError: ``name`` names no model.
+        """
+        return self.client.call(MODELS, ModelsRequest(name=name)).models
+
 
 class Experiment:
     """A handle on one submitted experiment."""
@@ -133,6 +144,8 @@ class Experiment:
         return self.lab.client.call(STATUS, StatusRequest(experiment_id=self.id)).experiments[0]
 
     def trials(self) -> list[TrialRecord]:
+        """Every trial, in index order; a trial of a robot variant names it (``spec.variant``) and what it
+        overrides of the robot (``variant_overrides``; :func:`schemas.specs.format_overrides` writes it short)."""
         return self._trials().trials
 
     def proposals(self) -> list[Proposal]:

@@ -2,8 +2,9 @@
 
 Where it sits: beside the daemon, on the same data dir, while no orchestrator runs on it (the data
 dir's lock says so). It checks SQLite's own integrity, then every finished trial's MCAP file against
-the size and sha256 the orchestrator recorded when it committed the trial, and every GP-MPC trial's
-model artifact against the digest its spec names; it removes ``*.tmp`` files, which only a write cut
+the size and sha256 the orchestrator recorded when it committed the trial, every GP-MPC trial's
+model artifact against the digest its spec names, and the artifact of every named model and of every
+experiment's pin to one (meta-RL) against the digest recorded for it; it removes ``*.tmp`` files, which only a write cut
 off before its rename leaves behind, and empties ``incoming/`` after redoing the renames of received
 trial files that a crash lost (:func:`recover_incoming`). The daemon does both when it starts.
 """
@@ -156,6 +157,16 @@ def check(data_dir: Path, sweep: bool = True) -> CheckReport:
                     ref = policy.model
                     _check_file(rep, artifacts.model_path(exp.id, ref.iteration), ref.size, ref.sha256,
                                 f"model of iteration {ref.iteration} of {exp.id} (trial {t.idx})")
+            pin = store.pin(exp.id)
+            if pin is not None:
+                rep.models_checked += 1
+                _check_file(rep, artifacts.model_path(pin.source_experiment, pin.iteration), pin.size, pin.sha256,
+                            f"model {pin.name!r} that {exp.id} starts from")
+        for m in store.named_models():
+            if m.iteration is not None and m.size is not None:
+                rep.models_checked += 1
+                _check_file(rep, artifacts.model_path(m.experiment_id, m.iteration), m.size, m.sha256,
+                            f"named model {m.name!r} (iteration {m.iteration} of {m.experiment_id})")
     finally:
         store.close()
     return rep

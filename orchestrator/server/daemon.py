@@ -48,6 +48,7 @@ from schemas.endpoints import (
     ENDPOINTS,
     LEASE,
     MODEL_DATA,
+    MODELS,
     RENEW,
     STATUS,
     SUBMIT,
@@ -65,6 +66,8 @@ from schemas.messages import (
     LeaseReply,
     LeaseRequest,
     ModelDataRequest,
+    ModelsReply,
+    ModelsRequest,
     ProgressEvent,
     RenewReply,
     RenewRequest,
@@ -135,7 +138,7 @@ class Orchestrator:
             SUBMIT.name: self._submit, STATUS.name: self._status, TRIALS.name: self._trials,
             CANCEL.name: self._cancel, WORKERS.name: self._workers, LEASE.name: self._lease,
             RENEW.name: self._renew, COMPLETE.name: self._complete, TRIAL_DATA.name: self._trial_data,
-            MODEL_DATA.name: self._model_data,
+            MODEL_DATA.name: self._model_data, MODELS.name: self._models,
         }
         self._stop = threading.Event()
         self._telemetry_warned = False
@@ -425,6 +428,9 @@ class Orchestrator:
 
     def _model_data(self, req: ModelDataRequest, q: zenoh.Query) -> bytes:
         return self.engine.queries.model_data(req.experiment_id, req.iteration)
+
+    def _models(self, req: ModelsRequest, q: zenoh.Query) -> ModelsReply:
+        return ModelsReply(models=self.engine.models.listing(req.name))
 
     # ------------------------------------------------------------------ parked long polls
     def _serve_parked(self) -> list[Reply]:

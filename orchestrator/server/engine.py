@@ -10,8 +10,9 @@ one transition inside a SAVEPOINT of a group commit: :meth:`Engine.submit` and :
 together: each kind of change has one private function below (``_queue_job``, ``_lease_next``,
 ``_requeue_job``, ``_close_job``, ``_move_trial``, ...) that updates both, so they cannot drift apart;
 the index is rebuilt from the database at start-up and after any unexpected error. Reads that become
-messages are in :mod:`orchestrator.server.queries`; progress events are collected in :attr:`Engine.events`
-and published by the daemon after the commit.
+messages are in :mod:`orchestrator.server.queries`, model names (meta-RL) in
+:mod:`orchestrator.server.models`; progress events are collected in :attr:`Engine.events` and published by
+the daemon after the commit.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from orchestrator.server import scheduler
 from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
 from orchestrator.server.index import LEARNER, Census, Index, LiveLease, Presence, capability
 from orchestrator.server.limits import Limits
+from orchestrator.server.models import NamedModels
 from orchestrator.server.queries import Queries
 from orchestrator.server.store import JobRow, Store
 from schemas.errors import BusyError, ConflictError, SpecError, StaleLeaseError, StorageFullError, TooLargeError
@@ -84,6 +86,8 @@ class Engine:
         self.events: list[ProgressEvent] = []
         self.presence = Presence()
         self.queries = Queries(store, artifacts)
+        #: Model names (meta-RL): who holds each, what it points at, what an experiment is pinned to.
+        self.models = NamedModels(store)
         self.index = Index()
         with store.transaction():
             #: Experiments set aside at start-up because their rows could not be read (id, reason).
@@ -167,10 +171,12 @@ class Engine:
         if len(self.index.specs) >= self.limits.max_running_experiments:
             raise BusyError(f"{len(self.index.specs)} experiments are running, the bound of this lab "
                             f"(--max-running-experiments); submit again when one has finished")
+        pin = self.models.admit(spec)  # before anything is stored: a refusal leaves the index as it was
         now = self.clock()
         seq = self.store.next_seq()
         exp_id = f"{spec.name[:40]}-{seq:04d}-{uuid.uuid4().hex[:6]}"
         self._add_experiment(exp_id, seq, spec, now, request_id)
+        self.models.record(exp_id, spec, pin, now)
         self._event(exp_id, "submitted", message=f"{spec.algorithm.kind} on {spec.robot.name}/{spec.task.name}")
         self._plan(exp_id)
         return exp_id
@@ -209,14 +215,16 @@ class Engine:
             self._move_trial(exp_id, job.trial_idx, "queued", "running", worker_id=w.worker_id, attempts=job.attempt)
             trow = self.store.trial(exp_id, job.trial_idx)
             assert trow is not None
-            payload = RolloutJob(experiment_id=exp_id, trial_index=job.trial_idx, robot=spec.robot,
-                                 task=spec.task, trial=TrialSpec.model_validate_json(trow.spec))
+            trial = TrialSpec.model_validate_json(trow.spec)
+            payload = RolloutJob(experiment_id=exp_id, trial_index=job.trial_idx, robot=spec.robot_for(trial.variant),
+                                 task=spec.task, trial=trial)
         else:
             first = self.index.stats[exp_id].seen_by_learner
             payload = LearnJob(experiment_id=exp_id, iteration=int(job.iteration or 0), spec=spec,
                                trials=self.queries.trial_records(exp_id, since=first), first_trial=first,
                                parallelism=max(1, self.census().count("sim", spec.robot.name).alive),
-                               remaining_trials=max(0, spec.budget.max_trials - self.index.stats[exp_id].created))
+                               remaining_trials=max(0, spec.budget.max_trials - self.index.stats[exp_id].created),
+                               base_model=self.models.pin(exp_id))
         return Lease(lease_id=lease_id, job_id=job.id, attempt=job.attempt, ttl_s=self.lease_ttl_s, job=payload)
 
     def has_work(self, cap: str) -> bool:
@@ -308,6 +316,11 @@ class Engine:
         if len(p.trials) > asked:
             raise SpecError(f"proposal.trials: {len(p.trials)} trials; this learn job asked for at most {asked} "
                             "(what is left of the budget, and the lab's bound)")
+        for k, t in enumerate(p.trials):
+            try:
+                spec.check_variant(t.variant)
+            except ValueError as e:
+                raise SpecError(f"proposal.trials[{k}].variant: {e}") from None
         n = scheduler.trials_to_create(len(p.trials), created, spec.budget.max_trials)
         now = self.clock()
         self.index.stats[exp_id].seen_by_learner = created
@@ -451,8 +464,9 @@ class Engine:
                 if hashlib.sha256(stored).hexdigest() != ref.sha256:
                     raise SpecError(f"proposal.trials[{k}].policy.model: digest differs from the stored model of "
                                     f"iteration {ref.iteration}")
-        if data is not None:
+        if data is not None and digest is not None:
             self._write(lambda: self.artifacts.write_model(exp_id, iteration, data))
+            self.models.artifact_stored(exp_id, self.index.specs[exp_id][0], iteration, digest, len(data), self.clock())
         return p.model_copy(update={"model_b64": None})
 
     def _write(self, write: Callable[[], Path]) -> Path:

@@ -10,6 +10,9 @@ Versions:
 1. experiments, trials, jobs, job failures, proposals, workers.
 2. ``experiments.request_id`` (unique: a retried submit finds its experiment), ``trials.mcap_size`` and
    ``trials.mcap_sha256`` (recorded at commit; ``gplab orchestrator --check`` verifies the files).
+3. ``named_models`` (a model name, the experiment holding it and the artifact it points to: experiment,
+   iteration, sha256, size; the robot and algorithm that made it) and ``model_pins`` (per experiment that
+   starts from a named model: the artifact it was pinned to at submit).
 """
 
 from __future__ import annotations
@@ -60,6 +63,13 @@ MIGRATIONS: list[tuple[int, list[str]]] = [
          "CREATE UNIQUE INDEX IF NOT EXISTS experiments_request ON experiments (request_id)",
          "ALTER TABLE trials ADD COLUMN mcap_size INTEGER",
          "ALTER TABLE trials ADD COLUMN mcap_sha256 TEXT"]),
+    (3, ["CREATE TABLE named_models (name TEXT PRIMARY KEY, experiment_id TEXT NOT NULL, iteration INTEGER,"
+         " sha256 TEXT, size INTEGER, robot TEXT NOT NULL, algorithm TEXT NOT NULL, created_at REAL NOT NULL,"
+         " updated_at REAL NOT NULL)",
+         "CREATE INDEX named_models_experiment ON named_models (experiment_id)",
+         "CREATE TABLE model_pins (experiment_id TEXT PRIMARY KEY, name TEXT NOT NULL,"
+         " source_experiment TEXT NOT NULL, iteration INTEGER NOT NULL, sha256 TEXT NOT NULL, size INTEGER NOT NULL,"
+         " created_at REAL NOT NULL)"]),
 ]
 #: The version this code reads and writes.
 STORE_VERSION = MIGRATIONS[-1][0]

@@ -69,14 +69,20 @@ class Queries:
             finished_at=r.finished_at, reason=r.reason, data_dir=str(self.artifacts.experiment_dir(r.id)))
 
     def trial_records(self, exp_id: str, since: int = 0) -> list[TrialRecord]:
-        """The trials of the experiment with index ``>= since``, in index order.
+        """The trials of the experiment with index ``>= since``, in index order; a trial of a robot variant
+        says what its variant overrides (``variant_overrides``).
 
         Raises:
             NotFoundError: no such experiment.
         """
-        self.experiment(exp_id)
+        row = self.experiment(exp_id)
         try:
-            return [_trial_record(r) for r in self.store.trials(exp_id) if r.idx >= since]
+            records = [_trial_record(r) for r in self.store.trials(exp_id) if r.idx >= since]
+            if any(t.spec.variant is not None for t in records):  # say what each trial's robot variant changes
+                spec = ExperimentSpec.model_validate_json(row.spec)
+                records = [t.model_copy(update={"variant_overrides": spec.variant_overrides(t.spec.variant)})
+                           for t in records]
+            return records
         except ValidationError as e:
             raise UnreadableError(f"the stored trials of {exp_id} cannot be read: "
                                   f"{format_validation_error(e).replace(chr(10), '; ')}") from None

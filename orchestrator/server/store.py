@@ -7,9 +7,9 @@ burst of requests into one commit (each transition inside its own SAVEPOINT, so 
 rolls back alone) and replies only after the commit, so nothing that was acknowledged is lost.
 
 Every read returns frozen row dataclasses (:class:`ExperimentRow`, :class:`TrialRow`, :class:`JobRow`,
-:class:`ProposalRow`, :class:`WorkerRow`), selected by an explicit column list: the row type's field
-names, in order. The schema and :data:`STORE_VERSION` are the on-disk format; changing either needs a
-migration.
+:class:`ProposalRow`, :class:`WorkerRow`, :class:`NamedModelRow`, :class:`ModelPinRow`), selected by an
+explicit column list: the row type's field names, in order. The schema and :data:`STORE_VERSION` are the
+on-disk format; changing either needs a migration.
 """
 
 from __future__ import annotations
@@ -126,6 +126,35 @@ class WorkerRow:
 
 
 @dataclass(frozen=True)
+class NamedModelRow:
+    """One row of ``named_models``: a name, the experiment holding it and the artifact it points to (``None``
+    until that experiment's learner ships one)."""
+
+    name: str
+    experiment_id: str
+    iteration: int | None
+    sha256: str | None
+    size: int | None
+    robot: str
+    algorithm: str
+    created_at: float
+    updated_at: float
+
+
+@dataclass(frozen=True)
+class ModelPinRow:
+    """One row of ``model_pins``: the named model artifact an experiment starts from, as pinned at its submit."""
+
+    experiment_id: str
+    name: str
+    source_experiment: str
+    iteration: int
+    sha256: str
+    size: int
+    created_at: float
+
+
+@dataclass(frozen=True)
 class TrialAggregates:
     """What the done trials of one experiment add up to."""
 
@@ -140,6 +169,8 @@ _TRIAL_COLS = _columns(TrialRow)
 _JOB_COLS = _columns(JobRow)
 _PROPOSAL_COLS = _columns(ProposalRow)
 _WORKER_COLS = _columns(WorkerRow)
+_NAMED_MODEL_COLS = _columns(NamedModelRow)
+_PIN_COLS = _columns(ModelPinRow)
 
 
 class Store:
@@ -359,3 +390,37 @@ class Store:
 
     def workers(self) -> list[WorkerRow]:
         return [WorkerRow(*r) for r in self.db.execute(f"SELECT {_WORKER_COLS} FROM workers ORDER BY id")]
+
+    # ------------------------------------------------------------------ named models
+    def named_model(self, name: str) -> NamedModelRow | None:
+        row = self.db.execute(f"SELECT {_NAMED_MODEL_COLS} FROM named_models WHERE name=?", (name,)).fetchone()
+        return NamedModelRow(*row) if row else None
+
+    def named_models(self) -> list[NamedModelRow]:
+        """Every model name, by name."""
+        return [NamedModelRow(*r) for r in self.db.execute(
+            f"SELECT {_NAMED_MODEL_COLS} FROM named_models ORDER BY name")]
+
+    def hold_model_name(self, name: str, exp_id: str, robot: str, algorithm: str, now: float) -> None:
+        """Give ``name`` to ``exp_id``, pointing at no artifact yet (replaces an earlier holder's row)."""
+        self.db.execute(
+            "INSERT OR REPLACE INTO named_models (name, experiment_id, iteration, sha256, size, robot, algorithm,"
+            " created_at, updated_at) VALUES (?, ?, NULL, NULL, NULL, ?, ?, ?, ?)",
+            (name, exp_id, robot, algorithm, now, now))
+
+    def point_model_name(self, name: str, exp_id: str, iteration: int, sha256: str, size: int, now: float) -> int:
+        """Point the name ``exp_id`` holds at one of its artifacts; returns the rows changed (0: not its name)."""
+        cur = self.db.execute(
+            "UPDATE named_models SET iteration=?, sha256=?, size=?, updated_at=? WHERE name=? AND experiment_id=?",
+            (iteration, sha256, size, now, name, exp_id))
+        return cur.rowcount
+
+    def insert_pin(self, pin: ModelPinRow) -> None:
+        self.db.execute(f"INSERT INTO model_pins ({_PIN_COLS}) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                        (pin.experiment_id, pin.name, pin.source_experiment, pin.iteration, pin.sha256, pin.size,
+                         pin.created_at))
+
+    def pin(self, exp_id: str) -> ModelPinRow | None:
+        """The named model artifact ``exp_id`` was pinned to at submit, if it starts from one."""
+        row = self.db.execute(f"SELECT {_PIN_COLS} FROM model_pins WHERE experiment_id=?", (exp_id,)).fetchone()
+        return ModelPinRow(*row) if row else None

@@ -10,7 +10,15 @@ import torch
 
 from schemas.errors import SpecError
 from workers.algorithms.gp_dynamics import GPDynamics
-from workers.model_artifacts import MAX_POINTS, model_from_bytes, model_ref, model_to_bytes
+from workers.algorithms.lvgp import SparseGPDynamics
+from workers.model_artifacts import (
+    MAX_POINTS,
+    LatentLayout,
+    bundle_to_bytes,
+    model_from_bytes,
+    model_ref,
+    model_to_bytes,
+)
 
 DT = torch.float64
 
@@ -73,3 +81,60 @@ def test_refusals_say_why() -> None:
     t["inputs"] = torch.zeros(MAX_POINTS + 1, 6, dtype=DT)
     with pytest.raises(SpecError, match="too large"):
         model_from_bytes(safetensors.torch.save(t), max_bytes=1 << 30)
+
+
+def svgp(d: int = 8, e: int = 4, m: int = 6) -> SparseGPDynamics:
+    g = torch.Generator().manual_seed(2)
+    a = torch.randn(e, m, m, generator=g, dtype=DT)
+    hyp = torch.zeros(d + 2, e, dtype=DT)
+    hyp[d + 1] = -2.0
+    return SparseGPDynamics(hyp, torch.randn(m, d, generator=g, dtype=DT), torch.randn(m, e, generator=g, dtype=DT),
+                            0.01 * (a @ a.transpose(1, 2)))
+
+
+def test_a_bundle_holds_models_of_both_kinds_and_the_latent_layout() -> None:
+    mean, var = torch.tensor([[0.1, -0.2], [0.3, 0.4]], dtype=DT), torch.tensor([[0.5, 0.6], [0.7, 0.8]], dtype=DT)
+    blob = bundle_to_bytes([svgp(), svgp(m=3)], 4, (2,), LatentLayout(2, 3, mean, var))
+    art = model_from_bytes(blob, model_ref(blob, 1))
+    assert [m.support.shape[0] for m in art.models] == [6, 3] and art.dynamics is art.models[0]
+    assert all(isinstance(m, SparseGPDynamics) for m in art.models)
+    assert art.latent is not None and (art.latent.dim, art.latent.insert_at) == (2, 3)
+    assert art.latent.train_mean is not None and torch.equal(art.latent.train_mean, mean)
+    probe = torch.randn(3, 8, generator=torch.Generator().manual_seed(1), dtype=DT)
+    for a, b in zip(art.models[0].predict(probe), svgp().predict(probe), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    plain = model_from_bytes(bundle_to_bytes([model(), svgp(d=6), model(sparse=True)], 4, (2,)))
+    assert [type(m) for m in plain.models] == [GPDynamics, SparseGPDynamics, GPDynamics] and plain.latent is None
+
+
+def test_bundle_refusals_say_why() -> None:
+    blob = bundle_to_bytes([svgp()], 4, (2,), LatentLayout(2, 3))
+    t = tensors_of(blob)
+    t["m0.kind"] = torch.tensor([7], dtype=torch.int64)
+    with pytest.raises(SpecError, match="unknown kind 7"):
+        model_from_bytes(safetensors.torch.save(t))
+    t = tensors_of(blob)
+    t["meta_count"] = torch.tensor([2], dtype=torch.int64)  # names a model the file lacks
+    with pytest.raises(SpecError, match=r"m1\.kind"):
+        model_from_bytes(safetensors.torch.save(t))
+    t = tensors_of(blob)
+    t["m1.beta"] = torch.zeros(1, 1, dtype=DT)  # a tensor of no model the file declares
+    with pytest.raises(SpecError, match="unknown tensors"):
+        model_from_bytes(safetensors.torch.save(t))
+    t = tensors_of(blob)
+    t["m0.iK"][0, 0, 0] = float("inf")
+    with pytest.raises(SpecError, match="non-finite"):
+        model_from_bytes(safetensors.torch.save(t))
+    t = tensors_of(blob)
+    t["latent_layout"] = torch.tensor([2, 4], dtype=torch.int64)  # h must follow the 3 non-angle state dims
+    with pytest.raises(SpecError, match="must follow"):
+        model_from_bytes(safetensors.torch.save(t))
+    with pytest.raises(SpecError, match="latent dim"):  # without the latent layout, 8 inputs do not fit
+        model_from_bytes(bundle_to_bytes([svgp(d=6)], 4, (2,), LatentLayout(2, 3)))
+    t = tensors_of(bundle_to_bytes([svgp()], 4, (2,), LatentLayout(2, 3, torch.zeros(2, 2, dtype=DT),
+                                                                    torch.ones(2, 2, dtype=DT))))
+    t["latent_train_var"][0, 0] = -1.0
+    with pytest.raises(SpecError, match="positive variances"):
+        model_from_bytes(safetensors.torch.save(t))
+    with pytest.raises(ValueError, match="1 to 64 models"):
+        bundle_to_bytes([], 4, (2,))

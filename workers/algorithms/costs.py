@@ -224,3 +224,63 @@ class ConstraintPenalty:
     def expected(self, m: Tensor, s: Tensor) -> Tensor:
         """``E[c(x)]`` for ``x ~ N(m, s)`` (scalar)."""
         return self.base.expected(m, s) + self.weight * self.violation_probability(m, s)
+
+
+@dataclass(frozen=True, eq=False)
+class PaddedCost:
+    """A cost over the leading ``base_dim`` dims of a longer state (the trailing ``extra`` dims are ignored).
+
+    Attributes:
+        base: any cost with ``expected(m, s)`` (and, for ``__call__``, a deterministic ``base(x)``).
+        base_dim: the dims ``base`` acts on; extra: the ignored trailing dims.
+    """
+
+    base: ExpectedCost
+    base_dim: int
+    extra: int
+
+    @property
+    def state_dim(self) -> int:
+        return self.base_dim + self.extra
+
+    def __call__(self, x: Tensor) -> Tensor:
+        """Deterministic cost of ``(S,)`` or ``(N, S)`` states (``S = base_dim + extra``)."""
+        if x.dim() not in (1, 2) or x.shape[-1] != self.state_dim:
+            raise ValueError(f"state must be ({self.state_dim},) or (N, {self.state_dim}), got {tuple(x.shape)}")
+        if not callable(self.base):
+            raise TypeError(f"{type(self.base).__name__} has no deterministic cost")
+        out: Tensor = self.base(x[..., :self.base_dim])
+        return out
+
+    def expected(self, m: Tensor, s: Tensor) -> Tensor:
+        """``E[c(x)]`` for ``x ~ N(m, s)``: the base cost's at the marginal of the leading ``base_dim`` dims."""
+        check_gaussian(m, s, self.state_dim, "state")
+        return self.base.expected(m[:self.base_dim], s[:self.base_dim, :self.base_dim])
+
+
+def pad_state(cost: ExpectedCost, extra: int, state_dim: int | None = None) -> ExpectedCost:
+    """Lift a cost over ``S`` states to ``S + extra`` states ``[x, h]`` that it ignores (e.g. a latent ``h``).
+
+    A ``SaturatingCost`` stays one, with ``state_map = [T, 0]`` (``T`` its map, or the identity), so
+    GP-MPC's NumPy planner still takes it; any other cost is wrapped in a ``PaddedCost``.
+
+    Args:
+        cost: the cost on ``S`` dims; extra: ``>= 0`` trailing dims to ignore (``0``: ``cost`` itself).
+        state_dim: ``S``; default ``cost.state_dim`` (needed for a cost without that attribute).
+
+    Returns:
+        The lifted cost.
+    """
+    if extra < 0:
+        raise ValueError(f"extra must be >= 0, got {extra}")
+    own = getattr(cost, "state_dim", None)
+    sdim = own if state_dim is None else state_dim
+    if sdim is None or sdim < 1 or (own is not None and own != sdim):
+        raise ValueError(f"state_dim must be the cost's S >= 1 (cost says {own}), got {state_dim}")
+    if extra == 0:
+        return cost
+    if type(cost) is SaturatingCost:
+        t = torch.eye(sdim, dtype=DTYPE) if cost.state_map is None else cost.state_map
+        lifted = torch.cat([t, t.new_zeros(t.shape[0], extra)], 1)
+        return SaturatingCost(cost.target, cost.W, cost.width, sdim + extra, cost.angle_idx, cost.A, lifted)
+    return PaddedCost(cost, sdim, extra)

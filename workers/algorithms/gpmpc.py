@@ -30,6 +30,11 @@ backend; otherwise a damped BFGS matrix the controller carries to the next step,
 solves each QP as a least-distance problem (one NNLS), backtracks on an l1 merit, and restores
 feasibility by Gauss-Newton steps on the constraints, which nearly always spares the phase-1 solve.
 
+Latent dims (meta-RL, Saemundsson et al. 2018). A model of ``E < S`` outputs leaves the trailing ``S - E``
+state dims static (``predict_controls``): a latent configuration ``h ~ N(mu_h, Sigma_h)``, constant over the
+horizon and a GP input, planned as the state ``[x, h]`` so that ``cov[x_t, h]`` is carried. ``MPCController``
+takes the prior (``latent``, ``set_latent``) and lifts the caller's cost and constraint on ``x``.
+
 Cost (one core, cart-pole sizes, M = 100 support points, H = 15, ``benchmarks/gpmpc_step_timing.py``):
 the torch path pays eager dispatch, about 1 ms per horizon step for a forward pass and as much again
 per Jacobian row. The NumPy pass takes about 0.35 ms per horizon step for values and 0.6 ms with the
@@ -60,8 +65,11 @@ from workers.algorithms.gpmpc_model import (
     LinearConstraint,
     OpenLoopPrediction,
     chance_z,
+    check_latent,
     constraint_margins,
     expected_costs,
+    lift_constraint,
+    lift_cost,
     predict_controls,
 )
 from workers.algorithms.gpmpc_problem import (
@@ -71,19 +79,16 @@ from workers.algorithms.gpmpc_problem import (
     SOLVERS,
     NumpyProblem,
     Problem,
-    TorchProblem,
     check_bounds,
     check_options,
     numpy_plan,
+    shift_plan,
+    torch_problem,
 )
 from workers.algorithms.mpc_sqp import restore, shift_hessian, sqp
 from workers.algorithms.pilco import DynamicsModel
 
 Tensor = torch.Tensor
-#: ``"auto"`` Jacobian (torch): above this ``rows * n_support^2`` the vmapped reverse pass is memory-bound and the
-#: per-row loop is faster (one core, cart-pole sizes: batched wins 1.3-1.6x at n = 100 for H = 10 and 20,
-#: loses 3.5x at n = 300 for H = 10).
-_BATCHED_LIMIT = 5e5
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,7 +138,9 @@ def solve_mpc(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, angle_idx: Sequen
     """Optimise ``H`` deterministic controls from ``N(m0, s0)`` under bounds and state constraints.
 
     Args:
-        m0: ``(S,)``; s0: ``(S, S)``; dynamics, angle_idx: see ``predict_controls``.
+        m0: ``(S,)``; s0: ``(S, S)``; dynamics, angle_idx: see ``predict_controls`` (a model with ``E < S``
+            outputs keeps the trailing ``S - E`` dims static, e.g. meta-RL's latent ``h`` in ``[x, h]``: then
+            cost and constraint act on all ``S`` dims: ``lift_cost`` and ``lift_constraint`` lift those on ``x``).
         cost: any object with ``expected(m, s) -> scalar``; horizon: ``H >= 1``.
         u_low, u_high: ``(U,)`` control bounds (``u_low < u_high``).
         constraint: ``A x_t <= b`` for ``t = 1..H``, or ``None``.
@@ -170,6 +177,9 @@ def solve_mpc(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, angle_idx: Sequen
         raise ValueError(f"objective_scale must be positive, got {objective_scale}")
     if constraint is not None and constraint.state_dim != m0.shape[0]:
         raise ValueError(f"constraint acts on S={constraint.state_dim} states, m0 has {m0.shape[0]}")
+    if getattr(cost, "state_dim", m0.shape[0]) != m0.shape[0]:
+        raise ValueError(f"cost acts on S={getattr(cost, 'state_dim', None)} states, m0 has {m0.shape[0]} "
+                         "(lift a cost on x to [x, h] with lift_cost)")
     shape = (horizon, lo.shape[0])
     n_var = horizon * lo.shape[0]
     if warm_start is not None and tuple(warm_start.shape) != shape:
@@ -189,15 +199,7 @@ def solve_mpc(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, angle_idx: Sequen
     if plan is not None:
         prob = NumpyProblem(plan, m0, s0, mid, half, feas_tol, n_rows, eager=solver == "slsqp")
     else:
-        def forward(u: Tensor) -> tuple[OpenLoopPrediction, Tensor]:
-            pred = predict_controls(m0, s0, u, dynamics, angles, cost)
-            g = constraint_margins(pred.means, pred.covs, cons, z) if cons is not None else u.new_zeros(horizon, 0)
-            return pred, g
-
-        support = getattr(dynamics, "support", None)
-        n_sup = support.shape[0] if isinstance(support, Tensor) else 0
-        batched = jacobian == "batched" or (jacobian == "auto" and n_rows * n_sup**2 <= _BATCHED_LIMIT)
-        prob = TorchProblem(forward, mid, half, feas_tol, batched, n_rows)
+        prob = torch_problem(m0, s0, dynamics, angles, cost, cons, z, mid, half, feas_tol, n_rows, jacobian)
     start = torch.zeros(shape, dtype=DTYPE) if warm_start is None else warm_start.detach().to(DTYPE)
     v0 = ((torch.minimum(torch.maximum(start, lo), hi) - mid) / half).reshape(-1).clamp(-1.0, 1.0).numpy()
     bounds = [(-1.0, 1.0)] * v0.shape[0]
@@ -282,16 +284,6 @@ def solve_mpc(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, angle_idx: Sequen
                        final_hessian[0] if solver == "sqp" else None)
 
 
-def shift_plan(controls: Tensor, fill: str = "last") -> Tensor:
-    """Warm start for the next step: ``controls[1:]`` then the last control repeated (``"last"``) or zero."""
-    if controls.dim() != 2 or controls.shape[0] < 1:
-        raise ValueError(f"controls must be (H, U) with H >= 1, got {tuple(controls.shape)}")
-    if fill not in ("last", "zero"):
-        raise ValueError(f"fill must be 'last' or 'zero', got {fill!r}")
-    tail = controls[-1:] if fill == "last" else torch.zeros_like(controls[-1:])
-    return torch.cat([controls[1:], tail]).detach()
-
-
 class MPCController:
     """Receding-horizon controller: plan from the measured state, apply the first control, learn online.
 
@@ -306,6 +298,13 @@ class MPCController:
         jitter: initial state variance when ``act`` gets no ``obs_var``.
         carry_hessian: ``"sqp"`` with BFGS curvature: start each solve from the last step's matrix, shifted
             like the plan (``mpc_sqp.shift_hessian``), instead of ``objective_scale * I``.
+        latent: meta-RL's latent prior ``(mean (L,), cov (L, L))`` of ``h`` (or ``None``; see :meth:`set_latent`).
+
+    Latent dims (Saemundsson et al. 2018): with a latent prior the model's inputs are ``[phi(x_aug), u]`` of
+    the augmented state ``x_aug = [x, h]`` (``S + L`` dims; ``angle_idx`` indexes ``x``) and it predicts the
+    ``E = S`` differences of ``x``; ``h`` is a static state dim of the plan (``predict_controls``), so
+    ``cov[x_t, h]`` is carried. ``cost`` and ``constraint`` stay on ``x``'s ``S`` dims: the controller lifts
+    them (``lift_cost``, ``lift_constraint``), and the solution's prediction covers ``x_aug``.
     """
 
     def __init__(self, dynamics: DynamicsModel, angle_idx: Sequence[int], cost: ExpectedCost, horizon: int,
@@ -314,7 +313,7 @@ class MPCController:
                  fill: str = "last", jitter: float = 1e-10, active_band: float | None = None,
                  jacobian: str = "auto", warm_start: bool = True, objective_scale: float = 1.0,
                  backend: str = "auto", solver: str = "sqp", carry_hessian: bool = True,
-                 curvature: str = "auto") -> None:
+                 curvature: str = "auto", latent: tuple[Tensor, Tensor] | None = None) -> None:
         check_options(mode, backend, solver, jacobian, curvature)
         if horizon < 1 or max_iters < 1 or condition_every < 1:
             raise ValueError(f"horizon, max_iters and condition_every must be >= 1, "
@@ -335,9 +334,34 @@ class MPCController:
         self.guide: Tensor | None = None
         self.hessian: np.ndarray | None = None
         self._pending: list[tuple[Tensor, Tensor]] = []
+        #: The latent prior ``(mean (L,), cov (L, L))`` plans start from, or ``None`` (no latent dims).
+        self.latent: tuple[Tensor, Tensor] | None = None
+        self._lifted: tuple[tuple[int, int], ExpectedCost, LinearConstraint | None] | None = None
+        if latent is not None:
+            self.set_latent(*latent)
+
+    def set_latent(self, mean: Tensor, cov: Tensor) -> None:
+        """Plan from the latent prior ``h ~ N(mean, cov)`` (``(L,)``, ``(L, L)``) from the next :meth:`act` on."""
+        self.latent = check_latent(mean, cov)
+
+    def _problem(self, sdim: int) -> tuple[ExpectedCost, LinearConstraint | None]:
+        """The cost and constraint on the planned state: the caller's, lifted to ``S + L`` dims with a latent."""
+        if self.latent is None:
+            return self.cost, self.constraint
+        key = (sdim, self.latent[0].shape[0])
+        if self._lifted is None or self._lifted[0] != key:
+            if self.constraint is not None and self.constraint.state_dim != sdim:
+                raise ValueError(f"constraint acts on S={self.constraint.state_dim} states, x has {sdim}")
+            cons = None if self.constraint is None else lift_constraint(self.constraint, key[1])
+            self._lifted = (key, lift_cost(self.cost, key[1], sdim), cons)
+        return self._lifted[1], self._lifted[2]
 
     def act(self, x: Tensor, obs_var: Tensor | None = None, step: int | None = None) -> tuple[Tensor, MPCSolution]:
         """Plan from ``N(x, diag(obs_var))`` (``x`` ``(S,)``) warm-started by the shifted last plan; return ``u_0``.
+
+        With a :attr:`latent` prior ``N(mu_h, Sigma_h)`` the plan starts from ``m0 = [x, mu_h]``,
+        ``s0 = blockdiag(diag(obs_var), Sigma_h)`` (``x`` and ``h`` independent), and the solution's
+        prediction is of the augmented state ``[x, h]`` (``S + L`` dims).
 
         With a :attr:`guide` (a plan of the whole trial) and the control ``step``, the first solve starts
         from the guide's window at ``step`` and later warm starts take the step entering the horizon from
@@ -353,6 +377,9 @@ class MPCController:
             raise ValueError(f"obs_var must be ({sdim},) and non-negative, got {tuple(obs_var.shape)}")
         else:
             s0 = torch.diag(obs_var.detach().to(DTYPE))
+        cost, cons = self._problem(sdim)
+        if self.latent is not None:
+            x, s0 = torch.cat([x, self.latent[0]]), torch.block_diag(s0, self.latent[1])
         warm = None if self.plan is None or not self.warm_start else shift_plan(self.plan, self.fill)
         window = self._guide_window(step)
         if window is not None:
@@ -363,8 +390,8 @@ class MPCController:
         hess = None
         if self.hessian is not None and self.carry_hessian and self.warm_start:
             hess = shift_hessian(self.hessian, self.u_low.shape[0])
-        sol = solve_mpc(x, s0, self.dynamics, self.angle_idx, self.cost, self.horizon, self.u_low, self.u_high,
-                        self.constraint, self.mode, self.delta, warm, self.max_iters, self.tol,
+        sol = solve_mpc(x, s0, self.dynamics, self.angle_idx, cost, self.horizon, self.u_low, self.u_high,
+                        cons, self.mode, self.delta, warm, self.max_iters, self.tol,
                         active_band=self.active_band, jacobian=self.jacobian, objective_scale=self.objective_scale,
                         backend=self.backend, solver=self.solver, hessian=hess, curvature=self.curvature)
         self.plan, self.hessian = sol.controls, sol.hessian
@@ -379,10 +406,21 @@ class MPCController:
         return g[idx].clone()
 
     def observe(self, x: Tensor, u: Tensor, x_next: Tensor) -> None:
-        """Record the transition ``(x, u) -> x_next``; condition the model every ``condition_every`` calls."""
-        inp, tgt = build_training_data(torch.stack([x, x_next]).to(DTYPE), u.reshape(1, -1).to(DTYPE),
-                                       self.angle_idx)
-        self._pending.append((inp, tgt))
+        """Record the transition ``(x, u) -> x_next``; condition the model every ``condition_every`` calls.
+
+        With a latent prior the model input is that of ``[x, mu_h]`` (the latent mean stands in for ``h``)
+        and the targets are the model's ``E`` differences of ``x``. A model without ``condition`` (e.g. a
+        sparse variational GP, which its learner updates) then records nothing, silently; without a latent
+        prior such a model is an error (``TypeError``) at the conditioning.
+        """
+        if self.latent is not None and getattr(self.dynamics, "condition", None) is None:
+            return
+        xs = torch.stack([x, x_next]).to(DTYPE)
+        if self.latent is not None:
+            xs = torch.cat([xs, self.latent[0].expand(2, -1)], 1)
+        inp, tgt = build_training_data(xs, u.reshape(1, -1).to(DTYPE), self.angle_idx)
+        e = getattr(self.dynamics, "output_dim", None)
+        self._pending.append((inp, tgt if e is None else tgt[:, :e]))
         if len(self._pending) >= self.condition_every:
             self.flush()
 
@@ -414,5 +452,5 @@ class MPCController:
 
 
 __all__ = ["BACKENDS", "CURVATURES", "MODES", "SOLVERS", "ExpectedCost", "LinearConstraint", "MPCController",
-           "MPCSolution", "OpenLoopPrediction", "chance_z", "constraint_margins", "expected_costs", "predict_controls",
-           "shift_plan", "solve_mpc"]
+           "MPCSolution", "OpenLoopPrediction", "chance_z", "constraint_margins", "expected_costs", "lift_constraint",
+           "lift_cost", "predict_controls", "shift_plan", "solve_mpc"]

@@ -18,6 +18,7 @@ from typing import Protocol
 
 import torch
 
+from workers.algorithms.costs import pad_state
 from workers.algorithms.features import append_gaussian, check_gaussian, feature_index, joint_with_trig
 from workers.algorithms.features import normalise_angle_idx as _angles
 from workers.algorithms.pilco import DynamicsModel
@@ -59,9 +60,14 @@ def predict_controls(m0: Tensor, s0: Tensor, controls: Tensor, dynamics: Dynamic
     Args:
         m0: ``(S,)``; s0: ``(S, S)`` initial state distribution.
         controls: ``(H, U)``, ``H >= 1``.
-        dynamics: model of ``x_{t+1} - x_t`` on inputs ``[phi(x_t), u_t]`` (``D = S + A + U``, ``E = S``).
+        dynamics: model of the leading ``E`` dims of ``x_{t+1} - x_t`` on inputs ``[phi(x_t), u_t]``
+            (``D = S + A + U``, ``1 <= E <= S``); the trailing ``S - E`` dims are static (see below).
         angle_idx: angle dimensions of the state (define ``phi``).
         cost: optional object with ``expected(m, s)``; charged at ``t = 1..H``.
+
+    Static dims (``E < S``, e.g. meta-RL's latent variable ``h``, ``x = [x_dyn, h]``): they do not move
+    (``h_{t+1} = h_t``: zero difference, no added variance, so their block of the covariance stays that of
+    ``s0``), but they are GP inputs, so ``cov[x_dyn, h]`` grows by ``cov[delta, h]`` every step.
 
     Returns:
         ``OpenLoopPrediction``, differentiable in ``controls``, ``m0`` and ``s0``.
@@ -76,6 +82,9 @@ def predict_controls(m0: Tensor, s0: Tensor, controls: Tensor, dynamics: Dynamic
     if d_in is not None and d_in != len(f) + udim:
         raise ValueError(f"dynamics expects D={d_in} inputs, but [phi(x), u] has S + A + U = "
                          f"{sdim} + {len(angles)} + {udim} = {len(f) + udim}")
+    d_out = getattr(dynamics, "output_dim", None)
+    if d_out is not None and not 1 <= d_out <= sdim:
+        raise ValueError(f"dynamics predicts E={d_out} state differences, the state has S={sdim} (need 1 <= E <= S)")
     zdim = sdim + 2 * len(angles)
     din = f + list(range(zdim, zdim + udim))
     zero_u = controls.new_zeros(udim, udim)
@@ -86,15 +95,25 @@ def predict_controls(m0: Tensor, s0: Tensor, controls: Tensor, dynamics: Dynamic
         mz, sz, _ = joint_with_trig(m, s, angles)
         mz, sz = append_gaussian(mz, sz, f, controls[t], zero_u, zero_c)  # u: zero variance, no cross-cov
         md, sd, vd = dynamics.moments(mz[din], sz[din][:, din])
-        if md.shape != (sdim,):
-            raise ValueError(f"dynamics must predict {sdim} state differences, got shape {tuple(md.shape)}")
-        cxd = sz[:sdim][:, din] @ vd  # cov[x, delta]
+        if md.dim() != 1 or not 1 <= md.shape[0] <= sdim:
+            raise ValueError(f"dynamics must predict 1..{sdim} state differences, got shape {tuple(md.shape)}")
+        cxd = sz[:sdim][:, din] @ vd  # cov[x, delta] (S, E)
+        if md.shape[0] < sdim:  # static trailing dims: zero difference, no variance of their own
+            md, sd, cxd = static_padding(md, sd, cxd, sdim)
         s_next = s + sd + cxd + cxd.T
         means.append(m + md)
         covs.append(0.5 * (s_next + s_next.T))
     ms, ss = torch.stack(means), torch.stack(covs)
     c = m0.new_zeros(0) if cost is None else expected_costs(cost, ms[1:], ss[1:])
     return OpenLoopPrediction(ms, ss, c, c.sum())
+
+
+def static_padding(md: Tensor, sd: Tensor, cxd: Tensor, sdim: int) -> tuple[Tensor, Tensor, Tensor]:
+    """A step's ``E`` predicted differences, their ``(E, E)`` covariance and ``cov[x, delta]`` ``(S, E)`` as
+    ``(S,)``, ``(S, S)``, ``(S, S)``: zeros for the ``S - E`` static dims."""
+    extra = sdim - md.shape[0]
+    return (torch.nn.functional.pad(md, (0, extra)), torch.nn.functional.pad(sd, (0, extra, 0, extra)),
+            torch.nn.functional.pad(cxd, (0, extra)))
 
 
 def expected_costs(cost: ExpectedCost, means: Tensor, covs: Tensor) -> Tensor:
@@ -149,6 +168,12 @@ class LinearConstraint:
             raise ValueError("box needs at least one bound")
         return cls(torch.stack(rows), torch.tensor(bounds, dtype=DTYPE))
 
+    def pad(self, extra: int) -> LinearConstraint:
+        """The same rows on ``S + extra`` states: zero columns for the trailing ``extra`` (e.g. latent) dims."""
+        if extra < 0:
+            raise ValueError(f"extra must be >= 0, got {extra}")
+        return LinearConstraint(torch.cat([self.A, self.A.new_zeros(self.n_rows, extra)], 1), self.b)
+
     @property
     def state_dim(self) -> int:
         return self.A.shape[1]
@@ -156,6 +181,33 @@ class LinearConstraint:
     @property
     def n_rows(self) -> int:
         return self.A.shape[0]
+
+
+def lift_cost(cost: ExpectedCost, extra: int, state_dim: int | None = None) -> ExpectedCost:
+    """A cost on ``x`` (``S`` dims) as one on ``[x, h]`` that ignores the ``extra`` latent dims (``costs.pad_state``:
+    a ``SaturatingCost`` stays one, so the NumPy planner still takes it)."""
+    return pad_state(cost, extra, state_dim)
+
+
+def lift_constraint(constraint: LinearConstraint, extra: int) -> LinearConstraint:
+    """Constraint rows on ``x`` as rows on ``[x, h]``, zero on the ``extra`` latent dims (``LinearConstraint.pad``)."""
+    return constraint.pad(extra)
+
+
+def check_latent(mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
+    """A latent prior ``N(mean, cov)``: ``(L,)`` and ``(L, L)`` finite, ``L >= 1``, ``cov`` symmetric positive
+    semidefinite (to rounding); returned as float64, detached, ``cov`` exactly symmetric."""
+    m, c = torch.as_tensor(mean).detach().to(DTYPE), torch.as_tensor(cov).detach().to(DTYPE)
+    if m.dim() != 1 or m.shape[0] < 1 or c.shape != (m.shape[0], m.shape[0]):
+        raise ValueError(f"latent prior must be a mean (L,) with L >= 1 and a covariance (L, L), "
+                         f"got {tuple(m.shape)} and {tuple(c.shape)}")
+    if not bool(torch.isfinite(m).all() and torch.isfinite(c).all()):
+        raise ValueError("latent mean and covariance must be finite")
+    scale = max(float(c.abs().max()), 1e-300)
+    if float((c - c.T).abs().max()) > 1e-10 * scale or float(torch.linalg.eigvalsh(0.5 * (c + c.T)).min()) < (
+            -1e-10 * scale):
+        raise ValueError("latent covariance must be symmetric positive semidefinite")
+    return m, 0.5 * (c + c.T)
 
 
 def chance_z(delta: float) -> float:
@@ -190,5 +242,6 @@ def constraint_margins(means: Tensor, covs: Tensor, constraint: LinearConstraint
     return g + z * torch.sqrt(var.clamp_min(1e-24))  # a floor keeps the slope finite for a point mass
 
 
-__all__ = ["DTYPE", "ExpectedCost", "LinearConstraint", "OpenLoopPrediction", "chance_z", "constraint_margins",
-           "expected_costs", "predict_controls"]
+__all__ = ["DTYPE", "ExpectedCost", "LinearConstraint", "OpenLoopPrediction", "chance_z", "check_latent",
+           "constraint_margins", "expected_costs", "lift_constraint", "lift_cost", "predict_controls",
+           "static_padding"]

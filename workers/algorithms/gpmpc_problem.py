@@ -11,6 +11,9 @@ every evaluated point competes for ``best``: feasible points by ``J``, infeasibl
 * ``NumpyProblem``: ``mpc_numpy.rollout`` on a GPDynamics-like model with a saturating cost; one
   forward pass with tangents gives all rows (``eager`` computes them with every value, for SLSQP,
   which asks for the slopes at nearly every point it evaluates).
+
+Also here: the option and bound checks of ``solve_mpc`` and ``MPCController``, and ``shift_plan``, the
+controller's warm start.
 """
 
 from __future__ import annotations
@@ -23,12 +26,23 @@ from typing import Any
 import numpy as np
 import torch
 
-from workers.algorithms.gpmpc_model import DTYPE, ExpectedCost, LinearConstraint, OpenLoopPrediction
+from workers.algorithms.gpmpc_model import (
+    DTYPE,
+    ExpectedCost,
+    LinearConstraint,
+    OpenLoopPrediction,
+    constraint_margins,
+    predict_controls,
+)
 from workers.algorithms.mpc_gp import GPArrays, gp_arrays
 from workers.algorithms.mpc_numpy import Rollout, SaturatingArrays, rollout, saturating_arrays
 from workers.algorithms.pilco import DynamicsModel
 
 Tensor = torch.Tensor
+#: ``"auto"`` Jacobian (torch): above this ``rows * n_support^2`` the vmapped reverse pass is memory-bound and the
+#: per-row loop is faster (one core, cart-pole sizes: batched wins 1.3-1.6x at n = 100 for H = 10 and 20,
+#: loses 3.5x at n = 300 for H = 10).
+_BATCHED_LIMIT = 5e5
 _LINALG_ERROR: type[Exception] = getattr(torch.linalg, "LinAlgError", RuntimeError)
 
 
@@ -157,6 +171,24 @@ class TorchProblem(Problem):
         return pred.detach(), g.detach()
 
 
+def torch_problem(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, angles: tuple[int, ...], cost: ExpectedCost,
+                  cons: LinearConstraint | None, z: float, mid: Tensor, half: Tensor, feas_tol: float, n_rows: int,
+                  jacobian: str) -> TorchProblem:
+    """The ``TorchProblem`` of ``gpmpc.solve_mpc``'s arguments (``mid``, ``half``: ``(H, U)``, ``n_rows = 1 + HK``);
+    ``jacobian="auto"`` batches the reverse passes unless ``n_rows * n_support^2`` is large."""
+    horizon = mid.shape[0]
+
+    def forward(u: Tensor) -> tuple[OpenLoopPrediction, Tensor]:
+        pred = predict_controls(m0, s0, u, dynamics, angles, cost)
+        g = constraint_margins(pred.means, pred.covs, cons, z) if cons is not None else u.new_zeros(horizon, 0)
+        return pred, g
+
+    support = getattr(dynamics, "support", None)
+    n_sup = support.shape[0] if isinstance(support, Tensor) else 0
+    batched = jacobian == "batched" or (jacobian == "auto" and n_rows * n_sup**2 <= _BATCHED_LIMIT)
+    return TorchProblem(forward, mid, half, feas_tol, batched, n_rows)
+
+
 @dataclass(frozen=True, eq=False)
 class NumpyPlan:
     """What ``rollout`` needs besides the start and the controls: model, angles, cost, constraints ``a x <= b``."""
@@ -262,6 +294,16 @@ def check_bounds(u_low: Tensor, u_high: Tensor) -> tuple[Tensor, Tensor]:
     return lo, hi
 
 
+def shift_plan(controls: Tensor, fill: str = "last") -> Tensor:
+    """Warm start for the next step: ``controls[1:]`` then the last control repeated (``"last"``) or zero."""
+    if controls.dim() != 2 or controls.shape[0] < 1:
+        raise ValueError(f"controls must be (H, U) with H >= 1, got {tuple(controls.shape)}")
+    if fill not in ("last", "zero"):
+        raise ValueError(f"fill must be 'last' or 'zero', got {fill!r}")
+    tail = controls[-1:] if fill == "last" else torch.zeros_like(controls[-1:])
+    return torch.cat([controls[1:], tail]).detach()
+
+
 def check_options(mode: str, backend: str, solver: str, jacobian: str, curvature: str) -> None:
     """Raise ``ValueError`` for an unknown mode, backend, solver, Jacobian or curvature option."""
     for name, value, allowed in (("mode", mode, MODES), ("backend", backend, BACKENDS), ("solver", solver, SOLVERS),
@@ -289,4 +331,5 @@ def numpy_plan(dynamics: DynamicsModel, cost: ExpectedCost, backend: str, angles
 
 
 __all__ = ["BACKENDS", "CURVATURES", "MODES", "SOLVERS", "NumpyPlan", "NumpyProblem", "Problem", "TorchProblem",
-           "check_bounds", "check_options", "numpy_plan", "to_prediction"]
+           "check_bounds", "check_options", "numpy_plan", "shift_plan", "to_prediction",
+           "torch_problem"]

@@ -7,7 +7,9 @@ saturating cost) plans every control step on the sim worker through ``rollout``;
 and, with ``tangents=True``, their Jacobians in all ``P = H U`` controls, by forward-mode (tangent)
 propagation: the tangents of ``(m_t, Sigma_t)`` in all controls, ``(P, S + S^2)``, are carried through
 the steps (trig moments, the deterministic control appended, the GP moment matching with its slopes in
-the input mean and covariance as gp0d/gp1d, ``m' = m + M``, ``S' = S + S_d + C + C^T``).
+the input mean and covariance as gp0d/gp1d, ``m' = m + M``, ``S' = S + S_d + C + C^T``). A model with
+``E < S`` outputs leaves the trailing ``S - E`` dims static (``M``, ``S_d`` and the columns of ``C`` are
+zero there; ``gpmpc_model.predict_controls``), e.g. meta-RL's latent variable appended to the state.
 
 Where the time goes: the steps are sequential only through ``(m_t, Sigma_t)``, so a pass runs the
 value recursion step by step (``mpc_gp.gp_forward``: ``Q`` and its moments, the ``O(n^2)`` part) and
@@ -136,11 +138,14 @@ def step_jacobians(gp: GPArrays, rec: GPRecord, m: Array, s: Array, angles: Sequ
         unit directions when already known.
 
     Returns:
-        ``J`` ``(T, S + S^2, S + S^2)`` (rows: directions of ``(m, S)``) and ``J_u`` ``(T, U, S + S^2)``.
+        ``J`` ``(T, S + S^2, S + S^2)`` (rows: directions of ``(m, S)``) and ``J_u`` ``(T, U, S + S^2)``; a
+        model with ``E < S`` outputs leaves the trailing ``S - E`` dims static (as ``rollout``).
     """
     steps, sdim = m.shape
     nst, nf = sdim + sdim * sdim, feat.shape[0]
     d, e, n_pairs = nf + udim, gp.output_dim, gp.n_pairs
+    if e > sdim:
+        raise ValueError(f"dynamics predicts E={e} state differences, the state has S={sdim} (need E <= S)")
     bm, bs = _basis(sdim)
     if joint is None:
         _, _, dmz_, dsz_ = joint_trig(m, s, angles, np.broadcast_to(bm, (steps, nst, sdim)),
@@ -162,17 +167,24 @@ def step_jacobians(gp: GPArrays, rec: GPRecord, m: Array, s: Array, angles: Sequ
         dsd[:, :, gp.pi, gp.pj] = o[:, :, e:e + n_pairs]
         dsd[:, :, gp.pj, gp.pi] = o[:, :, e:e + n_pairs]
         dv = o[:, :, e + n_pairs:].reshape(steps, k, e, d)
-        dc = cx[:, None] @ dv[..., :nf].transpose(0, 1, 3, 2)  # d cov[x, delta] = dcx v^T + cx dv^T
+        dc = cx[:, None] @ dv[..., :nf].transpose(0, 1, 3, 2)  # d cov[x, delta] = dcx v^T + cx dv^T, (S, E)
         if dcx is not None:
             dc += dcx @ vf_t
-        return o[:, :, :e], dsd + dc + dc.transpose(0, 1, 3, 2)
+        if e == sdim:
+            return o[:, :, :e], dsd + dc + dc.transpose(0, 1, 3, 2)
+        dsn = np.zeros((steps, k, sdim, sdim))  # static dims: no difference, no variance of their own
+        dsn[:, :, :e, :e] = dsd
+        dsn[:, :, :, :e] += dc
+        dsn[:, :, :e, :] += dc.transpose(0, 1, 3, 2)
+        return o[:, :, :e], dsn
 
-    jac, jac_u = np.empty((steps, nst, nst)), np.empty((steps, udim, nst))
+    jac, jac_u = np.empty((steps, nst, nst)), np.zeros((steps, udim, nst))
     dmd, dsn = update(out, dsz[:, :, :sdim, feat])
-    jac[:, :, :sdim] = bm + dmd
+    jac[:, :, :sdim] = bm
+    jac[:, :, :e] += dmd
     jac[:, :, sdim:] = (bs + dsn).reshape(steps, nst, sdim * sdim)
     dmd, dsn = update(out_u, None)
-    jac_u[:, :, :sdim] = dmd
+    jac_u[:, :, :e] = dmd
     jac_u[:, :, sdim:] = dsn.reshape(steps, udim, sdim * sdim)
     return jac, jac_u
 
@@ -199,7 +211,8 @@ def rollout(gp: GPArrays, m0: Array, s0: Array, controls: Array, angles: Sequenc
     """Moment-matched prediction of ``N(m0, s0)`` under deterministic ``controls``, as ``gpmpc.predict_controls``.
 
     Args:
-        gp: dynamics of ``x_{t+1} - x_t`` on ``[phi(x_t), u_t]``; m0: ``(S,)``; s0: ``(S, S)``.
+        gp: dynamics of the leading ``E <= S`` dims of ``x_{t+1} - x_t`` on ``[phi(x_t), u_t]`` (the trailing
+            ``S - E`` dims are static, as ``gpmpc_model.predict_controls``); m0: ``(S,)``; s0: ``(S, S)``.
         controls: ``(H, U)``; angles: angle dims of the state; cost: charged at ``t = 1..H`` (or none).
         a, b: state constraints ``A x <= b`` (``(K, S)``, ``(K,)``) or ``None``; z: chance back-off.
         tangents: also return the Jacobians in the controls.
@@ -213,9 +226,10 @@ def rollout(gp: GPArrays, m0: Array, s0: Array, controls: Array, angles: Sequenc
     feat = np.array(nonang + list(range(sdim, sdim + 2 * len(angles))), dtype=np.intp)
     nf = feat.shape[0]
     d = nf + udim
-    if gp.input_dim != d or gp.output_dim != sdim:
-        raise ValueError(f"dynamics maps D={gp.input_dim} inputs to E={gp.output_dim}, the plan needs "
-                         f"D={d}, E={sdim}")
+    e = gp.output_dim
+    if gp.input_dim != d or e > sdim:
+        raise ValueError(f"dynamics maps D={gp.input_dim} inputs to E={e}, the plan needs D={d} "
+                         f"(S={sdim} states, {len(angles)} angles, U={udim}) and E <= {sdim}")
     means, covs = np.empty((h + 1, sdim)), np.empty((h + 1, sdim, sdim))
     means[0], covs[0] = m0, 0.5 * (s0 + s0.T)
     rec = GPRecord.empty(gp, h) if tangents else None
@@ -228,9 +242,17 @@ def rollout(gp: GPArrays, m0: Array, s0: Array, controls: Array, angles: Sequenc
         phi_moments(m, s, idx, non, m_in, s_in, cx)  # phi's moments and cov[x, phi]
         m_in[nf:] = controls[t]
         md, sd, v = gp_forward(gp, m_in, s_in, rec, t)
-        cxd = cx @ v[:, :nf].T
-        nxt = s + sd + cxd + cxd.T
-        means[t + 1] = m + md
+        cxd = cx @ v[:, :nf].T  # cov[x, delta], (S, E)
+        if e == sdim:
+            nxt = s + sd + cxd + cxd.T
+            means[t + 1] = m + md
+        else:  # static trailing dims: no difference, no variance of their own, their covariance with x grows
+            nxt = s.copy()
+            nxt[:e, :e] += sd
+            nxt[:, :e] += cxd
+            nxt[:e] += cxd.T
+            means[t + 1] = m
+            means[t + 1, :e] += md
         covs[t + 1] = 0.5 * (nxt + nxt.T)
     if cost is None:
         costs, gc = np.zeros(h), None

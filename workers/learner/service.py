@@ -2,8 +2,9 @@
 
 ``gplab learner --connect tcp/HOST:7447`` runs :func:`main`. For each learn job it picks the
 strategy named by the spec's ``algorithm.kind``, gives it the trial records and a
-:class:`~workers.learner.strategies.TrialData` accessor that fetches recorded MCAP files from the
-orchestrator on demand, and completes the lease with the strategy's proposal. A strategy that
+:class:`~workers.learner.strategies.TrialData` accessor that fetches recorded MCAP files and stored model
+artifacts (a named model the experiment starts from, ``job.base_model``) from the orchestrator on
+demand, and completes the lease with the strategy's proposal. A strategy that
 raises becomes a failed, retryable completion carrying the reason. Each proposal's predictions and
 diagnostics also go to the experiment's Rerun recording (:mod:`workers.monitoring.learner`; saved
 under ``--data-dir``, live to ``--rerun-url``), best effort; what is drawn is read from the proposal
@@ -22,12 +23,13 @@ from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
 from orchestrator.client.monitor import Monitor, normalize_url, safe_name
-from schemas.endpoints import TRIAL_DATA, TRIALS
+from schemas.endpoints import MODEL_DATA, TRIAL_DATA, TRIALS
 from schemas.errors import GplabError
 from schemas.messages import (
     Completion,
     LearnJob,
     Lease,
+    ModelDataRequest,
     TrialDataRequest,
     TrialRecord,
     TrialsReply,
@@ -45,6 +47,16 @@ def trial_fetcher(client: OrchestratorLink, experiment_id: str) -> Callable[[int
     """``fetch(index) -> bytes``: one trial's MCAP file of ``experiment_id`` from the orchestrator."""
     def fetch(index: int) -> bytes:
         data: bytes = client.call(TRIAL_DATA, TrialDataRequest(experiment_id=experiment_id, index=index),
+                                  timeout=30.0)
+        return data
+
+    return fetch
+
+
+def model_fetcher(client: OrchestratorLink) -> Callable[[str, int], bytes]:
+    """``fetch(experiment_id, iteration) -> bytes``: a model artifact the orchestrator stored (``orch/model-data``)."""
+    def fetch(experiment_id: str, iteration: int) -> bytes:
+        data: bytes = client.call(MODEL_DATA, ModelDataRequest(experiment_id=experiment_id, iteration=iteration),
                                   timeout=30.0)
         return data
 
@@ -103,7 +115,7 @@ def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink],  # 
         t0 = time.perf_counter()
         strategy = get_strategy(job.spec.algorithm.kind)
         job = history.complete(job)
-        data = TrialData(fetch=trial_fetcher(client_of(), job.experiment_id))
+        data = TrialData(fetch=trial_fetcher(client_of(), job.experiment_id), fetch_model=model_fetcher(client_of()))
         try:
             proposal = strategy.propose(job, data)
         except GplabError as e:

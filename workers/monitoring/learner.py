@@ -9,6 +9,8 @@ learner's :class:`~orchestrator.client.monitor.Monitor`. Logged (paths in :mod:`
   and mean − 2σ series per state dimension, on the same ``trial`` / ``sim_time`` timelines as the
   trial's actual states (``dt`` from ``predictions["dt"]``, else the robot's control period);
 * the fit diagnostics (``proposal.diagnostics``: hyperparameters, marginal likelihood, ...);
+* for meta-RL, ``predictions["latents"]`` (each configuration's ``q(h_p)``) as 2-D points with their 2σ
+  ellipses under ``learner/latents/<p>``, labelled with the configuration's parameters (green: solved);
 * for BO, ``predictions["slices"]`` as 2-D line strips: the posterior cost mean and ±2σ along each
   parameter through the incumbent, the acquisition scaled into the same box, and the incumbent.
 
@@ -34,6 +36,7 @@ import rerun as rr
 
 from orchestrator.client.blueprint import (
     DIAGNOSTICS,
+    LATENTS,
     LOWER,
     MEAN,
     SIM_TIME,
@@ -54,6 +57,7 @@ MAX_PREDICTED_TRIALS = 8
 BAND = 2.0
 _MEAN_COLOR, _BAND_COLOR = (31, 119, 180), (140, 180, 220)
 _ACQ_COLOR, _INCUMBENT_COLOR = (44, 160, 44), (214, 39, 40)
+_SOLVED_COLOR = (44, 160, 44)
 _LABELS = {MEAN: "predicted mean", UPPER: "predicted mean + 2σ", LOWER: "predicted mean − 2σ"}
 
 
@@ -150,6 +154,37 @@ def log_slices(rec: rr.RecordingStream, slices: dict[str, Any]) -> None:
             f"p{dim['index']} in [{dim['low']:.3g}, {dim['high']:.3g}]; cost in [{ylo:.3g}, {yhi:.3g}]"))
 
 
+def latent_embeddings(latents: dict[str, Any]) -> list[tuple[str, np.ndarray, np.ndarray, bool]]:
+    """``(label, mean (2,), 2σ ellipse (73, 2), solved)`` per configuration from ``predictions["latents"]``."""
+    means = np.asarray(latents["means"], dtype=np.float64)
+    var = np.asarray(latents["vars"], dtype=np.float64)
+    if means.ndim != 2 or means.shape != var.shape or not np.isfinite(means).all() or not np.isfinite(var).all():
+        raise ValueError(f"latents: expected finite means and vars of one shape (P, L), got {means.shape}, {var.shape}")
+    labels = [str(s) for s in latents.get("labels") or []]
+    solved = [bool(s) for s in latents.get("solved") or []]
+    if means.shape[1] == 1:
+        means = np.column_stack([means[:, 0], np.arange(len(means), dtype=np.float64)])
+        var = np.column_stack([var[:, 0], np.zeros(len(var))])
+    angle = np.linspace(0.0, 2 * np.pi, 73)
+    out = []
+    for p, (m, v) in enumerate(zip(means[:, :2], var[:, :2], strict=True)):
+        sd = BAND * np.sqrt(np.maximum(v, 0.0))
+        ring = np.column_stack([m[0] + sd[0] * np.cos(angle), m[1] + sd[1] * np.sin(angle)])
+        out.append((labels[p] if p < len(labels) else f"configuration {p}", m, ring, p < len(solved) and solved[p]))
+    return out
+
+
+def log_latents(rec: rr.RecordingStream, latents: list[tuple[str, np.ndarray, np.ndarray, bool]]) -> None:
+    """Each configuration's latent mean (a labelled point) and 2σ ellipse; y is drawn as ``-h[1]`` (2-D views
+    point y down), green for solved configurations."""
+    flip = np.array([1.0, -1.0])
+    for p, (label, mean, ring, solved) in enumerate(latents):
+        color = _SOLVED_COLOR if solved else _MEAN_COLOR
+        rec.log(f"{LATENTS}/{p}/mean", rr.Points2D([mean * flip], colors=[color], radii=[0.03], labels=[label],
+                                                   show_labels=True))
+        rec.log(f"{LATENTS}/{p}/ellipse", rr.LineStrips2D([ring * flip], colors=[color]))
+
+
 # ----------------------------------------------------------------------------------------- logging
 
 
@@ -165,6 +200,7 @@ def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal) -> None:
         names = state_names_for(job, pred, traj[0].shape[1]) if traj is not None else []
         dt = float(pred.get("dt") or job.spec.robot.dt)
         slices = pred.get("slices") if isinstance(pred.get("slices"), dict) else None
+        latents = latent_embeddings(pred["latents"]) if isinstance(pred.get("latents"), dict) else None
     except Exception as e:
         log.warning("rerun: could not read the predictions of %s iteration %d: %s", job.experiment_id,
                     job.iteration, e)
@@ -178,6 +214,9 @@ def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal) -> None:
             # also at sim_time 0: the newest slices then show on the sim_time timeline too
             rec.set_time(SIM_TIME, duration=0.0)
             log_slices(rec, slices)
+        if latents is not None:
+            rec.set_time(SIM_TIME, duration=0.0)
+            log_latents(rec, latents)
         if traj is not None and trials:
             log_prediction(rec, trials, names, traj[0], traj[1], dt)
 

@@ -11,6 +11,9 @@ Where it sits: after (or during) the loop, as a client. ``gplab report`` execs
   predicted mean with its ±2σ band, one panel per state dimension;
 * ``best_so_far.png``: the best cost so far against the number of evaluations (all algorithms);
 * ``bo_slices.png``: for BO, the latest posterior cost ±2σ and acquisition along each parameter;
+* ``latents.png``: for meta-RL (``predictions["latents"]``), the latest latent embeddings: the mean and
+  2σ ellipse of each configuration's ``q(h_p)`` (first two latent dims), labelled with its parameters,
+  solved ones in green; ``summary.md`` then lists each configuration's trials and first success;
 * ``summary.md`` linking them, and ``report.json`` with the plotted arrays, read back from the
   figures' own line data (what is drawn is what is recorded).
 """
@@ -78,6 +81,34 @@ def cost_figure(trials: Sequence[TrialRecord]) -> Figure:
         ax.plot(failed, [0.0] * len(failed), "x", color="tab:red", label="failed")
     ax.set(title="cost per trial", xlabel="trial", ylabel="total cost")
     ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def latent_figure(latents: dict[str, Any]) -> Figure:
+    """The latent embeddings: each configuration's ``q(h_p)`` mean with its 2σ ellipse (dims 0 and 1)."""
+    means = np.asarray(latents["means"], dtype=np.float64)
+    var = np.asarray(latents["vars"], dtype=np.float64)
+    labels = [str(s) for s in latents.get("labels") or [f"configuration {p}" for p in range(len(means))]]
+    solved = list(latents.get("solved") or [False] * len(means))
+    if means.ndim != 2 or means.shape != var.shape or means.shape[0] != len(labels):
+        raise ValueError(f"latents: expected means and vars (P, L) with P labels, got {means.shape}, {var.shape}")
+    if means.shape[1] == 1:  # one latent dim: draw it against the configuration's index
+        means = np.column_stack([means[:, 0], np.arange(len(means), dtype=np.float64)])
+        var = np.column_stack([var[:, 0], np.zeros(len(var))])
+    fig = Figure(figsize=(6.5, 5), dpi=110, layout="constrained")
+    ax = fig.add_subplot()
+    angle = np.linspace(0.0, 2 * np.pi, 73)
+    for p, (m, v) in enumerate(zip(means[:, :2], var[:, :2], strict=True)):
+        color = "tab:green" if p < len(solved) and solved[p] else "tab:blue"
+        sd = BAND * np.sqrt(np.maximum(v, 0.0))
+        ax.plot(m[0] + sd[0] * np.cos(angle), m[1] + sd[1] * np.sin(angle), "-", color=color, alpha=0.6,
+                label=f"{labels[p]} ±{BAND:g}σ")
+        ax.plot([m[0]], [m[1]], "o", color=color)
+        ax.annotate(labels[p].replace(",", "\n"), (m[0], m[1]), textcoords="offset points", xytext=(5, 5),
+                    fontsize=7)
+    ax.set(title="latent embeddings q(h_p) (green: solved)", xlabel="h[0]", ylabel="h[1]")
+    ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     return fig
 
@@ -198,6 +229,11 @@ def build_report(status: ExperimentStatus, trials: Sequence[TrialRecord], propos
         names = [f"gain on {n}" for n in state] if len(state) == dims else []
         acq = {"qlognei": "log NEI", "ucb": "UCB"}.get(str(latest.get("acquisition")), "acquisition")
         figures["bo_slices"] = slices_figure(latest["slices"], names, acq)
+    with_latents = [p for p in proposals if isinstance(p.predictions.get("latents"), dict)]
+    if with_latents:
+        latest_l = max(with_latents, key=lambda p: p.iteration).predictions["latents"]
+        figures["latents"] = latent_figure(latest_l)
+        rep.data["latent_labels"] = list(latest_l.get("labels") or [])
     for name, fig in figures.items():
         path = out / f"{name}.png"
         rep.data[name] = lines_of(fig)
@@ -222,12 +258,26 @@ def summary_markdown(status: ExperimentStatus, trials: Sequence[TrialRecord], re
              f"{wins} successful, {hits} violated a constraint; {status.interaction_s:.1f} s of interaction",
              f"- **best total cost**: {best}", ""]
     lines += [f"![{p.stem}]({p.name})" for p in rep.files if p.suffix == ".png"]
-    lines += ["", "| trial | iteration | state | total cost | success | violation |", "|---:|---:|---|---:|---|---|"]
+    variants = sorted({v for t in trials if (v := getattr(t.spec, "variant", None)) is not None})
+    labels = list(rep.data.get("latent_labels") or [])
+    if variants:
+        lines += ["", "| configuration | trials | first success |", "|---|---:|---|"]
+        for v in variants:
+            mine = sorted((t for t in done if t.spec.variant == v), key=lambda t: t.index)
+            first = next((k + 1 for k, t in enumerate(mine) if t.result and t.result.success), None)
+            name = labels[v] if v < len(labels) else str(v)
+            lines.append(f"| {name} | {len(mine)} | {'trial ' + str(first) if first else '-'} |")
+    head, rule = "| trial | iteration | state | total cost | success | violation |", "|---:|---:|---|---:|---|---|"
+    if variants:
+        head = head.replace("| iteration |", "| iteration | configuration |")
+        rule = rule.replace("|---:|---:|", "|---:|---:|---:|", 1)
+    lines += ["", head, rule]
     for t in trials:
         cost = "-" if t.result is None else f"{t.result.total_cost:.4g}"
         ok = "" if t.result is None else ("yes" if t.result.success else "no")
         hit = "" if t.result is None or not t.result.violated else f"step {t.result.violation_step}"
-        lines.append(f"| {t.index} | {t.spec.iteration} | {t.state} | {cost} | {ok} | {hit} |")
+        conf = "" if not variants else f" {'' if t.spec.variant is None else t.spec.variant} |"
+        lines.append(f"| {t.index} | {t.spec.iteration} |{conf} {t.state} | {cost} | {ok} | {hit} |")
     return "\n".join(lines) + "\n"
 
 

@@ -12,8 +12,10 @@ robot's saturating cost (:mod:`workers.robot_models`, the same cost the learner 
 spec's state constraints (the wall).
 
 Each :meth:`GPMPCPolicy.act` first conditions the GP on the transition the previous action caused
-(no refit of the hyperparameters), then plans from the measured state (the measurement noise as the
-initial covariance) warm-started from the shifted previous plan, and reports the step
+(no refit of the hyperparameters; a meta-RL model instead refines its belief ``q(h)`` about the
+configuration's latent every ``latent.update_every`` steps from the trial's transitions so far, with the
+shared GP fixed: :func:`workers.algorithms.lvgp.infer_latent`), then plans from the measured state (the
+measurement noise as the initial covariance) warm-started from the shifted previous plan, and reports the step
 (:meth:`GPMPCPolicy.step_info`: planning time, expected cost, feasibility, the planned tube), which the
 rollout records in the trial file and the monitoring draws.
 """
@@ -30,8 +32,10 @@ import torch
 from robots.base import Robot
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCPolicySpec
+from workers.algorithms.features import feature_index, trig_augment
 from workers.algorithms.gpmpc import MPCController
-from workers.model_artifacts import model_from_bytes
+from workers.algorithms.lvgp import SparseGPDynamics, infer_latent
+from workers.model_artifacts import LatentLayout, model_from_bytes
 from workers.robot_models import planning_constraint, robot_model
 from workers.sim.policies import PolicyContext, StepInfo
 
@@ -48,9 +52,11 @@ class GPMPCPolicy:
         obs_var: ``(S,)`` measurement-noise variance of the observed state (``None``: noise-free).
     """
 
-    def __init__(self, controller: MPCController, obs_var: torch.Tensor | None) -> None:
+    def __init__(self, controller: MPCController, obs_var: torch.Tensor | None,
+                 latent: OnlineLatent | None = None) -> None:
         self.controller = controller
         self.obs_var = obs_var
+        self.latent = latent
         self._prev: tuple[torch.Tensor, torch.Tensor] | None = None
         self._info: StepInfo | None = None
 
@@ -58,26 +64,76 @@ class GPMPCPolicy:
         """Condition on the last transition, plan from ``state``, return the plan's first control."""
         x = torch.as_tensor(np.asarray(state, dtype=np.float64))
         t0 = time.perf_counter()
+        latent_ms = math.nan
         if self._prev is not None and t > 0:
-            self.controller.observe(self._prev[0], self._prev[1], x)
+            if self.latent is None:
+                self.controller.observe(self._prev[0], self._prev[1], x)
+            elif self.latent.add(self._prev[0], self._prev[1], x):
+                mean, var = self.latent.infer()
+                self.controller.set_latent(mean, torch.diag(var))
+                latent_ms = 1e3 * (time.perf_counter() - t0)
         t1 = time.perf_counter()
         u, sol = self.controller.act(x, self.obs_var, step=t)
         t2 = time.perf_counter()
         self._prev = (x, u)
-        pred = sol.prediction
-        stds = torch.diagonal(pred.covs, dim1=-2, dim2=-1).clamp_min(0.0).sqrt()
+        pred, sdim = sol.prediction, x.shape[0]  # a meta-RL plan's state carries h after the robot's state
+        stds = torch.diagonal(pred.covs, dim1=-2, dim2=-1)[:, :sdim].clamp_min(0.0).sqrt()
         scalars = {"plan_ms": 1e3 * (t2 - t1), "condition_ms": 1e3 * (t1 - t0),
                    "expected_cost": sol.expected_cost, "feasible": float(sol.feasible),
                    "max_violation": sol.max_violation, "iterations": float(sol.iterations),
-                   "evaluations": float(sol.evaluations), "phase1": float(sol.phase1)}
+                   "evaluations": float(sol.evaluations), "phase1": float(sol.phase1), "latent_ms": latent_ms}
+        if self.latent is not None:
+            scalars.update(self.latent.scalars())
         self._info = StepInfo({k: v for k, v in scalars.items() if math.isfinite(v)},
-                              pred.means.numpy().copy(), stds.numpy().copy())
+                              pred.means[:, :sdim].numpy().copy(), stds.numpy().copy())
         out: np.ndarray = u.numpy().astype(np.float64, copy=True)
         return out
 
     def step_info(self) -> StepInfo | None:
         """What the latest :meth:`act` did."""
         return self._info
+
+
+class OnlineLatent:
+    """A trial's belief ``q(h) = N(mean, diag(var))`` about its configuration's latent, refined online.
+
+    Args:
+        dynamics: The shared GP (fixed); layout: where ``h`` enters it; angle_idx: the state's angle dims.
+        prior_mean, prior_var: ``(L,)`` the learner's belief, the prior of every update.
+        update_every: Control steps between updates; generator: the Monte Carlo base samples' stream.
+    """
+
+    def __init__(self, dynamics: SparseGPDynamics, layout: LatentLayout, angle_idx: tuple[int, ...],
+                 prior_mean: torch.Tensor, prior_var: torch.Tensor, update_every: int,
+                 generator: torch.Generator) -> None:
+        self.dynamics, self.layout, self.angle_idx = dynamics, layout, angle_idx
+        self.prior_mean, self.prior_var = prior_mean, prior_var
+        self.mean, self.var = prior_mean.clone(), prior_var.clone()
+        self.update_every = update_every
+        self.generator = generator
+        self.noise_var = torch.exp(2 * dynamics.log_hyp[-1])
+        self._inputs: list[torch.Tensor] = []
+        self._targets: list[torch.Tensor] = []
+
+    def add(self, x: torch.Tensor, u: torch.Tensor, x_next: torch.Tensor) -> bool:
+        """Record a transition; True when it is time to update the belief."""
+        z = trig_augment(x, self.angle_idx)[feature_index(x.shape[0], self.angle_idx)]
+        self._inputs.append(torch.cat([z, u.reshape(-1)]))
+        self._targets.append(x_next - x)
+        return self.update_every > 0 and len(self._inputs) % self.update_every == 0
+
+    def infer(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q(h)`` from the prior and every transition of the trial so far (the shared GP fixed)."""
+        self.mean, self.var = infer_latent(self.dynamics, torch.stack(self._inputs), torch.stack(self._targets),
+                                           self.layout.insert_at, self.noise_var, self.prior_mean, self.prior_var,
+                                           self.generator)
+        return self.mean, self.var
+
+    def scalars(self) -> dict[str, float]:
+        """The belief as step scalars (``latent_mean_<i>``, ``latent_std_<i>``)."""
+        out = {f"latent_mean_{i}": float(v) for i, v in enumerate(self.mean)}
+        out.update({f"latent_std_{i}": float(v) ** 0.5 for i, v in enumerate(self.var)})
+        return out
 
 
 def build_gpmpc_policy(spec: Any, robot: Robot, rng: np.random.Generator, context: PolicyContext) -> GPMPCPolicy:
@@ -92,22 +148,39 @@ def build_gpmpc_policy(spec: Any, robot: Robot, rng: np.random.Generator, contex
     if context.model is None:
         raise SpecError("a gpmpc trial needs its model artifact, and none was fetched")
     art = model_from_bytes(context.model, spec.model)
+    if spec.model_index >= len(art.models):
+        raise SpecError(f"the trial names model {spec.model_index} of an artifact holding {len(art.models)}")
+    dynamics = art.models[spec.model_index]
+    extra = 0 if art.latent is None else art.latent.dim
+    if (spec.latent is None) != (art.latent is None) or (spec.latent is not None and len(spec.latent.mean) != extra):
+        have = "no latent" if spec.latent is None else f"a latent of {len(spec.latent.mean)} dim(s)"
+        raise SpecError(f"the trial gives {have}; the model takes {extra} latent input(s)")
     if art.state_dim != robot.state_dim or art.angle_idx != tuple(robot.angle_indices):
         raise SpecError(f"the model is of {art.state_dim} states with angles {list(art.angle_idx)}; {robot.name} has "
                         f"{robot.state_dim} with angles {list(robot.angle_indices)}")
-    if art.dynamics.input_dim != robot.state_dim + len(robot.angle_indices) + robot.action_dim:
-        raise SpecError(f"the model takes {art.dynamics.input_dim} inputs; {robot.name} needs "
-                        f"{robot.state_dim + len(robot.angle_indices) + robot.action_dim}")
+    want = robot.state_dim + extra + len(robot.angle_indices) + robot.action_dim
+    if dynamics.input_dim != want:
+        raise SpecError(f"the model takes {dynamics.input_dim} inputs; {robot.name} needs {want}")
     try:
         model = robot_model(robot.name, "gpmpc")
     except KeyError as e:
         raise SpecError(str(e.args[0])) from None
     cost = model.cost(robot, spec.cost_width)
     rows = planning_constraint(spec.constraints if spec.mode != "none" else [], robot.state_dim)
+    latent, prior = None, None
+    if spec.latent is not None and art.latent is not None:
+        if not isinstance(dynamics, SparseGPDynamics):
+            raise SpecError("a latent prior needs the meta-RL model (a sparse variational GP)")
+        mean = torch.tensor(spec.latent.mean, dtype=DTYPE)
+        var = torch.tensor(spec.latent.var, dtype=DTYPE)
+        prior = (mean, torch.diag(var))
+        gen = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
+        latent = OnlineLatent(dynamics, art.latent, tuple(robot.angle_indices), mean, var, spec.latent.update_every,
+                              gen)
     controller = MPCController(
-        art.dynamics, robot.angle_indices, cost, spec.horizon, torch.as_tensor(robot.action_low, dtype=DTYPE),
+        dynamics, robot.angle_indices, cost, spec.horizon, torch.as_tensor(robot.action_low, dtype=DTYPE),
         torch.as_tensor(robot.action_high, dtype=DTYPE), rows, spec.mode,
-        spec.delta, spec.max_iters, condition_every=spec.condition_every)
+        spec.delta, spec.max_iters, condition_every=spec.condition_every, latent=prior)
     if spec.guide is not None:
         guide = torch.tensor(spec.guide, dtype=DTYPE)
         if guide.shape[1] != robot.action_dim:
@@ -115,4 +188,4 @@ def build_gpmpc_policy(spec: Any, robot: Robot, rng: np.random.Generator, contex
         controller.guide = torch.minimum(torch.maximum(guide, controller.u_low), controller.u_high)
     noise = robot.noise_std
     obs_var = torch.full((robot.state_dim,), noise**2, dtype=DTYPE) if noise > 0 else None
-    return GPMPCPolicy(controller, obs_var)
+    return GPMPCPolicy(controller, obs_var, latent)

@@ -4,9 +4,17 @@ from __future__ import annotations
 
 import io
 
-from orchestrator.client.console import format_status, format_trial, format_worker, progress_line, watch
+from orchestrator.client.console import (
+    format_models,
+    format_status,
+    format_trial,
+    format_worker,
+    progress_line,
+    watch,
+)
 from schemas.messages import WorkerDescriptor, WorkerStatus
-from tests.orchestrator.client.test_sdk import EXP, event, status, trial
+from schemas.specs import RandomPolicySpec, TrialSpec
+from tests.orchestrator.client.test_sdk import EXP, event, named, status, trial
 
 
 def test_status_line_shows_counts_best_and_the_reason_once_ended() -> None:
@@ -34,6 +42,22 @@ def test_trial_and_worker_lines() -> None:
     assert format_worker(w).split() == ["cartpole-1", "sim", "cartpole", "busy", "jobs", "7"]
     gone = w.model_copy(update={"alive": False})
     assert format_worker(gone).split()[3] == "gone"
+
+
+def test_a_trial_of_a_variant_shows_it_and_what_it_overrides() -> None:
+    t = trial(2, 1.25).model_copy(update={"spec": TrialSpec(policy=RandomPolicySpec(), seed=0, variant=1),
+                                          "variant_overrides": {"pole_mass": 0.4, "pole_length": 0.6}})
+    assert format_trial(t) == "   2 done      it 0   random  variant 1 (pole_mass=0.4,pole_length=0.6) cost 1.250"
+    base = t.model_copy(update={"variant_overrides": {}})
+    assert "variant 1 (base) cost" in format_trial(base)
+
+
+def test_models_table() -> None:
+    header, full, held = format_models([named(), named("cp-next", None)])
+    assert header.split() == ["name", "experiment", "iteration", "robot", "algorithm", "size", "updated"]
+    assert full.split()[:7] == ["cp-meta", EXP, "2", "cartpole", "gpmpc", "4096", "B"]
+    assert held.split()[:6] == ["cp-next", EXP, "-", "cartpole", "gpmpc", "-"]  # held, no model shipped yet
+    assert full.index(EXP) == header.index("experiment")  # the columns line up
 
 
 class FakeExperiment:

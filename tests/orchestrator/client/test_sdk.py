@@ -12,11 +12,13 @@ import pytest
 from orchestrator.client.bus import Client
 from orchestrator.client.sdk import Lab
 from schemas import keys
-from schemas.endpoints import CANCEL, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS, encode
-from schemas.errors import ConflictError, SpecError
+from schemas.endpoints import CANCEL, MODELS, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS, encode
+from schemas.errors import ConflictError, NotFoundError, SpecError
 from schemas.messages import (
     ErrorReply,
     ExperimentStatus,
+    ModelsReply,
+    NamedModel,
     ProgressEvent,
     StatusReply,
     SubmitReply,
@@ -152,3 +154,30 @@ def test_a_submit_whose_reply_was_lost_is_retried_with_the_same_request_id(lab: 
     assert len(ids) == 3 and len(set(ids)) == 1 and ids[0] is not None
     lb.submit(ROOT / "examples/cartpole-random-balance.yaml")  # a new call is a new request
     assert SUBMIT.decode_request(s.seen[-1][1]).request_id != ids[0]
+
+
+def named(name: str = "cp-meta", iteration: int | None = 2) -> NamedModel:
+    return NamedModel(name=name, experiment_id=EXP, iteration=iteration, sha256=None if iteration is None else "a" * 64,
+                      size=None if iteration is None else 4096, robot="cartpole", algorithm="gpmpc", created_at=1.0,
+                      updated_at=2.0)
+
+
+def test_models_lists_the_named_models_or_one(lab: tuple[Stub, Lab]) -> None:
+    s, lb = lab
+    s.answers[MODELS.name] = lambda data: (
+        (encode(ModelsReply(models=[named()])), None) if MODELS.decode_request(data).name in (None, "cp-meta")
+        else (None, encode(ErrorReply(code="not_found", message="no model named 'x'; known: cp-meta"))))
+    assert lb.models() == [named()]
+    assert MODELS.decode_request(s.seen[-1][1]).name is None
+    assert lb.models("cp-meta")[0].ref() is not None
+    with pytest.raises(NotFoundError, match="known: cp-meta"):
+        lb.models("x")
+
+
+def test_trials_of_a_variant_say_what_it_overrides(lab: tuple[Stub, Lab]) -> None:
+    s, lb = lab
+    t = trial(0, 1.0).model_copy(update={"spec": TrialSpec(policy=RandomPolicySpec(), seed=0, variant=1),
+                                         "variant_overrides": {"pole_mass": 0.8}})
+    s.answers[TRIALS.name] = lambda data: (encode(TrialsReply(trials=[t])), None)
+    (got,) = lb.experiment(EXP).trials()
+    assert got.spec.variant == 1 and got.variant_overrides == {"pole_mass": 0.8}

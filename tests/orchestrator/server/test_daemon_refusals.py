@@ -38,8 +38,8 @@ def test_malformed_bytes_to_every_endpoint(orch: str) -> None:
     try:
         for ep in keys.ORCH_ENDPOINTS:
             for junk in GARBAGE:
-                if ep in ("status", "workers") and junk == b"":
-                    continue  # an empty status/workers request is a valid "everything" query
+                if ep in ("status", "workers", "models") and junk == b"":
+                    continue  # an empty status/workers/models request asks for everything
                 with pytest.raises(GplabError) as info:
                     query(s, keys.orch(keys.DEFAULT_LAB, ep), junk, timeout=5.0)
                 msg = str(info.value)

@@ -9,10 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.server.migrations import SCHEMA, STORE_VERSION
+from orchestrator.server.migrations import MIGRATIONS, SCHEMA, STORE_VERSION
 from orchestrator.server.store import (
     ExperimentRow,
     JobRow,
+    ModelPinRow,
+    NamedModelRow,
     ProposalRow,
     Store,
     TrialAggregates,
@@ -20,7 +22,7 @@ from orchestrator.server.store import (
     WorkerRow,
 )
 
-#: The on-disk format (store version 2): changing a column needs a migration and a new version.
+#: The on-disk format (store version 3): changing a column needs a migration and a new version.
 COLUMNS = {
     "experiments": ("id", "seq", "name", "spec", "robot", "algorithm", "priority", "state", "iteration",
                     "strategy_stop", "created_at", "finished_at", "reason", "request_id"),
@@ -31,10 +33,13 @@ COLUMNS = {
     "job_failures": ("job_id", "attempt", "worker_id", "reason", "at"),
     "proposals": ("experiment_id", "iteration", "body", "created_at"),
     "workers": ("id", "descriptor", "alive", "last_seen", "jobs_done"),
+    "named_models": ("name", "experiment_id", "iteration", "sha256", "size", "robot", "algorithm", "created_at",
+                     "updated_at"),
+    "model_pins": ("experiment_id", "name", "source_experiment", "iteration", "sha256", "size", "created_at"),
     "meta": ("key", "value"),
 }
 ROWS = {"experiments": ExperimentRow, "trials": TrialRow, "jobs": JobRow, "proposals": ProposalRow,
-        "workers": WorkerRow}
+        "workers": WorkerRow, "named_models": NamedModelRow, "model_pins": ModelPinRow}
 
 
 def columns(db: sqlite3.Connection, table: str) -> tuple[str, ...]:
@@ -43,7 +48,7 @@ def columns(db: sqlite3.Connection, table: str) -> tuple[str, ...]:
 
 def test_the_on_disk_format_is_unchanged_and_each_row_type_names_its_columns(tmp_path: Path) -> None:
     s = Store(tmp_path / "gplab.db")
-    assert STORE_VERSION == 2 and s.version == 1  # a new database starts at 1 and migrates
+    assert STORE_VERSION == 3 and s.version == 1  # a new database starts at 1 and migrates
     tables = {str(r[0]) for r in s.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert tables - {"sqlite_sequence"} == set(COLUMNS)
     for table, cols in COLUMNS.items():
@@ -106,15 +111,16 @@ def test_a_database_written_with_plain_sql_opens(tmp_path: Path) -> None:
     db.commit()
     db.close()
     s = Store(path)
-    assert s.version == 1  # migrated to version 2 on opening
+    assert s.version == 1  # migrated to version 3 on opening
     (exp,) = s.experiments()
     assert (exp.state, exp.iteration, exp.strategy_stop, exp.finished_at, exp.reason, exp.request_id) == (
         "done", 2, True, 2.0, "trial budget of 1 spent", None)
     (trial,) = s.trials("old-0001-abc")
     assert (trial.success, trial.total_cost, trial.mcap_path, trial.mcap_sha256) == (False, 1.5, None, None)
     assert s.workers()[0].alive is False
+    assert s.named_models() == [] and s.pin("old-0001-abc") is None  # the tables of version 3 are there, empty
     s.close()
-    assert Store(path).version == 2  # and stays migrated
+    assert Store(path).version == STORE_VERSION  # and stays migrated
 
 
 def test_another_store_version_is_refused(tmp_path: Path) -> None:
@@ -126,3 +132,30 @@ def test_another_store_version_is_refused(tmp_path: Path) -> None:
     db.close()
     with pytest.raises(RuntimeError, match="store version 99 is newer"):
         Store(path)
+
+
+def test_a_version_2_database_gains_the_named_model_tables(tmp_path: Path) -> None:
+    """A database an orchestrator of store version 2 wrote opens; names and pins round trip as typed rows."""
+    path = tmp_path / "gplab.db"
+    db = sqlite3.connect(str(path))
+    db.executescript(SCHEMA)
+    db.execute("INSERT INTO meta VALUES ('version', '2')")
+    for statement in MIGRATIONS[0][1]:  # what version 2 added
+        db.execute(statement)
+    db.execute("INSERT INTO experiments VALUES ('v2-0001-abc', 1, 'v2', '{}', 'cartpole', 'bo', 0, 'done', 1, 0,"
+               " 1.0, 2.0, 'spent', 'req-1')")
+    db.commit()
+    db.close()
+    s = Store(path)
+    assert s.version == 2 and s.experiment("v2-0001-abc") is not None
+    with s.transaction():
+        s.hold_model_name("cp-meta", "v2-0001-abc", "cartpole", "gpmpc", 5.0)
+        assert s.point_model_name("cp-meta", "other-0002-def", 1, "a" * 64, 10, 6.0) == 0  # not its name
+        assert s.point_model_name("cp-meta", "v2-0001-abc", 1, "a" * 64, 10, 7.0) == 1
+        s.insert_pin(ModelPinRow("new-0002-def", "cp-meta", "v2-0001-abc", 1, "a" * 64, 10, 8.0))
+    assert s.named_models() == [s.named_model("cp-meta")] == [
+        NamedModelRow("cp-meta", "v2-0001-abc", 1, "a" * 64, 10, "cartpole", "gpmpc", 5.0, 7.0)]
+    assert s.pin("new-0002-def") == ModelPinRow("new-0002-def", "cp-meta", "v2-0001-abc", 1, "a" * 64, 10, 8.0)
+    assert s.named_model("nope") is None and s.pin("v2-0001-abc") is None
+    s.close()
+    assert Store(path).version == STORE_VERSION

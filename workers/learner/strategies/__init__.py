@@ -2,14 +2,15 @@
 
 Importing this package registers the built-in strategies: ``random`` (uniform search, the baseline),
 ``bo`` (BoTorch Bayesian optimisation), ``pilco`` (GP dynamics + policy search) and ``gpmpc`` (GP
-dynamics + model-predictive control planned on the worker); the modules of the last three, and BoTorch
+dynamics + model-predictive control planned on the worker) and ``gpmpc_meta`` (meta-RL across robot
+configurations with a latent-variable GP, and its baselines, on GP-MPC); the modules of the last four, and BoTorch
 / MuJoCo / the numerics with them, load on first use. The
 learner service calls ``get_strategy(job.spec.algorithm.kind).propose(job, data)``.
 
 Modules: ``base`` (the :class:`Strategy` template and errors), ``registry`` (kind -> strategy),
 ``seeding`` (seeds of every random stream and trial), ``params`` (parameter vectors <-> policy specs),
 ``observations`` (a job's usable data), ``dynamics`` (the GP dynamics model from trial files, shared by
-PILCO and GP-MPC), and one module per strategy (``random``, ``bo``, ``pilco``, ``gpmpc``).
+PILCO and GP-MPC), and one module per strategy (``random``, ``bo``, ``pilco``, ``gpmpc``, ``meta``).
 """
 
 from __future__ import annotations
@@ -53,16 +54,23 @@ def _pilco_factory() -> Strategy[Any]:
     return PilcoStrategy()
 
 
-register_strategy(RandomSearchStrategy.kind, RandomSearchStrategy)
-register_strategy("bo", _bo_factory)
 def _gpmpc_factory() -> Strategy[Any]:
     from workers.learner.strategies.gpmpc import GPMPCStrategy
 
     return GPMPCStrategy()
 
 
+def _meta_factory() -> Strategy[Any]:
+    from workers.learner.strategies.meta import MetaGPMPCStrategy
+
+    return MetaGPMPCStrategy()
+
+
+register_strategy(RandomSearchStrategy.kind, RandomSearchStrategy)
+register_strategy("bo", _bo_factory)
 register_strategy("pilco", _pilco_factory)
 register_strategy("gpmpc", _gpmpc_factory)
+register_strategy("gpmpc_meta", _meta_factory)
 
 __all__ = [
     "SEED_BOUND",

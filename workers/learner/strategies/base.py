@@ -17,13 +17,14 @@ injects it, the strategy never opens files itself.
 from __future__ import annotations
 
 import abc
+import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, Generic, TypeVar
 
 from schemas.base import Model
 from schemas.errors import GplabError
-from schemas.messages import LearnJob, Proposal
+from schemas.messages import LearnJob, NamedModelRef, Proposal
 
 #: The ``spec.algorithm`` config a strategy answers (one of ``schemas.specs.AlgorithmConfig``).
 ConfigT = TypeVar("ConfigT", bound=Model)
@@ -41,17 +42,38 @@ class UnknownStrategyError(StrategyError):
 
 @dataclass(frozen=True)
 class TrialData:
-    """Accessor for full trial trajectories, injected by the learner service.
+    """Accessor for full trial trajectories and stored model artifacts, injected by the learner service.
 
     Attributes:
         fetch: ``fetch(index) -> bytes`` returns the MCAP file of the experiment's trial ``index``.
+        fetch_model: ``fetch_model(experiment_id, iteration) -> bytes`` returns a model artifact the
+            orchestrator stored (``orch/model-data``); ``None``: this learner cannot fetch models.
     """
 
     fetch: Callable[[int], bytes]
+    fetch_model: Callable[[str, int], bytes] | None = None
 
     def mcap(self, index: int) -> bytes:
         """Return the MCAP bytes of trial ``index``."""
         return self.fetch(index)
+
+    def model(self, ref: NamedModelRef) -> bytes:
+        """Return the bytes of a named model artifact (e.g. ``job.base_model``), checked against ``ref``.
+
+        Raises:
+            StrategyError: no model fetcher was injected, or the bytes differ from ``ref`` in size or sha256.
+            NotFoundError: the orchestrator has no such artifact.
+        """
+        if self.fetch_model is None:
+            raise StrategyError(f"model {ref.name!r}: this learner was given no way to fetch model artifacts")
+        data = self.fetch_model(ref.experiment_id, ref.iteration)
+        if len(data) != ref.size:
+            raise StrategyError(f"model {ref.name!r} (iteration {ref.iteration} of {ref.experiment_id}): "
+                                f"{len(data)} bytes arrived, the pinned artifact has {ref.size}")
+        if hashlib.sha256(data).hexdigest() != ref.sha256:
+            raise StrategyError(f"model {ref.name!r} (iteration {ref.iteration} of {ref.experiment_id}): the bytes "
+                                f"do not have the pinned sha256 {ref.sha256[:12]}...")
+        return data
 
 
 def stop_proposal(job: LearnJob, kind: str) -> Proposal:
