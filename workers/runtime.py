@@ -28,9 +28,9 @@ from typing import Any, Protocol
 from orchestrator.client.bus import Client
 from orchestrator.client.monitor import Monitor
 from schemas import keys
-from schemas.endpoints import COMPLETE, LEASE, RENEW, Endpoint
+from schemas.endpoints import COMPLETE, LEASE, MODEL_DATA, RENEW, Endpoint
 from schemas.errors import ConflictError, GplabError, StaleLeaseError, UnavailableError
-from schemas.messages import Completion, Lease, LeaseRequest, RenewRequest, WorkerDescriptor
+from schemas.messages import Completion, Lease, LeaseRequest, ModelDataRequest, RenewRequest, WorkerDescriptor
 
 log = logging.getLogger("gplab.worker")
 
@@ -64,6 +64,16 @@ class OrchestratorLink(Protocol):
 
 def new_worker_id(prefix: str) -> str:
     return f"{prefix}-{socket.gethostname()[:20]}-{os.getpid()}-{uuid.uuid4().hex[:4]}".replace("_", "-")
+
+
+def model_fetcher(client: OrchestratorLink) -> Callable[[str, int], bytes]:
+    """``fetch(experiment_id, iteration) -> bytes``: a model artifact the orchestrator stored (``orch/model-data``)."""
+    def fetch(experiment_id: str, iteration: int) -> bytes:
+        data: bytes = client.call(MODEL_DATA, ModelDataRequest(experiment_id=experiment_id, iteration=iteration),
+                                  timeout=30.0)
+        return data
+
+    return fetch
 
 
 class LeaseLoop:

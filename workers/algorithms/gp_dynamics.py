@@ -98,6 +98,18 @@ class GPTrainConfig:
     jitter: float = 1e-8
 
 
+def predict_on_support(x: Tensor, support: Tensor, beta: Tensor, ik: Tensor, log_hyp: Tensor) -> tuple[Tensor, Tensor]:
+    """Mean ``k(x, Z) beta`` ``(N, E)`` and latent variance ``sf^2 - k(x, Z) iK k(Z, x)`` ``(N, E)`` of a GP in
+    moment-matching form (exact, FITC or an exported sparse variational GP) at points ``x`` ``(N, D)``."""
+    d = support.shape[1]
+    if x.dim() != 2 or x.shape[1] != d:
+        raise ValueError(f"x must be (N, {d}), got {tuple(x.shape)}")
+    ks = se_kernel(x, support, log_hyp)
+    mean = (ks @ beta.T[:, :, None])[..., 0].T
+    var = torch.exp(2 * log_hyp[d])[:, None] - ((ks @ ik) * ks).sum(-1)
+    return mean, var.T
+
+
 @dataclass(frozen=True, eq=False)
 class GPDynamics:
     """Trained model plus the cached solves used for prediction.
@@ -142,12 +154,7 @@ class GPDynamics:
 
     def predict(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Posterior mean ``(N, E)`` and latent variance ``(N, E)`` at points ``x`` ``(N, D)``."""
-        if x.dim() != 2 or x.shape[1] != self.input_dim:
-            raise ValueError(f"x must be (N, {self.input_dim}), got {tuple(x.shape)}")
-        ks = se_kernel(x, self.support, self.log_hyp)
-        mean = (ks @ self.beta.T[:, :, None])[..., 0].T
-        var = torch.exp(2 * self.log_hyp[self.input_dim])[:, None] - ((ks @ self.iK) * ks).sum(-1)
-        return mean, var.T
+        return predict_on_support(x, self.support, self.beta, self.iK, self.log_hyp)
 
     def condition(self, new_inputs: Tensor, new_targets: Tensor, jitter: float = 1e-8) -> GPDynamics:
         """The same hyperparameters (and inducing points) with ``k`` more training pairs, cached solves redone.

@@ -29,7 +29,8 @@ from typing import Any
 import gpytorch
 import torch
 
-from workers.algorithms.moment_matching import moment_match_precomputed, se_kernel
+from workers.algorithms.gp_dynamics import predict_on_support
+from workers.algorithms.moment_matching import moment_match_precomputed
 
 Tensor = torch.Tensor
 DTYPE = torch.float64
@@ -68,12 +69,7 @@ class SparseGPDynamics:
 
     def predict(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Posterior mean ``(N, E)`` and latent variance ``(N, E)`` at points ``x`` ``(N, D)``."""
-        if x.dim() != 2 or x.shape[1] != self.input_dim:
-            raise ValueError(f"x must be (N, {self.input_dim}), got {tuple(x.shape)}")
-        ks = se_kernel(x, self.support, self.log_hyp)
-        mean = (ks @ self.beta.T[:, :, None])[..., 0].T
-        var = torch.exp(2 * self.log_hyp[self.input_dim])[:, None] - ((ks @ self.iK) * ks).sum(-1)
-        return mean, var.T
+        return predict_on_support(x, self.support, self.beta, self.iK, self.log_hyp)
 
     def to_tensors(self) -> dict[str, Tensor]:
         """What a model artifact carries: ``log_hyp``, ``support``, ``beta``, ``iK``."""

@@ -23,13 +23,12 @@ from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
 from orchestrator.client.monitor import Monitor, normalize_url, safe_name
-from schemas.endpoints import MODEL_DATA, TRIAL_DATA, TRIALS
+from schemas.endpoints import TRIAL_DATA, TRIALS
 from schemas.errors import GplabError
 from schemas.messages import (
     Completion,
     LearnJob,
     Lease,
-    ModelDataRequest,
     TrialDataRequest,
     TrialRecord,
     TrialsReply,
@@ -38,7 +37,15 @@ from schemas.messages import (
 )
 from workers.learner.strategies import TrialData, get_strategy
 from workers.monitoring.learner import log_proposal
-from workers.runtime import JobContext, LeaseLoop, OrchestratorLink, new_worker_id, run_service, service_parser
+from workers.runtime import (
+    JobContext,
+    LeaseLoop,
+    OrchestratorLink,
+    model_fetcher,
+    new_worker_id,
+    run_service,
+    service_parser,
+)
 
 log = logging.getLogger("gplab.learner")
 
@@ -47,16 +54,6 @@ def trial_fetcher(client: OrchestratorLink, experiment_id: str) -> Callable[[int
     """``fetch(index) -> bytes``: one trial's MCAP file of ``experiment_id`` from the orchestrator."""
     def fetch(index: int) -> bytes:
         data: bytes = client.call(TRIAL_DATA, TrialDataRequest(experiment_id=experiment_id, index=index),
-                                  timeout=30.0)
-        return data
-
-    return fetch
-
-
-def model_fetcher(client: OrchestratorLink) -> Callable[[str, int], bytes]:
-    """``fetch(experiment_id, iteration) -> bytes``: a model artifact the orchestrator stored (``orch/model-data``)."""
-    def fetch(experiment_id: str, iteration: int) -> bytes:
-        data: bytes = client.call(MODEL_DATA, ModelDataRequest(experiment_id=experiment_id, iteration=iteration),
                                   timeout=30.0)
         return data
 

@@ -28,10 +28,9 @@ import workers.sim.gait  # noqa: F401  (registers the "gait" policy kind)
 from orchestrator.client.bus import Client
 from orchestrator.client.monitor import Monitor, normalize_url, safe_name
 from robots.base import Robot
-from schemas.endpoints import MODEL_DATA
 from schemas.errors import NotFoundError, SpecError
 from schemas.gpmpc import GPMPCPolicySpec, ModelRef
-from schemas.messages import Completion, Lease, ModelDataRequest, RolloutJob, WorkerDescriptor
+from schemas.messages import Completion, Lease, RolloutJob, WorkerDescriptor
 from schemas.robots import robot_info
 from workers.monitoring.sim import TrialStream
 from workers.recording import write_trial_mcap
@@ -39,7 +38,7 @@ from workers.runtime import (
     Handler,
     JobContext,
     LeaseLoop,
-    OrchestratorLink,
+    model_fetcher,
     new_worker_id,
     run_service,
     service_parser,
@@ -118,16 +117,6 @@ def constraint_lines(spec: GPMPCPolicySpec, state_names: Sequence[str]) -> dict[
         if len(nonzero) == 1 and nonzero[0] < len(state_names):
             out[state_names[nonzero[0]]] = c.upper / c.coeffs[nonzero[0]]
     return out
-
-
-def model_fetcher(client: OrchestratorLink) -> Callable[[str, int], bytes]:
-    """``fetch(experiment_id, iteration) -> bytes``: a model artifact from the orchestrator."""
-    def fetch(experiment_id: str, iteration: int) -> bytes:
-        data: bytes = client.call(MODEL_DATA, ModelDataRequest(experiment_id=experiment_id, iteration=iteration),
-                                  timeout=30.0)
-        return data
-
-    return fetch
 
 
 def rollout_handler(worker_id: str, realtime: float = 0.0, monitor: Monitor | None = None,

@@ -96,6 +96,17 @@ def gp_diagnostics(dyn: GPDynamics, input_names: Sequence[str], output_names: Se
     return out
 
 
+def trajectories(job: LearnJob, trials: Sequence[TrialRecord], data: TrialData) -> tuple[list[Tensor], list[Tensor]]:
+    """States ``(T+1, S)`` and actions ``(T, U)`` of each of ``trials`` that holds at least one control step."""
+    xs, us = [], []
+    for t in trials:
+        states, actions = trajectory(job.experiment_id, t.index, data)
+        if actions.shape[0] >= 1:
+            xs.append(torch.as_tensor(states, dtype=DTYPE))
+            us.append(torch.as_tensor(actions, dtype=DTYPE))
+    return xs, us
+
+
 def fit_dynamics(job: LearnJob, robot: Robot, usable: Sequence[TrialRecord], data: TrialData, config: GPTrainConfig,
                  stream: str) -> tuple[GPDynamics, int]:
     """Fit the GP dynamics model on every usable trial of ``job``.
@@ -114,12 +125,7 @@ def fit_dynamics(job: LearnJob, robot: Robot, usable: Sequence[TrialRecord], dat
     Raises:
         StrategyError: no usable trial holds a control step.
     """
-    xs, us = [], []
-    for t in usable:
-        states, actions = trajectory(job.experiment_id, t.index, data)
-        if actions.shape[0] >= 1:
-            xs.append(torch.as_tensor(states, dtype=DTYPE))
-            us.append(torch.as_tensor(actions, dtype=DTYPE))
+    xs, us = trajectories(job, usable, data)
     if not xs:
         raise StrategyError(f"{job.spec.algorithm.kind}: no finished trial holds any control step")
     inputs, targets = build_training_data(xs, us, tuple(robot.angle_indices))

@@ -44,7 +44,7 @@ from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, build_trai
 from workers.algorithms.gpmpc import lift_constraint, lift_cost, solve_mpc
 from workers.algorithms.lvgp import LatentGP, LVGPConfig, SparseGPDynamics, infer_latent, train_lvgp
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
-from workers.learner.strategies.dynamics import trajectory
+from workers.learner.strategies.dynamics import trajectories
 from workers.learner.strategies.gpmpc import plan_report, whole_trial_plan
 from workers.learner.strategies.observations import is_usable
 from workers.learner.strategies.seeding import stream_seed, trial_seeds
@@ -90,12 +90,7 @@ class Configs:
 
 
 def _data(job: LearnJob, trials: Sequence[TrialRecord], robot: Robot, data: TrialData) -> tuple[Tensor, Tensor]:
-    xs, us = [], []
-    for t in trials:
-        states, actions = trajectory(job.experiment_id, t.index, data)
-        if actions.shape[0] >= 1:
-            xs.append(torch.as_tensor(states, dtype=DTYPE))
-            us.append(torch.as_tensor(actions, dtype=DTYPE))
+    xs, us = trajectories(job, trials, data)
     if not xs:
         d = robot.state_dim + len(robot.angle_indices) + robot.action_dim
         return torch.zeros(0, d, dtype=DTYPE), torch.zeros(0, robot.state_dim, dtype=DTYPE)
