@@ -59,6 +59,8 @@ def add_launcher_commands(sub: Any) -> None:
         p.add_argument("--viewer-port", type=int, default=9876, help="port of the hub started by --viewer")
         if name == "demo":
             p.add_argument("--spec", type=Path, default=None, help=f"spec to run (default {DEFAULT_DEMO_SPEC})")
+            p.add_argument("--verbose", action="store_true", help="the processes' logs on the terminal too (by "
+                           "default they go to <data-dir>/logs/ and the terminal shows one live display)")
 
 
 def demo_robots(spec: ExperimentSpec) -> str:
@@ -218,7 +220,7 @@ def start_all(args: argparse.Namespace) -> tuple[Processes, str]:
     except ValueError as e:
         raise SystemExit(f"gplab: {e}") from None
     procs = Processes()
-    if args.cmd == "demo":
+    if args.cmd == "demo" and not args.verbose:
         procs.log_dir = data_dir / "logs"
     if args.viewer:
         procs.hub, url = start_hub(args.viewer_port)
@@ -295,7 +297,8 @@ def run_launcher(args: argparse.Namespace) -> int:
 
 def run_demo(args: argparse.Namespace, spec: ExperimentSpec, endpoint: str, stop: dict[str, bool]) -> int:
     from orchestrator.client.bus import wait_ready
-    from orchestrator.client.console import format_status, progress_line
+    from orchestrator.client.console import LINE_EVENTS, format_status, progress_line
+    from orchestrator.client.live import LiveView, follow
     from orchestrator.client.sdk import Lab
 
     spec_path = args.spec
@@ -303,18 +306,18 @@ def run_demo(args: argparse.Namespace, spec: ExperimentSpec, endpoint: str, stop
         wait_ready(lab.session, args.lab)
         exp = lab.submit(spec)
         print(f"submitted {spec_path} as {exp.id}", flush=True)
-        best: list[float | None] = [None]
+        view = LiveView(exp.status(), lab.workers if sys.stdout.isatty() and not args.verbose else None)
 
-        def on_event(ev: Any) -> None:
+        def stop_requested(ev: Any) -> None:
             if stop["now"]:
                 raise KeyboardInterrupt
-            if ev.best_cost is not None:
-                best[0] = ev.best_cost
-            if ev.kind in ("trial_done", "trial_failed", "proposal", "requeued", "finished"):
-                print(progress_line(ev, best[0]), flush=True)
+
+        def line(ev: Any) -> None:
+            if ev.kind in LINE_EVENTS:
+                print(progress_line(ev, view.best), flush=True)
 
         try:
-            final = exp.wait(on_event=on_event, poll_s=0.5)
+            final = follow(exp.wait, view, sys.stdout, line, stop_requested, live=not args.verbose, poll_s=0.5)
         except KeyboardInterrupt:
             print("interrupted; the experiment stays in the database and resumes with `gplab up`", flush=True)
             return 130

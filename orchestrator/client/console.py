@@ -74,24 +74,20 @@ def format_worker(w: WorkerStatus) -> str:
 
 
 def watch(lab: Lab, experiment_id: str, out: TextIO = sys.stdout) -> ExperimentStatus:
-    """Print a progress bar and one line per trial until the experiment ends; returns its final status."""
+    """Follow an experiment until it ends and return its final status: on a terminal one live panel
+    (:class:`orchestrator.client.live.LiveView`: progress, expected and real cost, workers), elsewhere one
+    progress line per event."""
+    from orchestrator.client.live import LiveView, follow
+
     exp = lab.experiment(experiment_id)
     st = exp.status()
-    best = st.best_cost
-    tty = out.isatty()
     out.write(format_status(st) + "\n")
+    view = LiveView(st, lab.workers if out.isatty() else None)
 
-    def on_event(ev: ProgressEvent) -> None:
-        nonlocal best
-        if ev.best_cost is not None:
-            best = ev.best_cost
-        line = progress_line(ev, best)
-        if ev.kind in LINE_EVENTS or not tty:
-            out.write(("\r" if tty else "") + line + "\n")
-        else:
-            out.write("\r" + line)
+    def line(ev: ProgressEvent) -> None:
+        out.write(progress_line(ev, view.best) + "\n")
         out.flush()
 
-    final = exp.wait(on_event=on_event)
+    final = follow(exp.wait, view, out, line)
     out.write(format_status(final) + "\n")
     return final
