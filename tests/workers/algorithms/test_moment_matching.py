@@ -169,3 +169,26 @@ def test_nonlinear_shape_errors() -> None:
         trig_moments(m, s, [3])
     with pytest.raises(ValueError, match="W"):
         expected_saturating_cost(m, s, torch.zeros(3, dtype=DT), torch.eye(2, dtype=DT))
+
+
+def test_moment_match_monte_carlo_at_the_cartpole_size() -> None:
+    """D = 6 inputs, E = 4 outputs, n = 120 points, correlated input: mean, output covariance (off-diagonal
+    terms included) and the input-output covariance ``cov[x, f] = s V`` against 200k samples."""
+    g = _gen(7)
+    n, d, e = 120, 6, 4
+    x = torch.randn(n, d, generator=g, dtype=DT)
+    w = torch.randn(d, e, generator=g, dtype=DT) / d**0.5
+    y = torch.sin(x @ w) + 0.3 * (x[:, :e] ** 2) + 0.05 * torch.randn(n, e, generator=g, dtype=DT)
+    log_hyp = torch.cat([torch.log(1.0 + torch.rand(d, e, generator=g, dtype=DT)),
+                         torch.zeros(1, e, dtype=DT), torch.full((1, e), -2.0, dtype=DT)])
+    m = 0.3 * torch.randn(d, generator=g, dtype=DT)
+    s = _spd(d, g, scale=0.25)
+    mean, cov, v = moment_match(x, y, log_hyp, m, s)
+    xs = sample(m, s, g, n=100_000)
+    mu, var = gp_posterior(x, y, log_hyp, xs)
+    assert_mean(mu, mean)
+    latent = cov - torch.diag(var.mean(0))  # law of total covariance: independent output GPs
+    assert_cov(mu, mu, latent)
+    assert torch.allclose(cov, torch.cov(mu.T) + torch.diag(var.mean(0)), atol=5e-3 * float(cov.abs().max()), rtol=0)
+    assert float(latent[~torch.eye(e, dtype=torch.bool)].abs().max()) > 1e-2  # the cross terms are really tested
+    assert_cov(xs, mu, s @ v)

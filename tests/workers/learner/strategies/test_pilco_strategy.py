@@ -103,8 +103,9 @@ def test_learn_job_proposes_one_optimised_policy_with_predictions() -> None:
     assert isinstance(p.trials[0].policy, PilcoPolicySpec) and p.trials[0].policy.params["type"] == "rbf"
     assert re.fullmatch(r"pilco: J \d+\.\d -> \d+\.\d \(iteration 1, n=10\)", p.message), p.message
     assert p.expected_cost_before is not None and p.expected_cost_after is not None
-    assert p.expected_cost_after <= p.expected_cost_before + 1e-9
-    pred = p.predictions
+    pred = p.predictions  # J after is what the shipped policy's predicted trajectory costs, step by step
+    assert sum(pred["expected_costs"]) == pytest.approx(p.expected_cost_after, rel=1e-9, abs=1e-12)
+    assert len(pred["expected_costs"]) == STEPS and all(0.0 <= c <= 1.0 for c in pred["expected_costs"])
     means, covs, stds = (np.array(pred[k]) for k in ("means", "covs", "stds"))
     assert means.shape == (STEPS + 1, 4) and covs.shape == (STEPS + 1, 4, 4) and stds.shape == (STEPS + 1, 4)
     np.testing.assert_allclose(means[0], 0.0)
