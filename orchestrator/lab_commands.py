@@ -28,7 +28,9 @@ def add_lab_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
     p.add_argument("--certs", type=Path, default=None, metavar="DIR",
                    help="restrict every identity certificate in DIR but the orchestrator's")
-    p.add_argument("--username", action="append", default=[], help="also restrict this usrpwd user (repeatable)")
+    p.add_argument("--username", action="append", default=[], metavar="NAME:ROLE",
+                   help="also restrict this usrpwd user with the rules of its role: worker, learner, user or router "
+                        "(repeatable)")
     p.add_argument("--out", type=Path, default=None, help="write here (default: print)")
 
     p = sub.add_parser("router", help="run a plain Zenoh router between a room of workers and the orchestrator",
@@ -45,7 +47,7 @@ def add_lab_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
                    help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
     p.add_argument("--acl", default=None, metavar="FILE",
                    help="the bus's access control (JSON from `gplab acl`): only the orchestrator serves orch/* "
-                   "and publishes events")
+                   "and publishes events, each worker leases only under its own identity, users never lease")
 
 
 def add_certs_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -93,7 +95,8 @@ def run_acl(args: argparse.Namespace) -> int:
         sys.stdout.write(text)
     else:
         args.out.write_text(text)
-        print(f"wrote {args.out}: {len(cns) + len(args.username)} identities may not serve orch/* or publish events")
+        print(f"wrote {args.out}: {len(cns) + len(args.username)} identities restricted (none may serve orch/* or "
+              "publish events; workers and learners lease only under their own name; users never lease)")
     return 0
 
 

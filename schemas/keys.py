@@ -3,6 +3,14 @@
 Every key starts with ``gplab/<lab>/``. The orchestrator serves the ``orch/*`` queryables, workers
 declare liveliness tokens under ``alive/``, and progress events are published under ``events/``.
 
+The three endpoints of a lease (:data:`BOUND_ENDPOINTS`) end in the caller's bus **identity**, the name
+the lab's access rules know it by (its certificate's CN, or its ``usrpwd`` user; :data:`ANONYMOUS`
+without credentials): the orchestrator binds a lease to the identity in the key that took it, and the
+rules of ``gplab acl`` let each identity query only its own keys. A query carries no verified sender,
+so the key is where the identity lives. The bare key (``orch/lease``) is the anonymous one. Every
+other endpoint is answered on its exact key only: a wildcard query would slip past the access rules,
+which match the keys they name, so the orchestrator refuses it (:func:`caller`).
+
 ==========================================  =========  ==========================================
 key                                         kind       payload
 ==========================================  =========  ==========================================
@@ -11,9 +19,9 @@ gplab/<lab>/orch/status                     queryable  StatusRequest -> StatusRe
 gplab/<lab>/orch/trials                     queryable  TrialsRequest -> TrialsReply
 gplab/<lab>/orch/cancel                     queryable  CancelRequest -> StatusReply
 gplab/<lab>/orch/workers                    queryable  WorkersRequest -> WorkersReply
-gplab/<lab>/orch/lease                      queryable  LeaseRequest -> LeaseReply (long poll)
-gplab/<lab>/orch/renew                      queryable  RenewRequest -> RenewReply
-gplab/<lab>/orch/complete                   queryable  Completion -> CompletionReply
+gplab/<lab>/orch/lease/<identity>           queryable  LeaseRequest -> LeaseReply (long poll)
+gplab/<lab>/orch/renew/<identity>           queryable  RenewRequest -> RenewReply
+gplab/<lab>/orch/complete/<identity>        queryable  Completion -> CompletionReply
 gplab/<lab>/orch/trial-data                 queryable  TrialDataRequest -> raw MCAP bytes
 gplab/<lab>/orch/model-data                 queryable  ModelDataRequest -> raw model artifact bytes
 gplab/<lab>/orch/models                     queryable  ModelsRequest -> ModelsReply (named models)
@@ -32,6 +40,11 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 ORCH_ENDPOINTS = ("submit", "status", "trials", "cancel", "workers", "lease", "renew", "complete",
                   "trial-data", "model-data", "models")
+
+#: The endpoints of a lease: their key ends in the caller's identity, ``orch/<endpoint>/<identity>``.
+BOUND_ENDPOINTS = ("lease", "renew", "complete")
+#: The identity of a caller without credentials (loopback, ``--insecure``); the bare key means it too.
+ANONYMOUS = "anonymous"
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
@@ -55,6 +68,39 @@ def orch(lab: str, endpoint: str) -> str:
     if endpoint not in ORCH_ENDPOINTS:
         raise ValueError(f"unknown orchestrator endpoint {endpoint!r}; expected one of {ORCH_ENDPOINTS}")
     return f"{root(lab)}/orch/{endpoint}"
+
+
+def orch_as(lab: str, endpoint: str, identity: str = ANONYMOUS) -> str:
+    """The key a caller with bus identity ``identity`` queries ``endpoint`` on (its own key for a lease's)."""
+    key = orch(lab, endpoint)
+    return f"{key}/{check_name(identity, 'identity')}" if endpoint in BOUND_ENDPOINTS else key
+
+
+def orch_served(lab: str, endpoint: str) -> str:
+    """The key expression the orchestrator declares for ``endpoint``: a lease's endpoint with every key below it."""
+    key = orch(lab, endpoint)
+    return f"{key}/**" if endpoint in BOUND_ENDPOINTS else key
+
+
+def caller(lab: str, endpoint: str, key: str) -> str:
+    """The identity a query's key names: its last chunk for a lease's endpoint (:data:`ANONYMOUS` for the bare
+    key), ``""`` for any other endpoint.
+
+    Raises:
+        ValueError: with the reason: a key that is not the endpoint's own (a wildcard or another chunk, which
+            the access rules do not see), or an identity that is empty, too long or outside the name rules.
+    """
+    own = orch(lab, endpoint)
+    if key == own:
+        return ANONYMOUS if endpoint in BOUND_ENDPOINTS else ""
+    if endpoint not in BOUND_ENDPOINTS or not key.startswith(own + "/"):
+        tail = f"{own}/<identity>" if endpoint in BOUND_ENDPOINTS else own
+        raise ValueError(f"{key} is not a key of endpoint {endpoint}: query {tail} itself (wildcards are refused, "
+                         "the lab's access rules see exact keys only)")
+    identity = key[len(own) + 1:]
+    if "/" in identity:
+        raise ValueError(f"identity {identity!r} in {key} is not allowed: one chunk after {own}/, your bus identity")
+    return check_name(identity, "identity")
 
 
 def alive(lab: str, worker_id: str) -> str:

@@ -8,7 +8,10 @@ lease id, so a retry after a lost reply is never counted twice, and a stale leas
 
 The loop talks to the orchestrator only through a :class:`~orchestrator.client.bus.Client` (typed
 calls of ``lease``, ``renew`` and ``complete``, and the presence token), so its logic is unit-tested
-against a fake client; :meth:`LeaseLoop.connect` opens the real one.
+against a fake client; :meth:`LeaseLoop.connect` opens the real one. The client's bus identity (its
+certificate's CN, its ``usrpwd`` user, or ``anonymous``) ends the key of each of those three calls,
+``orch/lease/<identity>``: the orchestrator binds a lease to the identity that took it, and refuses a
+renewal or completion from any other (as for a stale lease, the loop then abandons the job).
 """
 
 from __future__ import annotations
@@ -103,6 +106,12 @@ class LeaseLoop:
         self.stop_grace_s = 10.0
         self.jobs_done = 0
         self._next: Lease | None = None
+        #: The bus identity in this loop's lease keys (as the lab's access rules know it).
+        self.identity: str = getattr(client, "identity", keys.ANONYMOUS)
+        #: Seconds of unanswered lease requests before the loop says so (once per outage).
+        self.quiet_warn_s = 30.0
+        self._quiet_since: float | None = None
+        self._quiet_warned = False
 
     @classmethod
     def connect(cls, descriptor: WorkerDescriptor, handler: Handler, connect: str | list[str] | None = None,
@@ -131,8 +140,8 @@ class LeaseLoop:
                 self.client.close()
 
     def run(self) -> None:
-        log.info("worker %s (%s%s) ready", self.descriptor.worker_id, self.descriptor.role,
-                 f", {self.descriptor.robot}" if self.descriptor.robot else "")
+        log.info("worker %s (%s%s) ready, bus identity %s", self.descriptor.worker_id, self.descriptor.role,
+                 f", {self.descriptor.robot}" if self.descriptor.robot else "", self.identity)
         while not self._stop.is_set():
             if self.max_jobs is not None and self.jobs_done >= self.max_jobs:
                 return
@@ -148,15 +157,29 @@ class LeaseLoop:
         req = LeaseRequest(worker=self.descriptor, wait_s=self.wait_s)
         try:
             reply = self.client.call(LEASE, req, timeout=self.wait_s + 5)
-        except UnavailableError:
+        except UnavailableError as e:
+            self._unanswered(e)
             self._stop.wait(0.5)  # orchestrator away (restarting?): poll again shortly
             return None
         except GplabError as e:
+            self._quiet_since = None
             log.error("lease refused: %s", e)
             self._stop.wait(1.0)
             return None
+        self._quiet_since = None
         lease: Lease | None = reply.lease
         return lease
+
+    def _unanswered(self, e: UnavailableError) -> None:
+        """Say once when lease requests go unanswered for :attr:`quiet_warn_s`: the orchestrator is away, or
+        the lab's access rules (``gplab acl``) do not let this identity query its lease key."""
+        now = time.monotonic()
+        if self._quiet_since is None:
+            self._quiet_since, self._quiet_warned = now, False
+        elif not self._quiet_warned and now - self._quiet_since >= self.quiet_warn_s:
+            self._quiet_warned = True
+            log.warning("no answer to lease requests for %.0f s (bus identity %s): %s", now - self._quiet_since,
+                        self.identity, e)
 
     def _work(self, lease: Lease) -> None:
         ctx = JobContext(lease)

@@ -5,7 +5,8 @@ always off (the lab's topology is explicit). :func:`call` sends a typed request 
 the table in :mod:`schemas.endpoints` and returns its typed reply; a refusal comes back as a Zenoh
 error reply holding an :class:`~schemas.messages.ErrorReply`, which :func:`query` turns back into the
 matching :class:`~schemas.errors.GplabError`. :class:`Client` binds a session to one lab (what the
-SDK, the lease loop and the learner's trial fetcher hold).
+SDK, the lease loop and the learner's trial fetcher hold) and to this process's bus identity
+(:func:`config_identity`), which ends the keys of a lease's endpoints (:func:`schemas.keys.orch_as`).
 """
 
 from __future__ import annotations
@@ -124,6 +125,32 @@ def check_listen(endpoints: list[str], config_file: str | None = None, insecure:
         ", ".join(bad))
 
 
+def config_identity(conf: zenoh.Config) -> str:
+    """This process's bus identity, the name the lab's access rules (``gplab acl``) know it by.
+
+    Its client certificate's CN when the config does mutual TLS, else its ``usrpwd`` user, else
+    :data:`~schemas.keys.ANONYMOUS` (loopback, ``--insecure``). A process with both a certificate and a
+    user is known by the certificate's name here; give it one credential (or the same name in both).
+    A user name outside the name rules is returned as it is: the lease keys it would end refuse it
+    (:func:`schemas.keys.orch_as`), the other calls do not need it.
+
+    Raises:
+        ValueError: the certificate cannot be read, or its CN is outside the name rules.
+    """
+    tls = json.loads(conf.get_json("transport/link/tls")) or {}
+    path = tls.get("connect_certificate")
+    if tls.get("enable_mtls") and path:
+        from orchestrator.security.identities import bus_name  # cryptography only when a certificate is named
+
+        try:
+            with open(path, "rb") as f:
+                return bus_name(f.read(), f"certificate {path}")
+        except OSError as e:
+            raise ValueError(f"cannot read this process's certificate {path}: {e}") from None
+    user = (json.loads(conf.get_json("transport/auth/usrpwd")) or {}).get("user")
+    return str(user) if user else keys.ANONYMOUS
+
+
 def insert_acl(conf: zenoh.Config, acl_file: str | None) -> None:
     """Put the ``access_control`` section of ``acl_file`` (JSON, as ``gplab acl`` writes it) into ``conf``."""
     if acl_file is None:
@@ -186,6 +213,7 @@ def query(session: zenoh.Session, key: str, payload: bytes, timeout: float = 10.
         UnavailableError: nobody answered within ``timeout``.
         GplabError: the orchestrator refused the request (the subclass matches its error code).
     """
+    t0 = time.monotonic()
     replies = session.get(key, payload=payload, timeout=timeout)
     for reply in replies:
         if reply.ok is not None:
@@ -202,18 +230,26 @@ def query(session: zenoh.Session, key: str, payload: bytes, timeout: float = 10.
         except ValidationError:
             raise GplabError(raw.decode(errors="replace")) from None
         raise error_from_code(e.code, e.message)
+    if time.monotonic() - t0 < timeout / 2:  # ended at once: nothing serves this key for this caller
+        raise UnavailableError(f"no answer on {key}: nothing serves it for this caller. Is the orchestrator running "
+                               "on this lab, and do the lab's access rules (gplab acl) let this identity query it?")
     raise UnavailableError(f"no answer on {key} within {timeout:g} s: is the orchestrator running on this lab?")
 
 
-def call(session: zenoh.Session, lab: str, endpoint: Endpoint[Req, Rep], body: Req, timeout: float = 10.0) -> Rep:
+def call(session: zenoh.Session, lab: str, endpoint: Endpoint[Req, Rep], body: Req, timeout: float = 10.0,
+         identity: str = keys.ANONYMOUS) -> Rep:
     """Send a typed request to one orchestrator endpoint and return its typed reply.
+
+    ``identity`` (this process's bus identity, :func:`config_identity`) ends the key of a lease's
+    endpoints (``lease``, ``renew``, ``complete``): the orchestrator binds a lease to the identity
+    that took it.
 
     Raises:
         UnavailableError: nobody answered within ``timeout``.
         GplabError: the orchestrator refused the request (the subclass matches its error code).
         SpecError: the reply does not validate (a peer speaking another version).
     """
-    return endpoint.decode_reply(query(session, keys.orch(lab, endpoint.name), encode(body), timeout))
+    return endpoint.decode_reply(query(session, keys.orch_as(lab, endpoint.name, identity), encode(body), timeout))
 
 
 class Client:
@@ -223,22 +259,28 @@ class Client:
         session: An open client session (see :func:`open_client`).
         lab: The lab name (key prefix).
         timeout: Default seconds a call waits for its answer.
+        identity: The session's bus identity (:func:`config_identity`), which ends its lease keys.
     """
 
-    def __init__(self, session: zenoh.Session, lab: str = keys.DEFAULT_LAB, timeout: float = 10.0) -> None:
+    def __init__(self, session: zenoh.Session, lab: str = keys.DEFAULT_LAB, timeout: float = 10.0,
+                 identity: str = keys.ANONYMOUS) -> None:
         self.session = session
         self.lab = lab
         self.timeout = timeout
+        self.identity = identity
 
     @classmethod
     def connect(cls, endpoint: str | list[str] | None = None, lab: str = keys.DEFAULT_LAB, timeout: float = 10.0,
                 wait_forever: bool = False) -> Client:
-        """Open a client session to the orchestrator (see :func:`open_client`) bound to ``lab``."""
-        return cls(open_client(endpoint, wait_forever), lab, timeout)
+        """Open a client session to the orchestrator (see :func:`open_client`) bound to ``lab``, with the bus
+        identity of ``GPLAB_ZENOH_CONFIG``'s credentials (:func:`config_identity`)."""
+        identity = config_identity(base_config(None))  # before anything is opened: a bad certificate says so
+        return cls(open_client(endpoint, wait_forever), lab, timeout, identity)
 
     def call(self, endpoint: Endpoint[Req, Rep], body: Req, timeout: float | None = None) -> Rep:
-        """:func:`call` on this session and lab (``timeout`` defaults to the client's)."""
-        return call(self.session, self.lab, endpoint, body, self.timeout if timeout is None else timeout)
+        """:func:`call` on this session, lab and identity (``timeout`` defaults to the client's)."""
+        return call(self.session, self.lab, endpoint, body, self.timeout if timeout is None else timeout,
+                    self.identity)
 
     def declare_presence(self, worker_id: str) -> Any:
         """Declare this process's liveliness token ``gplab/<lab>/alive/<worker_id>``; ``undeclare()`` it."""

@@ -3,6 +3,8 @@
 The reading side of ``gplab certs`` (:mod:`orchestrator.security.certs` makes and writes them, and
 re-exports these). An identity is the subject's CN (``name``), OU (``role``) and O minus ``"gplab "``
 (``lab``); :func:`verify` checks the signature against the lab CA and the validity dates first.
+:func:`bus_name` is the name a process holding a certificate has on the bus: the identity that the
+lab's access rules key on and that ends its lease keys (``orch/lease/<identity>``).
 """
 
 from __future__ import annotations
@@ -100,6 +102,16 @@ def _identity(cert: x509.Certificate) -> Identity:
 def identity(cert_pem: bytes) -> Identity:
     """What a PEM certificate says about its subject. Nothing is verified: see :func:`verify`."""
     return _identity(_load_cert(cert_pem))
+
+
+def bus_name(cert_pem: bytes, what: str = "the certificate") -> str:
+    """The bus identity of whoever holds this certificate: its subject's CN, within the name rules.
+
+    Raises:
+        ValueError: not a PEM certificate, or a CN that is empty or outside the name rules.
+    """
+    name = _identity(_load_cert(cert_pem, what)).name
+    return check_name(name, f"bus identity (CN) of {what}")
 
 
 def _check_signature(cert: x509.Certificate, ca: x509.Certificate) -> None:

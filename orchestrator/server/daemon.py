@@ -7,10 +7,12 @@ replies and publishes progress events (group commit: durable and fast). Each req
 one place through the endpoint table (:data:`schemas.endpoints.ENDPOINTS`), handled by the one small
 method of its endpoint (``_submit``, ``_lease``, ...), and its reply encoded in one place
 (:func:`_send`). Lease requests that find no work are parked (long poll) and answered when work is
-queued or their wait runs out. A malformed request is refused with a readable error; an unexpected
-error rolls back that one request, rebuilds the in-memory index from the database, and the daemon
-keeps serving. Each published event also goes to :class:`~orchestrator.server.telemetry.Telemetry`
-(the experiment's Rerun recording), which only buffers on this thread and never raises into it.
+queued or their wait runs out. A lease is bound to the identity in the key that took it
+(:class:`~orchestrator.server.holders.LeaseHolders`). A malformed request is refused with a readable
+error; an unexpected error rolls back that one request, rebuilds the in-memory index from the
+database, and the daemon keeps serving. Each published event also goes to
+:class:`~orchestrator.server.telemetry.Telemetry` (the experiment's Rerun recording), which only
+buffers on this thread and never raises into it.
 """
 
 from __future__ import annotations
@@ -23,7 +25,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,7 @@ from orchestrator.client.monitor import Monitor
 from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
 from orchestrator.server.check import data_dir_lock, recover_incoming
 from orchestrator.server.engine import Engine
+from orchestrator.server.holders import LeaseHolders, Parked
 from orchestrator.server.index import capability
 from orchestrator.server.limits import Limits
 from orchestrator.server.receiver import BURST, FileReceiver, Prepared, busy
@@ -42,21 +44,7 @@ from orchestrator.server.receiver import send_reply as _send
 from orchestrator.server.store import Store
 from orchestrator.server.telemetry import Telemetry, warm_up
 from schemas import keys
-from schemas.endpoints import (
-    CANCEL,
-    COMPLETE,
-    ENDPOINTS,
-    LEASE,
-    MODEL_DATA,
-    MODELS,
-    RENEW,
-    STATUS,
-    SUBMIT,
-    TRIAL_DATA,
-    TRIALS,
-    WORKERS,
-    encode,
-)
+from schemas.endpoints import COMPLETE, ENDPOINTS, LEASE, RENEW, encode
 from schemas.errors import BusyError, GplabError
 from schemas.messages import (
     CancelRequest,
@@ -85,16 +73,6 @@ from schemas.messages import (
 log = logging.getLogger("gplab.orchestrator")
 
 SWITCH_INTERVAL_S = 0.0002
-
-
-@dataclass
-class Parked:
-    """A lease request that found no work, answered when work is queued or at ``until``."""
-
-    query: zenoh.Query
-    request: LeaseRequest
-    capability: str
-    until: float
 
 
 #: A query and what answers it: a reply message, raw bytes (a trial file) or an :class:`ErrorReply`.
@@ -134,12 +112,9 @@ class Orchestrator:
         self._presence: collections.deque[tuple[str, Any]] = collections.deque(maxlen=self.limits.max_workers)
         self.refused_busy = 0
         self.parked: list[Parked] = []
-        self._handlers: dict[str, Handler] = {
-            SUBMIT.name: self._submit, STATUS.name: self._status, TRIALS.name: self._trials,
-            CANCEL.name: self._cancel, WORKERS.name: self._workers, LEASE.name: self._lease,
-            RENEW.name: self._renew, COMPLETE.name: self._complete, TRIAL_DATA.name: self._trial_data,
-            MODEL_DATA.name: self._model_data, MODELS.name: self._models,
-        }
+        self.holders = LeaseHolders(lab)  # who took each lease; the keys' identities checked
+        #: One handler per endpoint, the method named after it (``trial-data``: ``_trial_data``).
+        self._handlers: dict[str, Handler] = {name: getattr(self, "_" + name.replace("-", "_")) for name in ENDPOINTS}
         self._stop = threading.Event()
         self._telemetry_warned = False
         self.telemetry = Telemetry(Monitor("orchestrator", self.data_dir, rerun_url)) if monitor else None
@@ -153,7 +128,7 @@ class Orchestrator:
         self.session = zenoh.open(router_config(self.listen, zenoh_config, acl_file))
         self._decls: list[Any] = []
         for ep in keys.ORCH_ENDPOINTS:
-            self._decls.append(self.session.declare_queryable(keys.orch(lab, ep), self._enqueue(ep)))
+            self._decls.append(self.session.declare_queryable(keys.orch_served(lab, ep), self._enqueue(ep)))
         self._decls.append(self.session.liveliness().declare_subscriber(
             keys.alive_all(lab), self._on_liveliness, history=True))
         self._thread = threading.Thread(target=self._run, name="gplab-engine", daemon=True)
@@ -199,6 +174,9 @@ class Orchestrator:
 
     def _enqueue(self, endpoint: str) -> Any:
         def callback(query: zenoh.Query) -> None:
+            if (refusal := self.holders.refusal(endpoint, query)) is not None:  # a wildcard, a malformed identity
+                _send(query, refusal)
+                return
             try:
                 if endpoint == COMPLETE.name:  # its trial file is written and synced before the engine sees it
                     self.receiver.arriving.put_nowait(query)
@@ -317,6 +295,7 @@ class Orchestrator:
                 refusal = ErrorReply(code="internal", message="the orchestrator could not commit; retry")
             replies = [(q, refusal) for q, _ in replies]
         self._watch_storage()
+        self.holders.prune(self.engine.index.leases)
         for q, body in replies:
             _send(q, body)
         for ev in self.engine.take_events():
@@ -396,7 +375,8 @@ class Orchestrator:
 
     def _lease(self, req: LeaseRequest, q: zenoh.Query) -> LeaseReply | None:
         """A lease, or none; with nothing queued and ``wait_s`` > 0 the query is parked (long poll)."""
-        lease = self.engine.lease(req)
+        who = self.holders.identity(LEASE.name, q)
+        lease = self.holders.took(self.engine.lease(req), who)
         if lease is None and req.wait_s > 0:
             wid = req.worker.worker_id
             for old in [p for p in self.parked if p.request.worker.worker_id == wid]:
@@ -404,20 +384,26 @@ class Orchestrator:
                 _send(old.query, LeaseReply())
             if len(self.parked) >= self.limits.max_parked:
                 raise BusyError(f"{self.limits.max_parked} lease requests are waiting already; poll again shortly")
-            self.parked.append(Parked(q, req, capability(req.worker), time.monotonic() + req.wait_s))
+            self.parked.append(Parked(q, req, capability(req.worker), time.monotonic() + req.wait_s, who))
             return None
         return LeaseReply(lease=lease)
 
     def _renew(self, req: RenewRequest, q: zenoh.Query) -> RenewReply:
-        return self.engine.renew(req)
+        self.holders.check(req.lease_id, who := self.holders.identity(RENEW.name, q), "renewal")
+        reply = self.engine.renew(req)
+        self.holders.claim(req.lease_id, who)  # a lease from before a restart: its first accepted renewal binds it
+        return reply
 
     def _complete(self, req: Completion, q: zenoh.Query, incoming: Incoming | None = None) -> CompletionReply:
-        """Complete a lease and, when the worker asked for it, lease its next job in the same round trip."""
+        """Complete a lease (the identity that took it only) and, when the worker asked for it, lease its next
+        job in the same round trip."""
+        self.holders.check(req.lease_id, who := self.holders.identity(COMPLETE.name, q), "completion")
         ack = self.engine.complete(req, incoming)
+        self.holders.claim(req.lease_id, who)
         if req.next_lease is not None and not ack.duplicate:
             try:  # the completion stands even if the piggybacked lease fails
                 with self.store.savepoint():
-                    ack.lease = self.engine.lease(req.next_lease)
+                    ack.lease = self.holders.took(self.engine.lease(req.next_lease), who)
             except Exception as exc:
                 log.warning("piggybacked lease failed: %s", exc)
                 self.engine.rebuild_index()
@@ -444,7 +430,7 @@ class Orchestrator:
             if self.engine.has_work(p.capability):
                 try:
                     with self.store.savepoint():
-                        lease = self.engine.lease(p.request)
+                        lease = self.holders.took(self.engine.lease(p.request), p.identity)
                 except Exception as e:
                     out.append((p.query, ErrorReply(code="internal", message=str(e))))
                     self.engine.rebuild_index()

@@ -1,4 +1,5 @@
-"""Access control on the bus: with `gplab acl`, no identity but the orchestrator serves orch/* or publishes events."""
+"""Access control on the bus: with `gplab acl`, no identity but the orchestrator serves orch/* or publishes events,
+and each role calls only its endpoints (a lease bound to its identity: see test_lease_identity.py)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import zenoh
 
 from orchestrator.client.bus import call, client_config
 from orchestrator.security import certs
-from orchestrator.security.acl import NOT_ORCHESTRATOR, lab_acl, lab_identities
+from orchestrator.security.acl import EVENTS, NO_RUNS, NO_WORK, SERVE, USER_ENDPOINTS, lab_acl, lab_identities
 from schemas import keys
 from schemas.endpoints import STATUS
 from schemas.messages import StatusReply, StatusRequest
@@ -25,10 +26,13 @@ USERS = {"orchestrator": "o-secret", "rogue-worker": "r-secret", "alice": "a-sec
 
 
 def test_the_section_restricts_every_listed_identity(tmp_path: Path) -> None:
-    acl = lab_acl("mylab", ["w1", "w2", "w1"], ["alice"])
+    acl = lab_acl("mylab", ["w1", "w2", "w1"], ["alice"])  # no roles: the two rules of everyone
     assert acl["enabled"] and acl["default_permission"] == "allow"
-    (subject,) = acl["subjects"]
-    assert subject == {"id": NOT_ORCHESTRATOR, "cert_common_names": ["w1", "w2"], "usernames": ["alice"]}
+    assert acl["subjects"] == [{"id": "alice (usernames)", "usernames": ["alice"]},
+                               {"id": "w1 (cert_common_names)", "cert_common_names": ["w1"]},
+                               {"id": "w2 (cert_common_names)", "cert_common_names": ["w2"]}]
+    assert {p["id"]: p["rules"] for p in acl["policies"]} == {f"{n} (no role)": [SERVE, EVENTS]
+                                                              for n in ("alice", "w1", "w2")}
     keys_denied = {k for r in acl["rules"] for k in r["key_exprs"]}
     assert keys_denied == {"gplab/mylab/orch/**", "gplab/mylab/events/**"}
     assert all(r["permission"] == "deny" and r["flows"] == ["ingress"] for r in acl["rules"])
@@ -38,15 +42,40 @@ def test_the_section_restricts_every_listed_identity(tmp_path: Path) -> None:
     certs.init_ca(d, "mylab")
     for name, role in (("orchestrator", "orchestrator"), ("room", "router"), ("w1", "worker"), ("bob", "user")):
         certs.issue(d, name, role)
-    assert lab_identities(d) == ["bob", "room", "w1"]  # every identity but the orchestrator's (and not the CA)
+    # every identity but the orchestrator's (and not the CA), with its role
+    assert lab_identities(d) == {"bob": "user", "room": "router", "w1": "worker"}
     out = tmp_path / "acl.json"
     run = subprocess.run([sys.executable, "-m", "orchestrator", "acl", "--lab", "mylab", "--certs", str(d), "--out",
                           str(out)], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    (subject,) = json.loads(out.read_text())["subjects"]
-    assert run.returncode == 0 and subject["cert_common_names"] == ["bob", "room", "w1"]
+    written = json.loads(out.read_text())
+    assert run.returncode == 0 and [s["cert_common_names"] for s in written["subjects"]] == [["bob"], ["room"], ["w1"]]
+    assert {p["id"] for p in written["policies"]} == {"bob (user)", "room (router)", "w1 (worker)"}
     empty = subprocess.run([sys.executable, "-m", "orchestrator", "acl"], cwd=ROOT, capture_output=True, text=True,
                            timeout=60)
     assert empty.returncode == 2 and "no identity to restrict" in empty.stderr
+
+
+def test_each_role_may_call_only_its_endpoints_and_a_worker_only_its_own_lease_keys() -> None:
+    acl = lab_acl("mylab", {"w1": "worker", "room": "router"}, ["w2:worker", "l1:learner", "alice:user", "w1"])
+    rules = {r["id"]: r["key_exprs"] for r in acl["rules"]}
+    policies = {p["id"]: (p["subjects"], p["rules"]) for p in acl["policies"]}
+    assert policies["w1 (worker)"] == (["w1 (cert_common_names)", "w1 (usernames)"],
+                                       [SERVE, EVENTS, NO_RUNS, "the leases of others than w1"])
+    assert policies["alice (user)"] == (["alice (usernames)"], [SERVE, EVENTS, NO_WORK])
+    assert policies["room (router)"][1] == [SERVE, EVENTS]  # a router forwards its room's requests
+    assert rules[NO_WORK] == [f"gplab/mylab/orch/{ep}/**" for ep in keys.BOUND_ENDPOINTS]  # the bare keys too
+    assert set(rules[NO_RUNS]) == {f"gplab/mylab/orch/{ep}" for ep in USER_ENDPOINTS + keys.BOUND_ENDPOINTS} | {
+        f"gplab/mylab/orch/{ep}/anonymous" for ep in keys.BOUND_ENDPOINTS}
+    theirs = set(rules["the leases of others than w1"])
+    assert "gplab/mylab/orch/complete/w2" in theirs and "gplab/mylab/orch/lease/l1" in theirs
+    assert not any(k.endswith("/w1") for k in theirs) and len(theirs) == 3 * 4  # alice, l1, room, w2
+    for bad, why in ((["w1:boss"], "unknown role 'boss'"), (["anonymous"], "callers without credentials"),
+                     (["o:orchestrator"], "the orchestrator is not restricted"), (["bad name"], "bad user name"),
+                     (["w1:worker", "w1:user"], "given two roles")):
+        with pytest.raises(ValueError, match=why):
+            lab_acl("mylab", usernames=bad)
+    with pytest.raises(ValueError, match="'w1' is a worker certificate and a user user: give it one role"):
+        lab_acl("mylab", {"w1": "worker"}, ["w1:user"])
 
 
 def session(endpoint: str, user: str) -> zenoh.Session:
