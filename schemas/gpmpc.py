@@ -177,7 +177,9 @@ class MetaGPMPCConfig(Model):
     mc_samples: int = Field(1, ge=1, le=256, description="Monte Carlo samples of q(h) per datum and step")
     latent_update_every: int = Field(5, ge=0, le=1000, description="control steps between the worker's online "
                                      "updates of q(h) (0: the learner's belief only)")
-    retrain: bool = Field(False, description="with spec.model.meta: also refit the shared GP on the new data")
+    retrain: bool = Field(False, description="with spec.model.meta: fit a fresh meta model on this experiment's own "
+                          "data instead of keeping the named model's shared GP (the named model's data are not "
+                          "pooled: its artifact carries none)")
     initial_random_trials: int = Field(1, ge=0, le=100, description="per configuration, without a meta model")
     stop_when_solved: bool = True
     sparse_points: int = Field(100, ge=10, le=2000, description="FITC inducing points of the baselines' GPs")
