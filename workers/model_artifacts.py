@@ -22,7 +22,7 @@ import torch
 from schemas.errors import SpecError
 from schemas.gpmpc import MAX_MODEL_BYTES, ModelRef
 from workers.algorithms.gp_dynamics import GPDynamics
-from workers.algorithms.lvgp import SparseGPDynamics
+from workers.algorithms.sparse_gp import SparseGPDynamics
 
 #: Versions of the tensor layout, stored in the artifact (``meta_version``): 1 holds one exact or FITC model;
 #: 2 a bundle of models (``m<k>.<tensor>``, GP-MPC per robot configuration, or meta-RL's latent-variable GP).

@@ -10,7 +10,7 @@ import torch
 
 from schemas.errors import SpecError
 from workers.algorithms.gp_dynamics import GPDynamics
-from workers.algorithms.lvgp import SparseGPDynamics
+from workers.algorithms.sparse_gp import SparseGPDynamics
 from workers.model_artifacts import (
     MAX_POINTS,
     LatentLayout,

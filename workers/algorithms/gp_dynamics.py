@@ -98,6 +98,16 @@ class GPTrainConfig:
     jitter: float = 1e-8
 
 
+def check_float64(tensors: dict[str, Tensor]) -> None:
+    """Every tensor of a model's ``to_tensors`` form must be float64 and finite (``ValueError`` naming it)."""
+    for name, t in tensors.items():
+        if not isinstance(t, Tensor) or t.dtype != DTYPE:
+            kind = t.dtype if isinstance(t, Tensor) else type(t).__name__
+            raise ValueError(f"{name} must be a float64 tensor, got {kind}")
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"{name} has non-finite values")
+
+
 def predict_on_support(x: Tensor, support: Tensor, beta: Tensor, ik: Tensor, log_hyp: Tensor) -> tuple[Tensor, Tensor]:
     """Mean ``k(x, Z) beta`` ``(N, E)`` and latent variance ``sf^2 - k(x, Z) iK k(Z, x)`` ``(N, E)`` of a GP in
     moment-matching form (exact, FITC or an exported sparse variational GP) at points ``x`` ``(N, D)``."""
@@ -192,14 +202,10 @@ class GPDynamics:
         if missing or set(tensors) - known:
             raise ValueError(f"model tensors must be log_hyp, inputs, targets [, inducing]; "
                              f"missing {sorted(missing)}, unknown {sorted(set(tensors) - known)}")
+        check_float64(tensors)
         for name, t in tensors.items():
-            if not isinstance(t, Tensor) or t.dtype != DTYPE:
-                kind = t.dtype if isinstance(t, Tensor) else type(t).__name__
-                raise ValueError(f"{name} must be a float64 tensor, got {kind}")
             if t.dim() != 2 or t.shape[0] < 1:
                 raise ValueError(f"{name} must be a non-empty matrix, got shape {tuple(t.shape)}")
-            if not bool(torch.isfinite(t).all()):
-                raise ValueError(f"{name} has non-finite values")
         x, y, hyp, z = tensors["inputs"], tensors["targets"], tensors["log_hyp"], tensors.get("inducing")
         n, d = x.shape
         if y.shape[0] != n:

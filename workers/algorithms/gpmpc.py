@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -63,6 +62,7 @@ from workers.algorithms.gpmpc_model import (
     DTYPE,
     ExpectedCost,
     LinearConstraint,
+    MPCSolution,
     OpenLoopPrediction,
     chance_z,
     check_latent,
@@ -89,43 +89,6 @@ from workers.algorithms.mpc_sqp import restore, shift_hessian, sqp
 from workers.algorithms.pilco import DynamicsModel
 
 Tensor = torch.Tensor
-
-
-@dataclass(frozen=True, eq=False)
-class MPCSolution:
-    """Outcome of one ``solve_mpc``.
-
-    Attributes:
-        controls: ``(H, U)`` plan, always within ``[u_low, u_high]``.
-        prediction: the open-loop prediction of ``controls`` (detached).
-        expected_cost: ``J`` of ``controls``.
-        margins: ``(H, K)`` constraint margins of ``controls`` (``K = 0`` without constraints).
-        feasible: ``max(margins) <= feas_tol``.
-        max_violation: ``max(0, max(margins))``.
-        iterations: solver (+ phase-1) iterations; evaluations: forward passes; jacobians: Jacobian
-            computations (torch: one batched reverse pass, or one loop of them; numpy: one forward pass
-            with tangents, counted among the evaluations too).
-        phase1: whether the phase-1 (least violation) solve ran.
-        status: the solver's message(s).
-        backend: ``"numpy"`` or ``"torch"``, the evaluator used.
-        hessian: ``(HU, HU)`` the ``"sqp"`` solver's last curvature matrix (BFGS, or Gauss-Newton with its
-            damping) in controls scaled to ``[-1, 1]`` (``None`` for SLSQP); ``MPCController`` shifts it into
-            the next step's solve, where the BFGS curvature starts from it.
-    """
-
-    controls: Tensor
-    prediction: OpenLoopPrediction
-    expected_cost: float
-    margins: Tensor
-    feasible: bool
-    max_violation: float
-    iterations: int
-    evaluations: int
-    jacobians: int
-    phase1: bool
-    status: str
-    backend: str = "torch"
-    hessian: np.ndarray | None = None
 
 
 def solve_mpc(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, angle_idx: Sequence[int], cost: ExpectedCost,

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Protocol
 
+import numpy as np
 import torch
 
 from workers.algorithms.costs import pad_state
@@ -51,6 +52,43 @@ class OpenLoopPrediction:
     def detach(self) -> OpenLoopPrediction:
         return OpenLoopPrediction(self.means.detach(), self.covs.detach(), self.expected_costs.detach(),
                                   self.total.detach())
+
+
+@dataclass(frozen=True, eq=False)
+class MPCSolution:
+    """Outcome of one ``solve_mpc``.
+
+    Attributes:
+        controls: ``(H, U)`` plan, always within ``[u_low, u_high]``.
+        prediction: the open-loop prediction of ``controls`` (detached).
+        expected_cost: ``J`` of ``controls``.
+        margins: ``(H, K)`` constraint margins of ``controls`` (``K = 0`` without constraints).
+        feasible: ``max(margins) <= feas_tol``.
+        max_violation: ``max(0, max(margins))``.
+        iterations: solver (+ phase-1) iterations; evaluations: forward passes; jacobians: Jacobian
+            computations (torch: one batched reverse pass, or one loop of them; numpy: one forward pass
+            with tangents, counted among the evaluations too).
+        phase1: whether the phase-1 (least violation) solve ran.
+        status: the solver's message(s).
+        backend: ``"numpy"`` or ``"torch"``, the evaluator used.
+        hessian: ``(HU, HU)`` the ``"sqp"`` solver's last curvature matrix (BFGS, or Gauss-Newton with its
+            damping) in controls scaled to ``[-1, 1]`` (``None`` for SLSQP); ``MPCController`` shifts it into
+            the next step's solve, where the BFGS curvature starts from it.
+    """
+
+    controls: Tensor
+    prediction: OpenLoopPrediction
+    expected_cost: float
+    margins: Tensor
+    feasible: bool
+    max_violation: float
+    iterations: int
+    evaluations: int
+    jacobians: int
+    phase1: bool
+    status: str
+    backend: str = "torch"
+    hessian: np.ndarray | None = None
 
 
 def predict_controls(m0: Tensor, s0: Tensor, controls: Tensor, dynamics: DynamicsModel,
@@ -242,6 +280,18 @@ def constraint_margins(means: Tensor, covs: Tensor, constraint: LinearConstraint
     return g + z * torch.sqrt(var.clamp_min(1e-24))  # a floor keeps the slope finite for a point mass
 
 
-__all__ = ["DTYPE", "ExpectedCost", "LinearConstraint", "OpenLoopPrediction", "chance_z", "check_latent",
-           "constraint_margins", "expected_costs", "lift_constraint", "lift_cost", "predict_controls",
-           "static_padding"]
+__all__ = [
+    "DTYPE",
+    "ExpectedCost",
+    "LinearConstraint",
+    "MPCSolution",
+    "OpenLoopPrediction",
+    "chance_z",
+    "check_latent",
+    "constraint_margins",
+    "expected_costs",
+    "lift_constraint",
+    "lift_cost",
+    "predict_controls",
+    "static_padding",
+]

@@ -14,7 +14,7 @@ from schemas.gpmpc import GPMPCPolicySpec
 from schemas.messages import LearnJob, NamedModelRef, Proposal, RolloutJob, TrialRecord
 from schemas.specs import ExperimentSpec, RandomPolicySpec
 from workers.algorithms.gp_dynamics import GPDynamics
-from workers.algorithms.lvgp import SparseGPDynamics
+from workers.algorithms.sparse_gp import SparseGPDynamics
 from workers.learner.strategies import TrialData, get_strategy
 from workers.learner.strategies import dynamics as dynamics_module
 from workers.model_artifacts import model_from_bytes
