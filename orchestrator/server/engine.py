@@ -31,11 +31,10 @@ from orchestrator.server import scheduler
 from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
 from orchestrator.server.index import LEARNER, Census, Index, LiveLease, Presence, capability
 from orchestrator.server.limits import Limits
-from orchestrator.server.models import NamedModels
+from orchestrator.server.models import NamedModels, checked_model
 from orchestrator.server.queries import Queries
 from orchestrator.server.store import JobRow, Store
-from schemas.errors import BusyError, ConflictError, SpecError, StaleLeaseError, StorageFullError, TooLargeError
-from schemas.gpmpc import GPMPCPolicySpec
+from schemas.errors import BusyError, ConflictError, SpecError, StaleLeaseError, StorageFullError
 from schemas.messages import (
     Completion,
     CompletionReply,
@@ -439,31 +438,7 @@ class Engine:
             SpecError: the artifact is not base64, or a trial names a model that is not this one and
                 not one stored before (wrong iteration, digest or size).
         """
-        data: bytes | None = None
-        if p.model_b64 is not None:
-            try:
-                data = base64.b64decode(p.model_b64, validate=True)
-            except (binascii.Error, ValueError):
-                raise SpecError("proposal.model_b64: not valid base64") from None
-            if len(data) > self.artifacts.max_model_bytes:
-                raise TooLargeError(f"proposal.model_b64: a model artifact of {len(data)} bytes exceeds the bound "
-                                    f"of {self.artifacts.max_model_bytes}")
-        digest = hashlib.sha256(data).hexdigest() if data is not None else None
-        for k, t in enumerate(p.trials):
-            ref = t.policy.model if isinstance(t.policy, GPMPCPolicySpec) else None
-            if ref is None:
-                continue
-            if ref.iteration == iteration:
-                if data is None or ref.sha256 != digest or ref.size != len(data):
-                    raise SpecError(f"proposal.trials[{k}].policy.model: names the model of iteration {iteration}, "
-                                    "which the proposal does not carry with that digest and size")
-            elif ref.iteration > iteration:
-                raise SpecError(f"proposal.trials[{k}].policy.model: iteration {ref.iteration} is in the future")
-            else:
-                stored = self.artifacts.read_model(exp_id, ref.iteration)
-                if hashlib.sha256(stored).hexdigest() != ref.sha256:
-                    raise SpecError(f"proposal.trials[{k}].policy.model: digest differs from the stored model of "
-                                    f"iteration {ref.iteration}")
+        data, digest = checked_model(self.artifacts, exp_id, iteration, p)
         if data is not None and digest is not None:
             self._write(lambda: self.artifacts.write_model(exp_id, iteration, data))
             self.models.artifact_stored(exp_id, self.index.specs[exp_id][0], iteration, digest, len(data), self.clock())

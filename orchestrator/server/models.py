@@ -17,9 +17,15 @@ experiment, since later experiments may be pinned to it.
 
 from __future__ import annotations
 
+import base64
+import binascii
+import hashlib
+
+from orchestrator.server.artifacts import ArtifactStore
 from orchestrator.server.store import ModelPinRow, NamedModelRow, Store
-from schemas.errors import ConflictError, NotFoundError, SpecError
-from schemas.messages import NamedModel, NamedModelRef
+from schemas.errors import ConflictError, NotFoundError, SpecError, TooLargeError
+from schemas.gpmpc import GPMPCPolicySpec
+from schemas.messages import NamedModel, NamedModelRef, Proposal
 from schemas.specs import ExperimentSpec
 
 
@@ -125,3 +131,41 @@ class NamedModels:
 def _record(r: NamedModelRow) -> NamedModel:
     return NamedModel(name=r.name, experiment_id=r.experiment_id, iteration=r.iteration, sha256=r.sha256, size=r.size,
                       robot=r.robot, algorithm=r.algorithm, created_at=r.created_at, updated_at=r.updated_at)
+
+
+def checked_model(artifacts: ArtifactStore, exp_id: str, iteration: int,
+                  p: Proposal) -> tuple[bytes | None, str | None]:
+    """A proposal's model artifact decoded (bytes and sha256, or ``None``s), with every trial's reference to it
+    or to a model stored before checked.
+
+    Raises:
+        SpecError: the artifact is not base64, or a trial names a model that is not this one and not one stored
+            before (wrong iteration, digest or size).
+        TooLargeError: the artifact exceeds the store's bound.
+    """
+    data: bytes | None = None
+    if p.model_b64 is not None:
+        try:
+            data = base64.b64decode(p.model_b64, validate=True)
+        except (binascii.Error, ValueError):
+            raise SpecError("proposal.model_b64: not valid base64") from None
+        if len(data) > artifacts.max_model_bytes:
+            raise TooLargeError(f"proposal.model_b64: a model artifact of {len(data)} bytes exceeds the bound "
+                                f"of {artifacts.max_model_bytes}")
+    digest = hashlib.sha256(data).hexdigest() if data is not None else None
+    for k, t in enumerate(p.trials):
+        ref = t.policy.model if isinstance(t.policy, GPMPCPolicySpec) else None
+        if ref is None:
+            continue
+        if ref.iteration == iteration:
+            if data is None or ref.sha256 != digest or ref.size != len(data):
+                raise SpecError(f"proposal.trials[{k}].policy.model: names the model of iteration {iteration}, "
+                                "which the proposal does not carry with that digest and size")
+        elif ref.iteration > iteration:
+            raise SpecError(f"proposal.trials[{k}].policy.model: iteration {ref.iteration} is in the future")
+        else:
+            stored = artifacts.read_model(exp_id, ref.iteration)
+            if hashlib.sha256(stored).hexdigest() != ref.sha256:
+                raise SpecError(f"proposal.trials[{k}].policy.model: digest differs from the stored model of "
+                                f"iteration {ref.iteration}")
+    return data, digest
