@@ -42,6 +42,12 @@ class ConflictError(GplabError):
     code = "conflict"
 
 
+class ForbiddenError(GplabError):
+    """The caller's identity may not do this (cancel an experiment another identity submitted)."""
+
+    code = "forbidden"
+
+
 class UnavailableError(GplabError):
     """The orchestrator did not answer (not running, or unreachable on this endpoint)."""
 
@@ -84,7 +90,7 @@ class TooLargeError(GplabError):
 
 _BY_CODE: dict[str, type[GplabError]] = {
     cls.code: cls
-    for cls in (GplabError, SpecError, NotFoundError, StaleLeaseError, ConflictError, UnavailableError,
+    for cls in (GplabError, SpecError, NotFoundError, StaleLeaseError, ConflictError, ForbiddenError, UnavailableError,
                 TooLargeError, BusyError, InternalError, StorageFullError, UnreadableError)
 }
 

@@ -3,21 +3,22 @@
 Every key starts with ``gplab/<lab>/``. The orchestrator serves the ``orch/*`` queryables, workers
 declare liveliness tokens under ``alive/``, and progress events are published under ``events/``.
 
-The three endpoints of a lease (:data:`BOUND_ENDPOINTS`) end in the caller's bus **identity**, the name
-the lab's access rules know it by (its certificate's CN, or its ``usrpwd`` user; :data:`ANONYMOUS`
-without credentials): the orchestrator binds a lease to the identity in the key that took it, and the
-rules of ``gplab acl`` let each identity query only its own keys. A query carries no verified sender,
-so the key is where the identity lives. The bare key (``orch/lease``) is the anonymous one. Every
+The three endpoints of a lease and the two that act on an experiment as its owner (:data:`BOUND_ENDPOINTS`)
+end in the caller's bus **identity**, the name the lab's access rules know it by (its certificate's CN,
+or its ``usrpwd`` user; :data:`ANONYMOUS` without credentials): the orchestrator binds a lease to the
+identity in the key that took it and an experiment to the identity that submitted it (only that one
+cancels it), and the rules of ``gplab acl`` let each identity query only its own keys. A query carries
+no verified sender, so the key is where the identity lives. The bare key (``orch/lease``) is the anonymous one. Every
 other endpoint is answered on its exact key only: a wildcard query would slip past the access rules,
 which match the keys they name, so the orchestrator refuses it (:func:`caller`).
 
 ==========================================  =========  ==========================================
 key                                         kind       payload
 ==========================================  =========  ==========================================
-gplab/<lab>/orch/submit                     queryable  ExperimentSpec -> SubmitReply
+gplab/<lab>/orch/submit/<identity>          queryable  SubmitRequest -> SubmitReply
 gplab/<lab>/orch/status                     queryable  StatusRequest -> StatusReply
 gplab/<lab>/orch/trials                     queryable  TrialsRequest -> TrialsReply
-gplab/<lab>/orch/cancel                     queryable  CancelRequest -> StatusReply
+gplab/<lab>/orch/cancel/<identity>          queryable  CancelRequest -> StatusReply
 gplab/<lab>/orch/workers                    queryable  WorkersRequest -> WorkersReply
 gplab/<lab>/orch/lease/<identity>           queryable  LeaseRequest -> LeaseReply (long poll)
 gplab/<lab>/orch/renew/<identity>           queryable  RenewRequest -> RenewReply
@@ -41,8 +42,12 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 ORCH_ENDPOINTS = ("submit", "status", "trials", "cancel", "workers", "lease", "renew", "complete",
                   "trial-data", "model-data", "models")
 
-#: The endpoints of a lease: their key ends in the caller's identity, ``orch/<endpoint>/<identity>``.
-BOUND_ENDPOINTS = ("lease", "renew", "complete")
+#: The endpoints of a lease: a lease is bound to the identity that took it.
+LEASE_ENDPOINTS = ("lease", "renew", "complete")
+#: The endpoints that act on an experiment as its owner: the identity that submits one owns it, only it cancels.
+OWNER_ENDPOINTS = ("submit", "cancel")
+#: The endpoints whose key ends in the caller's identity, ``orch/<endpoint>/<identity>``.
+BOUND_ENDPOINTS = LEASE_ENDPOINTS + OWNER_ENDPOINTS
 #: The identity of a caller without credentials (loopback, ``--insecure``); the bare key means it too.
 ANONYMOUS = "anonymous"
 

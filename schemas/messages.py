@@ -233,6 +233,7 @@ class ExperimentStatus(Model):
     finished_at: float | None = None
     reason: Text | None = None
     data_dir: str | None = None
+    owner: str | None = Field(None, description="the bus identity that submitted it (only it may cancel it)")
 
 
 class StatusRequest(Model):

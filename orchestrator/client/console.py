@@ -12,6 +12,7 @@ import time
 from typing import TextIO
 
 from orchestrator.client.sdk import Lab
+from schemas import keys
 from schemas.messages import ExperimentStatus, NamedModel, ProgressEvent, TrialRecord, WorkerStatus
 from schemas.specs import format_overrides
 
@@ -20,11 +21,13 @@ LINE_EVENTS = ("trial_done", "trial_failed", "proposal", "requeued", "finished")
 
 
 def format_status(s: ExperimentStatus) -> str:
-    """One line: id, state, algorithm, robot, trial counts, best cost and (when ended) the reason."""
+    """One line: id, state, algorithm, robot, trial counts, best cost, (when ended) the reason, and who submitted
+    it when that was a named identity."""
     best = "-" if s.best_cost is None else f"{s.best_cost:.3f} (trial {s.best_trial})"
     return (f"{s.experiment_id:<36} {s.state:<9} {s.algorithm:<6} {s.robot:<9} "
             f"{s.trials_done}/{s.max_trials} done, {s.trials_running} running, {s.trials_failed} failed; "
-            f"best {best}" + (f"; {s.reason}" if s.reason and s.state != "running" else ""))
+            f"best {best}" + (f"; {s.reason}" if s.reason and s.state != "running" else "")
+            + (f"; by {s.owner}" if s.owner not in (None, keys.ANONYMOUS) else ""))
 
 
 def progress_line(ev: ProgressEvent, best: float | None, width: int = 30) -> str:

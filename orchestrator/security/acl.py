@@ -8,10 +8,13 @@ rules on the ingress flow:
 * **everyone**: no queryable on (and no reply from) ``gplab/<lab>/orch/**``, no put on
   ``gplab/<lab>/events/**``. A forged queryable hears no request; nobody forges progress events.
 * **users** (role ``user``): nothing under ``orch/lease``, ``orch/renew``, ``orch/complete``: they
-  submit, cancel and read their lab (status, trials, trial-data, models, workers, model-data).
-* **workers and learners**: no ``submit``, ``cancel``, ``status``, ``workers``, ``models``; no bare
-  or ``anonymous`` lease key; and none of another listed identity's: ``w2`` may not query
-  ``orch/complete/w1``. They read what the lease loop needs (``trials``, ``trial-data``,
+  submit and cancel on ``orch/{submit,cancel}/<own identity>`` (not the bare or ``anonymous`` key,
+  nor another listed identity's), and read their lab (status, trials, trial-data, models, workers,
+  model-data). The orchestrator records who submitted each experiment and refuses anyone else's
+  cancel, so ``bob`` cannot cancel ``alice``'s experiment.
+* **workers and learners**: nothing under ``submit`` or ``cancel``; no ``status``, ``workers``,
+  ``models``; no bare or ``anonymous`` lease key; and none of another listed identity's: ``w2`` may
+  not query ``orch/complete/w1``. They read what the lease loop needs (``trials``, ``trial-data``,
   ``model-data``) and lease, renew and complete on ``orch/<endpoint>/<own identity>``, where the
   orchestrator binds each lease to the identity that took it and refuses any other's renewal or
   completion (:mod:`orchestrator.server.holders`).
@@ -48,8 +51,8 @@ SERVE = "orch endpoints are the orchestrator's"
 EVENTS = "events are the orchestrator's"
 NO_WORK = "users take no work"
 NO_RUNS = "workers run no experiments"
-#: What a worker or a learner may not query (beside other identities' lease keys).
-USER_ENDPOINTS = ("submit", "cancel", "status", "workers", "models")
+#: What a worker or a learner may not query (beside submit, cancel and other identities' lease keys).
+READ_ENDPOINTS = ("status", "workers", "models")
 WORKING_ROLES = ("worker", "learner")
 
 
@@ -70,6 +73,11 @@ def _named(entries: Iterable[str] | Mapping[str, str], kind: str) -> dict[str, s
             raise ValueError(f"{kind} {name!r} is given two roles, {out[name]!r} and {role!r}")
         out[name] = role
     return out
+
+
+def _unnamed(lab: str, endpoints: Iterable[str]) -> list[str]:
+    """The bare and the ``anonymous`` keys of ``endpoints`` (a listed identity uses its own name)."""
+    return [k for ep in endpoints for k in (keys.orch(lab, ep), keys.orch_as(lab, ep, keys.ANONYMOUS))]
 
 
 def _deny(rule_id: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
@@ -107,21 +115,25 @@ def lab_acl(lab: str, cert_common_names: Iterable[str] | Mapping[str, str] = (),
     rules = [_deny(SERVE, ["declare_queryable", "reply"], [f"{root}/orch/**"]),
              _deny(EVENTS, ["put", "delete"], [f"{root}/events/**"])]
     if "user" in roles.values():
-        rules.append(_deny(NO_WORK, ["query"], [keys.orch_served(lab, ep) for ep in keys.BOUND_ENDPOINTS]))
+        rules.append(_deny(NO_WORK, ["query"], [keys.orch_served(lab, ep) for ep in keys.LEASE_ENDPOINTS]
+                           + _unnamed(lab, keys.OWNER_ENDPOINTS)))
     if any(role in WORKING_ROLES for role in roles.values()):
-        rules.append(_deny(NO_RUNS, ["query"], [keys.orch(lab, ep) for ep in USER_ENDPOINTS + keys.BOUND_ENDPOINTS]
-                           + [keys.orch_as(lab, ep, keys.ANONYMOUS) for ep in keys.BOUND_ENDPOINTS]))
+        rules.append(_deny(NO_RUNS, ["query"], [keys.orch(lab, ep) for ep in READ_ENDPOINTS]
+                           + [keys.orch_served(lab, ep) for ep in keys.OWNER_ENDPOINTS]
+                           + _unnamed(lab, keys.LEASE_ENDPOINTS)))
     subjects, policies = [], []
     for name, role in sorted(roles.items()):
         own = [{"id": f"{name} ({kind})", kind: [name]} for kind, named in by_kind.items() if name in named]
         subjects += own
-        mine = [SERVE, EVENTS] + ([NO_WORK] if role == "user" else [])
-        if role in WORKING_ROLES:
-            mine.append(NO_RUNS)
+        mine = [SERVE, EVENTS]
+        own_endpoints = {"user": keys.OWNER_ENDPOINTS, "worker": keys.LEASE_ENDPOINTS,
+                         "learner": keys.LEASE_ENDPOINTS}.get(role, ())
+        if own_endpoints:
+            mine.append(NO_WORK if role == "user" else NO_RUNS)
             others = [keys.orch_as(lab, ep, other) for other in sorted(roles) if other != name
-                      for ep in keys.BOUND_ENDPOINTS]
+                      for ep in own_endpoints]
             if others:
-                mine.append(f"the leases of others than {name}")
+                mine.append(f"the {'experiments' if role == 'user' else 'leases'} of others than {name}")
                 rules.append(_deny(mine[-1], ["query"], others))
         policies.append({"id": f"{name} ({role or 'no role'})", "subjects": [s["id"] for s in own], "rules": mine})
     return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,

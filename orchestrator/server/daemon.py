@@ -7,12 +7,12 @@ replies and publishes progress events (group commit: durable and fast). Each req
 one place through the endpoint table (:data:`schemas.endpoints.ENDPOINTS`), handled by the one small
 method of its endpoint (``_submit``, ``_lease``, ...), and its reply encoded in one place
 (:func:`_send`). Lease requests that find no work are parked (long poll) and answered when work is
-queued or their wait runs out. A lease is bound to the identity in the key that took it
-(:class:`~orchestrator.server.holders.LeaseHolders`). A malformed request is refused with a readable
-error; an unexpected error rolls back that one request, rebuilds the in-memory index from the
-database, and the daemon keeps serving. Each published event also goes to
-:class:`~orchestrator.server.telemetry.Telemetry` (the experiment's Rerun recording), which only
-buffers on this thread and never raises into it.
+queued or their wait runs out. A lease is bound to the identity in the key that took it, an
+experiment to the one that submitted it (:mod:`orchestrator.server.holders`; the engine records them
+in the database). A malformed request is refused with a readable error; an unexpected error rolls
+back that one request, rebuilds the in-memory index from the database, and the daemon keeps serving.
+Each published event also goes to :class:`~orchestrator.server.telemetry.Telemetry` (the
+experiment's Rerun recording), which only buffers on this thread and never raises into it.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from orchestrator.client.monitor import Monitor
 from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
 from orchestrator.server.check import data_dir_lock, recover_incoming
 from orchestrator.server.engine import Engine
-from orchestrator.server.holders import LeaseHolders, Parked
+from orchestrator.server.holders import Callers, Parked
 from orchestrator.server.index import capability
 from orchestrator.server.limits import Limits
 from orchestrator.server.receiver import BURST, FileReceiver, Prepared, busy
@@ -44,7 +44,7 @@ from orchestrator.server.receiver import send_reply as _send
 from orchestrator.server.store import Store
 from orchestrator.server.telemetry import Telemetry, warm_up
 from schemas import keys
-from schemas.endpoints import COMPLETE, ENDPOINTS, LEASE, RENEW, encode
+from schemas.endpoints import CANCEL, COMPLETE, ENDPOINTS, LEASE, RENEW, SUBMIT, encode
 from schemas.errors import BusyError, GplabError
 from schemas.messages import (
     CancelRequest,
@@ -112,7 +112,7 @@ class Orchestrator:
         self._presence: collections.deque[tuple[str, Any]] = collections.deque(maxlen=self.limits.max_workers)
         self.refused_busy = 0
         self.parked: list[Parked] = []
-        self.holders = LeaseHolders(lab)  # who took each lease; the keys' identities checked
+        self.callers = Callers(lab)  # the identities in the lease endpoints' keys
         #: One handler per endpoint, the method named after it (``trial-data``: ``_trial_data``).
         self._handlers: dict[str, Handler] = {name: getattr(self, "_" + name.replace("-", "_")) for name in ENDPOINTS}
         self._stop = threading.Event()
@@ -174,7 +174,7 @@ class Orchestrator:
 
     def _enqueue(self, endpoint: str) -> Any:
         def callback(query: zenoh.Query) -> None:
-            if (refusal := self.holders.refusal(endpoint, query)) is not None:  # a wildcard, a malformed identity
+            if (refusal := self.callers.refusal(endpoint, query)) is not None:  # a wildcard, a malformed identity
                 _send(query, refusal)
                 return
             try:
@@ -295,7 +295,6 @@ class Orchestrator:
                 refusal = ErrorReply(code="internal", message="the orchestrator could not commit; retry")
             replies = [(q, refusal) for q, _ in replies]
         self._watch_storage()
-        self.holders.prune(self.engine.index.leases)
         for q, body in replies:
             _send(q, body)
         for ev in self.engine.take_events():
@@ -354,7 +353,7 @@ class Orchestrator:
         spec = req.spec
         if req.request_id is not None and (known := self.engine.submitted_before(req.request_id)) is not None:
             return SubmitReply(experiment_id=known, existing=True)  # a retried submit: its reply was lost
-        exp_id = self.engine.submit(spec, req.request_id)
+        exp_id = self.engine.submit(spec, req.request_id, self.callers.identity(SUBMIT.name, q))
         log.info("submitted %s (%s on %s)", exp_id, spec.algorithm.kind, spec.robot.name)
         return SubmitReply(experiment_id=exp_id)
 
@@ -367,7 +366,7 @@ class Orchestrator:
         return TrialsReply(trials=reads.trial_records(req.experiment_id), proposals=reads.proposals(req.experiment_id))
 
     def _cancel(self, req: CancelRequest, q: zenoh.Query) -> StatusReply:
-        self.engine.cancel(req.experiment_id)
+        self.engine.cancel(req.experiment_id, self.callers.identity(CANCEL.name, q))
         return StatusReply(experiments=self.engine.queries.status(req.experiment_id))
 
     def _workers(self, req: WorkersRequest, q: zenoh.Query) -> WorkersReply:
@@ -375,8 +374,8 @@ class Orchestrator:
 
     def _lease(self, req: LeaseRequest, q: zenoh.Query) -> LeaseReply | None:
         """A lease, or none; with nothing queued and ``wait_s`` > 0 the query is parked (long poll)."""
-        who = self.holders.identity(LEASE.name, q)
-        lease = self.holders.took(self.engine.lease(req), who)
+        who = self.callers.identity(LEASE.name, q)
+        lease = self.engine.lease(req, who)
         if lease is None and req.wait_s > 0:
             wid = req.worker.worker_id
             for old in [p for p in self.parked if p.request.worker.worker_id == wid]:
@@ -389,21 +388,17 @@ class Orchestrator:
         return LeaseReply(lease=lease)
 
     def _renew(self, req: RenewRequest, q: zenoh.Query) -> RenewReply:
-        self.holders.check(req.lease_id, who := self.holders.identity(RENEW.name, q), "renewal")
-        reply = self.engine.renew(req)
-        self.holders.claim(req.lease_id, who)  # a lease from before a restart: its first accepted renewal binds it
-        return reply
+        return self.engine.renew(req, self.callers.identity(RENEW.name, q))
 
     def _complete(self, req: Completion, q: zenoh.Query, incoming: Incoming | None = None) -> CompletionReply:
         """Complete a lease (the identity that took it only) and, when the worker asked for it, lease its next
         job in the same round trip."""
-        self.holders.check(req.lease_id, who := self.holders.identity(COMPLETE.name, q), "completion")
-        ack = self.engine.complete(req, incoming)
-        self.holders.claim(req.lease_id, who)
+        who = self.callers.identity(COMPLETE.name, q)
+        ack = self.engine.complete(req, incoming, who)
         if req.next_lease is not None and not ack.duplicate:
             try:  # the completion stands even if the piggybacked lease fails
                 with self.store.savepoint():
-                    ack.lease = self.holders.took(self.engine.lease(req.next_lease), who)
+                    ack.lease = self.engine.lease(req.next_lease, who)
             except Exception as exc:
                 log.warning("piggybacked lease failed: %s", exc)
                 self.engine.rebuild_index()
@@ -430,7 +425,7 @@ class Orchestrator:
             if self.engine.has_work(p.capability):
                 try:
                     with self.store.savepoint():
-                        lease = self.holders.took(self.engine.lease(p.request), p.identity)
+                        lease = self.engine.lease(p.request, p.identity)
                 except Exception as e:
                     out.append((p.query, ErrorReply(code="internal", message=str(e))))
                     self.engine.rebuild_index()

@@ -29,12 +29,13 @@ from pydantic import ValidationError
 
 from orchestrator.server import scheduler
 from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
+from orchestrator.server.holders import check_holder
 from orchestrator.server.index import LEARNER, Census, Index, LiveLease, Presence, capability
 from orchestrator.server.limits import Limits
 from orchestrator.server.models import NamedModels, checked_model
 from orchestrator.server.queries import Queries
 from orchestrator.server.store import JobRow, Store
-from schemas.errors import BusyError, ConflictError, SpecError, StaleLeaseError, StorageFullError
+from schemas.errors import BusyError, ConflictError, ForbiddenError, SpecError, StaleLeaseError, StorageFullError
 from schemas.messages import (
     Completion,
     CompletionReply,
@@ -76,6 +77,8 @@ class Engine:
         self.limits = limits or Limits()
         #: The data disk is full: completions are refused "storage full" (retryable), nothing new is leased.
         self.storage_full = False
+        #: Renewals and completions refused because another bus identity took the lease.
+        self.refused_identity = 0
         self.store = store
         self.artifacts = artifacts
         self.lease_ttl_s = lease_ttl_s
@@ -157,13 +160,15 @@ class Engine:
         known = self.store.experiment_by_request(request_id)
         return None if known is None else known.id
 
-    def submit(self, spec: ExperimentSpec, request_id: str | None = None) -> str:
+    def submit(self, spec: ExperimentSpec, request_id: str | None = None, owner: str | None = None) -> str:
         """Store a new experiment and queue its first learn job; returns its id.
 
         Args:
             spec: The experiment.
             request_id: The client's id of this submit: a retried submit (its reply was lost) gets the
                 experiment the first one created instead of a second one.
+            owner: The bus identity submitting (from its key); only it may cancel the experiment
+                (``None``: in-process callers, anyone may).
         """
         if request_id is not None and (known := self.submitted_before(request_id)) is not None:
             return known
@@ -174,27 +179,35 @@ class Engine:
         now = self.clock()
         seq = self.store.next_seq()
         exp_id = f"{spec.name[:40]}-{seq:04d}-{uuid.uuid4().hex[:6]}"
-        self._add_experiment(exp_id, seq, spec, now, request_id)
+        self._add_experiment(exp_id, seq, spec, now, request_id, owner)
         self.models.record(exp_id, spec, pin, now)
         self._event(exp_id, "submitted", message=f"{spec.algorithm.kind} on {spec.robot.name}/{spec.task.name}")
         self._plan(exp_id)
         return exp_id
 
-    def cancel(self, exp_id: str) -> None:
-        """Cancel a running experiment and its open jobs.
+    def cancel(self, exp_id: str, identity: str | None = None) -> None:
+        """Cancel a running experiment and its open jobs; ``identity`` (the caller's, from its key) must own it.
 
         Raises:
             NotFoundError: no such experiment.
+            ForbiddenError: another identity submitted it; nothing changes.
             ConflictError: it is not running.
         """
         row = self.queries.experiment(exp_id)
+        if identity is not None and row.owner is not None and row.owner != identity:
+            raise ForbiddenError(f"experiment {exp_id} was submitted by identity {row.owner!r}, not {identity!r}: "
+                                 "only its owner may cancel it; nothing changed")
         if row.state != "running":
             raise ConflictError(f"experiment {exp_id} is already {row.state}")
-        self._finish(exp_id, "cancelled", "cancelled by user")
+        self._finish(exp_id, "cancelled", "cancelled by user" if identity is None else f"cancelled by {identity}")
 
     # ------------------------------------------------------------------ leases
-    def lease(self, req: LeaseRequest) -> Lease | None:
-        """The next job for this worker (fair share between experiments), or ``None`` when nothing is queued."""
+    def lease(self, req: LeaseRequest, identity: str | None = None) -> Lease | None:
+        """The next job for this worker (fair share between experiments), or ``None`` when nothing is queued.
+
+        ``identity``: the bus identity asking (from its key); the lease is bound to it, and only it may
+        renew and complete the lease (``None``: in-process callers, bound to nobody).
+        """
         now = self.clock()
         w = req.worker
         if w.role == "sim" and not w.robot:
@@ -206,7 +219,7 @@ class Engine:
         exp_id = scheduler.choose_experiment(self.index.candidates(cap))
         if exp_id is None:
             return None
-        job, lease_id = self._lease_next(cap, exp_id, w.worker_id, now)
+        job, lease_id = self._lease_next(cap, exp_id, w.worker_id, now, identity)
         spec = self.index.specs[exp_id][0]
         payload: RolloutJob | LearnJob
         if job.kind == "rollout":
@@ -229,33 +242,41 @@ class Engine:
     def has_work(self, cap: str) -> bool:
         return self.index.has_work(cap)
 
-    def renew(self, req: RenewRequest) -> RenewReply:
+    def renew(self, req: RenewRequest, identity: str | None = None) -> RenewReply:
         """Extend a live lease; a lease whose experiment was cancelled answers ``cancelled``.
 
         Raises:
-            StaleLeaseError: the lease is not live (or not this worker's).
+            StaleLeaseError: the lease is not live, not this worker's, or another identity took it.
         """
         live = self.index.leases.get(req.lease_id)
+        if live is not None and identity is not None:
+            self._check_holder(live.holder, identity, req.lease_id, "renewal")
         if live is None or live.worker_id != req.worker_id:
             job = self.store.job_by_lease(req.lease_id)
             if job is not None and job.state == "cancelled":
                 return RenewReply(ttl_s=0.0, cancelled=True)
             raise StaleLeaseError(f"lease {req.lease_id} is no longer current")
         self._renew_lease(live)
+        if live.holder is None and identity is not None:  # taken before version 4: bound by this renewal
+            live.holder = identity
+            self.store.bind_holder(live.job_id, identity)
         return RenewReply(ttl_s=self.lease_ttl_s)
 
-    def complete(self, c: Completion, incoming: Incoming | None = None) -> CompletionReply:
+    def complete(self, c: Completion, incoming: Incoming | None = None, identity: str | None = None) -> CompletionReply:
         """Close a lease exactly once: a result, a proposal or a failure.
 
         ``incoming``: the completion's trial file, already received and synced (the daemon's file
-        receiver); it is moved into place instead of written from ``c.mcap_b64``.
+        receiver); it is moved into place instead of written from ``c.mcap_b64``. ``identity``: the bus
+        identity completing; a lease another identity took is refused before anything changes.
 
         Raises:
-            StaleLeaseError: the lease is not current (requeued or expired).
+            StaleLeaseError: the lease is not current (requeued or expired), or another identity took it.
             ConflictError: its experiment was cancelled or finished.
             SpecError: the completion lacks what its outcome needs.
         """
         job = self.store.job_by_lease(c.lease_id)
+        if job is not None and identity is not None:
+            self._check_holder(job.holder, identity, c.lease_id, "completion")
         if job is None or job.worker_id != c.worker_id:
             raise StaleLeaseError(f"lease {c.lease_id} is not current (requeued after the worker was lost or "
                                   "the lease expired); the result was discarded")
@@ -265,6 +286,8 @@ class Engine:
             raise ConflictError(f"the experiment of lease {c.lease_id} was cancelled or finished")
         if job.state != "leased":
             raise StaleLeaseError(f"lease {c.lease_id} is not current (job is {job.state})")
+        if job.holder is None and identity is not None:  # taken before version 4 (an error rolls this back)
+            self.store.bind_holder(job.id, identity)
         if c.outcome == "failed":
             self._fail_attempt(job, c.failure_reason or "worker reported a failure", c.retryable)
         elif job.kind == "rollout":
@@ -402,9 +425,9 @@ class Engine:
 
     # ------------------------------------------------------------------ changes: the store and the index together
     def _add_experiment(self, exp_id: str, seq: int, spec: ExperimentSpec, now: float,
-                        request_id: str | None = None) -> None:
+                        request_id: str | None = None, owner: str | None = None) -> None:
         self.store.insert_experiment(exp_id, seq, spec.name, spec.model_dump_json(), spec.robot.name,
-                                     spec.algorithm.kind, spec.priority, now, request_id)
+                                     spec.algorithm.kind, spec.priority, now, request_id, owner)
         self.index.add_experiment(exp_id, spec, seq)
 
     def _close_experiment(self, exp_id: str, state: str, reason: str, now: float) -> None:
@@ -469,15 +492,25 @@ class Engine:
         if kind == "learn":
             self.index.stats[exp_id].learn_open += 1
 
-    def _lease_next(self, cap: str, exp_id: str, worker_id: str, now: float) -> tuple[JobRow, str]:
+    def _lease_next(self, cap: str, exp_id: str, worker_id: str, now: float,
+                    identity: str | None) -> tuple[JobRow, str]:
         """Lease the next queued job of ``exp_id`` for ``cap``; returns the job (as it was queued) and the lease id."""
         job = self.store.job(self.index.take(cap, exp_id))
         assert job is not None and job.state == "queued", job
         self.index.served(cap, exp_id)
         lease_id = uuid.uuid4().hex
-        self.store.lease_job(job.id, lease_id, worker_id, now + self.lease_ttl_s, now)
-        self.index.add_lease(lease_id, LiveLease(job.id, exp_id, worker_id, self.monotonic() + self.lease_ttl_s))
+        self.store.lease_job(job.id, lease_id, worker_id, now + self.lease_ttl_s, now, identity)
+        self.index.add_lease(lease_id, LiveLease(job.id, exp_id, worker_id, self.monotonic() + self.lease_ttl_s,
+                                                 identity))
         return job, lease_id
+
+    def _check_holder(self, holder: str | None, identity: str, lease_id: str, what: str) -> None:
+        """Refuse (and count) a renewal or completion of a lease that another identity took."""
+        try:
+            check_holder(holder, identity, lease_id, what)
+        except StaleLeaseError:
+            self.refused_identity += 1
+            raise
 
     def _renew_lease(self, live: LiveLease) -> None:
         live.deadline = self.monotonic() + self.lease_ttl_s

@@ -41,6 +41,7 @@ class LiveLease:
     experiment_id: str
     worker_id: str
     deadline: float
+    holder: str | None = None  # the bus identity that took it
 
 
 @dataclass
@@ -143,7 +144,7 @@ class Index:
         for job in store.jobs_in_state("leased"):
             assert job.lease_id and job.worker_id and job.deadline is not None
             deadline = job.deadline if deadline_of is None else deadline_of(job)
-            idx.add_lease(job.lease_id, LiveLease(job.id, job.experiment_id, job.worker_id, deadline))
+            idx.add_lease(job.lease_id, LiveLease(job.id, job.experiment_id, job.worker_id, deadline, job.holder))
         return idx
 
     # ------------------------------------------------------------------ experiments

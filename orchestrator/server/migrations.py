@@ -13,6 +13,9 @@ Versions:
 3. ``named_models`` (a model name, the experiment holding it and the artifact it points to: experiment,
    iteration, sha256, size; the robot and algorithm that made it) and ``model_pins`` (per experiment that
    starts from a named model: the artifact it was pinned to at submit).
+4. ``jobs.holder``: the bus identity that took a job's current lease (its certificate's CN or its
+   ``usrpwd`` user); a renewal or completion from another identity is refused, also after a restart.
+   ``experiments.owner``: the identity that submitted it; a cancel from another identity is refused.
 """
 
 from __future__ import annotations
@@ -70,6 +73,7 @@ MIGRATIONS: list[tuple[int, list[str]]] = [
          "CREATE TABLE model_pins (experiment_id TEXT PRIMARY KEY, name TEXT NOT NULL,"
          " source_experiment TEXT NOT NULL, iteration INTEGER NOT NULL, sha256 TEXT NOT NULL, size INTEGER NOT NULL,"
          " created_at REAL NOT NULL)"]),
+    (4, ["ALTER TABLE jobs ADD COLUMN holder TEXT", "ALTER TABLE experiments ADD COLUMN owner TEXT"]),
 ]
 #: The version this code reads and writes.
 STORE_VERSION = MIGRATIONS[-1][0]

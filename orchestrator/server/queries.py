@@ -66,7 +66,8 @@ class Queries:
             trials_queued=counts.get("queued", 0), max_trials=max_trials,
             iteration=r.iteration, best_cost=agg.best_cost, best_trial=agg.best_trial,
             any_success=agg.any_success, interaction_s=agg.interaction_s, created_at=r.created_at,
-            finished_at=r.finished_at, reason=r.reason, data_dir=str(self.artifacts.experiment_dir(r.id)))
+            finished_at=r.finished_at, reason=r.reason, data_dir=str(self.artifacts.experiment_dir(r.id)),
+            owner=r.owner)
 
     def trial_records(self, exp_id: str, since: int = 0) -> list[TrialRecord]:
         """The trials of the experiment with index ``>= since``, in index order; a trial of a robot variant

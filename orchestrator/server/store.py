@@ -51,6 +51,7 @@ class ExperimentRow:
     finished_at: float | None
     reason: str | None
     request_id: str | None = None
+    owner: str | None = None  # the bus identity that submitted it (None: before version 4, or in-process)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "strategy_stop", bool(self.strategy_stop))  # stored as 0 / 1
@@ -99,6 +100,7 @@ class JobRow:
     lease_id: str | None
     worker_id: str | None
     deadline: float | None
+    holder: str | None = None  # the bus identity that took the current lease (None: taken before version 4)
 
 
 @dataclass(frozen=True)
@@ -223,11 +225,12 @@ class Store:
         return int(row[0])
 
     def insert_experiment(self, exp_id: str, seq: int, name: str, spec_json: str, robot: str,
-                          algorithm: str, priority: int, now: float, request_id: str | None = None) -> None:
+                          algorithm: str, priority: int, now: float, request_id: str | None = None,
+                          owner: str | None = None) -> None:
         self.db.execute(
-            "INSERT INTO experiments (id, seq, name, spec, robot, algorithm, priority, state, created_at, request_id)"
-            " VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?, ?)",
-            (exp_id, seq, name, spec_json, robot, algorithm, priority, now, request_id),
+            "INSERT INTO experiments (id, seq, name, spec, robot, algorithm, priority, state, created_at, request_id,"
+            " owner) VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?, ?, ?)",
+            (exp_id, seq, name, spec_json, robot, algorithm, priority, now, request_id, owner),
         )
 
     def experiment_by_request(self, request_id: str) -> ExperimentRow | None:
@@ -343,11 +346,16 @@ class Store:
             "SELECT COUNT(*) FROM jobs WHERE experiment_id=? AND kind=? AND state IN ('queued', 'leased')",
             (exp_id, kind)).fetchone()[0])
 
-    def lease_job(self, job_id: int, lease_id: str, worker_id: str, deadline: float, now: float) -> None:
+    def lease_job(self, job_id: int, lease_id: str, worker_id: str, deadline: float, now: float,
+                  holder: str | None = None) -> None:
         self.db.execute(
-            "UPDATE jobs SET state='leased', lease_id=?, worker_id=?, deadline=?, updated_at=? WHERE id=?",
-            (lease_id, worker_id, deadline, now, job_id),
+            "UPDATE jobs SET state='leased', lease_id=?, worker_id=?, deadline=?, holder=?, updated_at=? WHERE id=?",
+            (lease_id, worker_id, deadline, holder, now, job_id),
         )
+
+    def bind_holder(self, job_id: int, holder: str) -> None:
+        """Record the identity of a lease taken before version 4 (by its first accepted renewal or completion)."""
+        self.db.execute("UPDATE jobs SET holder=? WHERE id=? AND holder IS NULL", (holder, job_id))
 
     def renew_job(self, job_id: int, deadline: float) -> None:
         self.db.execute("UPDATE jobs SET deadline=? WHERE id=?", (deadline, job_id))

@@ -21,7 +21,7 @@ Answer = Callable[[bytes], tuple[bytes | None, bytes | None]]
 
 
 class Stub:
-    """A router session serving scripted answers on ``gplab/<lab>/orch/*`` (ok bytes, or error bytes)."""
+    """A router session serving scripted answers on ``gplab/<lab>/orch/**`` (ok bytes, or error bytes), by endpoint."""
 
     def __init__(self, endpoint: str, lab: str = keys.DEFAULT_LAB) -> None:
         self.session = zenoh.open(router_config([endpoint]))
@@ -29,10 +29,10 @@ class Stub:
         self.hold: set[str] = set()  # endpoints whose queries are kept unanswered (a hung orchestrator)
         self.held: list[zenoh.Query] = []
         self.seen: list[tuple[str, bytes]] = []
-        self.queryable = self.session.declare_queryable(f"{keys.root(lab)}/orch/*", self._on)
+        self.queryable = self.session.declare_queryable(f"{keys.root(lab)}/orch/**", self._on)
 
     def _on(self, q: zenoh.Query) -> None:
-        name = str(q.key_expr).rsplit("/", 1)[-1]
+        name = str(q.key_expr).split("/orch/", 1)[1].split("/")[0]  # orch/<endpoint>[/<identity>]
         payload = q.payload.to_bytes() if q.payload is not None else b""
         self.seen.append((name, payload))
         if name in self.hold:

@@ -3,7 +3,8 @@ rules of `gplab acl`.
 
 With the rules, worker w2 gets no answer on w1's keys (``orch/complete/w1``), a user cannot lease and a worker
 cannot submit. With or without them, the orchestrator refuses w2's renewal and completion of w1's lease sent on
-w2's own key (identity mismatch), nothing of it is kept, and w1's own completion is then counted once.
+w2's own key (identity mismatch), nothing of it is kept, and w1's own completion is then counted once; and bob
+cannot cancel alice's experiment (no answer on ``orch/cancel/alice``, refused on his own key).
 """
 
 from __future__ import annotations
@@ -23,9 +24,10 @@ from orchestrator.client.bus import Client, call, client_config, config_identity
 from orchestrator.security import certs
 from orchestrator.server.daemon import Orchestrator
 from schemas import keys
-from schemas.endpoints import COMPLETE, LEASE, RENEW, STATUS, SUBMIT, TRIAL_DATA, encode
-from schemas.errors import SpecError, StaleLeaseError, UnavailableError
+from schemas.endpoints import CANCEL, COMPLETE, LEASE, RENEW, STATUS, SUBMIT, TRIAL_DATA, encode
+from schemas.errors import ForbiddenError, SpecError, StaleLeaseError, UnavailableError
 from schemas.messages import (
+    CancelRequest,
     Completion,
     LeaseRequest,
     Proposal,
@@ -41,8 +43,8 @@ from tests.conftest import free_port, make_spec
 
 LAB = keys.DEFAULT_LAB
 USERS = {"orchestrator": "o-secret", "w1": "w1-secret", "w2": "w2-secret", "l1": "l1-secret",
-         "alice": "a-secret"}
-ROLES = {"w1": "worker", "w2": "worker", "l1": "learner", "alice": "user"}
+         "alice": "a-secret", "bob": "b-secret"}
+ROLES = {"w1": "worker", "w2": "worker", "l1": "learner", "alice": "user", "bob": "user"}
 SIM = WorkerDescriptor(worker_id="sim-of-w1", role="sim", robot="cartpole")
 LEARN = WorkerDescriptor(worker_id="learn-of-l1", role="learner")
 DONE = TrialResult(total_cost=1.5, success=False, steps=10, interaction_s=1.0)
@@ -174,7 +176,8 @@ def test_users_do_not_lease_workers_do_not_submit_and_bad_keys_are_refused(
         assert unanswered(alice, keys.orch_as(LAB, "lease", "alice"), ask) < 2.0
         assert unanswered(alice, keys.orch(LAB, "lease"), ask) < 2.0
         assert unanswered(w2, keys.orch(LAB, "submit"), spec) < 2.0
-        assert unanswered(w2, keys.orch(LAB, "cancel"), b"{}") < 2.0
+        assert unanswered(w2, keys.orch_as(LAB, "submit", "w2"), spec) < 2.0  # nor on its own name
+        assert unanswered(w2, keys.orch_as(LAB, "cancel", "w2"), b"{}") < 2.0
     else:  # without rules, nothing stops a caller from naming itself as it likes: the rules bind names to callers
         assert alice.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease is None
     # a wildcard would slip past the rules (they match the keys they name): the orchestrator answers exact keys only
@@ -187,3 +190,24 @@ def test_users_do_not_lease_workers_do_not_submit_and_bad_keys_are_refused(
             query(w1.session, bad, ask, timeout=5.0)
     assert alice.call(STATUS, StatusRequest()).experiments == []  # nothing was submitted; the daemon still serves
     assert call(w1.session, LAB, LEASE, LeaseRequest(worker=SIM, wait_s=0), identity="w1").lease is None
+
+
+@pytest.mark.integration
+def test_a_user_cancels_only_the_experiments_it_submitted(lab: tuple[dict[str, Client], bool]) -> None:
+    clients, with_acl = lab
+    alice, bob = clients["alice"], clients["bob"]
+    exp = alice.call(SUBMIT, SubmitRequest(spec=make_spec())).experiment_id
+    (st,) = bob.call(STATUS, StatusRequest(experiment_id=exp)).experiments  # everyone in the lab reads it
+    assert st.owner == "alice" and st.state == "running"
+    cancel = CancelRequest(experiment_id=exp)
+    if with_acl:  # alice's keys are not bob's to query, nor the anonymous one
+        assert unanswered(bob, keys.orch_as(LAB, "cancel", "alice"), encode(cancel)) < 2.0
+        assert unanswered(bob, keys.orch(LAB, "cancel"), encode(cancel)) < 2.0
+    with pytest.raises(ForbiddenError, match=f"experiment {exp} was submitted by identity 'alice', not 'bob': only "
+                       "its owner may cancel it; nothing changed"):
+        bob.call(CANCEL, cancel)
+    assert alice.call(STATUS, StatusRequest(experiment_id=exp)).experiments[0].state == "running"
+    (st,) = alice.call(CANCEL, cancel).experiments
+    assert st.state == "cancelled" and st.reason == "cancelled by alice"
+    mine = bob.call(SUBMIT, SubmitRequest(spec=make_spec())).experiment_id  # bob's own: his to cancel
+    assert bob.call(CANCEL, CancelRequest(experiment_id=mine)).experiments[0].owner == "bob"

@@ -22,14 +22,14 @@ from orchestrator.server.store import (
     WorkerRow,
 )
 
-#: The on-disk format (store version 3): changing a column needs a migration and a new version.
+#: The on-disk format (store version 4): changing a column needs a migration and a new version.
 COLUMNS = {
     "experiments": ("id", "seq", "name", "spec", "robot", "algorithm", "priority", "state", "iteration",
-                    "strategy_stop", "created_at", "finished_at", "reason", "request_id"),
+                    "strategy_stop", "created_at", "finished_at", "reason", "request_id", "owner"),
     "trials": ("experiment_id", "idx", "state", "spec", "iteration", "result", "attempts", "worker_id", "mcap_path",
                "failure_reason", "total_cost", "success", "interaction_s", "mcap_size", "mcap_sha256"),
     "jobs": ("id", "experiment_id", "kind", "capability", "trial_idx", "iteration", "state", "attempt", "lease_id",
-             "worker_id", "deadline", "reason", "created_at", "updated_at"),
+             "worker_id", "deadline", "reason", "created_at", "updated_at", "holder"),
     "job_failures": ("job_id", "attempt", "worker_id", "reason", "at"),
     "proposals": ("experiment_id", "iteration", "body", "created_at"),
     "workers": ("id", "descriptor", "alive", "last_seen", "jobs_done"),
@@ -48,7 +48,7 @@ def columns(db: sqlite3.Connection, table: str) -> tuple[str, ...]:
 
 def test_the_on_disk_format_is_unchanged_and_each_row_type_names_its_columns(tmp_path: Path) -> None:
     s = Store(tmp_path / "gplab.db")
-    assert STORE_VERSION == 3 and s.version == 1  # a new database starts at 1 and migrates
+    assert STORE_VERSION == 4 and s.version == 1  # a new database starts at 1 and migrates
     tables = {str(r[0]) for r in s.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert tables - {"sqlite_sequence"} == set(COLUMNS)
     for table, cols in COLUMNS.items():
@@ -56,7 +56,7 @@ def test_the_on_disk_format_is_unchanged_and_each_row_type_names_its_columns(tmp
     for table, row_type in ROWS.items():
         names = tuple(f.name for f in fields(row_type))
         if row_type is JobRow:  # the bookkeeping columns stay in the database only
-            assert names == COLUMNS[table][:-3]
+            assert names == tuple(c for c in COLUMNS[table] if c not in ("reason", "created_at", "updated_at"))
         else:
             assert names == COLUMNS[table], table
     s.close()
@@ -70,7 +70,7 @@ def test_typed_rows_round_trip(tmp_path: Path) -> None:
         s.insert_trial("e-0001-abc", 1, '{"trial": 1}', 0)
         s.complete_trial("e-0001-abc", 1, {"total_cost": 2.5, "success": True, "interaction_s": 4.0}, "/x.mcap", "w")
         jid = s.insert_job("e-0001-abc", "rollout", "cartpole", 0, 0, 11.0)
-        s.lease_job(jid, "lease-1", "w", 14.0, 11.0)
+        s.lease_job(jid, "lease-1", "w", 14.0, 11.0, "host-w")
         s.insert_proposal("e-0001-abc", 0, '{"p": 0}', 12.0)
         s.upsert_worker("w", '{"worker_id": "w"}', True, 13.0)
         s.count_worker_job("w")
@@ -86,7 +86,7 @@ def test_typed_rows_round_trip(tmp_path: Path) -> None:
     assert json.loads(done.result or "") == {"total_cost": 2.5, "success": True, "interaction_s": 4.0}
     assert s.trial("e-0001-abc", 1) == done and s.trial("e-0001-abc", 7) is None
     assert s.job(jid) == s.job_by_lease("lease-1") == JobRow(jid, "e-0001-abc", "rollout", "cartpole", 0, 0,
-                                                              "leased", 1, "lease-1", "w", 14.0)
+                                                              "leased", 1, "lease-1", "w", 14.0, "host-w")
     assert s.proposals("e-0001-abc") == [ProposalRow("e-0001-abc", 0, '{"p": 0}', 12.0)]
     assert s.workers() == [WorkerRow("w", '{"worker_id": "w"}', True, 13.0, 1)]
     assert isinstance(s.workers()[0].alive, bool) and isinstance(s.experiments()[0].strategy_stop, bool)
