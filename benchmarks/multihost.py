@@ -7,6 +7,8 @@ router), ``user`` (the CLI), every link mutual TLS with that host's own certific
 * ``throughput``: a random-search experiment of ``--trials`` short trials (0.1 s of simulated time,
   as fast as the workers go, proposed in batches of 100) from the user's host: trials per second
   from the first to the last completed trial, through two TLS hops (worker -> router -> orchestrator);
+* ``throughput_lossy``: the same with 100 ms of delay and 2 % loss each way on both worker links (a
+  user-space link emulator, ``tests/netem.py``: this kernel has no netem qdisc);
 * ``requeue``: ``--cuts`` times, ``w1``'s link is cut while it runs a 2 s trial at real time; the
   seconds until that trial is leased by ``w2`` (target: lease TTL + 1 s), then the link returns.
 
@@ -33,9 +35,9 @@ sys.path.insert(0, str(ROOT))
 from tests.netns import TTL, FiveHosts, Hosts, can_make_namespaces  # noqa: E402
 
 
-def throughput(tmp: Path, trials: int) -> dict[str, float]:
+def throughput(tmp: Path, trials: int, delay_s: float = 0.0, loss: float = 0.0) -> dict[str, float]:
     with Hosts(tmp / "logs") as hosts:
-        lab = FiveHosts(tmp, hosts)
+        lab = FiveHosts(tmp, hosts, worker_delay_s=delay_s, worker_loss=loss)
         lab.start(realtime=0.0)
         exp = lab.submit(trials=trials, duration=0.1, batch=min(trials, 100))
         lab.wait_done(exp, timeout=600)
@@ -43,7 +45,8 @@ def throughput(tmp: Path, trials: int) -> dict[str, float]:
         times = sorted(t for (t,) in lab.query(
             "SELECT updated_at FROM jobs WHERE experiment_id=? AND kind='rollout' AND state='done'", exp))
     span = times[-1] - times[0]
-    return {"trials": trials, "span_s": round(span, 2), "trials_per_s": round((len(times) - 1) / span, 1)}
+    return {"trials": trials, "span_s": round(span, 2), "trials_per_s": round((len(times) - 1) / span, 1),
+            "worker_link_delay_s_each_way": delay_s, "worker_link_loss_each_way": loss}
 
 
 def requeue(tmp: Path, cuts: int) -> dict[str, object]:
@@ -83,6 +86,7 @@ def main() -> int:
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="gplab-multihost-") as d:
         res = {"benchmark": "multihost", "throughput": throughput(Path(d) / "t", args.trials),
+               "throughput_lossy": throughput(Path(d) / "l", args.trials, 0.1, 0.02),
                "requeue_after_link_cut": requeue(Path(d) / "r", args.cuts)}
     res["machine"] = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
                       "load_avg_1min": {"before": round(load, 2), "after": round(os.getloadavg()[0], 2)}}

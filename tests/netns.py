@@ -3,9 +3,10 @@
 :class:`Hosts` makes one namespace per host and one veth pair per link, each link its own /30 in
 ``10.<net>.<k>.0`` (the test's own addresses, never routed anywhere else), runs processes inside a
 host with ``ip netns exec``, cuts and restores links (``ip link set down/up``), and deletes everything
-it made when it closes, also after a failed test. (``tc netem`` delay and loss are not here: this
-machine's kernel has no netem qdisc.) Names carry
-a per-process tag so that concurrent runs never collide.
+it made when it closes, also after a failed test. A link with delay and loss
+(:meth:`Hosts.emulated_link`) is a TUN pair joined by the user-space relay of :mod:`tests.netem`,
+since this machine's kernel has no netem qdisc for ``tc netem``. Names carry a per-process tag so
+that concurrent runs never collide.
 """
 
 from __future__ import annotations
@@ -94,6 +95,28 @@ class Hosts:
         self.links.append(link)
         return link
 
+    def emulated_link(self, a: str, b: str, delay_s: float, loss: float, seed: int) -> Link:
+        """A link whose packets wait ``delay_s`` each way and are dropped with probability ``loss`` each way
+        (:mod:`tests.netem`); addressed like :meth:`link`, cut and restored the same way."""
+        k = len(self.links)
+        a_if, b_if = f"t{self.tag}{k}a"[:15], f"t{self.tag}{k}b"[:15]
+        a_ip, b_ip = f"10.{self.net}.{k}.1", f"10.{self.net}.{k}.2"
+        out = open(self.log_dir / f"netem-{a}-{b}.log", "ab")  # noqa: SIM115 - lives as long as the relay
+        p = subprocess.Popen([sys.executable, "-m", "tests.netem", self.hosts[a], a_if, self.hosts[b], b_if,
+                              str(delay_s), str(loss), str(seed)], cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=out, start_new_session=True)
+        self.procs.append((f"netem-{a}-{b}", p))
+        assert p.stdout is not None
+        line = p.stdout.readline().decode().strip()
+        if line != "ready":
+            raise RuntimeError(f"the link emulator did not start ({line!r}): {self.logs()}")
+        for host, ifname, ip, peer in ((a, a_if, a_ip, b_ip), (b, b_if, b_ip, a_ip)):
+            sh("ip", "-n", self.hosts[host], "addr", "add", ip, "peer", peer, "dev", ifname)
+            sh("ip", "-n", self.hosts[host], "link", "set", ifname, "up")
+        link = Link(a, b, a_if, b_if, a_ip, b_ip)
+        self.links.append(link)
+        return link
+
     def set_link(self, link: Link, up: bool) -> None:
         """Cut (``up=False``) or restore a link, on both ends."""
         for host, ifname in ((link.a, link.a_if), (link.b, link.b_if)):
@@ -118,15 +141,17 @@ class Hosts:
         return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in self.log_dir.glob("*.log"))
 
     def close(self) -> None:
-        for _, p in self.procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for _, p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
+        relays = [p for name, p in self.procs if name.startswith("netem-")]  # last: the others close over them
+        for group in ([p for _, p in self.procs if p not in relays], relays):
+            for p in group:
+                if p.poll() is None:
+                    os.killpg(p.pid, signal.SIGTERM)
+            for p in group:
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
         for ns in self.hosts.values():  # deleting a namespace deletes its ends of the veth pairs
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
         self.hosts.clear()
@@ -145,13 +170,18 @@ def tls(ca: Path, name: str, listen: bool, connect: bool) -> dict[str, Any]:
 class FiveHosts:
     """The five hosts, their certificates and configs, and the processes on them."""
 
-    def __init__(self, tmp: Path, hosts: Hosts) -> None:
+    def __init__(self, tmp: Path, hosts: Hosts, worker_delay_s: float = 0.0, worker_loss: float = 0.0) -> None:
+        """``worker_delay_s``, ``worker_loss``: the worker links delay and drop packets each way (tests/netem.py)."""
         self.tmp, self.h = tmp, hosts
         for name in ("lab", "room", "w1", "w2", "user"):
             hosts.add_host(name)
         self.uplink = hosts.link("lab", "room")
-        self.w1_link = hosts.link("room", "w1")
-        self.w2_link = hosts.link("room", "w2")
+        if worker_delay_s or worker_loss:
+            self.w1_link = hosts.emulated_link("room", "w1", worker_delay_s, worker_loss, seed=3)
+            self.w2_link = hosts.emulated_link("room", "w2", worker_delay_s, worker_loss, seed=5)
+        else:
+            self.w1_link = hosts.link("room", "w1")
+            self.w2_link = hosts.link("room", "w2")
         self.user_link = hosts.link("lab", "user")
         d = tmp / "certs"
         certs.init_ca(d, "multihost")

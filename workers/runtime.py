@@ -291,7 +291,9 @@ def run_service(loop: LeaseLoop, monitor: Monitor, name: str) -> int:
     try:
         loop.run()
     finally:
-        loop.close()
-        monitor.close()
-        log.info("%s stopped", name)
+        try:
+            loop.close()
+        finally:  # the recordings are closed even when the session's close fails
+            monitor.close()
+            log.info("%s stopped", name)
     return 0

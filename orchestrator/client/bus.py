@@ -287,7 +287,11 @@ class Client:
         return self.session.liveliness().declare_token(keys.alive(self.lab, worker_id))
 
     def close(self) -> None:
-        self.session.close()
+        """Close the session; a close that times out (the link is gone) is logged, not raised."""
+        try:
+            self.session.close()
+        except zenoh.ZError as e:
+            logging.getLogger("gplab.bus").warning("closing the bus session: %s (is the link down?)", e)
 
 
 def wait_ready(session: zenoh.Session, lab: str, timeout: float = 30.0) -> None:

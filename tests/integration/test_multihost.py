@@ -9,6 +9,7 @@ tests say so and do not run.
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -75,3 +76,21 @@ def test_the_router_host_cut_off_for_10_s(lab: FiveHosts) -> None:
     lab.wait_done(exp, timeout=120)
     lab.counted_once(exp, 8)
     assert done_while_cut < 8  # the cut really held the experiment up
+
+
+def test_delay_and_loss_on_the_worker_links(tmp_path: Path) -> None:
+    """100 ms each way and 2 % loss each way on both worker links (a TUN pair and a relay per link, since the
+    kernel has no netem): the experiment completes, every trial counted once."""
+    with Hosts(tmp_path / "logs") as hosts:
+        lab = FiveHosts(tmp_path, hosts, worker_delay_s=0.1, worker_loss=0.02)
+        lab.start(realtime=1.0)
+        exp = lab.submit(trials=10, duration=2.0)
+        lab.wait_done(exp, timeout=180)
+        lab.counted_once(exp, 10)
+        workers = {w for (w,) in lab.query("SELECT DISTINCT worker_id FROM trials WHERE experiment_id=?", exp)}
+        assert workers <= {"w1", "w2"} and workers, workers
+    for name in ("netem-room-w1", "netem-room-w2"):  # the relays ended with the hosts, and said what they did
+        relayed, dropped = (int(x) for x in re.findall(
+            r"relayed (\d+) packets, dropped (\d+)", (tmp_path / "logs" / f"{name}.log").read_text())[-1])
+        # seeds 3 and 5 drop packet 7 and packet 17 of a link: every link that carried a trial lost packets
+        assert relayed > 50 and 0 < dropped < 0.08 * (relayed + dropped), (name, relayed, dropped)
