@@ -26,7 +26,7 @@ gplab/<lab>/orch/complete/<identity>        queryable  Completion -> CompletionR
 gplab/<lab>/orch/trial-data                 queryable  TrialDataRequest -> raw MCAP bytes
 gplab/<lab>/orch/model-data                 queryable  ModelDataRequest -> raw model artifact bytes
 gplab/<lab>/orch/models                     queryable  ModelsRequest -> ModelsReply (named models)
-gplab/<lab>/alive/<worker_id>               liveness   (token; presence of a worker)
+gplab/<lab>/alive/<identity>/<worker_id>    liveness   (token; presence of a worker)
 gplab/<lab>/events/<experiment_id>          pub/sub    ProgressEvent
 ==========================================  =========  ==========================================
 """
@@ -108,17 +108,21 @@ def caller(lab: str, endpoint: str, key: str) -> str:
     return check_name(identity, "identity")
 
 
-def alive(lab: str, worker_id: str) -> str:
-    return f"{root(lab)}/alive/{check_name(worker_id, 'worker id')}"
+def alive(lab: str, worker_id: str, identity: str = ANONYMOUS) -> str:
+    """The liveliness key of a worker: under its bus identity, so the access rules keep one identity from
+    declaring (or dropping) another's workers' presence, and the orchestrator heeds a worker's token only
+    under the identity that registered it."""
+    return f"{root(lab)}/alive/{check_name(identity, 'identity')}/{check_name(worker_id, 'worker id')}"
 
 
 def alive_all(lab: str) -> str:
-    return f"{root(lab)}/alive/*"
+    return f"{root(lab)}/alive/*/*"
 
 
-def worker_from_alive(key: str) -> str:
-    """Worker id from a liveliness key built by :func:`alive`."""
-    return key.rsplit("/", 1)[-1]
+def worker_from_alive(key: str) -> tuple[str, str]:
+    """``(identity, worker id)`` of a liveliness key built by :func:`alive`."""
+    identity, worker_id = key.rsplit("/", 2)[-2:]
+    return identity, worker_id
 
 
 def events(lab: str, experiment_id: str) -> str:

@@ -32,7 +32,7 @@ from orchestrator.client.bus import Client
 from orchestrator.client.monitor import Monitor
 from schemas import keys
 from schemas.endpoints import COMPLETE, LEASE, MODEL_DATA, RENEW, Endpoint
-from schemas.errors import ConflictError, GplabError, StaleLeaseError, UnavailableError
+from schemas.errors import ConflictError, ForbiddenError, GplabError, StaleLeaseError, UnavailableError
 from schemas.messages import Completion, Lease, LeaseRequest, ModelDataRequest, RenewRequest, WorkerDescriptor
 
 log = logging.getLogger("gplab.worker")
@@ -105,6 +105,8 @@ class LeaseLoop:
         #: Seconds a stopping loop still retries an unacknowledged completion.
         self.stop_grace_s = 10.0
         self.jobs_done = 0
+        #: Why the loop stopped by itself (its worker id belongs to another identity), or ``None``.
+        self.fatal: str | None = None
         self._next: Lease | None = None
         #: The bus identity in this loop's lease keys (as the lab's access rules know it).
         self.identity: str = getattr(client, "identity", keys.ANONYMOUS)
@@ -160,6 +162,11 @@ class LeaseLoop:
         except UnavailableError as e:
             self._unanswered(e)
             self._stop.wait(0.5)  # orchestrator away (restarting?): poll again shortly
+            return None
+        except ForbiddenError as e:  # the same request can never succeed: stop, and say why
+            log.error("lease refused, stopping: %s", e)
+            self.fatal = str(e)
+            self._stop.set()
             return None
         except GplabError as e:
             self._quiet_since = None
@@ -296,4 +303,4 @@ def run_service(loop: LeaseLoop, monitor: Monitor, name: str) -> int:
         finally:  # the recordings are closed even when the session's close fails
             monitor.close()
             log.info("%s stopped", name)
-    return 0
+    return 2 if loop.fatal else 0

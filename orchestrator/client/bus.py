@@ -283,8 +283,8 @@ class Client:
                     self.identity)
 
     def declare_presence(self, worker_id: str) -> Any:
-        """Declare this process's liveliness token ``gplab/<lab>/alive/<worker_id>``; ``undeclare()`` it."""
-        return self.session.liveliness().declare_token(keys.alive(self.lab, worker_id))
+        """Declare this process's liveliness token ``gplab/<lab>/alive/<identity>/<worker_id>``; ``undeclare()`` it."""
+        return self.session.liveliness().declare_token(keys.alive(self.lab, worker_id, self.identity))
 
     def close(self) -> None:
         """Close the session; a close that times out (the link is gone) is logged, not raised."""

@@ -14,10 +14,13 @@ rules on the ingress flow:
   cancel, so ``bob`` cannot cancel ``alice``'s experiment.
 * **workers and learners**: nothing under ``submit`` or ``cancel``; no ``status``, ``workers``,
   ``models``; no bare or ``anonymous`` lease key; and none of another listed identity's: ``w2`` may
-  not query ``orch/complete/w1``. They read what the lease loop needs (``trials``, ``trial-data``,
-  ``model-data``) and lease, renew and complete on ``orch/<endpoint>/<own identity>``, where the
-  orchestrator binds each lease to the identity that took it and refuses any other's renewal or
-  completion (:mod:`orchestrator.server.holders`).
+  not query ``orch/complete/w1``, nor declare a liveliness token under ``alive/w1/`` (a worker's
+  presence is ``alive/<identity>/<worker id>``; the orchestrator heeds a token only under the identity
+  that registered the worker id, the first to lease under it). They read what the lease loop needs
+  (``trials``, ``trial-data``, ``model-data``) and lease, renew and complete on
+  ``orch/<endpoint>/<own identity>``, where the orchestrator binds each lease to the identity that
+  took it and refuses any other's renewal or completion (:mod:`orchestrator.server.holders`). Users
+  declare no liveliness tokens.
 * **routers**, and identities without a role: the first rules only (a room's router forwards its
   workers' requests; its own copy of the file restricts the workers it accepts).
 
@@ -33,8 +36,8 @@ one credential, or the same name in both.
 What it does not do yet: deny by default. An identity not listed is not restricted (``--certs``
 lists every certificate in the lab's directory but the orchestrator's; write the file again when one
 is issued), and a lease key naming no listed identity (a made-up name) is denied to nobody, which is
-harmless: no honest worker holds a lease under it. Worker ids and liveliness tokens are not bound to
-identities, nor a worker to its robot's or its role's jobs.
+harmless: no honest worker holds a lease under it. A worker's role (sim or learner, its robot) is what
+its descriptor says, not what its certificate's role says.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ SERVE = "orch endpoints are the orchestrator's"
 EVENTS = "events are the orchestrator's"
 NO_WORK = "users take no work"
 NO_RUNS = "workers run no experiments"
+NO_PRESENCE = "users run no workers"
 #: What a worker or a learner may not query (beside submit, cancel and other identities' lease keys).
 READ_ENDPOINTS = ("status", "workers", "models")
 WORKING_ROLES = ("worker", "learner")
@@ -117,6 +121,7 @@ def lab_acl(lab: str, cert_common_names: Iterable[str] | Mapping[str, str] = (),
     if "user" in roles.values():
         rules.append(_deny(NO_WORK, ["query"], [keys.orch_served(lab, ep) for ep in keys.LEASE_ENDPOINTS]
                            + _unnamed(lab, keys.OWNER_ENDPOINTS)))
+        rules.append(_deny(NO_PRESENCE, ["liveliness_token"], [f"{root}/alive/**"]))
     if any(role in WORKING_ROLES for role in roles.values()):
         rules.append(_deny(NO_RUNS, ["query"], [keys.orch(lab, ep) for ep in READ_ENDPOINTS]
                            + [keys.orch_served(lab, ep) for ep in keys.OWNER_ENDPOINTS]
@@ -135,6 +140,12 @@ def lab_acl(lab: str, cert_common_names: Iterable[str] | Mapping[str, str] = (),
             if others:
                 mine.append(f"the {'experiments' if role == 'user' else 'leases'} of others than {name}")
                 rules.append(_deny(mine[-1], ["query"], others))
+            if role == "user":
+                mine.append(NO_PRESENCE)
+            else:  # a worker's presence under its own name only
+                mine.append(f"the presence of others than {name}")
+                rules.append(_deny(mine[-1], ["liveliness_token"], [
+                    f"{root}/alive/{who}/**" for who in [keys.ANONYMOUS, *sorted(roles)] if who != name]))
         policies.append({"id": f"{name} ({role or 'no role'})", "subjects": [s["id"] for s in own], "rules": mine})
     return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
             "policies": policies}

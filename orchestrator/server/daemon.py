@@ -302,13 +302,14 @@ class Orchestrator:
 
     def _one(self, kind: str, obj: Any) -> list[Reply]:
         if kind in ("alive", "lost"):
+            identity, worker_id = obj
             with self.store.savepoint():
                 if kind == "alive":
-                    self.engine.worker_alive(obj)
+                    self.engine.worker_alive(worker_id, identity)
                 else:
-                    n = self.engine.worker_lost(obj)
+                    n = self.engine.worker_lost(worker_id, identity)
                     if n:
-                        log.warning("worker %s lost; %d lease(s) requeued", obj, n)
+                        log.warning("worker %s lost; %d lease(s) requeued", worker_id, n)
             return []
         prepared = obj if isinstance(obj, Prepared) else None
         try:

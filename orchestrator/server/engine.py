@@ -77,8 +77,10 @@ class Engine:
         self.limits = limits or Limits()
         #: The data disk is full: completions are refused "storage full" (retryable), nothing new is leased.
         self.storage_full = False
-        #: Renewals and completions refused because another bus identity took the lease.
+        #: Renewals, completions and leases refused because another bus identity took the lease or the worker id.
         self.refused_identity = 0
+        #: Liveliness tokens not heeded: under another identity than the one that registered the worker id.
+        self.ignored_tokens = 0
         self.store = store
         self.artifacts = artifacts
         self.lease_ttl_s = lease_ttl_s
@@ -130,6 +132,8 @@ class Engine:
             except ValidationError:  # an unreadable worker row: forget it (the worker registers again)
                 self.store.delete_worker(row.id)
                 continue
+            if row.identity is not None:
+                self.presence.identities[row.id] = row.identity
             self.store.set_worker_alive(row.id, False, row.last_seen)
 
     def rebuild_index(self) -> None:
@@ -212,7 +216,7 @@ class Engine:
         w = req.worker
         if w.role == "sim" and not w.robot:
             raise SpecError("worker.robot: a sim worker must name its robot")
-        self._see_worker(w, now)
+        self._see_worker(w, now, identity)
         if self.storage_full:  # a trial's result could not be stored: hand out no work until space returns
             return None
         cap = capability(w)
@@ -357,11 +361,18 @@ class Engine:
         self._plan(exp_id)
 
     # ------------------------------------------------------------------ failures and presence
-    def worker_alive(self, worker_id: str) -> None:
+    def worker_alive(self, worker_id: str, identity: str | None = None) -> None:
+        """A worker's liveliness token appeared (under ``identity``'s key: heeded only if that identity
+        registered the worker id, or nobody did yet)."""
+        if self._foreign_token(worker_id, identity):
+            return
         self._set_alive(worker_id, True)
 
-    def worker_lost(self, worker_id: str) -> int:
-        """Requeue every lease of a worker whose liveliness token disappeared; returns how many."""
+    def worker_lost(self, worker_id: str, identity: str | None = None) -> int:
+        """Requeue every lease of a worker whose liveliness token disappeared; returns how many. A token
+        under another identity than the one that registered the worker id is not heeded (0)."""
+        if self._foreign_token(worker_id, identity):
+            return 0
         self._set_alive(worker_id, False)
         lost = self.index.leases_of(worker_id)
         for lid in lost:
@@ -538,14 +549,37 @@ class Engine:
         for wid in gone:
             self.store.delete_worker(wid)
             self.presence.descriptors.pop(wid, None)
+            self.presence.identities.pop(wid, None)
         return len(gone)
 
-    def _see_worker(self, w: WorkerDescriptor, now: float) -> None:
+    def _see_worker(self, w: WorkerDescriptor, now: float, identity: str | None = None) -> None:
+        """Register a worker's descriptor; the first identity to lease under a worker id owns that id.
+
+        Raises:
+            ForbiddenError: another identity registered this worker id.
+            BusyError: the lab's bound on worker rows is reached.
+        """
+        bound = self.presence.identities.get(w.worker_id)
+        if identity is not None and bound is not None and bound != identity:
+            self.refused_identity += 1
+            raise ForbiddenError(f"worker id {w.worker_id!r} is registered by identity {bound!r}, not {identity!r}: "
+                                 "give this worker another --id")
         if w.worker_id not in self.presence.descriptors and len(self.presence.descriptors) >= self.limits.max_workers:
             raise BusyError(f"{len(self.presence.descriptors)} workers are registered, the bound of this lab "
                             "(--max-workers)")
-        if self.presence.see(w):
-            self.store.upsert_worker(w.worker_id, w.model_dump_json(), w.worker_id in self.presence.alive, now)
+        if self.presence.see(w) or (identity is not None and bound is None):
+            self.store.upsert_worker(w.worker_id, w.model_dump_json(), w.worker_id in self.presence.alive, now,
+                                     identity)
+            if identity is not None:
+                self.presence.identities[w.worker_id] = identity
+
+    def _foreign_token(self, worker_id: str, identity: str | None) -> bool:
+        """A liveliness token for ``worker_id`` under an identity that did not register it (counted)."""
+        bound = self.presence.identities.get(worker_id)
+        if identity is None or bound is None or bound == identity:
+            return False
+        self.ignored_tokens += 1
+        return True
 
     def _set_alive(self, worker_id: str, alive: bool) -> None:
         if alive and worker_id not in self.presence.alive and len(self.presence.alive) >= self.limits.max_workers:

@@ -264,10 +264,12 @@ class Census:
 
 @dataclass
 class Presence:
-    """Workers with a liveliness token (:attr:`alive`) and the last descriptor each sent (:attr:`descriptors`)."""
+    """Workers with a liveliness token (:attr:`alive`), the last descriptor each sent (:attr:`descriptors`) and
+    the bus identity that registered each worker id (:attr:`identities`)."""
 
     alive: set[str] = field(default_factory=set)
     descriptors: dict[str, WorkerDescriptor] = field(default_factory=dict)
+    identities: dict[str, str] = field(default_factory=dict)
 
     def see(self, w: WorkerDescriptor) -> bool:
         """Record a worker's descriptor; ``True`` when it is new or changed (the store should be told)."""

@@ -16,6 +16,8 @@ Versions:
 4. ``jobs.holder``: the bus identity that took a job's current lease (its certificate's CN or its
    ``usrpwd`` user); a renewal or completion from another identity is refused, also after a restart.
    ``experiments.owner``: the identity that submitted it; a cancel from another identity is refused.
+   ``workers.identity``: the identity that registered a worker id; another identity's lease under that
+   id is refused, and its liveliness token under another identity is not heeded.
 """
 
 from __future__ import annotations
@@ -73,7 +75,8 @@ MIGRATIONS: list[tuple[int, list[str]]] = [
          "CREATE TABLE model_pins (experiment_id TEXT PRIMARY KEY, name TEXT NOT NULL,"
          " source_experiment TEXT NOT NULL, iteration INTEGER NOT NULL, sha256 TEXT NOT NULL, size INTEGER NOT NULL,"
          " created_at REAL NOT NULL)"]),
-    (4, ["ALTER TABLE jobs ADD COLUMN holder TEXT", "ALTER TABLE experiments ADD COLUMN owner TEXT"]),
+    (4, ["ALTER TABLE jobs ADD COLUMN holder TEXT", "ALTER TABLE experiments ADD COLUMN owner TEXT",
+         "ALTER TABLE workers ADD COLUMN identity TEXT"]),
 ]
 #: The version this code reads and writes.
 STORE_VERSION = MIGRATIONS[-1][0]

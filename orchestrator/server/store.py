@@ -122,6 +122,7 @@ class WorkerRow:
     alive: bool
     last_seen: float
     jobs_done: int
+    identity: str | None = None  # the bus identity that registered this worker id (None: in-process, or earlier)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "alive", bool(self.alive))  # stored as 0 / 1
@@ -381,11 +382,14 @@ class Store:
             f"SELECT {_PROPOSAL_COLS} FROM proposals WHERE experiment_id=? ORDER BY iteration", (exp_id,))]
 
     # ------------------------------------------------------------------ workers
-    def upsert_worker(self, worker_id: str, descriptor_json: str, alive: bool, now: float) -> None:
+    def upsert_worker(self, worker_id: str, descriptor_json: str, alive: bool, now: float,
+                      identity: str | None = None) -> None:
+        """Insert or update a worker's row; its identity, once recorded, is kept."""
         self.db.execute(
-            "INSERT INTO workers (id, descriptor, alive, last_seen) VALUES (?, ?, ?, ?)"
+            "INSERT INTO workers (id, descriptor, alive, last_seen, identity) VALUES (?, ?, ?, ?, ?)"
             " ON CONFLICT(id) DO UPDATE SET descriptor=excluded.descriptor, alive=excluded.alive,"
-            " last_seen=excluded.last_seen", (worker_id, descriptor_json, int(alive), now))
+            " last_seen=excluded.last_seen, identity=COALESCE(workers.identity, excluded.identity)",
+            (worker_id, descriptor_json, int(alive), now, identity))
 
     def set_worker_alive(self, worker_id: str, alive: bool, now: float) -> None:
         self.db.execute("UPDATE workers SET alive=?, last_seen=? WHERE id=?", (int(alive), now, worker_id))

@@ -94,8 +94,9 @@ def test_messages_round_trip() -> None:
 def test_keys_are_all_under_the_lab_prefix() -> None:
     for ep in keys.ORCH_ENDPOINTS:
         assert keys.orch("lab1", ep) == f"gplab/lab1/orch/{ep}"
-    assert keys.alive("default", "w-1") == "gplab/default/alive/w-1"
-    assert keys.worker_from_alive(keys.alive("default", "w-1")) == "w-1"
+    assert keys.alive("default", "w-1") == "gplab/default/alive/anonymous/w-1"
+    assert keys.alive("default", "w-1", "host3") == "gplab/default/alive/host3/w-1"
+    assert keys.worker_from_alive(keys.alive("default", "w-1", "host3")) == ("host3", "w-1")
     assert keys.events("default", "e-1").startswith("gplab/default/events/")
     for bad in ("a/b", "*", "", "x" * 65, "a b", "$x"):
         with pytest.raises(ValueError):

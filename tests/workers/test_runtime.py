@@ -13,6 +13,7 @@ from schemas.endpoints import Endpoint
 from schemas.errors import (
     BusyError,
     ConflictError,
+    ForbiddenError,
     InternalError,
     SpecError,
     StaleLeaseError,
@@ -158,6 +159,13 @@ def test_lease_polls_again_after_the_orchestrator_was_away() -> None:
     link = FakeLink(lease=[UnavailableError("restarting"), LeaseReply(), LeaseReply(lease=lease(0))])
     LeaseLoop(DESC, done, link, max_jobs=1).run()
     assert len(link.sent("lease")) == 3 and len(link.sent("complete")) == 1
+
+
+def test_a_worker_id_of_another_identity_stops_the_loop_with_the_reason() -> None:
+    link = FakeLink(lease=[ForbiddenError("worker id 'w1' is registered by identity 'h1', not 'h2'")])
+    loop = LeaseLoop(DESC, done, link, max_jobs=5)
+    loop.run()  # returns by itself: the same request can never succeed
+    assert len(link.sent("lease")) == 1 and loop.fatal is not None and "registered by identity 'h1'" in loop.fatal
 
 
 def run_one(renew: list[Any], ttl: float = 0.15) -> tuple[JobContext, FakeLink]:

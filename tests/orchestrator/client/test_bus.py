@@ -162,5 +162,5 @@ def test_presence_token_is_seen_by_a_liveliness_subscriber(stub: tuple[Stub, Cli
             time.sleep(0.02)
     finally:
         sub.undeclare()
-    assert seen[0] == ("gplab/default/alive/worker-7", zenoh.SampleKind.PUT)
-    assert seen[1] == ("gplab/default/alive/worker-7", zenoh.SampleKind.DELETE)
+    assert seen[0] == ("gplab/default/alive/anonymous/worker-7", zenoh.SampleKind.PUT)
+    assert seen[1] == ("gplab/default/alive/anonymous/worker-7", zenoh.SampleKind.DELETE)

@@ -15,7 +15,16 @@ import zenoh
 
 from orchestrator.client.bus import call, client_config
 from orchestrator.security import certs
-from orchestrator.security.acl import EVENTS, NO_RUNS, NO_WORK, READ_ENDPOINTS, SERVE, lab_acl, lab_identities
+from orchestrator.security.acl import (
+    EVENTS,
+    NO_PRESENCE,
+    NO_RUNS,
+    NO_WORK,
+    READ_ENDPOINTS,
+    SERVE,
+    lab_acl,
+    lab_identities,
+)
 from schemas import keys
 from schemas.endpoints import STATUS
 from schemas.messages import StatusReply, StatusRequest
@@ -60,9 +69,10 @@ def test_each_role_may_call_only_its_endpoints_and_a_worker_only_its_own_lease_k
     rules = {r["id"]: r["key_exprs"] for r in acl["rules"]}
     policies = {p["id"]: (p["subjects"], p["rules"]) for p in acl["policies"]}
     assert policies["w1 (worker)"] == (["w1 (cert_common_names)", "w1 (usernames)"],
-                                       [SERVE, EVENTS, NO_RUNS, "the leases of others than w1"])
+                                       [SERVE, EVENTS, NO_RUNS, "the leases of others than w1",
+                                        "the presence of others than w1"])
     assert policies["alice (user)"] == (["alice (usernames)"], [SERVE, EVENTS, NO_WORK,
-                                                                "the experiments of others than alice"])
+                                                                "the experiments of others than alice", NO_PRESENCE])
     assert policies["room (router)"][1] == [SERVE, EVENTS]  # a router forwards its room's requests
     unnamed = {f"gplab/mylab/orch/{ep}{tail}" for tail in ("", "/anonymous") for ep in keys.BOUND_ENDPOINTS}
     assert set(rules[NO_WORK]) == {f"gplab/mylab/orch/{ep}/**" for ep in ("lease", "renew", "complete")} | {
@@ -72,6 +82,9 @@ def test_each_role_may_call_only_its_endpoints_and_a_worker_only_its_own_lease_k
         k for k in unnamed if "/submit" not in k and "/cancel" not in k}
     assert set(rules["the experiments of others than alice"]) == {
         f"gplab/mylab/orch/{ep}/{who}" for ep in ("submit", "cancel") for who in ("l1", "room", "w1", "w2")}
+    assert set(rules["the presence of others than w1"]) == {
+        f"gplab/mylab/alive/{who}/**" for who in ("anonymous", "alice", "l1", "room", "w2")}
+    assert rules[NO_PRESENCE] == ["gplab/mylab/alive/**"]
     theirs = set(rules["the leases of others than w1"])
     assert "gplab/mylab/orch/complete/w2" in theirs and "gplab/mylab/orch/lease/l1" in theirs
     assert not any(k.endswith("/w1") for k in theirs) and len(theirs) == 3 * 4  # alice, l1, room, w2

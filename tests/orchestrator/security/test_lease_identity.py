@@ -179,7 +179,8 @@ def test_users_do_not_lease_workers_do_not_submit_and_bad_keys_are_refused(
         assert unanswered(w2, keys.orch_as(LAB, "submit", "w2"), spec) < 2.0  # nor on its own name
         assert unanswered(w2, keys.orch_as(LAB, "cancel", "w2"), b"{}") < 2.0
     else:  # without rules, nothing stops a caller from naming itself as it likes: the rules bind names to callers
-        assert alice.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease is None
+        own = WorkerDescriptor(worker_id="sim-of-alice", role="sim", robot="cartpole")
+        assert alice.call(LEASE, LeaseRequest(worker=own, wait_s=0)).lease is None
     # a wildcard would slip past the rules (they match the keys they name): the orchestrator answers exact keys only
     with pytest.raises(SpecError, match=r"orch/\* is not a key of endpoint [a-z-]+: query gplab/default/orch/"):
         query(w2.session, f"{keys.root(LAB)}/orch/*", spec, timeout=5.0)  # every endpoint refuses it, submit too
@@ -190,6 +191,10 @@ def test_users_do_not_lease_workers_do_not_submit_and_bad_keys_are_refused(
             query(w1.session, bad, ask, timeout=5.0)
     assert alice.call(STATUS, StatusRequest()).experiments == []  # nothing was submitted; the daemon still serves
     assert call(w1.session, LAB, LEASE, LeaseRequest(worker=SIM, wait_s=0), identity="w1").lease is None
+    # the first identity to lease under a worker id owns it: w2 cannot pose as w1's worker
+    with pytest.raises(ForbiddenError, match="worker id 'sim-of-w1' is registered by identity 'w1', not 'w2': give "
+                       "this worker another --id"):
+        w2.call(LEASE, LeaseRequest(worker=SIM, wait_s=0))
 
 
 @pytest.mark.integration
@@ -211,3 +216,36 @@ def test_a_user_cancels_only_the_experiments_it_submitted(lab: tuple[dict[str, C
     assert st.state == "cancelled" and st.reason == "cancelled by alice"
     mine = bob.call(SUBMIT, SubmitRequest(spec=make_spec())).experiment_id  # bob's own: his to cancel
     assert bob.call(CANCEL, CancelRequest(experiment_id=mine)).experiments[0].owner == "bob"
+
+
+def tokens(c: Client) -> set[str]:
+    """The liveliness tokens the lab's router knows, as ``c`` sees them."""
+    return {str(r.ok.key_expr) for r in c.session.liveliness().get(keys.alive_all(LAB), timeout=2.0)
+            if r.ok is not None}
+
+
+@pytest.mark.integration
+def test_a_worker_s_presence_is_declared_under_its_own_identity_only(lab: tuple[dict[str, Client], bool]) -> None:
+    clients, with_acl = lab
+    alice, w1, w2 = clients["alice"], clients["w1"], clients["w2"]
+    real = w1.declare_presence(SIM.worker_id)  # under alive/w1/
+    forged = w2.session.liveliness().declare_token(keys.alive(LAB, SIM.worker_id, "w1"))  # w2 poses as w1
+    mine = w2.declare_presence("sim-of-w2")
+    by_alice = alice.session.liveliness().declare_token(keys.alive(LAB, "sim-of-alice", "alice"))
+    try:
+        deadline = time.monotonic() + 5
+        want = {keys.alive(LAB, SIM.worker_id, "w1"), keys.alive(LAB, "sim-of-w2", "w2")}
+        while not want <= (seen := tokens(w1)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert want <= seen
+        # with the rules, alice's token never reaches the router; without them it does (names are not bound)
+        assert (keys.alive(LAB, "sim-of-alice", "alice") in seen) is not with_acl
+        real.undeclare()  # w1's own token goes: with the rules the key is gone; without, w2's forgery keeps it
+        key = keys.alive(LAB, SIM.worker_id, "w1")
+        deadline = time.monotonic() + (5 if with_acl else 1)
+        while key in tokens(w1) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert (key in tokens(w1)) is not with_acl
+    finally:
+        for t in (forged, mine, by_alice):
+            t.undeclare()

@@ -13,7 +13,7 @@ from schemas import keys
 from schemas.errors import ForbiddenError, StaleLeaseError
 from schemas.messages import Completion, Lease, LeaseRequest, RenewRequest
 from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import SIM, Clock, open_engine, propose, result, tx
+from tests.orchestrator.server.test_engine import SIM, SIM2, Clock, open_engine, propose, result, tx
 
 
 def test_the_key_of_a_lease_endpoint_names_its_caller() -> None:
@@ -55,8 +55,8 @@ def leased(tmp: Path, clock: Clock, identity: str | None) -> tuple[Engine, str, 
     return e, exp, lease
 
 
-def done(lease: Lease) -> Completion:
-    return Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done", result=result(-1e9, True))
+def done(lease: Lease, worker_id: str = SIM.worker_id) -> Completion:
+    return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done", result=result(-1e9, True))
 
 
 def test_a_lease_is_renewed_and_completed_by_the_identity_that_took_it_only(tmp_path: Path) -> None:
@@ -109,11 +109,11 @@ def test_a_requeued_job_is_bound_to_its_new_taker(tmp_path: Path) -> None:
     e, exp, lease = leased(tmp_path, clock, "w1")
     clock.t += 10
     assert tx(e, e.expire_leases) == 1
-    again = tx(e, e.lease, LeaseRequest(worker=SIM), "w2")  # the same trial, attempt 2, now w2's
+    again = tx(e, e.lease, LeaseRequest(worker=SIM2), "w2")  # the same trial, attempt 2, now w2's
     assert again.job.trial_index == lease.job.trial_index and again.attempt == 2
     with pytest.raises(StaleLeaseError, match="taken by identity 'w2', not 'w1'"):
-        tx(e, e.complete, done(again), None, "w1")
-    assert tx(e, e.complete, done(again), None, "w2").accepted
+        tx(e, e.complete, done(again, SIM2.worker_id), None, "w1")
+    assert tx(e, e.complete, done(again, SIM2.worker_id), None, "w2").accepted
     assert e.status(exp)[0].trials_done == 1
 
 
@@ -131,3 +131,21 @@ def test_an_experiment_is_cancelled_by_the_identity_that_submitted_it_only_also_
     assert e2.status(exp)[0].reason == "cancelled by alice"
     anyone = tx(e2, e2.submit, make_spec())  # in-process, no identity: owned by nobody, anyone may cancel
     tx(e2, e2.cancel, anyone, "bob")
+
+
+def test_a_worker_id_is_the_first_leasing_identity_s_and_other_tokens_for_it_are_not_heeded(tmp_path: Path) -> None:
+    clock = Clock()
+    e, _, lease = leased(tmp_path, clock, "w1")  # w1 registered SIM's worker id by leasing under it
+    e.worker_alive(SIM.worker_id, "w1")
+    with pytest.raises(ForbiddenError, match=f"worker id '{SIM.worker_id}' is registered by identity 'w1', not "
+                       "'w2': give this worker another --id"):
+        tx(e, e.lease, LeaseRequest(worker=SIM), "w2")
+    # w2 declares a token under its own name for w1's worker and drops it: w1's lease stays
+    e.worker_alive(SIM.worker_id, "w2")
+    assert tx(e, e.worker_lost, SIM.worker_id, "w2") == 0 and e.ignored_tokens == 2
+    assert SIM.worker_id in e.census().alive and lease.lease_id in e.index.leases
+    e.store.close()
+    e2 = open_engine(tmp_path, clock)  # the binding is in the database
+    with pytest.raises(ForbiddenError, match="registered by identity 'w1'"):
+        tx(e2, e2.lease, LeaseRequest(worker=SIM), "w2")
+    assert tx(e2, e2.worker_lost, SIM.worker_id, "w1") == 1  # its own token's loss requeues its lease

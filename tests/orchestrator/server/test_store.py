@@ -32,7 +32,7 @@ COLUMNS = {
              "worker_id", "deadline", "reason", "created_at", "updated_at", "holder"),
     "job_failures": ("job_id", "attempt", "worker_id", "reason", "at"),
     "proposals": ("experiment_id", "iteration", "body", "created_at"),
-    "workers": ("id", "descriptor", "alive", "last_seen", "jobs_done"),
+    "workers": ("id", "descriptor", "alive", "last_seen", "jobs_done", "identity"),
     "named_models": ("name", "experiment_id", "iteration", "sha256", "size", "robot", "algorithm", "created_at",
                      "updated_at"),
     "model_pins": ("experiment_id", "name", "source_experiment", "iteration", "sha256", "size", "created_at"),
