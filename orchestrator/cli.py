@@ -62,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
     p.add_argument("--acl", default=None, metavar="FILE",
                    help="the bus's access control (JSON from `gplab acl`): only the orchestrator serves orch/* "
-                   "and publishes events, each worker leases only under its own identity, users never lease")
+                   "and publishes events, each worker leases only under its own identity, users never lease; "
+                   "everything else is denied")
     p.add_argument("--data-dir", default=os.environ.get("GPLAB_DATA", "data"), type=Path)
     p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
     p.add_argument("--lease-ttl", type=float, default=3.0, help="seconds a lease lives without renewal")

@@ -27,10 +27,13 @@ def add_lab_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
                        "and router)")
     p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
     p.add_argument("--certs", type=Path, default=None, metavar="DIR",
-                   help="restrict every identity certificate in DIR but the orchestrator's")
+                   help="every identity certificate in DIR, each allowed what its role (OU) allows")
     p.add_argument("--username", action="append", default=[], metavar="NAME:ROLE",
-                   help="also restrict this usrpwd user with the rules of its role: worker, learner, user or router "
-                        "(repeatable)")
+                   help="also this usrpwd user, allowed what its role allows: worker, learner, user, router or "
+                        "orchestrator (repeatable)")
+    p.add_argument("--no-trust-loopback", dest="trust_loopback", action="store_false",
+                   help="do not allow everything to links on the loopback interface (local tools without "
+                        "credentials); they then get what their identity's role allows")
     p.add_argument("--out", type=Path, default=None, help="write here (default: print)")
 
     p = sub.add_parser("router", help="run a plain Zenoh router between a room of workers and the orchestrator",
@@ -47,7 +50,8 @@ def add_lab_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
                    help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
     p.add_argument("--acl", default=None, metavar="FILE",
                    help="the bus's access control (JSON from `gplab acl`): only the orchestrator serves orch/* "
-                   "and publishes events, each worker leases only under its own identity, users never lease")
+                   "and publishes events, each worker leases only under its own identity, users never lease; "
+                   "everything else is denied")
 
 
 def add_certs_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -87,7 +91,7 @@ def run_acl(args: argparse.Namespace) -> int:
 
     try:
         cns = lab_identities(args.certs) if args.certs is not None else []
-        text = json.dumps(lab_acl(args.lab, cns, args.username), indent=2) + "\n"
+        text = json.dumps(lab_acl(args.lab, cns, args.username, args.trust_loopback), indent=2) + "\n"
     except (ValueError, OSError) as e:
         print(f"gplab acl: {e}", file=sys.stderr)
         return EXIT_REFUSED
@@ -95,8 +99,10 @@ def run_acl(args: argparse.Namespace) -> int:
         sys.stdout.write(text)
     else:
         args.out.write_text(text)
-        print(f"wrote {args.out}: {len(cns) + len(args.username)} identities restricted (none may serve orch/* or "
-              "publish events; workers and learners lease only under their own name; users never lease)")
+        print(f"wrote {args.out}: {len(cns) + len(args.username)} identities, each allowed what its role allows and "
+              "nobody else anything (workers and learners lease under their own name only, users submit and cancel "
+              "under theirs, nobody but the orchestrator serves orch/* or publishes events"
+              + ("; loopback links are trusted)" if args.trust_loopback else ")"))
     return 0
 
 

@@ -24,6 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.security import certs
+from orchestrator.security.acl import lab_acl, lab_identities
+from schemas import keys
 
 ROOT = Path(__file__).resolve().parents[1]
 TTL = 2.0  # the orchestrator's lease TTL in the multi-host lab
@@ -190,6 +192,8 @@ class FiveHosts:
         for name, role in (("w1", "worker"), ("w2", "worker"), ("alice", "user")):
             certs.issue(d, name, role)
         ca = d / "ca.pem"
+        self.acl = tmp / "acl.json"  # deny by default; each host's identity gets what its role allows
+        self.acl.write_text(json.dumps(lab_acl(keys.DEFAULT_LAB, lab_identities(d))))
         self.orch_ep = [f"tls/{self.uplink.a_ip}:{PORT}", f"tls/{self.user_link.a_ip}:{PORT}"]
         self.conf("orchestrator", {"listen": {"endpoints": ["tcp/127.0.0.1:7447", *self.orch_ep]},
                                    **tls(ca, "orchestrator", True, False)})
@@ -209,10 +213,11 @@ class FiveHosts:
         h = self.h
         h.spawn("lab", "orchestrator", "orchestrator", "orchestrator", "--zenoh-config",
                 str(self.tmp / "orchestrator.json5"), "--data-dir", str(self.tmp / "data"), "--lease-ttl", str(TTL),
-                "--no-rerun")
+                "--no-rerun", "--acl", str(self.acl))
         h.spawn("lab", "learner", "workers.learner", "--connect", "tcp/127.0.0.1:7447", "--id", "learner",
                 "--data-dir", str(self.tmp / "rrd"))
-        h.spawn("room", "router", "orchestrator", "router", "--zenoh-config", str(self.tmp / "room.json5"))
+        h.spawn("room", "router", "orchestrator", "router", "--zenoh-config", str(self.tmp / "room.json5"), "--acl",
+                str(self.acl))
         for name, link in (("w1", self.w1_link), ("w2", self.w2_link)):
             self.worker(name, link, realtime)
 
@@ -221,10 +226,16 @@ class FiveHosts:
                      name, "--realtime", str(realtime), "--data-dir", str(self.tmp / "rrd"),
                      env={"GPLAB_ZENOH_CONFIG": str(self.tmp / f"{name}.json5")})
 
-    def user(self, *argv: str, timeout: float = 60.0) -> Any:
-        """The CLI on the user's host, over mutual TLS to the orchestrator."""
+    def user(self, *argv: str, timeout: float = 60.0, name: str = "alice") -> Any:
+        """The CLI on the user's host, over mutual TLS to the orchestrator, as ``name`` (its certificate)."""
         return self.h.run("user", "orchestrator", *argv, "--connect", self.orch_ep[1], timeout=timeout,
-                          env={"GPLAB_ZENOH_CONFIG": str(self.tmp / "alice.json5")})
+                          env={"GPLAB_ZENOH_CONFIG": str(self.tmp / f"{name}.json5")})
+
+    def newcomer(self, name: str) -> None:
+        """A user certificate from the lab's CA issued after the access rules were written."""
+        d = self.tmp / "certs"
+        certs.issue(d, name, "user")
+        self.conf(name, tls(d / "ca.pem", name, False, True))
 
     def submit(self, trials: int, duration: float = 1.0, batch: int = 2) -> str:
         spec = self.tmp / "spec.json"

@@ -57,6 +57,10 @@ def test_an_experiment_across_hosts_and_a_cut_worker_link(lab: FiveHosts) -> Non
     # the user's host reads the result over its own TLS link
     r = lab.user("status", exp, "--json")
     assert r.returncode == 0 and json.loads(r.stdout)[0]["state"] == "done", r.stderr
+    # the rules deny by default: a certificate of the lab's CA issued after they were written may do nothing
+    lab.newcomer("mallory")
+    r = lab.user("status", exp, name="mallory")
+    assert r.returncode == 3 and "nothing serves it for this caller" in r.stderr, (r.stdout, r.stderr)
 
 
 def test_the_router_host_cut_off_for_10_s(lab: FiveHosts) -> None:

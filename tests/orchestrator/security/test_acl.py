@@ -1,5 +1,5 @@
-"""Access control on the bus: with `gplab acl`, no identity but the orchestrator serves orch/* or publishes events,
-and each role calls only its endpoints (a lease bound to its identity: see test_lease_identity.py)."""
+"""Access control on the bus: with `gplab acl`, everything is denied but what each role allows; no identity but the
+orchestrator serves orch/* or publishes events (a lease bound to its identity: see test_lease_identity.py)."""
 
 from __future__ import annotations
 
@@ -16,12 +16,14 @@ import zenoh
 from orchestrator.client.bus import call, client_config
 from orchestrator.security import certs
 from orchestrator.security.acl import (
+    ANYTHING,
     EVENTS,
-    NO_PRESENCE,
-    NO_RUNS,
-    NO_WORK,
-    READ_ENDPOINTS,
+    FOLLOW,
+    FOLLOWED,
+    LOOPBACK,
     SERVE,
+    USER_READS,
+    WORKER_READS,
     lab_acl,
     lab_identities,
 )
@@ -34,63 +36,64 @@ from tests.procs import ROOT, ProcGroup
 USERS = {"orchestrator": "o-secret", "rogue-worker": "r-secret", "alice": "a-secret"}
 
 
-def test_the_section_restricts_every_listed_identity(tmp_path: Path) -> None:
-    acl = lab_acl("mylab", ["w1", "w2", "w1"], ["alice"])  # no roles: the two rules of everyone
-    assert acl["enabled"] and acl["default_permission"] == "allow"
-    assert acl["subjects"] == [{"id": "alice (usernames)", "usernames": ["alice"]},
+def test_the_section_denies_by_default_and_lists_every_identity(tmp_path: Path) -> None:
+    acl = lab_acl("mylab", ["w1", "w2", "w1"], ["alice"])  # no roles: allowed nothing
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    assert acl["subjects"] == [{"id": LOOPBACK, "interfaces": ["lo"]},
+                               {"id": "alice (usernames)", "usernames": ["alice"]},
                                {"id": "w1 (cert_common_names)", "cert_common_names": ["w1"]},
                                {"id": "w2 (cert_common_names)", "cert_common_names": ["w2"]}]
-    assert {p["id"]: p["rules"] for p in acl["policies"]} == {f"{n} (no role)": [SERVE, EVENTS]
-                                                              for n in ("alice", "w1", "w2")}
-    keys_denied = {k for r in acl["rules"] for k in r["key_exprs"]}
-    assert keys_denied == {"gplab/mylab/orch/**", "gplab/mylab/events/**"}
-    assert all(r["permission"] == "deny" and r["flows"] == ["ingress"] for r in acl["rules"])
-    with pytest.raises(ValueError, match="no identity to restrict"):
+    assert acl["policies"] == [{"id": LOOPBACK, "subjects": [LOOPBACK], "rules": [ANYTHING]}]  # local tools only
+    assert [p["id"] for p in lab_acl("mylab", ["w1"], trust_loopback=False)["policies"]] == []
+    with pytest.raises(ValueError, match="no identity given"):
         lab_acl("mylab")
     d = tmp_path / "tls"
     certs.init_ca(d, "mylab")
     for name, role in (("orchestrator", "orchestrator"), ("room", "router"), ("w1", "worker"), ("bob", "user")):
         certs.issue(d, name, role)
-    # every identity but the orchestrator's (and not the CA), with its role
-    assert lab_identities(d) == {"bob": "user", "room": "router", "w1": "worker"}
+    # every identity certificate (not the CA), with its role
+    assert lab_identities(d) == {"bob": "user", "orchestrator": "orchestrator", "room": "router", "w1": "worker"}
     out = tmp_path / "acl.json"
     run = subprocess.run([sys.executable, "-m", "orchestrator", "acl", "--lab", "mylab", "--certs", str(d), "--out",
                           str(out)], cwd=ROOT, capture_output=True, text=True, timeout=60)
     written = json.loads(out.read_text())
-    assert run.returncode == 0 and [s["cert_common_names"] for s in written["subjects"]] == [["bob"], ["room"], ["w1"]]
-    assert {p["id"] for p in written["policies"]} == {"bob (user)", "room (router)", "w1 (worker)"}
+    assert run.returncode == 0 and [s.get("cert_common_names") for s in written["subjects"]] == [
+        None, ["bob"], ["orchestrator"], ["room"], ["w1"]]
+    assert {p["id"] for p in written["policies"]} == {LOOPBACK, "bob (user)", "orchestrator (orchestrator)",
+                                                      "room (router)", "w1 (worker)"}
+    assert "4 identities" in run.stdout and "loopback links are trusted" in run.stdout
     empty = subprocess.run([sys.executable, "-m", "orchestrator", "acl"], cwd=ROOT, capture_output=True, text=True,
                            timeout=60)
-    assert empty.returncode == 2 and "no identity to restrict" in empty.stderr
+    assert empty.returncode == 2 and "no identity given" in empty.stderr
 
 
-def test_each_role_may_call_only_its_endpoints_and_a_worker_only_its_own_lease_keys() -> None:
-    acl = lab_acl("mylab", {"w1": "worker", "room": "router"}, ["w2:worker", "l1:learner", "alice:user", "w1"])
-    rules = {r["id"]: r["key_exprs"] for r in acl["rules"]}
+def test_each_role_is_allowed_its_own_calls_only() -> None:
+    acl = lab_acl("mylab", {"w1": "worker", "room": "router", "orch": "orchestrator"},
+                  ["w2:worker", "l1:learner", "alice:user", "w1"])
+    rules = {r["id"]: r for r in acl["rules"]}
     policies = {p["id"]: (p["subjects"], p["rules"]) for p in acl["policies"]}
     assert policies["w1 (worker)"] == (["w1 (cert_common_names)", "w1 (usernames)"],
-                                       [SERVE, EVENTS, NO_RUNS, "the leases of others than w1",
-                                        "the presence of others than w1"])
-    assert policies["alice (user)"] == (["alice (usernames)"], [SERVE, EVENTS, NO_WORK,
-                                                                "the experiments of others than alice", NO_PRESENCE])
-    assert policies["room (router)"][1] == [SERVE, EVENTS]  # a router forwards its room's requests
-    unnamed = {f"gplab/mylab/orch/{ep}{tail}" for tail in ("", "/anonymous") for ep in keys.BOUND_ENDPOINTS}
-    assert set(rules[NO_WORK]) == {f"gplab/mylab/orch/{ep}/**" for ep in ("lease", "renew", "complete")} | {
-        k for k in unnamed if "/submit" in k or "/cancel" in k}  # ** covers the bare keys too
-    assert set(rules[NO_RUNS]) == {f"gplab/mylab/orch/{ep}" for ep in READ_ENDPOINTS} | {
-        "gplab/mylab/orch/submit/**", "gplab/mylab/orch/cancel/**"} | {
-        k for k in unnamed if "/submit" not in k and "/cancel" not in k}
-    assert set(rules["the experiments of others than alice"]) == {
-        f"gplab/mylab/orch/{ep}/{who}" for ep in ("submit", "cancel") for who in ("l1", "room", "w1", "w2")}
-    assert set(rules["the presence of others than w1"]) == {
-        f"gplab/mylab/alive/{who}/**" for who in ("anonymous", "alice", "l1", "room", "w2")}
-    assert rules[NO_PRESENCE] == ["gplab/mylab/alive/**"]
-    theirs = set(rules["the leases of others than w1"])
-    assert "gplab/mylab/orch/complete/w2" in theirs and "gplab/mylab/orch/lease/l1" in theirs
-    assert not any(k.endswith("/w1") for k in theirs) and len(theirs) == 3 * 4  # alice, l1, room, w2
+                                       ["w1 calls", "w1 hears its replies", "w1 is present"])
+    lease_keys = {f"gplab/mylab/orch/{ep}/w1" for ep in ("lease", "renew", "complete")}
+    assert set(rules["w1 calls"]["key_exprs"]) == lease_keys | {f"gplab/mylab/orch/{ep}" for ep in WORKER_READS}
+    assert (rules["w1 calls"]["flows"], rules["w1 calls"]["messages"]) == (["ingress"], ["query"])
+    assert rules["w1 hears its replies"]["key_exprs"] == rules["w1 calls"]["key_exprs"]
+    heard = rules["w1 hears its replies"]
+    assert (heard["flows"], heard["messages"]) == (["egress"], ["reply"])
+    assert rules["w1 is present"]["key_exprs"] == ["gplab/mylab/alive/w1/**"]
+    assert policies["l1 (learner)"][1] == ["l1 calls", "l1 hears its replies", "l1 is present"]
+    assert policies["alice (user)"][1] == ["alice calls", "alice hears its replies", FOLLOW, FOLLOWED]
+    assert set(rules["alice calls"]["key_exprs"]) == {f"gplab/mylab/orch/{ep}/alice" for ep in ("submit", "cancel")} | {
+        f"gplab/mylab/orch/{ep}" for ep in USER_READS}
+    assert rules[FOLLOW]["messages"] == ["declare_subscriber"] and rules[FOLLOWED]["messages"] == ["put"]
+    assert policies["room (router)"][1] == [SERVE, EVENTS, ANYTHING]  # forwards its room, serves nothing
+    assert policies["orch (orchestrator)"][1] == [ANYTHING]
+    assert rules[ANYTHING]["key_exprs"] == ["gplab/mylab/**"] and rules[ANYTHING]["flows"] == ["ingress", "egress"]
+    assert all(r["permission"] == "allow" for r in acl["rules"] if r["id"] not in (SERVE, EVENTS))
+    assert not any(k.endswith("/w2") or "/alive/w2/" in k for p in ("w1 calls", "w1 is present")
+                   for k in rules[p]["key_exprs"])
     for bad, why in ((["w1:boss"], "unknown role 'boss'"), (["anonymous"], "callers without credentials"),
-                     (["o:orchestrator"], "the orchestrator is not restricted"), (["bad name"], "bad user name"),
-                     (["w1:worker", "w1:user"], "given two roles")):
+                     (["bad name"], "bad user name"), (["w1:worker", "w1:user"], "given two roles")):
         with pytest.raises(ValueError, match=why):
             lab_acl("mylab", usernames=bad)
     with pytest.raises(ValueError, match="'w1' is a worker certificate and a user user: give it one role"):
@@ -110,7 +113,8 @@ def lab(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[str, b
     conf.write_text(json.dumps({"transport": {"auth": {"usrpwd": {
         "user": "orchestrator", "password": USERS["orchestrator"], "dictionary_file": str(tmp_path / "users.txt")}}}}))
     acl = tmp_path / "acl.json"
-    acl.write_text(json.dumps(lab_acl(keys.DEFAULT_LAB, usernames=["rogue-worker", "alice"])))
+    acl.write_text(json.dumps(lab_acl(keys.DEFAULT_LAB, usernames=["rogue-worker:worker", "alice:user"],
+                                      trust_loopback=False)))
     plain = f"tcp/127.0.0.1:{free_port()}"
     g = ProcGroup(tmp_path / "logs")
     g.spawn("orch", "orchestrator", "orchestrator", "--zenoh-config", str(conf), "--listen", plain, "--data-dir",

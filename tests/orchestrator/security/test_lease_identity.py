@@ -88,14 +88,15 @@ def lab(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[dict[s
     conf.write_text(json.dumps({"transport": {"auth": {"usrpwd": {
         "user": "orchestrator", "password": USERS["orchestrator"], "dictionary_file": str(tmp_path / "users.txt")}}}}))
     acl = tmp_path / "acl.json"
-    acl.write_text(json.dumps(lab_acl(LAB, usernames=[f"{u}:{r}" for u, r in ROLES.items()])))
+    acl.write_text(json.dumps(lab_acl(LAB, usernames=[f"{u}:{r}" for u, r in ROLES.items()]
+                                      + ["orchestrator:orchestrator"], trust_loopback=False)))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     switch = sys.getswitchinterval()
     orch = Orchestrator(tmp_path / "data", listen=[endpoint], lab=LAB, zenoh_config=str(conf), monitor=False,
                         lease_ttl_s=30.0, acl_file=str(acl) if request.param else None).start()
     clients: dict[str, Client] = {}
     try:
-        for user in ROLES:
+        for user in [*ROLES, "orchestrator"]:  # the orchestrator's own name: allowed anything (it watches)
             conf_of = user_config(endpoint, user)
             clients[user] = Client(zenoh.open(conf_of), LAB, timeout=5.0, identity=config_identity(conf_of))
         deadline = time.monotonic() + 20
@@ -181,14 +182,20 @@ def test_users_do_not_lease_workers_do_not_submit_and_bad_keys_are_refused(
     else:  # without rules, nothing stops a caller from naming itself as it likes: the rules bind names to callers
         own = WorkerDescriptor(worker_id="sim-of-alice", role="sim", robot="cartpole")
         assert alice.call(LEASE, LeaseRequest(worker=own, wait_s=0)).lease is None
-    # a wildcard would slip past the rules (they match the keys they name): the orchestrator answers exact keys only
-    with pytest.raises(SpecError, match=r"orch/\* is not a key of endpoint [a-z-]+: query gplab/default/orch/"):
-        query(w2.session, f"{keys.root(LAB)}/orch/*", spec, timeout=5.0)  # every endpoint refuses it, submit too
-    for bad, why in ((f"{keys.orch(LAB, 'lease')}/{'x' * 65}", "use 1-64 letters"),
-                     (f"{keys.orch(LAB, 'lease')}/w1/more", "one chunk after"),
-                     (f"{keys.orch(LAB, 'lease')}/*", "identity '\\*' is not allowed")):
-        with pytest.raises(SpecError, match=why):
-            query(w1.session, bad, ask, timeout=5.0)
+    wild = f"{keys.root(LAB)}/orch/*"
+    bad_keys = ((f"{keys.orch(LAB, 'lease')}/{'x' * 65}", "use 1-64 letters"),
+                (f"{keys.orch(LAB, 'lease')}/w1/more", "one chunk after"),
+                (f"{keys.orch(LAB, 'lease')}/*", "identity '\\*' is not allowed"))
+    if with_acl:  # no rule allows a wildcard or a key beside one's own: no answer (deny by default)
+        assert unanswered(w2, wild, spec) < 2.0
+        for bad, _ in bad_keys:
+            assert unanswered(w1, bad, ask) < 2.0
+    else:  # the orchestrator answers exact keys only (a wildcard would slip past rules that match the keys they name)
+        with pytest.raises(SpecError, match=r"orch/\* is not a key of endpoint [a-z-]+: query gplab/default/orch/"):
+            query(w2.session, wild, spec, timeout=5.0)  # every endpoint refuses it, submit too
+        for bad, why in bad_keys:
+            with pytest.raises(SpecError, match=why):
+                query(w1.session, bad, ask, timeout=5.0)
     assert alice.call(STATUS, StatusRequest()).experiments == []  # nothing was submitted; the daemon still serves
     assert call(w1.session, LAB, LEASE, LeaseRequest(worker=SIM, wait_s=0), identity="w1").lease is None
     # the first identity to lease under a worker id owns it: w2 cannot pose as w1's worker
@@ -235,7 +242,7 @@ def test_a_worker_s_presence_is_declared_under_its_own_identity_only(lab: tuple[
     try:
         deadline = time.monotonic() + 5
         want = {keys.alive(LAB, SIM.worker_id, "w1"), keys.alive(LAB, "sim-of-w2", "w2")}
-        while not want <= (seen := tokens(w1)) and time.monotonic() < deadline:
+        while not want <= (seen := tokens(clients["orchestrator"])) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert want <= seen
         # with the rules, alice's token never reaches the router; without them it does (names are not bound)
@@ -243,9 +250,9 @@ def test_a_worker_s_presence_is_declared_under_its_own_identity_only(lab: tuple[
         real.undeclare()  # w1's own token goes: with the rules the key is gone; without, w2's forgery keeps it
         key = keys.alive(LAB, SIM.worker_id, "w1")
         deadline = time.monotonic() + (5 if with_acl else 1)
-        while key in tokens(w1) and time.monotonic() < deadline:
+        while key in tokens(clients["orchestrator"]) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert (key in tokens(w1)) is not with_acl
+        assert (key in tokens(clients["orchestrator"])) is not with_acl
     finally:
         for t in (forged, mine, by_alice):
             t.undeclare()
