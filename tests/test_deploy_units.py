@@ -106,3 +106,9 @@ def test_the_worker_unit_runs_as_written_and_keeps_its_recordings(tmp_path: Path
         finally:
             group.close()  # never leave the orchestrator and learner behind, whatever failed
     assert code == 0  # SIGTERM: the worker finishes and exits cleanly
+
+
+@pytest.mark.parametrize("name", ["gplab-orchestrator.service", "gplab-router.service"])
+def test_the_routers_run_with_the_lab_s_access_rules(name: str) -> None:
+    args = parse(argv_of(unit(name)))
+    assert args.acl == "/etc/gplab/acl.json" and args.zenoh_config is not None  # TLS and deny-by-default rules
