@@ -39,13 +39,15 @@ TRIAL_LIMIT = 8
 TARGETS = {"seeds_succeeding_within_8_trials": "at least 4 of 5 (80 %)"}
 
 
-def make_spec(seed: int, overrides: dict[str, Any]) -> ExperimentSpec:
-    """The example spec with ``seed``, a budget of :data:`TRIAL_LIMIT` trials and algorithm overrides."""
+def make_spec(seed: int, overrides: dict[str, Any], noise: float) -> ExperimentSpec:
+    """The example spec with ``seed``, measurement noise ``noise``, a budget of :data:`TRIAL_LIMIT` trials (the
+    benchmark cancels it one trial past the first success) and algorithm overrides."""
     base = load_spec(SPEC_FILE)
     return base.model_copy(update={
         "name": f"bench-pilco-arm-{seed}",
         "seed": seed,
-        "budget": base.budget.model_copy(update={"max_trials": TRIAL_LIMIT, "stop_on_success": True}),
+        "robot": base.robot.model_copy(update={"noise_std": noise}),
+        "budget": base.budget.model_copy(update={"max_trials": TRIAL_LIMIT, "stop_on_success": False}),
         "algorithm": base.algorithm.model_validate(base.algorithm.model_dump() | overrides),
     })
 
@@ -59,8 +61,11 @@ def summary(seeds: list[dict[str, Any]]) -> dict[str, Any]:
     calib = [s["calibration_2sigma"] for s in seeds if s["calibration_2sigma"] is not None]
     med_t, med_i = (statistics.median(trials), statistics.median(inter)) if seeds else (math.inf, math.inf)
     frac = len(ok) / n if n else 0.0
+    solved = [s for s in seeds if s["solved"] and s["trials_to_solved"] <= TRIAL_LIMIT]
     return {
         "seeds": n,
+        "seeds_solved_within_8_trials": len(solved),
+        "trials_to_solved": [s["trials_to_solved"] for s in seeds],
         "seeds_succeeding_within_8_trials": len(ok),
         "fraction_succeeding_within_8_trials": round(frac, 3),
         "median_trials_to_success": med_t if math.isfinite(med_t) else None,
@@ -78,14 +83,16 @@ def main() -> int:
     add_arguments(ap, ROOT / "benchmarks" / "results" / "pilco_arm.json", seeds=5, timeout_s=1800.0)
     args = ap.parse_args()
     changes = overrides(args.set)
-    seeds = run_seeds(args, lambda seed: make_spec(seed, changes))
-    spec = make_spec(args.seed_offset, changes)
+    seeds = run_seeds(args, lambda seed: make_spec(seed, changes, args.noise))
+    spec = make_spec(args.seed_offset, changes, args.noise)
     res = {
         "benchmark": "pilco_arm",
         "settings": {"spec_file": str(SPEC_FILE.relative_to(ROOT)), "robot": spec.robot.model_dump(),
                      "task": spec.task.model_dump(), "algorithm": spec.algorithm.model_dump(),
                      "max_trials": TRIAL_LIMIT, "mu0": [0.0, 0.0, 0.0, 0.0], "sigma0": "0.05^2 I",
                      "success": "hand within 0.02 m of the target over the last 0.5 s of a trial",
+                     "solved": "a successful trial whose policy succeeds from >= 18 of 20 fresh starts",
+                     "measurement_noise_std": args.noise, "trials_past_first_success": args.extra_trials,
                      "processes": "orchestrator + 1 arm worker + 1 learner on loopback, started fresh per seed; "
                      "wall_s from submission to the experiment's end"},
         "summary": summary(seeds),

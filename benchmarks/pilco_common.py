@@ -6,6 +6,12 @@ proposal and every trial's MCAP file. :func:`summarise_seed` turns that into the
 benchmark reports: trials and interaction seconds until the first success, wall clock per learning
 iteration and for the run, and the calibration of the predictions (the fraction of real states
 inside the predicted mean +- 2 sigma of the proposal that produced the trial).
+
+A lucky rollout is not a solved task: with ``extra_trials`` the run goes on that many trials past the
+first success (and is then cancelled), and :func:`evaluate_policy` runs every successful trial's policy
+from :data:`EVAL_STARTS` fresh starts drawn from the task's start distribution, in simulation (not
+counted as interaction). A seed is **solved** at trial k when trial k succeeds and its policy succeeds
+from at least :data:`EVAL_NEEDED` of those starts.
 """
 
 from __future__ import annotations
@@ -31,9 +37,26 @@ if str(ROOT) not in sys.path:
 
 from harness import Platform  # noqa: E402
 
-from schemas.messages import Proposal, TrialRecord  # noqa: E402
+from schemas.messages import Proposal, RolloutJob, TrialRecord  # noqa: E402
 from schemas.specs import ExperimentSpec  # noqa: E402
 from workers.recording import read_trial_mcap  # noqa: E402
+from workers.sim.rollout import run_rollout  # noqa: E402
+
+#: Fresh starts each successful policy is evaluated from, and how many it must succeed from.
+EVAL_STARTS = 20
+EVAL_NEEDED = 18
+
+
+def evaluate_policy(spec: ExperimentSpec, trial: TrialRecord, starts: int = EVAL_STARTS) -> int:
+    """How many of ``starts`` fresh rollouts of ``trial``'s policy succeed (in-process, the worker's rollout
+    code, each from its own start drawn from the task's start distribution, with the robot's noise)."""
+    wins = 0
+    for k in range(starts):
+        eval_seed = 1_000_003 * (spec.seed + 1) + 1_009 * trial.index + k  # apart from every trial's seed
+        job = RolloutJob(experiment_id="evaluation", trial_index=trial.index, robot=spec.robot_for(trial.spec.variant),
+                         task=spec.task, trial=trial.spec.model_copy(update={"seed": eval_seed}), record=False)
+        wins += bool(run_rollout(job).result.success)
+    return wins
 
 
 def calibration(proposal: Proposal, states: np.ndarray) -> float | None:
@@ -47,10 +70,11 @@ def calibration(proposal: Proposal, states: np.ndarray) -> float | None:
 
 
 def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposal], files: dict[int, bytes],
-                   wall_s: float, state: str) -> dict[str, Any]:
-    """Per-seed figures: first success (trials, interaction s), learning times, calibration, per-trial rows."""
+                   wall_s: float, state: str, spec: ExperimentSpec | None = None) -> dict[str, Any]:
+    """Per-seed figures: first success (trials, interaction s), first solved trial (with ``spec``: every
+    successful policy evaluated from fresh starts), learning times, calibration, per-trial rows."""
     by_iteration = {p.iteration: p for p in proposals}
-    rows, interaction, first = [], 0.0, None
+    rows, interaction, first, solved = [], 0.0, None, None
     calib_all: list[float] = []
     for t in trials:
         r = t.result
@@ -60,13 +84,16 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
         c = calibration(p, traj.states) if p is not None and traj is not None else None
         if c is not None:
             calib_all.append(c)
+        wins = evaluate_policy(spec, t) if spec is not None and r is not None and r.success else None
         rows.append({"trial": t.index, "policy": t.spec.policy.kind, "cost": r.total_cost if r else None,
                      "success": bool(r and r.success), "interaction_s": round(interaction, 3),
                      "expected_cost_before": p.expected_cost_before if p else None,
                      "expected_cost_after": p.expected_cost_after if p else None,
-                     "calibration_2sigma": c})
+                     "calibration_2sigma": c, "fresh_start_successes": wins})
         if first is None and r is not None and r.success:
             first = (t.index + 1, round(interaction, 3))
+        if solved is None and wins is not None and wins >= EVAL_NEEDED:
+            solved = (t.index + 1, round(interaction, 3))
     learn = [{"iteration": p.iteration, "learn_wall_s": round(p.diagnostics.get("learn_wall_s", math.nan), 2),
               "gp_s": round(p.diagnostics.get("gp_seconds", 0.0), 2),
               "opt_s": round(p.diagnostics.get("opt_seconds", 0.0), 2),
@@ -78,6 +105,9 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
         "success": first is not None,
         "trials_to_success": first[0] if first else None,
         "interaction_s_to_success": first[1] if first else None,
+        "solved": solved is not None,
+        "trials_to_solved": solved[0] if solved else None,
+        "interaction_s_to_solved": solved[1] if solved else None,
         "trials": len(trials),
         "wall_s": round(wall_s, 1),
         "learn_wall_s_total": round(sum(x["learn_wall_s"] for x in learn if math.isfinite(x["learn_wall_s"])), 1),
@@ -87,12 +117,15 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
     }
 
 
-def run_seed(spec: ExperimentSpec, timeout_s: float) -> dict[str, Any]:
+def run_seed(spec: ExperimentSpec, timeout_s: float, extra_trials: int | None = None) -> dict[str, Any]:
     """Run one experiment on a fresh orchestrator + one worker of ``spec.robot`` + one learner.
 
+    ``extra_trials``: cancel the experiment once this many trials have finished after its first success
+    (``None``: run until it ends by itself).
+
     Returns:
-        :func:`summarise_seed` of the run; ``wall_s`` counts from submission to the experiment's end
-        (the processes' start-up is left out).
+        :func:`summarise_seed` of the run, every successful policy evaluated from fresh starts; ``wall_s``
+        counts from submission to the experiment's end (the processes' start-up is left out).
     """
     tmp = Path(tempfile.mkdtemp(prefix="gplab-pilco-bench-"))
     platform_ = Platform(tmp, spec.robot.name, workers=1)
@@ -102,16 +135,33 @@ def run_seed(spec: ExperimentSpec, timeout_s: float) -> dict[str, Any]:
             platform_.wait_for_workers(lab)
             t0 = time.perf_counter()
             exp = lab.submit(spec)
-            final = exp.wait(timeout=timeout_s, poll_s=0.5)
+            final = exp.wait(timeout=timeout_s, poll_s=0.5) if extra_trials is None else \
+                wait_past_success(exp, extra_trials, timeout_s)
             wall = time.perf_counter() - t0
             trials, proposals = exp.trials(), exp.proposals()
             files = {t.index: exp.trial_data(t.index) for t in trials if t.result is not None}
         finally:
             lab.close()
-        return summarise_seed(spec.seed, trials, proposals, files, wall, final.state)
+        return summarise_seed(spec.seed, trials, proposals, files, wall, final.state, spec)
     finally:
         platform_.close()
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def wait_past_success(exp: Any, extra_trials: int, timeout_s: float) -> Any:
+    """Wait until ``extra_trials`` trials have finished after the first successful one (then cancel the
+    experiment) or the experiment ends; its final status."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status = exp.status()
+        done = [t for t in exp.trials() if t.result is not None]
+        wins = [t.index for t in done if t.result.success]
+        if status.state != "running":
+            return status
+        if wins and sum(t.index > wins[0] for t in done) >= extra_trials:
+            return exp.cancel()
+        time.sleep(0.5)
+    raise TimeoutError(f"experiment still running after {timeout_s:g} s")
 
 
 def add_arguments(ap: argparse.ArgumentParser, results: Path, seeds: int, timeout_s: float) -> None:
@@ -122,6 +172,10 @@ def add_arguments(ap: argparse.ArgumentParser, results: Path, seeds: int, timeou
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override an algorithm setting (JSON value), e.g. --set optimiser_iters=150")
     ap.add_argument("--results", type=Path, default=results)
+    ap.add_argument("--noise", type=float, default=0.01,
+                    help="measurement noise std on every state dimension (default 0.01, as pilco-matlab)")
+    ap.add_argument("--extra-trials", type=int, default=1,
+                    help="trials run past the first success before the experiment is cancelled (default 1)")
 
 
 def overrides(items: list[str]) -> dict[str, Any]:
@@ -143,13 +197,13 @@ def run_seeds(args: argparse.Namespace, make_spec: Callable[[int], ExperimentSpe
     seeds = []
     for seed in range(args.seed_offset, args.seed_offset + args.seeds):
         load_before = os.getloadavg()[0]
-        res = run_seed(make_spec(seed), args.timeout)
+        res = run_seed(make_spec(seed), args.timeout, args.extra_trials)
         if extra is not None:
             extra(res)
         res["load_avg_1min"] = {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)}
         seeds.append(res)
-        brief = ("seed", "success", "trials_to_success", "interaction_s_to_success", "wall_s", "calibration_2sigma",
-                 "load_avg_1min")
+        brief = ("seed", "success", "trials_to_success", "interaction_s_to_success", "solved",
+                 "interaction_s_to_solved", "wall_s", "calibration_2sigma", "load_avg_1min")
         print(json.dumps({k: res[k] for k in brief}), file=sys.stderr, flush=True)
     return seeds
 
