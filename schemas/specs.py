@@ -209,6 +209,9 @@ class PilcoConfig(Model):
     horizon_s: float | None = Field(None, gt=0, le=600, description="prediction horizon; default: the trial length")
     initial_random_trials: int = Field(1, ge=1, le=100)
     optimiser_iters: int = Field(100, ge=1, le=5000, description="L-BFGS iterations per restart")
+    optimiser_rel_tol: float = Field(1e-4, ge=0, le=0.1,
+                                     description="a restart ends when 10 evaluations improve its best J by less than "
+                                     "this fraction (0: run every iteration)")
     restarts: int = Field(1, ge=1, le=20)
     gp_iters: int = Field(150, ge=1, le=5000)
     gp_restarts: int = Field(2, ge=1, le=20)

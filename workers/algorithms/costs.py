@@ -92,8 +92,30 @@ class SaturatingCost:
         return 1.0 - torch.exp(-0.5 * ((d @ self.W) * d).sum(-1) / self.width**2)
 
     def expected(self, m: Tensor, s: Tensor) -> Tensor:
-        """``E[c(x)]`` for ``x ~ N(m, s)``, ``m`` ``(S,)``, ``s`` ``(S, S)`` → scalar."""
-        return self.moments(m, s)[0]
+        """``E[c(x)]`` for ``x ~ N(m, s)``, ``m`` ``(S,)``, ``s`` ``(S, S)`` → scalar (the variance is not computed)."""
+        check_gaussian(m, s, self.state_dim, "state")
+        if self.state_map is not None:
+            t = self.state_map
+            m, s = t @ m, t @ s @ t.T
+        mz, sz, _ = joint_with_trig(m, s, self.angle_idx)
+        return self._expected_z(mz, sz)
+
+    @property
+    def joint_angles(self) -> tuple[int, ...] | None:
+        """The angles of the state's trig joint that :meth:`expected_joint` takes (``None``: it takes none, the
+        cost maps the state first)."""
+        return self.angle_idx if self.state_map is None else None
+
+    def expected_joint(self, m: Tensor, s: Tensor, mz: Tensor, sz: Tensor) -> Tensor:
+        """``E[c(x)]`` from the joint Gaussian ``(mz, sz)`` of ``[x, trig(x)]`` over :attr:`joint_angles` (the
+        long-term prediction has it already); ``m``, ``s`` are unused here."""
+        return self._expected_z(mz, sz)
+
+    def _expected_z(self, mz: Tensor, sz: Tensor) -> Tensor:
+        a = self._a
+        out = expected_saturating_cost(a @ mz, a @ sz @ a.T, self.target, self.W / self.width**2)
+        assert isinstance(out, Tensor)
+        return out
 
     def moments(self, m: Tensor, s: Tensor) -> tuple[Tensor, Tensor]:
         """Mean and variance of ``c(x)`` for ``x ~ N(m, s)`` (scalars)."""
@@ -224,6 +246,15 @@ class ConstraintPenalty:
     def expected(self, m: Tensor, s: Tensor) -> Tensor:
         """``E[c(x)]`` for ``x ~ N(m, s)`` (scalar)."""
         return self.base.expected(m, s) + self.weight * self.violation_probability(m, s)
+
+    @property
+    def joint_angles(self) -> tuple[int, ...] | None:
+        """See :attr:`SaturatingCost.joint_angles`."""
+        return self.base.joint_angles
+
+    def expected_joint(self, m: Tensor, s: Tensor, mz: Tensor, sz: Tensor) -> Tensor:
+        """``E[c(x)]`` with the base cost's part from the state's trig joint ``(mz, sz)``."""
+        return self.base.expected_joint(m, s, mz, sz) + self.weight * self.violation_probability(m, s)
 
 
 @dataclass(frozen=True, eq=False)

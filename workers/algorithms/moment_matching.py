@@ -15,6 +15,7 @@ returned ``V``/``C`` matrices are ``s^{-1} cov[x, y]``, computed without inverti
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -135,9 +136,11 @@ def moment_match_precomputed(
     # 2) covariance over output pairs i <= j (symmetry):
     #    Q_ij(a, b) = k_i(x_a, m) k_j(x_b, m) |R|^{-1/2} exp(z^T R^{-1} s z / 2),
     #    R = s (L_i^{-1} + L_j^{-1}) + I, z = L_i^{-1} (x_a - m) + L_j^{-1} (x_b - m)
-    pi, pj = torch.triu_indices(e, e, device=m.device)
     kk = log_sf2[:, None] - 0.5 * (scaled**2).sum(-1)  # (E, n)
     ii = inp[None] / ell[:, None, :] ** 2  # (E, n, D)
+    if e == 1:  # one output (an RBF policy): its one pair, without the pair indexing
+        return _single_output_moments(s, eye, ell, kk, ii, bt, mean, v, log_sf2, iK)
+    pi, pj = torch.triu_indices(e, e, device=m.device)
     p = torch.sqrt(1.0 / ell[pi] ** 2 + 1.0 / ell[pj] ** 2)  # (P, D)
     chol_a = torch.linalg.cholesky(p[:, :, None] * s * p[:, None, :] + eye)  # I + P s P
     logdet_r = 2 * torch.log(torch.diagonal(chol_a, dim1=-2, dim2=-1)).sum(-1)  # (P,)
@@ -156,6 +159,27 @@ def moment_match_precomputed(
         cov = cov + torch.diag(torch.exp(log_sf2) - (iK * q[pi == pj]).sum((-1, -2)))
     cov = cov - mean[:, None] * mean[None, :]
     return mean, 0.5 * (cov + cov.T), v.T
+
+
+def _single_output_moments(s: Tensor, eye: Tensor, ell: Tensor, kk: Tensor, ii: Tensor, bt: Tensor, mean: Tensor,
+                           v: Tensor, log_sf2: Tensor, iK: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+    """Step 2 of :func:`moment_match_precomputed` for ``E = 1`` (the same formulas on the one pair (0, 0))."""
+    p = math.sqrt(2.0) / ell[0]  # (D,): sqrt(1 / ell^2 + 1 / ell^2)
+    chol_a = torch.linalg.cholesky(p[:, None] * s * p[None, :] + eye)
+    logdet_r = 2 * torch.log(torch.diagonal(chol_a)).sum()
+    sp = s * p[None, :]
+    rs = s - sp @ torch.cholesky_solve(sp.T, chol_a)
+    half = 0.25 * (rs + rs.T)
+    a = ii[0]  # (n, D)
+    ha = a @ half
+    ra = kk[0] + (ha * a).sum(-1)  # (n,)
+    q = torch.exp(torch.addmm(ra[:, None] + ra[None, :] - 0.5 * logdet_r, ha, a.T, alpha=2.0))  # (n, n)
+    b = bt[0]
+    var = b @ q @ b
+    if iK is not None:
+        var = var + torch.exp(log_sf2[0]) - (iK[0] * q).sum()
+    cov = (var - mean[0] ** 2).reshape(1, 1)
+    return mean, cov, v.T
 
 
 def moment_match_mean(
@@ -243,6 +267,8 @@ def trig_moments(
     if e.shape != (k,):
         raise ValueError(f"e must have shape ({k},), got {tuple(e.shape)}")
     v = 0.5 * (v + v.T)
+    if k == 1:  # one angle (the cart-pole's): the same formulas without the pair machinery
+        return _one_trig(m, v, idx[0], e)
     mi, vi = m[idx], v[idx][:, idx]
     damp = e * torch.exp(-0.5 * torch.diagonal(vi))
     ms, mc = damp * torch.sin(mi), damp * torch.cos(mi)
@@ -254,6 +280,25 @@ def trig_moments(
     sel = torch.eye(d, dtype=m.dtype, device=m.device)[:, idx]  # (d, I)
     c = torch.stack([sel * mc, -sel * ms], dim=-1).reshape(d, 2 * k)
     return torch.stack([ms, mc], dim=-1).reshape(2 * k), 0.5 * (cov + cov.T), c
+
+
+def _one_trig(m: Tensor, v: Tensor, i: int, e: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`trig_moments` of one angle ``i`` (symmetric ``v``): ``q = exp(-v_ii)``,
+    ``var[sin] = (1 - q - (q^2 - q) cos 2m) / 2``, ``cov[sin, cos] = (q^2 - q) sin 2m / 2``,
+    ``var[cos] = (1 - q + (q^2 - q) cos 2m) / 2``, each times ``e^2``."""
+    mi, vii = m[i], v[i, i]
+    q = torch.exp(-vii)
+    damp = e[0] * torch.sqrt(q)
+    sin, cos = torch.sin(mi), torch.cos(mi)
+    ms, mc = damp * sin, damp * cos
+    a, b = 1.0 - q, (q * q - q)
+    c2, s2 = cos * cos - sin * sin, 2.0 * sin * cos
+    e2 = 0.5 * e[0] * e[0]
+    cov = e2 * torch.stack([torch.stack([a - b * c2, b * s2]), torch.stack([b * s2, a + b * c2])])
+    d = m.shape[0]
+    c = torch.zeros(d, 2, dtype=m.dtype, device=m.device)
+    c = c.index_put((torch.tensor([i, i]), torch.tensor([0, 1])), torch.stack([mc, -ms]))
+    return torch.stack([ms, mc]), cov, c
 
 
 def squash_moments(
@@ -276,6 +321,8 @@ def squash_moments(
     if e.shape != (k,):
         raise ValueError(f"e must have shape ({k},), got {tuple(e.shape)}")
     v = 0.5 * (v + v.T)
+    if k == 1:  # one action: the same formulas on the pair (x_i, 3 x_i) without the matrix assembly
+        return _one_squash(m, v, idx[0], e)
     mi, vi = m[idx], v[idx][:, idx]
     my = torch.cat([mi, 3 * mi])
     vy = torch.cat([torch.cat([vi, 3 * vi], 1), torch.cat([3 * vi, 9 * vi], 1)], 0)
@@ -288,6 +335,27 @@ def squash_moments(
     grad = e * (9 * torch.exp(-0.5 * vii) * torch.cos(mi) + 3 * torch.exp(-4.5 * vii) * torch.cos(3 * mi)) / 8
     c = torch.eye(d, dtype=m.dtype, device=m.device)[:, idx] * grad
     return mean, 0.5 * (cov + cov.T), c
+
+
+_SQUASH_COV = ((1.0, 3.0), (3.0, 9.0))  # cov of (x, 3x) per unit variance of x
+_SQUASH_W = (9.0 / 8.0, 1.0 / 8.0)  # squash(x) = (9 sin x + sin 3x) / 8
+
+
+def _one_squash(m: Tensor, v: Tensor, i: int, e: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`squash_moments` of one dimension ``i`` (symmetric ``v``)."""
+    mi, vii = m[i], v[i, i]
+    three = torch.tensor((1.0, 3.0), dtype=m.dtype, device=m.device)
+    my = three * mi
+    vy = torch.tensor(_SQUASH_COV, dtype=m.dtype, device=m.device) * vii
+    sss, _, _ = _sin_moments(my, vy)
+    w = e[0] * torch.tensor(_SQUASH_W, dtype=m.dtype, device=m.device)
+    msin = torch.exp(-0.5 * torch.diagonal(vy)) * torch.sin(my)
+    mean = (w * msin).sum().reshape(1)
+    cov = (w @ sss @ w).reshape(1, 1)
+    grad = e[0] * (9 * torch.exp(-0.5 * vii) * torch.cos(mi) + 3 * torch.exp(-4.5 * vii) * torch.cos(3 * mi)) / 8
+    c = torch.zeros(m.shape[0], 1, dtype=m.dtype, device=m.device).index_put((torch.tensor([i]), torch.tensor([0])),
+                                                                            grad.reshape(1))
+    return mean, cov, c
 
 
 def expected_saturating_cost(

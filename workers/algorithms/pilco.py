@@ -56,15 +56,21 @@ def propagate(m: Tensor, s: Tensor, dynamics: DynamicsModel, policy: Policy,
     check_gaussian(m, s, policy.state_dim, "state")
     if angle_idx is not None and tuple(int(a) for a in angle_idx) != policy.angle_idx:
         raise ValueError(f"angle_idx {list(angle_idx)} differs from the policy's {list(policy.angle_idx)}")
-    sdim, angles = m.shape[0], policy.angle_idx
+    if obs_noise_var is not None and obs_noise_var.shape != (m.shape[0],):
+        raise ValueError(f"obs_noise_var must have shape ({m.shape[0]},), got {tuple(obs_noise_var.shape)}")
     s = 0.5 * (s + s.T)
-    mz, sz, _ = joint_with_trig(m, s, angles)
+    mz, sz, _ = joint_with_trig(m, s, policy.angle_idx)
+    return _step(m, s, mz, sz, dynamics, policy, obs_noise_var)
+
+
+def _step(m: Tensor, s: Tensor, mz: Tensor, sz: Tensor, dynamics: DynamicsModel, policy: Policy,
+          obs_noise_var: Tensor | None) -> tuple[Tensor, Tensor]:
+    """:func:`propagate` from the state's trig joint ``(mz, sz)`` (checked inputs, symmetric ``s``)."""
+    sdim, angles = m.shape[0], policy.angle_idx
     f = feature_index(sdim, angles)
     if obs_noise_var is None:
         mu, su, cu = policy.moments_features(mz[f], sz[f][:, f])
     else:
-        if obs_noise_var.shape != (sdim,):
-            raise ValueError(f"obs_noise_var must have shape ({sdim},), got {tuple(obs_noise_var.shape)}")
         mn, sn, _ = joint_with_trig(m, s + torch.diag(obs_noise_var), angles)
         mu, su, cu = policy.moments_features(mn[f], sn[f][:, f])
     mz, sz = append_gaussian(mz, sz, f, mu, su, cu)
@@ -111,12 +117,18 @@ def rollout_prediction(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, policy: 
     check_gaussian(m0, s0, policy.state_dim, "initial state")
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
+    if obs_noise_var is not None and obs_noise_var.shape != (m0.shape[0],):
+        raise ValueError(f"obs_noise_var must have shape ({m0.shape[0]},), got {tuple(obs_noise_var.shape)}")
+    # a cost on the same trig joint as the policy's (the cart-pole's) shares it: computed once per state
+    shared = getattr(cost, "joint_angles", None) == policy.angle_idx
     means, covs, costs = [m0], [0.5 * (s0 + s0.T)], []
+    mz, sz, _ = joint_with_trig(means[0], covs[0], policy.angle_idx)
     for _ in range(horizon):
-        m, s = propagate(means[-1], covs[-1], dynamics, policy, obs_noise_var=obs_noise_var)
+        m, s = _step(means[-1], covs[-1], mz, sz, dynamics, policy, obs_noise_var)
         means.append(m)
         covs.append(s)
-        costs.append(cost.expected(m, s))
+        mz, sz, _ = joint_with_trig(m, s, policy.angle_idx)
+        costs.append(cost.expected_joint(m, s, mz, sz) if shared else cost.expected(m, s))  # type: ignore[attr-defined]
     c = torch.stack(costs)
     return RolloutPrediction(torch.stack(means), torch.stack(covs), c, c.sum())
 
@@ -142,15 +154,22 @@ class PolicyOptResult:
     evaluations: int
 
 
+class _Converged(Exception):
+    """Raised inside the L-BFGS closure to end a restart whose ``J`` stopped improving."""
+
+
 def optimise_policy(policy: Policy, dynamics: DynamicsModel, m0: Tensor, s0: Tensor, cost: ExpectedCost,
                     horizon: int, generator: torch.Generator | None = None, iterations: int = 50,
                     restarts: int = 1, perturb_scale: float = 0.1,
-                    obs_noise_var: Tensor | None = None) -> PolicyOptResult:
+                    obs_noise_var: Tensor | None = None, rel_tol: float = 0.0,
+                    patience: int = 10) -> PolicyOptResult:
     """Minimise the predicted ``J(theta)`` with L-BFGS (strong Wolfe, autograd gradients).
 
     Restart 0 starts at the given parameters; restart ``r > 0`` at
     ``theta0 + perturb_scale * N(0, I)`` drawn from ``generator``. The best
-    parameters seen in any evaluation are returned.
+    parameters seen in any evaluation are returned. A restart ends early when its best ``J``
+    improved by less than ``rel_tol * |J|`` over its last ``patience`` evaluations (relative
+    convergence: L-BFGS's own tests are absolute and rarely fire on ``J``).
 
     Args:
         policy: initial policy (its flat vector is ``theta0``).
@@ -159,6 +178,7 @@ def optimise_policy(policy: Policy, dynamics: DynamicsModel, m0: Tensor, s0: Ten
         iterations: L-BFGS iteration budget per restart.
         restarts: number of optimisation runs.
         perturb_scale: std of the restart perturbation.
+        rel_tol, patience: the relative-convergence stop (``rel_tol = 0``: off).
 
     Returns:
         ``PolicyOptResult``.
@@ -183,9 +203,13 @@ def optimise_policy(policy: Policy, dynamics: DynamicsModel, m0: Tensor, s0: Ten
         theta = start.clone().requires_grad_(True)
         opt = torch.optim.LBFGS([theta], lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe")
         run_best = [math.inf]
+        trace: list[float] = []  # this restart's best J after each evaluation
 
-        def closure(theta: Tensor = theta, opt: torch.optim.LBFGS = opt, run_best: list[float] = run_best) -> Tensor:
+        def closure(theta: Tensor = theta, opt: torch.optim.LBFGS = opt, run_best: list[float] = run_best,
+                    trace: list[float] = trace) -> Tensor:
             nonlocal best_j, best_theta, evals
+            if rel_tol > 0 and len(trace) > patience and trace[-patience - 1] - trace[-1] < rel_tol * abs(trace[-1]):
+                raise _Converged
             evals += 1
             opt.zero_grad()
             j = objective(theta)
@@ -195,12 +219,13 @@ def optimise_policy(policy: Policy, dynamics: DynamicsModel, m0: Tensor, s0: Ten
             j.backward()
             jv = float(j.detach())
             run_best[0] = min(run_best[0], jv)
+            trace.append(run_best[0])
             if jv < best_j:
                 best_j, best_theta = jv, theta.detach().clone()
             return j.detach()
 
         # a linear-algebra failure deep in a line search ends this restart; what was found is kept
-        with contextlib.suppress(RuntimeError):
+        with contextlib.suppress(RuntimeError, _Converged):
             opt.step(closure)
         restart_j.append(run_best[0])
     best = policy.with_flat(best_theta.detach())

@@ -192,3 +192,33 @@ def test_moment_match_monte_carlo_at_the_cartpole_size() -> None:
     assert torch.allclose(cov, torch.cov(mu.T) + torch.diag(var.mean(0)), atol=5e-3 * float(cov.abs().max()), rtol=0)
     assert float(latent[~torch.eye(e, dtype=torch.bool)].abs().max()) > 1e-2  # the cross terms are really tested
     assert_cov(xs, mu, s @ v)
+
+
+def test_the_one_output_paths_equal_the_general_formulas_and_pass_gradcheck() -> None:
+    """One angle, one action and one GP output take shortcuts (the cart-pole's hot path): each equals the general
+    computation (the same dimension inside a larger call) to rounding, and its gradients are right."""
+    g = torch.Generator().manual_seed(11)
+    for _ in range(3):
+        m = 2 * torch.randn(4, generator=g, dtype=torch.float64)
+        a = torch.randn(4, 4, generator=g, dtype=torch.float64)
+        v = 0.3 * a @ a.T
+        one, two = torch.tensor([1.7], dtype=torch.float64), torch.tensor([1.7, 1.0], dtype=torch.float64)
+        for fn, k in ((trig_moments, 2), (squash_moments, 1)):
+            m1, s1, c1 = fn(m, v, [2], one)
+            m2, s2, c2 = fn(m, v, [2, 0], two)
+            assert torch.allclose(m1, m2[:k], atol=1e-14) and torch.allclose(s1, s2[:k, :k], atol=1e-14)
+            assert torch.allclose(c1, c2[:, :k], atol=1e-14)
+            args = (m.clone().requires_grad_(True), v.clone().requires_grad_(True))
+            assert torch.autograd.gradcheck(lambda x, y, fn=fn, e=one: fn(x, 0.5 * (y + y.T), [2], e), args)
+        x = torch.randn(30, 4, generator=g, dtype=torch.float64)
+        beta = torch.randn(30, 1, generator=g, dtype=torch.float64)
+        lh = 0.3 * torch.randn(6, 1, generator=g, dtype=torch.float64)
+        for ik in (None, 0.1 * torch.eye(30, dtype=torch.float64)[None]):
+            m1, s1, v1 = moment_match_precomputed(x, beta, ik, lh, m, v)
+            m2, s2, v2 = moment_match_precomputed(x, beta.repeat(1, 2), None if ik is None else ik.repeat(2, 1, 1),
+                                                  lh.repeat(1, 2), m, v)
+            assert torch.allclose(m1, m2[:1], atol=1e-13) and torch.allclose(s1, s2[:1, :1], rtol=1e-12, atol=1e-13)
+            assert torch.allclose(v1, v2[:, :1], atol=1e-13)
+        args = (m.clone().requires_grad_(True), v.clone().requires_grad_(True))
+        assert torch.autograd.gradcheck(
+            lambda mm, vv, x=x, b=beta, h=lh: moment_match_precomputed(x, b, None, h, mm, 0.5 * (vv + vv.T)), args)

@@ -96,6 +96,21 @@ def test_optimise_policy_lowers_cost_on_linear_system() -> None:
     assert len(res.restart_J) == 2 and res.evaluations > 2
 
 
+def test_a_restart_ends_when_j_stops_improving_relatively() -> None:
+    g = torch.Generator().manual_seed(4)
+    xu = torch.cat([3 * torch.rand(60, 2, generator=g, dtype=DT) - 1.5,
+                    4 * torch.rand(60, 1, generator=g, dtype=DT) - 2], 1)
+    dyn = train_dynamics(xu, torch.stack([0.1 * xu[:, 1], 0.1 * xu[:, 2]], 1), g,
+                         GPTrainConfig(iterations=60, restarts=1, lr=0.1))
+    cost = quadratic_target_cost([0.0, 0.0], [1.0, 0.1], width=1.0)
+    m0, s0 = torch.tensor([1.0, 0.0], dtype=DT), 0.01 * torch.eye(2, dtype=DT)
+    pol = RBFPolicy.initial(m0, s0, [2.0], 5, torch.Generator().manual_seed(1))
+    full = optimise_policy(pol, dyn, m0, s0, cost, horizon=15, iterations=60)
+    early = optimise_policy(pol, dyn, m0, s0, cost, horizon=15, iterations=60, rel_tol=1e-3, patience=5)
+    assert early.evaluations < full.evaluations  # it stopped where 5 evaluations gained < 0.1 %
+    assert early.J_after < 0.6 * early.J_before and early.J_after < full.J_after * 1.05  # most of the gain, kept
+
+
 def test_cartpole_cost_geometry_and_expectation() -> None:
     cost = cartpole_cost(pole_length=0.5, width=0.25)
     up = torch.tensor([0.0, 0.0, math.pi, 0.0], dtype=DT)

@@ -111,7 +111,7 @@ class PilcoStrategy(Strategy[PilcoConfig]):
         result = optimise_policy(policy, dyn, m0, s0, cost, horizon,
                                  generator=torch.Generator().manual_seed(stream_seed(seed, it, "pilco.opt")),
                                  iterations=config.optimiser_iters, restarts=config.restarts,
-                                 obs_noise_var=obs_noise)
+                                 obs_noise_var=obs_noise, rel_tol=config.optimiser_rel_tol)
         t_opt = time.perf_counter()
 
         spec = PilcoPolicySpec(params=result.policy.to_dict())
