@@ -85,9 +85,7 @@ class Hosts:
         return ns
 
     def link(self, a: str, b: str) -> Link:
-        k = len(self.links)
-        a_if, b_if = f"g{self.tag}{k}a"[:15], f"g{self.tag}{k}b"[:15]
-        a_ip, b_ip = f"10.{self.net}.{k}.1", f"10.{self.net}.{k}.2"
+        a_if, b_if, a_ip, b_ip = self._next_link("g")
         sh("ip", "link", "add", a_if, "netns", self.hosts[a], "type", "veth", "peer", "name", b_if, "netns",
            self.hosts[b])
         for host, ifname, ip in ((a, a_if, a_ip), (b, b_if, b_ip)):
@@ -97,12 +95,16 @@ class Hosts:
         self.links.append(link)
         return link
 
+    def _next_link(self, kind: str) -> tuple[str, str, str, str]:
+        """Interface names (``kind``: ``g`` veth, ``t`` TUN) and the /30 addresses of the next link."""
+        k = len(self.links)
+        return (f"{kind}{self.tag}{k}a"[:15], f"{kind}{self.tag}{k}b"[:15], f"10.{self.net}.{k}.1",
+                f"10.{self.net}.{k}.2")
+
     def emulated_link(self, a: str, b: str, delay_s: float, loss: float, seed: int) -> Link:
         """A link whose packets wait ``delay_s`` each way and are dropped with probability ``loss`` each way
         (:mod:`tests.netem`); addressed like :meth:`link`, cut and restored the same way."""
-        k = len(self.links)
-        a_if, b_if = f"t{self.tag}{k}a"[:15], f"t{self.tag}{k}b"[:15]
-        a_ip, b_ip = f"10.{self.net}.{k}.1", f"10.{self.net}.{k}.2"
+        a_if, b_if, a_ip, b_ip = self._next_link("t")
         out = open(self.log_dir / f"netem-{a}-{b}.log", "ab")  # noqa: SIM115 - lives as long as the relay
         p = subprocess.Popen([sys.executable, "-m", "tests.netem", self.hosts[a], a_if, self.hosts[b], b_if,
                               str(delay_s), str(loss), str(seed)], cwd=ROOT, stdout=subprocess.PIPE,

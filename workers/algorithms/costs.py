@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import torch
 
@@ -199,6 +199,16 @@ class ExpectedCost(Protocol):
     """What the long-term prediction needs of a cost: ``E[c(x)]`` for ``x ~ N(m, s)`` (a scalar tensor)."""
 
     def expected(self, m: Tensor, s: Tensor) -> Tensor: ...
+
+
+@runtime_checkable
+class JointCost(ExpectedCost, Protocol):
+    """A cost that also takes the state's trig joint the long-term prediction has already computed."""
+
+    @property
+    def joint_angles(self) -> tuple[int, ...] | None: ...
+
+    def expected_joint(self, m: Tensor, s: Tensor, mz: Tensor, sz: Tensor) -> Tensor: ...
 
 
 @dataclass(frozen=True, eq=False)

@@ -26,7 +26,7 @@ from typing import Protocol
 
 import torch
 
-from workers.algorithms.costs import ExpectedCost
+from workers.algorithms.costs import ExpectedCost, JointCost
 from workers.algorithms.features import append_gaussian, check_gaussian, feature_index, joint_with_trig
 from workers.algorithms.policies import Policy
 
@@ -56,11 +56,15 @@ def propagate(m: Tensor, s: Tensor, dynamics: DynamicsModel, policy: Policy,
     check_gaussian(m, s, policy.state_dim, "state")
     if angle_idx is not None and tuple(int(a) for a in angle_idx) != policy.angle_idx:
         raise ValueError(f"angle_idx {list(angle_idx)} differs from the policy's {list(policy.angle_idx)}")
-    if obs_noise_var is not None and obs_noise_var.shape != (m.shape[0],):
-        raise ValueError(f"obs_noise_var must have shape ({m.shape[0]},), got {tuple(obs_noise_var.shape)}")
+    _check_obs_noise(obs_noise_var, m.shape[0])
     s = 0.5 * (s + s.T)
     mz, sz, _ = joint_with_trig(m, s, policy.angle_idx)
     return _step(m, s, mz, sz, dynamics, policy, obs_noise_var)
+
+
+def _check_obs_noise(obs_noise_var: Tensor | None, sdim: int) -> None:
+    if obs_noise_var is not None and obs_noise_var.shape != (sdim,):
+        raise ValueError(f"obs_noise_var must have shape ({sdim},), got {tuple(obs_noise_var.shape)}")
 
 
 def _step(m: Tensor, s: Tensor, mz: Tensor, sz: Tensor, dynamics: DynamicsModel, policy: Policy,
@@ -117,10 +121,9 @@ def rollout_prediction(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, policy: 
     check_gaussian(m0, s0, policy.state_dim, "initial state")
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
-    if obs_noise_var is not None and obs_noise_var.shape != (m0.shape[0],):
-        raise ValueError(f"obs_noise_var must have shape ({m0.shape[0]},), got {tuple(obs_noise_var.shape)}")
+    _check_obs_noise(obs_noise_var, m0.shape[0])
     # a cost on the same trig joint as the policy's (the cart-pole's) shares it: computed once per state
-    shared = getattr(cost, "joint_angles", None) == policy.angle_idx
+    joint = cost if isinstance(cost, JointCost) and cost.joint_angles == policy.angle_idx else None
     means, covs, costs = [m0], [0.5 * (s0 + s0.T)], []
     mz, sz, _ = joint_with_trig(means[0], covs[0], policy.angle_idx)
     for _ in range(horizon):
@@ -128,7 +131,7 @@ def rollout_prediction(m0: Tensor, s0: Tensor, dynamics: DynamicsModel, policy: 
         means.append(m)
         covs.append(s)
         mz, sz, _ = joint_with_trig(m, s, policy.angle_idx)
-        costs.append(cost.expected_joint(m, s, mz, sz) if shared else cost.expected(m, s))  # type: ignore[attr-defined]
+        costs.append(joint.expected_joint(m, s, mz, sz) if joint is not None else cost.expected(m, s))
     c = torch.stack(costs)
     return RolloutPrediction(torch.stack(means), torch.stack(covs), c, c.sum())
 
