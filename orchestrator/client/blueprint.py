@@ -32,7 +32,10 @@ entity                              from        what
 
 from __future__ import annotations
 
+from typing import Literal
+
 import rerun.blueprint as rrb
+import rerun.blueprint.encodings as rrbe
 
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
 from schemas.robots import robot_info
@@ -47,9 +50,14 @@ TRIALS = "trials"
 LAB = "lab"
 EVENTS = "events"
 DIAGNOSTICS = "learner/diagnostics"
+DIAGNOSTICS_TABLE = "learner/diagnostics_table"
+LAB_STATUS = "lab/status"
+LABEL = "world/label"
 BO_SLICES = "bo/slice"
 PLAN = "plan"
 LATENTS = "learner/latents"
+
+PlayState = Literal["paused", "playing", "following"]
 
 #: Robots with at most this many state dimensions get one plot per dimension; larger ones one plot.
 MAX_STATE_PLOTS = 6
@@ -98,56 +106,189 @@ def plan_time_path(trial: int) -> str:
     return f"plan_ms/{trial_label(trial)}"
 
 
-def default_blueprint(spec: ExperimentSpec) -> rrb.Blueprint:
-    """The default layout for one experiment.
+def bars_path(series: str) -> str:
+    """``trials/bars/<series>``: a static bar chart over trial indices (``real_cost``, ``successful``,
+    ``predicted``, ``best_so_far``), replaced whenever a trial ends, so it reads the same on every timeline."""
+    return f"{TRIALS}/bars/{series}"
 
-    Rows: the robot's 3-D view beside cost and action per step; one plot per state dimension with
-    the actual trajectories and the learner's predicted mean and ±2σ band; cost per trial (a bar
-    chart and series on the ``trial`` timeline), the lab's workers and the progress log; for BO the
-    posterior slices through the incumbent, the GP diagnostics and the best cost so far.
+
+# ----------------------------------------------------------------------------------------- colours
+
+#: One colour per trial, cycling (Tableau 10 without its grey): the trial's real line in full colour,
+#: its predicted mean lighter and its ±2σ band lighter still.
+PALETTE: tuple[tuple[int, int, int], ...] = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207))
+#: How far each series of a trial is blended towards white.
+SHADES = {ACTUAL: 0.0, MEAN: 0.35, UPPER: 0.6, LOWER: 0.6}
+#: Line widths (ui points) of the series of a trial.
+WIDTHS = {ACTUAL: 2.5, MEAN: 1.5, UPPER: 1.0, LOWER: 1.0}
+
+
+def trial_color(trial: int, series: str = ACTUAL) -> tuple[int, int, int]:
+    """The colour of ``series`` (ACTUAL, MEAN, UPPER, LOWER) of trial ``trial``."""
+    base, w = PALETTE[trial % len(PALETTE)], SHADES.get(series, 0.0)
+    r, g, b = (round(c + (255 - c) * w) for c in base)
+    return r, g, b
+
+
+# ----------------------------------------------------------------------------------------- layout
+
+
+class RobotDisplay:
+    """How a robot is shown: the state dimensions plotted, their y ranges, the body the 3-D view follows.
+
+    Args:
+        plotted: State dimensions that get a plot (all when empty).
+        ranges: ``{state name: (low, high)}``: the y range a plot opens on (the data may leave it: zoom out).
+        track: Entity (under ``world/robot``) the 3-D camera follows, or ``None`` for a fixed camera.
+        eye: Camera position relative to what it looks at (m), and the look target.
+    """
+
+    def __init__(self, plotted: tuple[str, ...] = (), ranges: dict[str, tuple[float, float]] | None = None,
+                 track: str | None = None, eye: tuple[float, float, float] = (0.0, -3.0, 1.0),
+                 target: tuple[float, float, float] = (0.0, 0.0, 0.3)) -> None:
+        self.plotted, self.ranges, self.track, self.eye, self.target = plotted, ranges or {}, track, eye, target
+
+
+_PI = 3.14159265
+DISPLAYS: dict[str, RobotDisplay] = {
+    "cartpole": RobotDisplay(ranges={"x": (-2.0, 2.0), "x_dot": (-5.0, 5.0), "theta": (-2 * _PI, 2 * _PI),
+                                     "theta_dot": (-15.0, 15.0)},
+                             track="cart", eye=(0.0, -2.6, 0.6), target=(0.0, 0.0, 0.0)),
+    "arm": RobotDisplay(ranges={"q1": (-_PI, _PI), "q2": (-_PI, _PI), "q1_dot": (-10.0, 10.0),
+                                "q2_dot": (-10.0, 10.0)}, eye=(0.0, -1.2, 1.6), target=(0.0, 0.0, 0.0)),
+    "biped": RobotDisplay(plotted=("x", "z", "pitch", "x_dot"),
+                          ranges={"z": (0.0, 1.5), "pitch": (-1.6, 1.6), "x_dot": (-1.0, 2.5)},
+                          track="torso", eye=(0.5, -3.0, 1.0), target=(0.0, 0.0, 0.6)),
+}
+#: More trials than this and the per-step legends are hidden (each trial is a line).
+MAX_LEGEND_TRIALS = 15
+
+
+def display_for(robot: str) -> RobotDisplay:
+    return DISPLAYS.get(robot, RobotDisplay())
+
+
+def _legend(visible: bool, corner: str = "RightTop") -> rrb.PlotLegend:
+    return rrb.PlotLegend(corner=corner, visible=visible)  # type: ignore[arg-type]
+
+
+def _steps_tab(spec: ExperimentSpec) -> rrb.Container:
+    """Per step, on ``sim_time``: the robot, cost and action per step, actual vs predicted states."""
+    info, show = robot_info(spec.robot.name), display_for(spec.robot.name)
+    names = [n for n in info.state_names if not show.plotted or n in show.plotted][:MAX_STATE_PLOTS]
+    few = spec.budget.max_trials <= MAX_LEGEND_TRIALS
+    x, y, z = show.target
+    ex, ey, ez = show.eye
+    eye = rrb.EyeControls3D(kind="Orbital", position=(x + ex, y + ey, z + ez), look_target=show.target,
+                            eye_up=(0.0, 0.0, 1.0),
+                            tracking_entity=f"/{ROBOT}/{part(show.track)}" if show.track else None)
+    robot = rrb.Spatial3DView(origin=f"/{WORLD}", name="robot: the newest trial (label above it)",
+                              eye_controls=eye, line_grid=rrb.LineGrid3D(visible=True, spacing=0.5))
+    column = rrb.Vertical(
+        rrb.TimeSeriesView(origin="/step_cost", name="cost per step (one colour per trial)",
+                           plot_legend=_legend(few, "LeftBottom")),
+        rrb.TimeSeriesView(origin="/action", name="action per step", plot_legend=_legend(False)),
+        row_shares=[1, 1])
+    states = [rrb.TimeSeriesView(
+        origin=f"/state/{part(n)}", name=f"{n}: real (bold) vs predicted mean ±2σ (light)", plot_legend=_legend(False),
+        axis_y=rrb.ScalarAxis(range=show.ranges[n]) if n in show.ranges else None) for n in names]
+    return rrb.Vertical(rrb.Horizontal(robot, column, column_shares=[3, 2]), rrb.Horizontal(*states),
+                        row_shares=[3, 2], name="per step (sim_time)")
+
+
+def _trials_tab(spec: ExperimentSpec) -> rrb.Container:
+    """Per trial, as static bar charts (the same on every timeline), the learner's diagnostics, the lab, events."""
+    bars = rrb.BarChartView(origin=f"/{TRIALS}/bars", contents=[bars_path("real_cost"), bars_path("successful"),
+                                                                 bars_path("predicted")],
+                            name="cost per trial: real (blue; green: success) and predicted (grey)",
+                            plot_legend=_legend(True))
+    best = rrb.BarChartView(origin=bars_path("best_so_far"), name="best cost so far, per trial",
+                            plot_legend=_legend(False))
+    texts = rrb.Horizontal(
+        rrb.TextDocumentView(origin=f"/{DIAGNOSTICS_TABLE}", name="learner diagnostics (latest iterations)"),
+        rrb.Vertical(rrb.TextDocumentView(origin=f"/{LAB_STATUS}", name="lab"),
+                     rrb.TextLogView(origin=f"/{EVENTS}", name="events", columns=_EVENT_COLUMNS),
+                     row_shares=[1, 4]),
+        column_shares=[1, 1])
+    return rrb.Vertical(rrb.Horizontal(bars, best, column_shares=[3, 2]), texts, row_shares=[2, 3],
+                        name="per trial")
+
+
+_EVENT_COLUMNS = rrb.TextLogColumns(
+    timeline_columns=[rrbe.TimelineColumn(TRIAL, visible=True),
+                      rrbe.TimelineColumn(SIM_TIME, visible=False),
+                      rrbe.TimelineColumn("log_time", visible=True)],
+    text_log_columns=[rrbe.TextLogColumn("LogLevel", visible=True),
+                      rrbe.TextLogColumn("Body", visible=True),
+                      rrbe.TextLogColumn("EntityPath", visible=False)])
+
+
+def _method_tab(spec: ExperimentSpec) -> rrb.Container | None:
+    """The method's own views: BO's posterior slices, GP-MPC's planned tubes, meta-RL's latent embeddings."""
+    names = robot_info(spec.robot.name).state_names
+    alg = spec.algorithm
+    if isinstance(alg, BOConfig):
+        slices = [rrb.Spatial2DView(origin=f"/{slice_path(i)}", name=f"p{i}: posterior cost ±2σ, acquisition")
+                  for i in range(len(alg.bounds))]
+        return rrb.Grid(*slices, name="BO posterior slices")
+    views: list[rrb.View] = []
+    if isinstance(alg, MetaGPMPCConfig):
+        views.append(rrb.Spatial2DView(origin=f"/{LATENTS}", name="latent embeddings q(h_p) ±2σ (green: solved)"))
+    if isinstance(alg, GPMPCConfig | MetaGPMPCConfig):
+        views += [rrb.Spatial2DView(origin=f"/{PLAN}/{part(n)}", name=f"{n}: planned mean ±2σ over the horizon")
+                  for n in names[:MAX_STATE_PLOTS]]
+        views.append(rrb.TimeSeriesView(origin="/plan_ms", name="planning time per step (ms)",
+                                        plot_legend=_legend(False)))
+        return rrb.Grid(*views, name="GP-MPC plans" if isinstance(alg, GPMPCConfig) else "meta-RL: latents and plans")
+    return None
+
+
+def layout_tabs(spec: ExperimentSpec) -> list[rrb.Container]:
+    """The tabs of :func:`default_blueprint`, in order."""
+    tabs = [_steps_tab(spec), _trials_tab(spec)]
+    method = _method_tab(spec)
+    return tabs + ([method] if method is not None else [])
+
+
+def default_blueprint(spec: ExperimentSpec, *, active_tab: int = 0,
+                      play_state: PlayState | None = None) -> rrb.Blueprint:
+    """The default layout for one experiment: tabs that each read on the ``sim_time`` timeline it opens on.
+
+    * **per step**: the robot's 3-D view (following the robot; the newest trial's pose, labelled), cost and
+      action per step, and a plot per state dimension with each trial's real trajectory (bold) and its
+      predicted mean and ±2σ band (the same colour, lighter), y ranges set per robot;
+    * **per trial**: static bar charts of each trial's real cost (green when it succeeded) beside the cost
+      the learner predicted for it, the best cost so far, the learner's diagnostics as a table, the lab's
+      workers and the progress events;
+    * the method's own tab where it has one: BO's posterior slices, GP-MPC's planned tubes and planning
+      time, meta-RL's latent embeddings.
+
+    Rerun 0.41 views follow the one global timeline, so nothing here needs the ``trial`` timeline: data per
+    trial are static bar charts and documents (the series on ``trial`` are logged too, for a person who
+    switches to it).
 
     Args:
         spec: The submitted spec (robot, algorithm).
+        active_tab: The tab that opens first.
+        play_state: ``"paused"``, ``"playing"`` or ``"following"`` for the time panel (the viewer's default
+            when ``None``).
 
     Returns:
-        The blueprint (time panel on ``sim_time``).
+        The blueprint (time panel on ``sim_time``, side panels collapsed).
     """
-    names = robot_info(spec.robot.name).state_names
-    robot_row = rrb.Horizontal(
-        rrb.Spatial3DView(origin=f"/{WORLD}", name="robot"),
-        rrb.Vertical(rrb.TimeSeriesView(origin="/step_cost", name="cost per step"),
-                     rrb.TimeSeriesView(origin="/action", name="action")),
-        column_shares=[2, 1])
-    if len(names) <= MAX_STATE_PLOTS:
-        state_views = [rrb.TimeSeriesView(origin=f"/state/{part(n)}", name=f"{n}: actual vs predicted ±2σ")
-                       for n in names]
-    else:
-        state_views = [rrb.TimeSeriesView(origin="/state", name="states: actual vs predicted ±2σ")]
-    state_row = rrb.Horizontal(*state_views)
-    trials_row = rrb.Horizontal(
-        rrb.BarChartView(origin=f"/{TRIALS}/cost_bars", name="cost per trial"),
-        rrb.TimeSeriesView(origin=f"/{TRIALS}", contents=[f"/{TRIALS}/cost", f"/{TRIALS}/success"],
-                           name="cost and success per trial (trial timeline)"),
-        rrb.TimeSeriesView(origin=f"/{LAB}", name="lab: experiments, workers busy / idle"),
-        rrb.TextLogView(origin=f"/{EVENTS}", name="events"))
-    rows: list[rrb.Container] = [robot_row, state_row, trials_row]
-    if isinstance(spec.algorithm, MetaGPMPCConfig):
-        rows.append(rrb.Horizontal(
-            rrb.Spatial2DView(origin=f"/{LATENTS}", name="latent embeddings q(h_p) ±2σ (green: solved)")))
-    if isinstance(spec.algorithm, GPMPCConfig | MetaGPMPCConfig):
-        plans = [rrb.Spatial2DView(origin=f"/{PLAN}/{part(n)}", name=f"{n}: planned mean ±2σ over the horizon")
-                 for n in names[:MAX_STATE_PLOTS]]
-        rows.append(rrb.Horizontal(*plans, rrb.TimeSeriesView(origin="/plan_ms", name="planning time per step (ms)")))
-    if isinstance(spec.algorithm, BOConfig):
-        slices = [rrb.Spatial2DView(origin=f"/{slice_path(i)}", name=f"p{i}: posterior cost ±2σ, acquisition")
-                  for i in range(len(spec.algorithm.bounds))]
-        rows.append(rrb.Horizontal(
-            *slices,
-            rrb.TimeSeriesView(origin=f"/{TRIALS}/best_so_far", name="best so far vs evaluations"),
-            rrb.TimeSeriesView(origin=f"/{DIAGNOSTICS}", name="GP fit (trial timeline)")))
-    else:
-        rows.append(rrb.Horizontal(
-            rrb.TimeSeriesView(origin=f"/{TRIALS}/best_so_far", name="best so far vs evaluations"),
-            rrb.TimeSeriesView(origin=f"/{DIAGNOSTICS}", name="learner diagnostics (trial timeline)")))
-    return rrb.Blueprint(rrb.Vertical(*rows, row_shares=[3, 2, 2, 2, 2, 2][: len(rows)]),
-                         rrb.TimePanel(timeline=SIM_TIME), collapse_panels=False)
+    tabs = layout_tabs(spec)
+    if not 0 <= active_tab < len(tabs):
+        raise ValueError(f"active_tab {active_tab}: this layout has {len(tabs)} tabs")
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=active_tab),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline=SIM_TIME, state="collapsed", play_state=play_state),
+                         collapse_panels=False)
+
+
+def tab_blueprints(spec: ExperimentSpec, *, play_state: PlayState | None = None) -> list[tuple[str, rrb.Blueprint]]:
+    """``(short name, blueprint)`` with each tab of :func:`default_blueprint` open in turn (for screenshots)."""
+    names = ["steps", "trials", spec.algorithm.kind]
+    return [(names[i], default_blueprint(spec, active_tab=i, play_state=play_state))
+            for i in range(len(layout_tabs(spec)))]

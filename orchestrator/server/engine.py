@@ -357,7 +357,8 @@ class Engine:
         self._record_proposal(exp_id, p.model_copy(update={"stop": p.stop or not p.trials}), now)
         self._close_job(job, "done", now)
         self._event(exp_id, "proposal", message=p.message or f"iteration {iteration}: {n} trial(s) proposed",
-                    expected_cost_before=p.expected_cost_before, expected_cost_after=p.expected_cost_after)
+                    trial_index=created if n else None, expected_cost_before=p.expected_cost_before,
+                    expected_cost_after=p.expected_cost_after)
         self._plan(exp_id)
 
     # ------------------------------------------------------------------ failures and presence

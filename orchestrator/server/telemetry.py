@@ -4,10 +4,15 @@ Where it sits: the daemon's engine thread calls :meth:`Telemetry.on_event` for e
 it publishes after a commit and :meth:`Telemetry.tick` once per loop turn. Both only append to
 in-memory buffers; at most every ``flush_s`` seconds per experiment the buffered rows go to the
 process's :class:`~orchestrator.client.monitor.Monitor` as one operation (columns, not rows), so the engine's
-latency does not depend on Rerun. Logged (see :mod:`orchestrator.client.blueprint`): cost, success and
-best-so-far per trial on the ``trial`` timeline, a static bar chart of the costs, the lab's running
-experiments and busy/idle workers, the progress messages (all but ``trial_done``, whose content is in
-the series), and the default blueprint on submit.
+latency does not depend on Rerun. Logged (see :mod:`orchestrator.client.blueprint`):
+
+* cost, success and best-so-far per trial as series on the ``trial`` timeline;
+* the same as static bar charts (``trials/bars/*``: real cost, the successful trials' cost, the cost the
+  learner predicted for the trial, best so far), which read the same on every timeline;
+* the lab's running experiments and busy/idle workers (series on ``trial`` and a one-line document);
+* the progress messages (all but ``trial_done``, whose content is in the series), on ``trial`` and at
+  ``sim_time`` 0, so the events view is full on both timelines;
+* the default blueprint on submit.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import rerun as rr
 
-from orchestrator.client.blueprint import EVENTS, LAB, TRIAL, TRIALS, default_blueprint
+from orchestrator.client.blueprint import EVENTS, LAB, LAB_STATUS, SIM_TIME, TRIAL, TRIALS, bars_path, default_blueprint
 from orchestrator.client.monitor import APPLICATION_ID, Monitor
 from orchestrator.server.engine import Engine
 from schemas.messages import ProgressEvent
@@ -55,24 +60,29 @@ class _Buffer:
     texts: list[tuple[int | None, str, str]] = field(default_factory=list)
     skipped_texts: int = 0
     bars: dict[int, float] = field(default_factory=dict)
+    succeeded: set[int] = field(default_factory=set)
+    expected: dict[int, float] = field(default_factory=dict)
     last_trial: int = 0
     dirty: bool = False
     last_flush: float = 0.0
 
 
-def _stored_costs(engine: Engine, exp_id: str) -> dict[int, float]:
-    """Total costs of the experiment's finished trials, from the database (once per experiment)."""
+def _stored_costs(engine: Engine, exp_id: str) -> tuple[dict[int, float], set[int]]:
+    """Total costs of the experiment's finished trials and the successful ones, from the database (once per
+    experiment)."""
     try:
-        return {t.index: t.result.total_cost for t in engine.trial_records(exp_id)
-                if t.state == "done" and t.result is not None}
+        done = [t for t in engine.trial_records(exp_id) if t.state == "done" and t.result is not None]
+        return {t.index: t.result.total_cost for t in done if t.result}, {t.index for t in done
+                                                                          if t.result and t.result.success}
     except Exception:  # best effort, like everything here
-        return {}
+        return {}, set()
 
 
 def _style(rec: rr.RecordingStream) -> None:
     rec.log(f"{TRIALS}/cost", rr.SeriesLines(colors=[[31, 119, 180]], names=["total cost"]), static=True)
     rec.log(f"{TRIALS}/success", rr.SeriesPoints(colors=[[44, 160, 44]], names=["success"]), static=True)
     rec.log(f"{TRIALS}/best_so_far", rr.SeriesLines(colors=[[214, 39, 40]], names=["best so far"]), static=True)
+    rec.log(LAB_STATUS, rr.TextDocument("waiting for the first trial", media_type="text/markdown"), static=True)
     for name in ("experiments_running", "workers_busy", "workers_idle"):
         rec.log(f"{LAB}/{name}", rr.SeriesLines(names=[name.replace("_", " ")]), static=True)
 
@@ -101,13 +111,19 @@ class Telemetry:
             spec = engine.index.specs.get(ev.experiment_id)
             self._start(ev.experiment_id, spec[0] if spec else None)
             if ev.kind != "submitted":  # resumed after a restart: the bar chart starts from the stored trials
-                buf.bars.update(_stored_costs(engine, ev.experiment_id))
+                costs, succeeded = _stored_costs(engine, ev.experiment_id)
+                buf.bars.update(costs)
+                buf.succeeded |= succeeded
         if ev.kind == "trial_done" and ev.trial_index is not None and ev.total_cost is not None:
             buf.trials.append(ev.trial_index)
             buf.costs.append(ev.total_cost)
             buf.success.append(1.0 if ev.success else 0.0)
             buf.best.append(ev.best_cost if ev.best_cost is not None else ev.total_cost)
             buf.bars[ev.trial_index] = ev.total_cost
+            if ev.success:
+                buf.succeeded.add(ev.trial_index)
+        if ev.kind == "proposal" and ev.trial_index is not None and ev.expected_cost_after is not None:
+            buf.expected[ev.trial_index] = ev.expected_cost_after
         if ev.trial_index is not None:
             buf.last_trial = max(buf.last_trial, ev.trial_index)
         if ev.kind == "trial_done":
@@ -178,33 +194,57 @@ def warm_up() -> float:
     return size
 
 
+def _bar_values(values: dict[int, float], length: int) -> np.ndarray:
+    """A bar per trial index ``0 .. length - 1``: NaN where ``values`` has none (no bar is drawn there)."""
+    out = np.full(length, np.nan)
+    for i, v in values.items():
+        if 0 <= i < length:
+            out[i] = v
+    return out
+
+
+#: Bar colours: real cost, successful trials (drawn over it), the learner's prediction, best so far.
+BAR_COLORS = {"real_cost": (31, 119, 180), "successful": (44, 160, 44), "predicted": (170, 170, 170),
+              "best_so_far": (214, 39, 40)}
+
+
 def _flush_op(buf: _Buffer, status: LabStatus) -> Callable[[rr.RecordingStream], None]:
     """The operation that logs ``buf``'s rows (built on the engine thread, run on a sink thread)."""
     trials = np.asarray(buf.trials, dtype=np.int64)
     cols = {"cost": np.asarray(buf.costs), "success": np.asarray(buf.success), "best_so_far": np.asarray(buf.best)}
-    order = sorted(buf.bars)
-    bars = np.array([buf.bars[i] for i in order]) if order and order[-1] + 1 == len(order) else None
-    if bars is None and order:  # gaps (failed trials): NaN bars keep the index on the x axis
-        bars = np.full(order[-1] + 1, np.nan)
-        bars[order] = [buf.bars[i] for i in order]
+    length = max([*buf.bars, *buf.expected], default=-1) + 1
+    bars: dict[str, np.ndarray] = {}
+    if length:
+        cost = _bar_values(buf.bars, length)
+        best = np.fmin.accumulate(np.where(np.isnan(cost), np.inf, cost))
+        bars = {"real_cost": cost,
+                "successful": np.where([i in buf.succeeded for i in range(length)], cost, np.nan),
+                "predicted": _bar_values(buf.expected, length), "best_so_far": np.where(np.isinf(best), np.nan, best)}
     texts, skipped, last = list(buf.texts), buf.skipped_texts, buf.last_trial
+    done = len(buf.bars)
+    lab_line = (f"**{status.experiments_running}** experiment(s) running · sim workers **{status.workers_busy}** "
+                f"busy, **{status.workers_idle}** idle · this experiment: {done} trial(s) done, "
+                f"{len(buf.succeeded)} successful")
 
     def op(rec: rr.RecordingStream) -> None:
         if len(trials):
             index = [rr.TimeColumn(TRIAL, sequence=trials)]
             for name, values in cols.items():
                 rec.send_columns(f"{TRIALS}/{name}", indexes=index, columns=rr.Scalars.columns(scalars=values))
-        if bars is not None:
-            rec.log(f"{TRIALS}/cost_bars", rr.BarChart(bars), static=True)
+        # a trial's bars: real cost left of the index, the prediction right of it, success drawn over the real one
+        x = np.arange(length, dtype=np.float64)
+        for name, values in bars.items():
+            at, width = (x + 0.2, 0.4) if name == "predicted" else (x - 0.2, 0.4) if name != "best_so_far" else (x, 0.8)
+            rec.log(bars_path(name), rr.BarChart(values, abscissa=at, widths=np.full(length, width),
+                                                 color=BAR_COLORS[name]), static=True)
+        rec.log(LAB_STATUS, rr.TextDocument(lab_line, media_type="text/markdown"), static=True)
         rec.set_time(TRIAL, sequence=last)
         rec.log(f"{LAB}/experiments_running", rr.Scalars(float(status.experiments_running)))
         rec.log(f"{LAB}/workers_busy", rr.Scalars(float(status.workers_busy)))
         rec.log(f"{LAB}/workers_idle", rr.Scalars(float(status.workers_idle)))
         for trial, level, text in texts:
-            if trial is None:
-                rec.reset_time()
-            else:
-                rec.set_time(TRIAL, sequence=trial)
+            rec.set_time(TRIAL, sequence=last if trial is None else trial)
+            rec.set_time(SIM_TIME, duration=0.0)
             rec.log(EVENTS, rr.TextLog(text, level=level))
         if skipped:
             rec.log(EVENTS, rr.TextLog(f"({skipped} progress message(s) not logged)", level="DEBUG"))

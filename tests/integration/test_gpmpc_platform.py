@@ -9,11 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.client.blueprint import plan_path, plan_time_path
+from orchestrator.client.blueprint import SIM_TIME, default_blueprint, plan_path, plan_time_path
 from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.specs import RandomPolicySpec, spec_from_data
+from tests.blueprint_check import empty_views
 from tests.procs import ProcGroup, wait_ready
 from tests.rrd import read_rows
 from workers.recording import read_trial_mcap
@@ -59,6 +60,8 @@ def test_small_gpmpc_experiment_with_a_wall(tmp_path: Path, endpoint: str, group
             assert traj.step_info is not None and len(traj.step_info) == t.result.steps  # type: ignore[union-attr]
             assert all(s["plan_ms"] > 0 and s["evaluations"] >= 1 for s in traj.step_info)
         assert all(p.model_b64 is None for p in exp.proposals())  # stored as files, not in the database
+    group.close()  # every recording finished
     rows = read_rows(*recording_files(data, exp.id))
     assert f"/{plan_time_path(1)}" in rows and f"/{plan_path('x', 'mean')}" in rows
     assert f"/{plan_path('x', 'limit')}" in rows  # the wall drawn beside the planned tube
+    assert empty_views(default_blueprint(spec), rows, SIM_TIME) == []  # no view of the layout opens empty

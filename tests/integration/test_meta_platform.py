@@ -16,11 +16,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from orchestrator.client.blueprint import LATENTS
+from orchestrator.client.blueprint import LATENTS, SIM_TIME, default_blueprint
 from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.specs import RandomPolicySpec, spec_from_data
+from tests.blueprint_check import empty_views
 from tests.integration.test_cli import gplab
 from tests.procs import ProcGroup, wait_ready
 from tests.rrd import read_rows
@@ -90,8 +91,6 @@ def test_train_a_meta_model_then_start_an_unseen_configuration_from_it(tmp_path:
         assert isinstance(second.spec.policy, GPMPCPolicySpec) and second.spec.policy.latent is not None
         assert all(v1 < v0 for v1, v0 in zip(second.spec.policy.latent.var, pol.latent.var, strict=True))
 
-    rows = read_rows(*recording_files(data, train.id))
-    assert f"/{LATENTS}/0/mean" in rows and f"/{LATENTS}/1/ellipse" in rows
     out = tmp_path / "report"
     r = gplab("report", train.id, "--out", str(out), "--connect", endpoint)
     assert r.returncode == 0, r.stderr
@@ -100,3 +99,9 @@ def test_train_a_meta_model_then_start_an_unseen_configuration_from_it(tmp_path:
     assert "| pole_length=0.6,pole_mass=0.4 | 2 |" in summary
     assert json.loads((out / "report.json").read_text())["latent_labels"] == [
         "pole_length=0.6,pole_mass=0.4", "pole_length=0.6,pole_mass=0.8"]
+    # with every process stopped (its recording finished), no view of the default layout opens empty
+    group.close()
+    rows = read_rows(*recording_files(data, train.id))
+    assert f"/{LATENTS}/0/mean" in rows and f"/{LATENTS}/1/ellipse" in rows
+    train_spec = spec("meta-train", variants, {"save_as": "cp-meta"}, 4)
+    assert empty_views(default_blueprint(train_spec), rows, SIM_TIME) == []

@@ -15,10 +15,12 @@ from pathlib import Path
 
 import pytest
 
+from orchestrator.client.blueprint import SIM_TIME, TRIAL, default_blueprint
 from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
 from orchestrator.launcher import start_hub, stop_group
 from schemas.specs import spec_from_data
+from tests.blueprint_check import empty_views, view_count
 from tests.conftest import free_port
 from tests.procs import ROOT, ProcGroup, wait_ready
 from tests.rrd import read_rows, recording_ids, scalars
@@ -97,6 +99,12 @@ def test_unreachable_viewers_never_stop_the_lab(tmp_path: Path, endpoint: str, g
     for t in trials:
         assert f"/state/theta/trial_{t.index:04d}_actual" in rows
     assert "/world/robot/cart" in rows and "/learner/diagnostics/mll" in rows and "/bo/slice/p0/mean" in rows
+    # the default layout against the real recording: no view opens empty on sim_time; on the trial timeline
+    # the per-step views are empty (their x axis is sim_time), which is why the layout opens on sim_time
+    layout = default_blueprint(spec_from_data(SPEC))
+    assert empty_views(layout, rows, SIM_TIME) == []
+    assert 0 < len(empty_views(layout, rows, "log_time")) < view_count(layout)
+    assert TRIAL in {t for r in rows["/events"] for t in r.times}
 
     # replay a recorded trial into its own file: same entities as the live stream of that trial
     assert trials[1].mcap_path is not None

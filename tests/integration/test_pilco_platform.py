@@ -14,9 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orchestrator.client.blueprint import DIAGNOSTICS_TABLE, SIM_TIME, default_blueprint, state_path
+from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
 from schemas.specs import PilcoPolicySpec, RandomPolicySpec, spec_from_data
+from tests.blueprint_check import empty_views
 from tests.procs import ProcGroup, wait_ready
+from tests.rrd import read_rows
 from workers.recording import read_trial_mcap
 
 pytestmark = pytest.mark.integration
@@ -69,6 +73,16 @@ def test_small_pilco_experiment(tmp_path: Path, endpoint: str, group: ProcGroup)
             rec = read_trial_mcap(exp.trial_data(k)).trajectory
             assert rec.states.shape == means.shape
             assert trials[k].spec.policy == p.trials[0].policy
+    # the recording, once every process has stopped: no view of the default layout opens empty, each trial's
+    # prediction is drawn in its own colour, and the diagnostics table has a column per learned iteration
+    group.close()
+    rows = read_rows(*recording_files(tmp_path / "data", exp.id))
+    assert empty_views(default_blueprint(spec), rows, SIM_TIME) == []
+    colours = {k: [r.values["SeriesLines:colors"] for r in rows[f"/{state_path('theta', k, 'mean')}"] if r.static]
+               for k in (1, 2)}
+    assert colours[1] and colours[2] and colours[1] != colours[2], colours
+    table = [r.values["TextDocument:text"][0] for r in rows[f"/{DIAGNOSTICS_TABLE}"] if r.static][-1]
+    assert "| iteration 1 | iteration 2 |" in table and "| J_after |" in table, table
 
 
 def test_arm_pilco_through_the_platform(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:

@@ -36,7 +36,7 @@ from schemas.messages import (
     WorkerDescriptor,
 )
 from workers.learner.strategies import TrialData, get_strategy
-from workers.monitoring.learner import log_proposal
+from workers.monitoring.learner import DiagnosticsTable, log_proposal
 from workers.runtime import (
     JobContext,
     LeaseLoop,
@@ -103,6 +103,7 @@ def trials_fetcher(client: OrchestratorLink) -> Callable[[str], list[TrialRecord
 def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink],  # type: ignore[no-untyped-def]
                   monitor: Monitor | None = None, history: TrialHistory | None = None):
     history = history or TrialHistory(lambda exp_id: trials_fetcher(client_of())(exp_id))
+    table = DiagnosticsTable()
 
     def handle(lease: Lease, ctx: JobContext) -> Completion:
         job = lease.job
@@ -122,7 +123,7 @@ def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink],  # 
                               failure_reason=str(e))
         proposal.diagnostics.setdefault("learn_wall_s", time.perf_counter() - t0)
         if monitor is not None:
-            log_proposal(monitor, job, proposal)
+            log_proposal(monitor, job, proposal, table)
         log.info("%s iteration %d: %d trial(s) proposed in %.2f s%s", job.experiment_id, job.iteration,
                  len(proposal.trials), time.perf_counter() - t0, f" ({proposal.message})" if proposal.message else "")
         return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done", proposal=proposal)

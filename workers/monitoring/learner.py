@@ -8,7 +8,9 @@ learner's :class:`~orchestrator.client.monitor.Monitor`. Logged (paths in :mod:`
   (``(H+1) x S``) with ``"stds"`` (``(H+1) x S``) or ``"covs"`` (``(H+1) x S x S``), as mean, mean + 2σ
   and mean − 2σ series per state dimension, on the same ``trial`` / ``sim_time`` timelines as the
   trial's actual states (``dt`` from ``predictions["dt"]``, else the robot's control period);
-* the fit diagnostics (``proposal.diagnostics``: hyperparameters, marginal likelihood, ...);
+* the fit diagnostics (``proposal.diagnostics``: hyperparameters, marginal likelihood, ...), as series on
+  the ``trial`` timeline and as a markdown table of the latest iterations (:class:`DiagnosticsTable`:
+  a static document, so it reads on every timeline);
 * for meta-RL, ``predictions["latents"]`` (each configuration's ``q(h_p)``) as 2-D points with their 2σ
   ellipses under ``learner/latents/<p>``, labelled with the configuration's parameters (green: solved);
 * for BO, ``predictions["slices"]`` as 2-D line strips: the posterior cost mean and ±2σ along each
@@ -36,15 +38,18 @@ import rerun as rr
 
 from orchestrator.client.blueprint import (
     DIAGNOSTICS,
+    DIAGNOSTICS_TABLE,
     LATENTS,
     LOWER,
     MEAN,
     SIM_TIME,
     TRIAL,
     UPPER,
+    WIDTHS,
     part,
     slice_path,
     state_path,
+    trial_color,
 )
 from orchestrator.client.monitor import Monitor
 from schemas.messages import LearnJob, Proposal
@@ -104,13 +109,12 @@ def log_prediction(rec: rr.RecordingStream, trials: Sequence[int], names: Sequen
         index = [rr.TimeColumn(TRIAL, sequence=np.full(len(times), trial, dtype=np.int64)),
                  rr.TimeColumn(SIM_TIME, duration=times)]
         for i, name in enumerate(names):
-            for series, values, color, width in (
-                    (MEAN, means[:, i], _MEAN_COLOR, 2.0),
-                    (UPPER, means[:, i] + BAND * stds[:, i], _BAND_COLOR, 1.0),
-                    (LOWER, means[:, i] - BAND * stds[:, i], _BAND_COLOR, 1.0)):
+            for series, values in ((MEAN, means[:, i]), (UPPER, means[:, i] + BAND * stds[:, i]),
+                                   (LOWER, means[:, i] - BAND * stds[:, i])):
                 path = state_path(name, trial, series)
                 label = f"trial {trial}: {_LABELS[series]}"
-                rec.log(path, rr.SeriesLines(colors=[color], widths=[width], names=[label]), static=True)
+                rec.log(path, rr.SeriesLines(colors=[trial_color(trial, series)], widths=[WIDTHS[series]],
+                                             names=[label]), static=True)
                 rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(scalars=values))
 
 
@@ -185,11 +189,65 @@ def log_latents(rec: rr.RecordingStream, latents: list[tuple[str, np.ndarray, np
         rec.log(f"{LATENTS}/{p}/ellipse", rr.LineStrips2D([ring * flip], colors=[color]))
 
 
+# ----------------------------------------------------------------------------------------- the table
+
+#: Diagnostics listed first, in this order, when present (the rest follow: the method's own keys, then the
+#: GP's hyperparameters).
+HEADLINE = ("expected_cost_before", "expected_cost_after", "J_before", "J_after", "evaluations", "n_points",
+            "n_trials_used", "learn_wall_s", "learn_seconds", "gp_seconds", "opt_seconds", "gp_mll",
+            "n_observations", "best_observed_cost")
+
+
+def _fmt(v: float | None) -> str:
+    if v is None:
+        return ""
+    return f"{v:.0f}" if v == int(v) and abs(v) < 1e6 else f"{v:.4g}"
+
+
+class DiagnosticsTable:
+    """The diagnostics of each experiment's latest learn iterations, kept by one learner process.
+
+    Args:
+        iterations: Columns of the table (the newest iterations).
+        experiments: Experiments remembered (the oldest is forgotten first).
+    """
+
+    def __init__(self, iterations: int = 5, experiments: int = 64) -> None:
+        self.iterations, self.experiments = iterations, experiments
+        self._rows: dict[str, dict[int, dict[str, float]]] = {}
+
+    def add(self, experiment_id: str, iteration: int, diagnostics: dict[str, float]) -> str:
+        """Remember one iteration's diagnostics; return the experiment's table as markdown."""
+        rows = self._rows.pop(experiment_id, {})
+        self._rows[experiment_id] = rows  # newest last
+        while len(self._rows) > self.experiments:
+            del self._rows[next(iter(self._rows))]
+        rows[iteration] = dict(diagnostics)
+        for old in sorted(rows)[: -self.iterations]:
+            del rows[old]
+        return self.markdown(experiment_id)
+
+    def markdown(self, experiment_id: str) -> str:
+        rows = self._rows.get(experiment_id, {})
+        its = sorted(rows)
+        keys = {k for d in rows.values() for k in d}
+        head = [k for k in HEADLINE if k in keys]
+        rest = sorted(keys - set(head), key=lambda k: (k.startswith("gp_"), k))
+        lines = ["| diagnostic | " + " | ".join(f"iteration {i}" for i in its) + " |",
+                 "|---|" + "---:|" * len(its)]
+        lines += [f"| {k} | " + " | ".join(_fmt(rows[i].get(k)) for i in its) + " |" for k in head + rest]
+        note = "this learner's latest iterations (a restarted learner starts a new table)"
+        return f"{note}\n\n" + "\n".join(lines)
+
+
 # ----------------------------------------------------------------------------------------- logging
 
 
-def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal) -> None:
-    """Log one proposal's predictions and diagnostics to the experiment's recording (never raises)."""
+def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal, table: DiagnosticsTable | None = None) -> None:
+    """Log one proposal's predictions and diagnostics to the experiment's recording (never raises).
+
+    With ``table``, the diagnostics also go into it and its markdown is logged (static).
+    """
     try:
         first = len(job.trials)
         trials = list(range(first, first + min(len(proposal.trials), MAX_PREDICTED_TRIALS)))
@@ -201,6 +259,11 @@ def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal) -> None:
         dt = float(pred.get("dt") or job.spec.robot.dt)
         slices = pred.get("slices") if isinstance(pred.get("slices"), dict) else None
         latents = latent_embeddings(pred["latents"]) if isinstance(pred.get("latents"), dict) else None
+        for key, value in (("expected_cost_before", proposal.expected_cost_before),
+                           ("expected_cost_after", proposal.expected_cost_after)):
+            if value is not None and math.isfinite(value):
+                diagnostics.setdefault(key, float(value))
+        markdown = table.add(job.experiment_id, job.iteration, diagnostics) if table is not None else None
     except Exception as e:
         log.warning("rerun: could not read the predictions of %s iteration %d: %s", job.experiment_id,
                     job.iteration, e)
@@ -210,6 +273,8 @@ def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal) -> None:
         rec.set_time(TRIAL, sequence=at)
         for key, value in diagnostics.items():
             rec.log(f"{DIAGNOSTICS}/{part(key)}", rr.Scalars(value))
+        if markdown is not None:
+            rec.log(DIAGNOSTICS_TABLE, rr.TextDocument(markdown, media_type="text/markdown"), static=True)
         if slices is not None:
             # also at sim_time 0: the newest slices then show on the sim_time timeline too
             rec.set_time(SIM_TIME, duration=0.0)

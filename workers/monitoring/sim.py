@@ -25,16 +25,20 @@ from rerun.chunk import Chunk
 
 from orchestrator.client.blueprint import (
     ACTUAL,
+    LABEL,
     LOWER,
     MEAN,
     SIM_TIME,
     TRIAL,
     UPPER,
+    WIDTHS,
     action_path,
+    display_for,
     plan_path,
     plan_time_path,
     state_path,
     step_cost_path,
+    trial_color,
 )
 from orchestrator.client.monitor import Monitor
 from workers.monitoring.geometry import GeomScene
@@ -110,6 +114,8 @@ class TrialStream:
 
         # the shapes are static: once per recording part (all trials of an experiment share the robot)
         self.monitor.log_once(self.experiment_id, "geometry", op)
+        self.monitor.log(self.experiment_id, _style_op(self.trial, str(getattr(robot, "name", "")),
+                                                       self.state_names, self.action_names))
 
     def state(self, k: int, t: float, state: np.ndarray, data: Any | None = None) -> None:
         """Step ``k`` at time ``t``: the observed state and, with ``data`` (an ``MjData``), the geometry."""
@@ -239,6 +245,26 @@ class TrialStream:
     @staticmethod
     def _stack(rows: list[np.ndarray], *shape: int) -> np.ndarray:
         return np.stack(rows) if rows else np.empty((0, *shape))
+
+
+def _style_op(trial: int, robot: str, names: tuple[str, ...], action_names: tuple[str, ...]
+              ) -> Callable[[rr.RecordingStream], None]:
+    """The trial's colour and name on its real series (states, actions, cost per step), and the 3-D view's
+    label: the newest trial's number above the robot (static, so it is replaced by the next trial)."""
+    color, width, label = trial_color(trial, ACTUAL), WIDTHS[ACTUAL], f"trial {trial}"
+    x, y, z = display_for(robot).target
+
+    def op(rec: rr.RecordingStream) -> None:
+        style = rr.SeriesLines(colors=[color], widths=[width], names=[f"{label} (real)"])
+        for n in names:
+            rec.log(state_path(n, trial, ACTUAL), style, static=True)
+        for n in action_names:
+            rec.log(action_path(n, trial), rr.SeriesLines(colors=[color], widths=[1.5], names=[label]), static=True)
+        rec.log(step_cost_path(trial), rr.SeriesLines(colors=[color], widths=[2.0], names=[label]), static=True)
+        rec.log(LABEL, rr.Points3D([[x, y, z + 0.9]], colors=[color], radii=[0.03], labels=[label],
+                                   show_labels=True), static=True)
+
+    return op
 
 
 _PLAN_COLORS = {MEAN: (31, 119, 180), UPPER: (140, 180, 220), LOWER: (140, 180, 220), "limit": (214, 39, 40)}

@@ -42,6 +42,7 @@ def test_costs_success_best_and_lab(tmp_path: Path) -> None:
     assert (st.experiments_running, st.workers_busy, st.workers_idle) == (1, 1, 2)
     tel = Telemetry(Monitor("orchestrator", tmp_path), flush_s=0.0)
     tel.on_event(event("submitted"), eng)  # type: ignore[arg-type]
+    tel.on_event(event("proposal", 3, expected_cost_after=2.5), eng)  # type: ignore[arg-type]
     costs = {1: 3.0, 0: 5.0, 3: 1.5}
     best = math.inf
     for i, c in costs.items():
@@ -56,14 +57,24 @@ def test_costs_success_best_and_lab(tmp_path: Path) -> None:
     assert scalars(rows["/trials/cost"], "trial") == sorted(costs.items())
     assert scalars(rows["/trials/success"], "trial") == [(0, 0.0), (1, 0.0), (3, 1.0)]
     assert scalars(rows["/trials/best_so_far"], "trial") == [(0, 3.0), (1, 3.0), (3, 1.5)]
-    bars = [r for r in rows["/trials/cost_bars"] if r.static][-1].values["BarChart:values"][0]
-    np.testing.assert_allclose(bars["buffer"], [5.0, 3.0, np.nan, 1.5])  # trial 2 failed: no bar
+
+    def bars(series: str) -> list[float]:
+        return [r for r in rows[f"/trials/bars/{series}"] if r.static][-1].values["BarChart:values"][0]["buffer"]
+
+    np.testing.assert_allclose(bars("real_cost"), [5.0, 3.0, np.nan, 1.5])  # trial 2 failed: no bar
+    np.testing.assert_allclose(bars("successful"), [np.nan, np.nan, np.nan, 1.5])
+    np.testing.assert_allclose(bars("predicted"), [np.nan, np.nan, np.nan, 2.5])  # the proposal's prediction
+    np.testing.assert_allclose(bars("best_so_far"), [5.0, 3.0, 3.0, 1.5])
+    lab = [r for r in rows["/lab/status"] if r.static][-1].values["TextDocument:text"][0]
+    assert "1 successful" in lab and "**1** busy" in lab, lab
     busy = scalars(rows["/lab/workers_busy"], "trial")
     assert busy and all(v == 1.0 for _, v in busy)
     assert all(v == 2.0 for _, v in scalars(rows["/lab/workers_idle"], "trial"))
     assert all(v == 1.0 for _, v in scalars(rows["/lab/experiments_running"], "trial"))
     texts = [r.values["TextLog:text"][0] for r in rows["/events"]]
     assert "trial_failed: trial_failed 2" in texts and any(t.startswith("finished") for t in texts)
+    # every event is on both timelines a view can open on (the events view is not empty on either)
+    assert all({"trial", "sim_time"} <= set(r.times) for r in rows["/events"] if not r.static)
     assert RrdReader(files[0]).blueprints()  # the default blueprint travels with the recording
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.client.blueprint import ROBOT, action_path, state_path, step_cost_path
+from orchestrator.client.blueprint import LABEL, ROBOT, action_path, state_path, step_cost_path, trial_color
 from orchestrator.client.monitor import Monitor, recording_files
 from robots.cartpole import CartPole
 from schemas.messages import RolloutJob
@@ -43,6 +43,11 @@ def poses(rows: list[Row]) -> list[tuple[int, list[float], list[float]]]:
                   for r in rows if not r.static)
 
 
+def _rgba(rgb: tuple[int, int, int]) -> int:
+    r, g, b = rgb
+    return (r << 24) | (g << 16) | (b << 8) | 0xFF
+
+
 def ns(t: np.ndarray) -> list[int]:
     return [round(v * 1e9) for v in t]
 
@@ -59,8 +64,13 @@ def test_live_stream_holds_the_trajectory(tmp_path: Path) -> None:
     cost = scalars(rows[f"/{step_cost_path(4)}"], "sim_time")
     assert [t for t, _ in cost] == ns(traj.times[1:])
     np.testing.assert_allclose([v for _, v in cost], traj.costs)
-    assert all(r.times["trial"] == 4 for r in rows[f"/{step_cost_path(4)}"])
+    assert all(r.times["trial"] == 4 for r in rows[f"/{step_cost_path(4)}"] if not r.static)
     assert len(poses(rows[f"/{ROBOT}/cart"])) == traj.steps  # every step after the start
+    # the trial's colour on its real lines, and the 3-D view's label names it
+    style = [r.values for r in rows[f"/{state_path('theta', 4, 'actual')}"] if r.static]
+    assert style and style[0]["SeriesLines:colors"] == [_rgba(trial_color(4))], style
+    label = [r.values for r in rows[f"/{LABEL}"] if r.static]
+    assert label and label[-1]["Points3D:labels"] == ["trial 4"]
 
 
 def test_replay_from_mcap_matches_the_live_stream(tmp_path: Path) -> None:
