@@ -12,7 +12,7 @@ LOCK    := requirements.lock
 DEVLOCK := requirements-dev.lock
 LOCKENV := .lock-venv
 
-.PHONY: demo test lint unit integration bench clean lock
+.PHONY: demo test lint unit integration bench clean lock screenshots
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -63,6 +63,17 @@ unit: $(DEVSTAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/dispatch.py
+
+# The README's viewer screenshots: a PILCO and a BO demo (skipped when their data dirs hold an experiment),
+# opened in the Rerun web viewer in headless Chromium (installed from Debian when missing; needs root).
+SHOTS_PILCO := data/shots-pilco
+SHOTS_BO    := data/shots-bo
+screenshots: $(STAMP)
+	@test -n "$$(ls $(SHOTS_PILCO)/experiments 2>/dev/null)" || $(BIN)/gplab demo --data-dir $(SHOTS_PILCO)
+	@test -n "$$(ls $(SHOTS_BO)/experiments 2>/dev/null)" || \
+	  $(BIN)/gplab demo --data-dir $(SHOTS_BO) --spec examples/cartpole-bo-balance.yaml
+	$(BIN)/python benchmarks/viewer_screenshots.py --install --data-dir $(SHOTS_PILCO) --out docs/screenshots
+	$(BIN)/python benchmarks/viewer_screenshots.py --install --data-dir $(SHOTS_BO) --out docs/screenshots
 
 clean:
 	rm -rf $(VENV) data .pytest_cache .mypy_cache .ruff_cache

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import base64
 import contextlib
-import hashlib
 import json
 import os
 import shutil
@@ -213,6 +212,24 @@ def browser(chromium: str, width: int, height: int, workdir: Path) -> Iterator[D
         stop_group(proc)
 
 
+#: Two screenshots are "the same" when fewer than this fraction of their pixels differ (a blinking cursor or
+#: a notification dot must not keep a finished page from settling).
+SAME_FRACTION = 0.002
+
+
+def changed_fraction(a: bytes, b: bytes) -> float:
+    """The fraction of pixels that differ between two PNG screenshots (1.0 if their sizes differ)."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    x, y = (np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16) for png in (a, b))
+    if x.shape != y.shape:
+        return 1.0
+    return float((np.abs(x - y).max(axis=2) > 8).mean())
+
+
 def settled_screenshot(tools: DevTools, url: str | None, *, timeout_s: float, settle_s: float,
                        every_s: float = 5.0, stable: int = 3) -> tuple[bytes, float]:
     """Open ``url`` (``None``: stay on the page) and return ``(png, seconds)``: the first screenshot that
@@ -235,7 +252,7 @@ def settled_screenshot(tools: DevTools, url: str | None, *, timeout_s: float, se
             canvas_at = now
             log(f"viewer canvas up after {now - t0:.0f} s")
         png = tools.screenshot()
-        same = same + 1 if last is not None and hashlib.sha256(png).digest() == hashlib.sha256(last).digest() else 0
+        same = same + 1 if last is not None and changed_fraction(png, last) < SAME_FRACTION else 0
         if canvas_at is not None and now - canvas_at >= settle_s and same >= stable:
             return png, time.monotonic() - t0
         if now - t0 > timeout_s:

@@ -127,6 +127,10 @@ class _Sink:
         self.forward: _Sink | None = None
         self._q: queue.Queue[object] = queue.Queue(queue_size)
         self._streams: OrderedDict[str, rr.RecordingStream] = OrderedDict()
+        #: Finalised streams, kept to be reused when their experiment logs again: Rerun never frees a Python
+        #: RecordingStream (its two threads live on after disconnect, rerun-io/rerun#2116), so a new one per
+        #: reopening would leak two threads each time.
+        self._spare: dict[str, rr.RecordingStream] = {}
         self._once: dict[str, set[str]] = {}
         self._used: dict[str, float] = {}
         self._idle_s = idle_s
@@ -174,7 +178,7 @@ class _Sink:
         if rec is not None:
             self._streams.move_to_end(experiment_id)
             return rec
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=experiment_id)
+        rec = self._spare.pop(experiment_id, None) or rr.RecordingStream(APPLICATION_ID, recording_id=experiment_id)
         self._attach(rec, experiment_id)
         self._streams[experiment_id] = rec
         while len(self._streams) > self._max_open:
@@ -195,6 +199,7 @@ class _Sink:
             rec.disconnect()  # finalises a file sink (footer)
         except Exception as e:
             self.warn_once("close", e)
+        self._spare[experiment_id] = rec
         if self._detach is not None:
             self._detach(experiment_id)
 
@@ -263,11 +268,12 @@ class Monitor:
         max_open: Recordings kept open per sink; the least recently used one is finalised beyond.
         idle_s: A recording nothing was logged to for this long is finalised (a later op opens a
             new part), so the files of finished experiments get their footer while the process runs.
+            15 minutes: longer than a learn iteration takes, so a slow learner's part stays one file.
     """
 
     def __init__(self, process: str, data_dir: Path | None = None, url: str | None = None, *,
                  file_for: Callable[[str], Path | None] | None = None, queue_size: int = 20000,
-                 max_open: int = 16, idle_s: float = 300.0) -> None:
+                 max_open: int = 16, idle_s: float = 900.0) -> None:
         _replace_rerun_shutdown()
         self.process = process
         self.data_dir = Path(data_dir) if data_dir is not None else None

@@ -144,3 +144,26 @@ def test_unreachable_viewer_never_stalls_and_the_file_is_complete(tmp_path: Path
     assert logged < 0.5 and closing < 4.0, (logged, closing)
     pts = scalars(read_rows(*recording_files(tmp_path, "e"))["/trials/cost"], "trial")
     assert pts == [(i, float(i)) for i in range(500)]
+
+
+def _native_threads() -> int:
+    return int(Path("/proc/self/status").read_text().split("Threads:")[1].split()[0])
+
+
+def test_reopening_an_idle_recording_reuses_its_stream(tmp_path: Path) -> None:
+    """An experiment's recording finalised while idle and logged to again gets a new file part, written by
+    the same Rerun stream: Rerun never frees a stream's threads, so a new stream per part would leak two
+    threads each time (a long-running learner had 700 of them)."""
+    m = Monitor("learner", tmp_path, idle_s=0.3)
+    counts = []
+    for i in range(6):
+        m.log("e", scalar_op("trials/cost", i, float(i)))
+        assert m.flush(5.0)
+        time.sleep(0.9)  # the sink thread finalises it after idle_s
+        counts.append(_native_threads())
+    m.close()
+    files = recording_files(tmp_path, "e")
+    assert len(files) == 6  # one part per reopening
+    assert counts[-1] <= counts[1], counts  # no threads added after the first reopening
+    pts = scalars(read_rows(*files)["/trials/cost"], "trial")
+    assert pts == [(i, float(i)) for i in range(6)]

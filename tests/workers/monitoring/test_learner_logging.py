@@ -102,3 +102,20 @@ def test_bo_slices_through_the_incumbent(tmp_path: Path, one_thread: None) -> No
         assert np.all(up <= mean + 1e-6) and np.all(lo >= mean - 1e-6)
         assert rows[f"/{slice_path(i)}/mean"][0].times["trial"] == 6
     assert f"/{DIAGNOSTICS}/mll" in rows
+
+
+def test_diagnostics_table_keeps_the_latest_iterations_headline_first() -> None:
+    from workers.monitoring.learner import DiagnosticsTable
+
+    table = DiagnosticsTable(iterations=3, experiments=2)
+    for it in range(5):
+        md = table.add("e", it, {"gp_x_log_sf": 0.5 * it, "J_after": 10.0 - it, "evaluations": 100.0 + it,
+                                 "custom": 1e-7 * it})
+    lines = md.splitlines()
+    assert lines[2] == "| diagnostic | iteration 2 | iteration 3 | iteration 4 |"
+    keys = [line.split(" | ")[0].strip("| ") for line in lines[4:]]
+    assert keys == ["J_after", "evaluations", "custom", "gp_x_log_sf"]  # headline, then own keys, then the GP's
+    assert lines[4] == "| J_after | 8 | 7 | 6 |" and "| custom | 2e-07 | 3e-07 | 4e-07 |" in lines
+    table.add("f", 0, {"a": 1.0})
+    table.add("g", 0, {"a": 1.0})  # a third experiment: the oldest ("e") is forgotten
+    assert "iteration" not in table.markdown("e").splitlines()[2]
