@@ -231,7 +231,7 @@ def changed_fraction(a: bytes, b: bytes) -> float:
 
 
 def settled_screenshot(tools: DevTools, url: str | None, *, timeout_s: float, settle_s: float,
-                       every_s: float = 5.0, stable: int = 3) -> tuple[bytes, float]:
+                       every_s: float = 5.0, stable: int = 4) -> tuple[bytes, float]:
     """Open ``url`` (``None``: stay on the page) and return ``(png, seconds)``: the first screenshot that
     equals the ``stable`` ones before it, taken at least ``settle_s`` after the viewer's canvas appeared
     (the last one at ``timeout_s``). The recordings stream in for a while: on a busy machine a single

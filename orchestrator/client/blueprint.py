@@ -8,25 +8,29 @@ orchestrator sends :func:`default_blueprint` when an experiment is submitted.
 Timelines: ``trial`` (sequence: the trial index) and ``sim_time`` (duration: simulated seconds since
 the trial's start). Per-step data carry both; per-trial data (costs, diagnostics, BO slices) carry
 ``trial``. Series plotted against ``sim_time`` get one entity per trial (``.../trial_0003...``) so
-that the trials of an experiment lie over each other instead of joining into one line, and the
-entity's name says what the line is (the viewer's default series name).
+that the trials of an experiment lie over each other instead of joining into one line, each in the
+trial's colour (:func:`trial_color`). What is per trial is also logged static (bar charts, documents),
+so the default blueprint reads on ``sim_time`` alone.
 
 ==================================  ==========  ===============================================
 entity                              from        what
 ==================================  ==========  ===============================================
 ``world/robot/<geom>``              sim worker  MuJoCo geoms: shape (static) and pose per step
+``world/label``                     sim worker  the newest trial's number above the robot (static)
 ``state/<dim>/trial_<n>_actual``    sim worker  observed state per step
 ``action/<name>/trial_<n>``         sim worker  applied action per step
 ``step_cost/trial_<n>``             sim worker  cost per step
 ``state/<dim>/trial_<n>_<series>``  learner     ``mean``, ``upper``, ``lower``: predicted mean, ±2σ
 ``learner/diagnostics/<key>``       learner     GP fit diagnostics per learn iteration
+``learner/diagnostics_table``       learner     the latest iterations' diagnostics (static markdown)
 ``plan/<dim>/mean|upper|lower|limit`` sim worker GP-MPC: the tube planned at each step (2-D strips over the
                                                 horizon, time scaled to [0, 2]) and the constraint line
 ``plan_ms/trial_<n>``               sim worker  GP-MPC: planning time of each control step (ms)
 ``bo/slice/p<i>/...``               learner     BO posterior ±2σ and acquisition along parameter i
-``trials/cost|success|best_so_far`` orchestr.   per trial; ``trials/cost_bars`` a static bar chart
-``lab/...``                         orchestr.   experiments running, workers busy and idle
-``events``                          orchestr.   progress messages
+``trials/cost|success|best_so_far`` orchestr.   per trial, on ``trial``
+``trials/bars/<series>``            orchestr.   static bar charts: real_cost, successful, predicted, best_so_far
+``lab/...``                         orchestr.   experiments running, workers busy and idle; ``lab/status`` text
+``events``                          orchestr.   progress messages (on ``trial`` and at ``sim_time`` 0)
 ==================================  ==========  ===============================================
 """
 
@@ -114,11 +118,11 @@ def bars_path(series: str) -> str:
 
 # ----------------------------------------------------------------------------------------- colours
 
-#: One colour per trial, cycling (Tableau 10 without its grey): the trial's real line in full colour,
-#: its predicted mean lighter and its ±2σ band lighter still.
+#: One colour per trial, cycling after 12 (Tableau 10 without its grey, then navy, olive and black): the
+#: trial's real line in full colour, its predicted mean lighter and its ±2σ band lighter still.
 PALETTE: tuple[tuple[int, int, int], ...] = (
     (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-    (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207))
+    (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (0, 0, 128), (128, 128, 0), (0, 0, 0))
 #: How far each series of a trial is blended towards white.
 SHADES = {ACTUAL: 0.0, MEAN: 0.35, UPPER: 0.6, LOWER: 0.6}
 #: Line widths (ui points) of the series of a trial.

@@ -37,7 +37,7 @@ def test_one_colour_per_trial_lighter_for_the_prediction() -> None:
     assert trial_color(0) != trial_color(1)
     real, mean, band = trial_color(4, ACTUAL), trial_color(4, MEAN), trial_color(4, LOWER)
     assert all(r <= m <= b for r, m, b in zip(real, mean, band, strict=True)) and real != band
-    assert trial_color(4) == trial_color(4 + 9)  # the palette cycles
+    assert len({trial_color(i) for i in range(12)}) == 12 and trial_color(4) == trial_color(4 + 12)  # cycles
 
 
 def test_the_check_flags_views_that_open_empty() -> None:
