@@ -153,6 +153,15 @@ class TrialSpec(Model):
 # ----------------------------------------------------------------------------------------- algorithms
 
 Bounds = list[tuple[float, float]]
+#: Upper bound of ``starts_per_evaluation`` (random search and BO).
+MAX_STARTS_PER_EVALUATION = 16
+REPLICATE_DOC = ("'every': each candidate runs from starts_per_evaluation starts; 'survivors': a new candidate "
+                 "runs from one start, and each batch first gives up to replicate_slots of its trials to the "
+                 "best candidates (lowest mean cost) that ran every start to the end without falling and have "
+                 "fewer than starts_per_evaluation starts: one more start each")
+STARTS_DOC = ("perturbed starts each candidate runs from: one trial per start, each with its own seed (the "
+              "start and noise of a trial); the budget (max_trials) counts every start, so an experiment "
+              "evaluates about max_trials / starts_per_evaluation candidates")
 
 
 def _check_bounds(bounds: Bounds) -> Bounds:
@@ -168,19 +177,33 @@ class RandomSearchConfig(Model):
     kind: Literal["random"] = "random"
     policy: Literal["linear", "gait"] = "linear"
     bounds: Bounds = Field(min_length=1, description="[low, high] per policy parameter (row-major W, or the gait's 8)")
-    batch_size: int = Field(4, ge=1, le=256)
+    batch_size: int = Field(4, ge=1, le=256, description="candidates per iteration")
+    starts_per_evaluation: int = Field(1, ge=1, le=MAX_STARTS_PER_EVALUATION, description=STARTS_DOC)
+    replicate: Literal["every", "survivors"] = Field("every", description=REPLICATE_DOC)
+    replicate_slots: int = Field(1, ge=1, le=64, description="with replicate 'survivors': trials of a batch that "
+                                                           "may re-run survivors")
 
     _b = field_validator("bounds")(_check_bounds)
 
 
 class BOConfig(Model):
-    """Bayesian optimisation of linear-feedback gains: BoTorch SingleTaskGP + an acquisition."""
+    """Bayesian optimisation of policy parameters (linear gains or the biped's gait): BoTorch SingleTaskGP +
+    an acquisition.
+
+    ``starts_per_evaluation > 1`` makes robustness to the start part of the objective: each candidate
+    runs from that many perturbed starts, every start is one observation at the candidate's parameters,
+    and the GP's noise absorbs the start-to-start spread, so the model's mean is the expected cost over
+    the start distribution (see :mod:`workers.learner.strategies.bo`). ``initial_trials`` and
+    ``batch_size`` count candidates; the budget counts starts. ``replicate: survivors`` spends the extra
+    starts only on the candidates that look best and have not fallen yet (adaptive replication).
+    """
 
     kind: Literal["bo"] = "bo"
     policy: Literal["linear", "gait"] = "linear"
     bounds: Bounds = Field(min_length=1, description="[low, high] per policy parameter (row-major W, or the gait's 8)")
-    initial_trials: int = Field(4, ge=1, le=256, description="Sobol points before the first GP fit")
-    batch_size: int = Field(2, ge=1, le=64, description="upper bound; capped by free workers")
+    initial_trials: int = Field(4, ge=1, le=256, description="Sobol candidates before the first GP fit")
+    batch_size: int = Field(2, ge=1, le=64, description="candidates per batch, upper bound; capped by live workers "
+                                                       "divided by starts_per_evaluation")
     acquisition: Literal["qlognei", "ucb"] = "qlognei"
     ucb_beta: float = Field(2.0, gt=0)
     num_restarts: int = Field(8, ge=1, le=128)
@@ -190,6 +213,10 @@ class BOConfig(Model):
         description="model the fraction of each trial survived before a terminal state (the biped's fall) "
                     "with a second GP and require a full trial (constrained qLogNEI)",
     )
+    starts_per_evaluation: int = Field(1, ge=1, le=MAX_STARTS_PER_EVALUATION, description=STARTS_DOC)
+    replicate: Literal["every", "survivors"] = Field("every", description=REPLICATE_DOC)
+    replicate_slots: int = Field(1, ge=1, le=64, description="with replicate 'survivors': trials of a batch that "
+                                                           "may re-run survivors")
 
     _b = field_validator("bounds")(_check_bounds)
 
@@ -335,6 +362,13 @@ class ExperimentSpec(Model):
                 robot = self.robot.name
                 what = "the gait controller has" if alg.policy == "gait" else f"a linear policy on {robot} has"
                 raise ValueError(f"algorithm.bounds has {len(alg.bounds)} entries; {what} {want} parameters")
+            if alg.replicate == "survivors" and alg.starts_per_evaluation < 2:
+                raise ValueError("algorithm.replicate 'survivors' re-runs candidates up to starts_per_evaluation "
+                                 f"starts; it needs starts_per_evaluation >= 2, got {alg.starts_per_evaluation}")
+            if alg.starts_per_evaluation > self.budget.max_trials:
+                raise ValueError(f"algorithm.starts_per_evaluation is {alg.starts_per_evaluation}, but "
+                                 f"budget.max_trials ({self.budget.max_trials}) counts every start: not one "
+                                 "candidate could be evaluated from all its starts")
         from_model = self.model is not None and self.model.meta is not None
         if isinstance(alg, MetaGPMPCConfig) and from_model and alg.mode == "independent":
             raise ValueError("model.meta: the independent baseline learns each configuration from scratch; start from "

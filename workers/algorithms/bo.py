@@ -12,6 +12,13 @@ Survival as an outcome constraint: given the fraction of its horizon each trial 
 state (the biped's fall), a second GP models it (:func:`fit_survival`) and qLogNEI weights each
 candidate's improvement by the smoothed probability that its survival exceeds :data:`SURVIVAL_FEASIBLE`.
 
+Replicated inputs (a candidate run from several perturbed starts): every start is its own row of
+``X``/``Y``, so the GP's fitted noise holds the start-to-start spread of the cost and its mean is the
+expected cost over starts. For a fixed noise level, ``k`` replicates at ``x`` give the same
+posterior as one observation of their mean with ``1/k`` of the noise variance, but the replicates
+also tell the marginal likelihood how large that noise is. The NEI baseline and the pending points
+are taken once per distinct row (:func:`unique_rows`): replicates add nothing there but cost.
+
 Randomness comes only from the seeds in :class:`BOSeeds`. BoTorch's own restart selection and
 ``prune_baseline`` draw from the global torch RNG, so seeded replacements
 (:func:`seeded_initial_conditions`, an explicitly seeded pruning) feed the same BoTorch calls.
@@ -125,6 +132,18 @@ def seeded_initial_conditions(
     if best not in idx.tolist():
         idx[-1] = best
     return X[idx]
+
+
+def unique_rows(X: Tensor) -> Tensor:
+    """The distinct rows of an ``n x d`` tensor in order of first appearance (``X`` itself when all differ)."""
+    seen: set[tuple[float, ...]] = set()
+    keep = []
+    for i, row in enumerate(X.tolist()):
+        key = tuple(row)
+        if key not in seen:
+            seen.add(key)
+            keep.append(i)
+    return X if len(keep) == X.shape[0] else X[keep]
 
 
 def split_kernel(model: SingleTaskGP) -> tuple[Kernel, ScaleKernel | None]:
@@ -277,7 +296,7 @@ class BOStep:
 
 def acquire(X: Tensor, Y: Tensor, box: Tensor, q: int, *, seeds: BOSeeds, pending: Tensor | None = None,
             acquisition: Literal["qlognei", "ucb"] = "qlognei", ucb_beta: float = 2.0, num_restarts: int = 8,
-            raw_samples: int = 256, survival: Tensor | None = None) -> BOStep:
+            raw_samples: int = 256, survival: Tensor | None = None, incumbent: int | None = None) -> BOStep:
     """Fit the model(s), build the acquisition and optimise it for ``q`` candidates.
 
     Args:
@@ -291,18 +310,25 @@ def acquire(X: Tensor, Y: Tensor, box: Tensor, q: int, *, seeds: BOSeeds, pendin
         ucb_beta: UCB's exploration weight. num_restarts, raw_samples: Restarts and raw Sobol q-batches
             of the acquisition optimiser.
         survival: ``n x 1`` survival fractions in ``[0, 1]`` to constrain on (qLogNEI only), or ``None``.
+        incumbent: Row of ``X`` whose posterior mean cost is reported as the incumbent's (with
+            replicated rows: a row of the candidate with the best mean); ``None``: the row with the
+            largest ``Y``.
 
     Returns:
         The :class:`BOStep`.
 
     Raises:
-        ValueError: Shapes that do not fit, or ``survival`` with UCB.
+        ValueError: Shapes that do not fit, an ``incumbent`` outside ``[0, n)``, or ``survival`` with UCB.
     """
     n, d = X.shape
-    if n < 1 or box.shape != (2, d) or Y.shape != (n, 1) or (survival is not None and survival.shape != (n, 1)):
-        got = {"X": X, "Y": Y, "box": box, "survival": survival}
-        raise ValueError("expected X (n, d), Y (n, 1), box (2, d), survival (n, 1); got "
+    bad_pending = pending is not None and (pending.dim() != 2 or pending.shape[1] != d)
+    if (n < 1 or box.shape != (2, d) or Y.shape != (n, 1) or (survival is not None and survival.shape != (n, 1))
+            or bad_pending):
+        got = {"X": X, "Y": Y, "box": box, "survival": survival, "pending": pending}
+        raise ValueError("expected X (n, d), Y (n, 1), box (2, d), survival (n, 1), pending (m, d); got "
                          + ", ".join(f"{k} {tuple(v.shape)}" for k, v in got.items() if v is not None))
+    if incumbent is not None and not 0 <= incumbent < n:
+        raise ValueError(f"incumbent row {incumbent} is outside the {n} observations")
     if survival is not None and acquisition != "qlognei":
         raise ValueError("a survival constraint needs acquisition 'qlognei' (UCB takes no outcome constraint)")
     model, attempts, ok = fit_gp(X, Y, box, seeds.fit)
@@ -317,19 +343,20 @@ def acquire(X: Tensor, Y: Tensor, box: Tensor, q: int, *, seeds: BOSeeds, pendin
         objective = GenericMCObjective(objective_output)
         constraints = [survival_slack]
     sampler = SobolQMCNormalSampler(sample_shape=torch.Size([MC_SAMPLES]), seed=seeds.mc)
+    pending_rows = None if pending is None else unique_rows(pending)
     n_baseline = n
     acq: AcquisitionFunction
     if acquisition == "qlognei":
         prune_sampler = SobolQMCNormalSampler(sample_shape=torch.Size([PRUNE_SAMPLES]), seed=seeds.prune)
-        baseline = prune_inferior_points(acq_model, X, objective=objective, constraints=constraints,
+        baseline = prune_inferior_points(acq_model, unique_rows(X), objective=objective, constraints=constraints,
                                          sampler=prune_sampler)
         n_baseline = baseline.shape[0]
         acq = qLogNoisyExpectedImprovement(
-            acq_model, X_baseline=baseline, sampler=sampler, objective=objective, X_pending=pending,
+            acq_model, X_baseline=baseline, sampler=sampler, objective=objective, X_pending=pending_rows,
             constraints=constraints, eta=CONSTRAINT_ETA, prune_baseline=False,
         )
     else:
-        acq = qUpperConfidenceBound(model, beta=ucb_beta, sampler=sampler, X_pending=pending)
+        acq = qUpperConfidenceBound(model, beta=ucb_beta, sampler=sampler, X_pending=pending_rows)
     candidates, acq_value = optimize_acqf(
         acq, bounds=box, q=q, num_restarts=num_restarts, raw_samples=raw_samples,
         options={"seed": seeds.acqf, "maxiter": ACQF_MAXITER},
@@ -337,7 +364,7 @@ def acquire(X: Tensor, Y: Tensor, box: Tensor, q: int, *, seeds: BOSeeds, pendin
         retry_on_optimization_warning=False,
     )
     candidates = torch.minimum(torch.maximum(candidates.detach(), box[0]), box[1])
-    b = int(torch.argmax(Y.squeeze(-1)))
+    b = int(torch.argmax(Y.squeeze(-1))) if incumbent is None else incumbent
     with torch.no_grad():
         post = model.posterior(torch.cat([candidates, X[b : b + 1]]))
         mean = -post.mean.squeeze(-1)

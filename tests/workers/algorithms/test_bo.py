@@ -33,6 +33,7 @@ from workers.algorithms.bo import (
     sobol_points,
     split_kernel,
     survival_slack,
+    unique_rows,
 )
 
 BOUNDS = [(-3.0, -1.0), (0.0, 0.5), (-10.0, 10.0)]
@@ -177,6 +178,49 @@ def test_acquire_refuses_what_does_not_fit() -> None:
         quick(X[:, :2], Y, box, 1)
     with pytest.raises(ValueError, match="needs acquisition 'qlognei'"):
         quick(X, Y, box, 1, acquisition="ucb", survival=torch.ones_like(Y))
+
+
+def test_unique_rows_keep_the_first_of_each_in_order() -> None:
+    X = torch.tensor([[1.0, 2.0], [0.0, 1.0], [1.0, 2.0], [0.0, 1.0], [3.0, 0.0]], dtype=DTYPE)
+    assert unique_rows(X).tolist() == [[1.0, 2.0], [0.0, 1.0], [3.0, 0.0]]
+    distinct = X[[0, 1, 4]]
+    assert unique_rows(distinct) is distinct  # nothing to drop: the same tensor, the same order
+
+
+def test_acquire_on_replicated_starts_reads_the_incumbent_row_and_dedupes() -> None:
+    """Every candidate observed from two starts (two rows of X, two noisy Y): the step still fits, the
+    baseline holds each candidate once, pending replicates are accepted, and ``incumbent`` picks the
+    row whose posterior mean is reported."""
+    X0, Y0, box = bowl_data(10)
+    gen = torch.Generator().manual_seed(0)
+    X = X0.repeat_interleave(2, dim=0)
+    Y = Y0.repeat_interleave(2, dim=0) + 0.05 * torch.randn(20, 1, generator=gen, dtype=DTYPE)
+    pending = (X0[:2] + 0.01).repeat_interleave(2, dim=0)
+    step = quick(X, Y, box, 2, pending=pending, survival=torch.ones_like(Y), incumbent=7)
+    assert step.candidates.shape == (2, 3) and in_box(step.candidates, box)
+    assert 1 <= step.n_baseline <= 10  # pruned from the 10 distinct rows, not the 20 starts
+    assert step.fit_ok and step.diagnostics["noise"] > 0
+    with torch.no_grad():
+        assert step.incumbent_mean_cost == pytest.approx(-float(step.model.posterior(X[7:8]).mean))
+    with pytest.raises(ValueError, match="incumbent row 20"):
+        quick(X, Y, box, 1, incumbent=20)
+    with pytest.raises(ValueError, match="pending"):
+        quick(X, Y, box, 1, pending=X0[:2, :2])
+
+
+def test_replicates_tell_the_gp_the_start_noise() -> None:
+    """Replicated starts whose costs differ by a known spread: the fitted noise grows with that spread
+    (in standardised units), so the GP absorbs start-to-start variation instead of fitting it."""
+    X0, Y0, box = bowl_data(12)
+    noise = {}
+    for spread in (0.0, 0.5):
+        gen = torch.Generator().manual_seed(1)
+        X = X0.repeat_interleave(3, dim=0)
+        Y = Y0.repeat_interleave(3, dim=0) + spread * torch.randn(36, 1, generator=gen, dtype=DTYPE)
+        model, _, ok = fit_gp(X, Y, box, seed=0)
+        assert ok
+        noise[spread] = float(model.likelihood.noise.detach())
+    assert noise[0.5] > 10 * noise[0.0], noise
 
 
 def test_posterior_slices_of_an_acquisition_step() -> None:

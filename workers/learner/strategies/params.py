@@ -6,6 +6,11 @@ that vector maps onto a policy is the spec's :class:`PolicyLayout`: with ``algor
 policy; with ``"gait"`` it holds the biped gait controller's :data:`~schemas.specs.GAIT_PARAMS`
 parameters. :func:`make_trials` turns candidate rows into trial specs with their seeds;
 :func:`policy_to_params` reads a finished trial's vector back for the model.
+
+Several starts per candidate (``starts_per_evaluation``): :func:`candidate_count` says how many
+candidates a batch can hold when the budget counts every start, :func:`repeat_rows` repeats each
+candidate row once per start (``make_trials`` then gives every start its own seed, so its own
+perturbed initial state), and :func:`proposed_candidates` counts the distinct rows proposed so far.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from schemas.messages import TrialRecord
 from schemas.robots import robot_info
 from schemas.specs import GAIT_PARAMS, ExperimentSpec, GaitPolicySpec, LinearPolicySpec, TrialSpec
 from workers.learner.strategies.base import StrategyError
@@ -94,3 +100,49 @@ def make_trials(rows: Sequence[Sequence[float]], spec: ExperimentSpec, iteration
         TrialSpec(policy=params_to_policy(row, layout), seed=seed, iteration=iteration)
         for row, seed in zip(rows, seeds, strict=True)
     ]
+
+
+def candidate_count(wanted: int, starts: int, remaining_trials: int) -> int:
+    """Candidates of a batch whose candidates run from ``starts`` starts, one trial each.
+
+    At most ``wanted``, at most ``ceil(remaining_trials / starts)`` (the budget counts every start), at
+    least 1 while any trial is left; 0 when none is.
+
+    Raises:
+        ValueError: ``starts < 1`` or a negative count.
+    """
+    if starts < 1 or wanted < 0 or remaining_trials < 0:
+        raise ValueError(f"expected starts >= 1 and non-negative counts, got wanted={wanted}, starts={starts}, "
+                         f"remaining_trials={remaining_trials}")
+    if remaining_trials == 0:
+        return 0
+    return max(1, min(wanted, -(-remaining_trials // starts)))
+
+
+def repeat_rows(rows: Sequence[Sequence[float]], starts: int, remaining_trials: int) -> list[list[float]]:
+    """Each candidate row ``starts`` times in a row, cut to ``remaining_trials`` rows.
+
+    Only the last candidate can lose starts to the cut (a budget that is not a multiple of
+    ``starts``); its finished starts are still observations of it.
+
+    Raises:
+        ValueError: ``starts < 1`` or ``remaining_trials < 0``.
+    """
+    if starts < 1 or remaining_trials < 0:
+        raise ValueError(f"expected starts >= 1 and remaining_trials >= 0, got {starts}, {remaining_trials}")
+    out = [[float(v) for v in row] for row in rows for _ in range(starts)]
+    return out[:remaining_trials]
+
+
+def proposed_candidates(trials: Sequence[TrialRecord]) -> int:
+    """Distinct candidates among ``trials``: distinct parameter rows, plus
+    every trial of a policy without a parameter vector."""
+    rows: set[tuple[float, ...]] = set()
+    other = 0
+    for t in trials:
+        params = policy_to_params(t.spec.policy)
+        if params is None:
+            other += 1
+        else:
+            rows.add(tuple(params))
+    return len(rows) + other

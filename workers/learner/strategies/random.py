@@ -6,6 +6,12 @@ policy parameter vectors (linear gains, or the biped's gait parameters) drawn un
 ``torch.Generator`` seeded from ``(spec.seed, iteration)``, so a job always gets the same answer.
 Finished trials are only summarised (best observed cost, incumbent); failed ones are counted and
 otherwise ignored.
+
+With ``starts_per_evaluation = k > 1`` every draw runs as ``k`` trials from ``k`` perturbed starts
+(the baseline of a robust BO at an equal budget of simulated starts): an iteration draws
+``min(batch_size, ceil(remaining / k))`` candidates, and the incumbent is the lowest mean cost over a
+candidate's starts. With ``replicate: survivors`` a draw runs from one start and each iteration first
+re-runs up to ``replicate_slots`` of the best candidates that have not fallen yet (as BO does).
 """
 
 from __future__ import annotations
@@ -15,8 +21,8 @@ import torch
 from schemas.messages import LearnJob, Proposal
 from schemas.specs import RandomSearchConfig
 from workers.learner.strategies.base import Strategy, TrialData
-from workers.learner.strategies.observations import collect_observations, observation_summary
-from workers.learner.strategies.params import make_trials
+from workers.learner.strategies.observations import collect_observations, observation_summary, survivors_to_confirm
+from workers.learner.strategies.params import candidate_count, make_trials, repeat_rows
 from workers.learner.strategies.seeding import stream_seed
 
 
@@ -44,7 +50,8 @@ class RandomSearchStrategy(Strategy[RandomSearchConfig]):
     config_type = RandomSearchConfig
 
     def propose_for(self, job: LearnJob, config: RandomSearchConfig, data: TrialData | None) -> Proposal:
-        """Propose ``min(batch_size, remaining_trials)`` uniform draws in the bounds.
+        """Propose ``min(batch_size, ceil(remaining_trials / starts_per_evaluation))`` uniform draws in the
+        bounds, each ``starts_per_evaluation`` times.
 
         Args:
             job: The learn job (budget left).
@@ -54,16 +61,31 @@ class RandomSearchStrategy(Strategy[RandomSearchConfig]):
         Returns:
             The proposal, with the incumbent so far and the drawn ``candidates`` in its predictions.
         """
-        n = min(config.batch_size, job.remaining_trials)
+        k = config.starts_per_evaluation
+        confirm: list[list[float]] = []
+        if config.replicate == "survivors":
+            per, slots = 1, min(config.batch_size, job.remaining_trials)
+            horizon = job.spec.task.steps(job.spec.robot.dt)
+            confirm = survivors_to_confirm(job.trials, len(config.bounds), k, horizon,
+                                           min(config.replicate_slots, slots))
+            n = slots - len(confirm)
+        else:
+            per = k
+            n = candidate_count(config.batch_size, k, job.remaining_trials)
         X = uniform_in_box(config.bounds, n, stream_seed(job.spec.seed, job.iteration, "random.uniform"))
         rows = X.tolist()
         obs = collect_observations(job.trials, len(config.bounds))
-        diagnostics, predictions = observation_summary(obs)
+        diagnostics, predictions = observation_summary(obs, k)
         predictions["candidates"] = rows
+        if config.replicate == "survivors":
+            predictions["confirm"] = confirm
+        starts = f" x {per} starts" if per > 1 else ""
+        again = f" and {len(confirm)} more start(s) of surviving candidates" if confirm else ""
+        trial_rows = (confirm + repeat_rows(rows, per, job.remaining_trials))[: job.remaining_trials]
         return Proposal(
             iteration=job.iteration,
-            trials=make_trials(rows, job.spec, job.iteration),
-            message=f"random: {n} uniform draws ({len(obs)} observations so far)",
+            trials=make_trials(trial_rows, job.spec, job.iteration),
+            message=f"random: {n} uniform draws{starts}{again} ({len(obs)} observations so far)",
             expected_cost_before=diagnostics.get("best_observed_cost"),
             diagnostics=diagnostics,
             predictions=predictions,
