@@ -4,15 +4,17 @@ Runs the real platform on loopback: an orchestrator process, ``--workers`` biped
 processes and one learner process. For every seed it submits experiments built from
 ``examples/biped-bo-gait.yaml``:
 
-* ``bo``: the shipped batch BO; every candidate runs from ``starts_per_evaluation`` (``k``) perturbed
-  starts, one trial each, and the GP sees every start as an observation (the robust objective);
+* ``bo``: the shipped batch BO with a robust objective: candidates run from up to
+  ``starts_per_evaluation`` (``k``) perturbed starts, one trial each, and the GP sees every start as an
+  observation (``replicate: every``: each candidate from ``k`` starts; ``survivors``: a new candidate
+  from one, and the best candidates that have not fallen yet get more, up to ``k``);
 * ``random``: random search over the same box, one start per candidate (``kind: random, policy:
   gait``, the same batch size);
-* ``random_starts``: random search with the same ``k`` starts per candidate (only when ``k > 1``), so
-  the replicates alone are a baseline too.
+* ``random_starts``: random search with BO's replication settings (only when ``k > 1``), so the
+  replicates alone are a baseline too.
 
-The budget (``--budget``, 40) counts every simulated start, for every method: BO evaluates about
-``40 / k`` candidates, random search 40 (or ``40 / k``). Every trial is 10 s from a perturbed standing
+The budget (``--budget``, 40) counts every simulated start, for every method; the figures give both
+counts (candidates and simulated starts). Every trial is 10 s from a perturbed standing
 start; all methods see the same task cost, ``-(distance) - 1 * (seconds survived) + 10 * fell``.
 
     python benchmarks/bo_biped.py [--seeds 5] [--seed-offset 0] [--budget 40] [--workers 4] [--bo KEY=VALUE]

@@ -16,7 +16,7 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 @pytest.mark.parametrize(("example", "robots"), [
     ("cartpole-pilco-swingup.yaml", "cartpole=2"),
     ("arm-pilco-reach.yaml", "arm=2"),
-    ("biped-bo-gait.yaml", "biped=4"),
+    ("biped-bo-gait.yaml", "biped=2"),  # batch_size 2
 ])
 def test_demo_starts_workers_of_the_specs_robot(example: str, robots: str) -> None:
     spec = load_spec(EXAMPLES / example)
