@@ -91,6 +91,7 @@ def test_bo_fits_on_gait_trials(toy) -> None:
 def test_biped_example_uses_the_published_bounds() -> None:
     spec = load_spec(ROOT / "examples" / "biped-bo-gait.yaml")
     assert isinstance(spec.algorithm, BOConfig)
-    assert spec.algorithm.policy == "gait" and spec.algorithm.batch_size == 4
+    assert spec.algorithm.policy == "gait" and spec.algorithm.batch_size == 2
+    assert spec.algorithm.starts_per_evaluation == 4 and spec.algorithm.replicate == "survivors"  # robust to the start
     assert [tuple(b) for b in spec.algorithm.bounds] == list(GAIT_BOUNDS)
     assert spec.robot.name == "biped" and spec.task.name == "walk"
