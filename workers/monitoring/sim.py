@@ -261,6 +261,7 @@ def _style_op(trial: int, robot: str, names: tuple[str, ...], action_names: tupl
         for n in action_names:
             rec.log(action_path(n, trial), rr.SeriesLines(colors=[color], widths=[1.5], names=[label]), static=True)
         rec.log(step_cost_path(trial), rr.SeriesLines(colors=[color], widths=[2.0], names=[label]), static=True)
+        rec.log(plan_time_path(trial), rr.SeriesLines(colors=[color], widths=[1.5], names=[label]), static=True)
         rec.log(LABEL, rr.Points3D([[x, y, z + 0.9]], colors=[color], radii=[0.03], labels=[label],
                                    show_labels=True), static=True)
 
