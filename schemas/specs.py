@@ -213,10 +213,27 @@ class PilcoConfig(Model):
                                      description="a restart ends when 10 evaluations improve its best J by less than "
                                      "this fraction (0: run every iteration)")
     restarts: int = Field(1, ge=1, le=20)
+    fresh_starts: int = Field(0, ge=0, le=32,
+                              description="fresh initial policies screened beside the warm start every learn "
+                              "iteration (one batched L-BFGS of screen_iters iterations); the best predicted J "
+                              "is continued (0: no screen)")
+    screen_iters: int = Field(10, ge=1, le=1000, description="L-BFGS iterations of the batched screen")
+    stall_trials: int = Field(0, ge=0, le=100,
+                              description="re-initialise when the last this many learned trials all failed and "
+                              "none of them lowered the best real cost of the learned trials before them by "
+                              "stall_rel_tol: the warm start is left out of the screen (needs fresh_starts; 0: "
+                              "never)")
+    stall_rel_tol: float = Field(0.02, ge=0, le=1, description="the relative improvement that is not a stall")
     gp_iters: int = Field(150, ge=1, le=5000)
     gp_restarts: int = Field(2, ge=1, le=20)
     sparse_threshold: int = Field(300, ge=10, le=100_000, description="training points before the sparse GP")
     cost_width: float | None = Field(None, gt=0, description="default: task.cost_width")
+
+    @model_validator(mode="after")
+    def _stall_needs_fresh(self) -> PilcoConfig:
+        if self.stall_trials > 0 and self.fresh_starts == 0:
+            raise ValueError("stall_trials re-initialises from fresh policies: set fresh_starts >= 1 as well")
+        return self
 
 
 AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig | PilcoConfig | GPMPCConfig | MetaGPMPCConfig,

@@ -4,7 +4,11 @@ Place in the learning loop: given the trained ``GPDynamics`` (or any object with
 ``moments(m, s) -> (M, S, V)`` on inputs ``[phi(x), u]`` and outputs ``x_{t+1} - x_t``),
 a policy and the initial state distribution ``N(m0, s0)``, ``optimise_policy``
 minimises the predicted expected cost ``J = sum_{t=1..H} E[c(x_t)]`` and returns
-the best policy, which the learner ships to the simulation workers.
+the best policy, which the learner ships to the simulation workers. Given candidate
+starts (``fresh_starts``: new initial policies drawn like the first one), it first
+screens them beside the warm start with a short batched L-BFGS
+(``screen_policies``, on ``pilco_batch.batched_total_cost``) and continues the one
+with the best predicted ``J``.
 
 One step (``propagate``, after propagated.m) builds a joint Gaussian over
 ``[x, trig(x), u, delta]``:
@@ -19,6 +23,7 @@ One step (``propagate``, after propagated.m) builds a joint Gaussian over
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,7 +33,8 @@ import torch
 
 from workers.algorithms.costs import ExpectedCost, JointCost
 from workers.algorithms.features import append_gaussian, check_gaussian, feature_index, joint_with_trig
-from workers.algorithms.policies import Policy
+from workers.algorithms.pilco_batch import batched_total_cost
+from workers.algorithms.policies import LinearPolicy, Policy, RBFPolicy
 
 Tensor = torch.Tensor
 
@@ -146,7 +152,9 @@ class PolicyOptResult:
         J_after: predicted ``J`` of ``policy`` (``<= J_before``).
         prediction: predicted trajectory of ``policy``.
         restart_J: best ``J`` reached by each restart (``inf`` when a restart failed).
-        evaluations: number of objective/gradient evaluations.
+        evaluations: number of objective/gradient evaluations (a batched screen's evaluation counts once).
+        screen_J: best ``J`` each screened start reached (empty without a screen).
+        chosen: index of the screened start that was continued (``-1`` without a screen).
     """
 
     policy: Policy
@@ -155,6 +163,95 @@ class PolicyOptResult:
     prediction: RolloutPrediction
     restart_J: list[float]
     evaluations: int
+    screen_J: list[float] = dataclasses.field(default_factory=list)
+    chosen: int = -1
+
+
+@dataclass(frozen=True, eq=False)
+class ScreenResult:
+    """Outcome of ``screen_policies``.
+
+    Attributes:
+        thetas: ``(B, P)`` the best parameters each start reached (the start itself when nothing better).
+        J: ``(B,)`` their predicted ``J`` (``inf`` where no finite ``J`` was seen).
+        evaluations: batched objective/gradient evaluations.
+    """
+
+    thetas: Tensor
+    J: Tensor
+    evaluations: int
+
+
+def fresh_starts(policy: Policy, m0: Tensor, s0: Tensor, count: int, generator: torch.Generator) -> Tensor:
+    """``count`` new initial policies shaped like ``policy``, as flat rows ``(count, P)``.
+
+    An RBF policy's are :meth:`RBFPolicy.initial` draws (centres from ``p(x0) = N(m0, s0)``, small random
+    targets, unit lengthscales); a linear policy's have ``W ~ 0.1 N(0, 1)`` and zero bias. Everything comes
+    from ``generator``.
+    """
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    check_gaussian(m0, s0, policy.state_dim, "initial state")
+    rows = []
+    for _ in range(count):
+        if isinstance(policy, RBFPolicy):
+            new: Policy = RBFPolicy.initial(m0, s0, policy.u_max, policy.centres.shape[0], generator,
+                                            angle_idx=policy.angle_idx)
+        elif isinstance(policy, LinearPolicy):
+            new = LinearPolicy.initial(policy.state_dim, policy.u_max, policy.angle_idx, generator, scale=0.1)
+        else:
+            raise TypeError(f"no fresh starts for a {type(policy).__name__}")
+        rows.append(new.to_flat())
+    return torch.stack(rows)
+
+
+def screen_policies(policy: Policy, starts: Tensor, dynamics: DynamicsModel, m0: Tensor, s0: Tensor,
+                    cost: ExpectedCost, horizon: int, iterations: int = 10,
+                    obs_noise_var: Tensor | None = None) -> ScreenResult:
+    """A short L-BFGS from every start at once, on ``sum_b J(theta_b)`` (separable: each row's gradient is its
+    own ``J``'s), each ``J`` evaluated in one batched pass; the best parameters seen per row are kept.
+
+    Args:
+        policy: template of the starts (kind, shape, fixed hyperparameters).
+        starts: ``(B, P)`` flat starting parameters.
+        iterations: L-BFGS iteration budget (strong Wolfe).
+        dynamics, m0, s0, cost, horizon, obs_noise_var: see ``rollout_prediction``.
+
+    Returns:
+        ``ScreenResult``.
+    """
+    if starts.dim() != 2 or starts.shape[1] != policy.num_params or starts.shape[0] < 1:
+        raise ValueError(f"starts must be (B, {policy.num_params}) with B >= 1, got {tuple(starts.shape)}")
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations}")
+    best_j = torch.full((starts.shape[0],), math.inf, dtype=starts.dtype)
+    best_theta = starts.detach().clone()
+    theta = starts.detach().clone().requires_grad_(True)
+    opt = torch.optim.LBFGS([theta], lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe")
+    evals = 0
+
+    def closure() -> Tensor:
+        nonlocal evals
+        evals += 1
+        opt.zero_grad()
+        j = batched_total_cost(m0, s0, dynamics, policy, theta, horizon, cost, obs_noise_var)
+        ok = torch.isfinite(j)
+        big = torch.full_like(j, 1e10 * horizon)
+        total = torch.where(ok, j, big).sum()
+        total.backward()
+        assert theta.grad is not None
+        theta.grad[~ok] = 0.0
+        theta.grad.nan_to_num_(0.0, 0.0, 0.0)
+        jd = torch.where(ok, j.detach(), torch.full_like(best_j, math.inf))
+        better = jd < best_j
+        best_j[better] = jd[better]
+        best_theta[better] = theta.detach()[better]
+        return total.detach()
+
+    # a linear-algebra failure in a line search ends the screen; what was found is kept
+    with contextlib.suppress(RuntimeError):
+        opt.step(closure)
+    return ScreenResult(best_theta, best_j, evals)
 
 
 class _Converged(Exception):
@@ -165,14 +262,18 @@ def optimise_policy(policy: Policy, dynamics: DynamicsModel, m0: Tensor, s0: Ten
                     horizon: int, generator: torch.Generator | None = None, iterations: int = 50,
                     restarts: int = 1, perturb_scale: float = 0.1,
                     obs_noise_var: Tensor | None = None, rel_tol: float = 0.0,
-                    patience: int = 10) -> PolicyOptResult:
+                    patience: int = 10, candidates: Tensor | None = None, screen_iters: int = 10,
+                    keep_start: bool = True) -> PolicyOptResult:
     """Minimise the predicted ``J(theta)`` with L-BFGS (strong Wolfe, autograd gradients).
 
-    Restart 0 starts at the given parameters; restart ``r > 0`` at
-    ``theta0 + perturb_scale * N(0, I)`` drawn from ``generator``. The best
-    parameters seen in any evaluation are returned. A restart ends early when its best ``J``
-    improved by less than ``rel_tol * |J|`` over its last ``patience`` evaluations (relative
-    convergence: L-BFGS's own tests are absolute and rarely fire on ``J``).
+    Without ``candidates``, restart 0 starts at the given parameters ``theta0``; restart ``r > 0`` at
+    ``theta0 + perturb_scale * N(0, I)`` drawn from ``generator``. With ``candidates`` (e.g.
+    :func:`fresh_starts`), ``theta0`` (unless ``keep_start`` is false) and the candidates are first
+    screened together (:func:`screen_policies`, ``screen_iters`` iterations), and the restarts go on from
+    the screened start with the best predicted ``J`` in place of ``theta0``. The best parameters seen in
+    any evaluation are returned (``theta0`` itself counts only when ``keep_start``). A restart ends early
+    when its best ``J`` improved by less than ``rel_tol * |J|`` over its last ``patience`` evaluations
+    (relative convergence: L-BFGS's own tests are absolute and rarely fire on ``J``).
 
     Args:
         policy: initial policy (its flat vector is ``theta0``).
@@ -182,26 +283,44 @@ def optimise_policy(policy: Policy, dynamics: DynamicsModel, m0: Tensor, s0: Ten
         restarts: number of optimisation runs.
         perturb_scale: std of the restart perturbation.
         rel_tol, patience: the relative-convergence stop (``rel_tol = 0``: off).
+        candidates: optional ``(R, P)`` further starting parameters to screen.
+        screen_iters: L-BFGS iterations of the screen.
+        keep_start: screen (and keep as a fallback) ``theta0``; false re-initialises from the candidates.
 
     Returns:
-        ``PolicyOptResult``.
+        ``PolicyOptResult`` (``J_after <= J_before`` when ``keep_start``).
     """
     if restarts < 1 or iterations < 1:
         raise ValueError(f"restarts and iterations must be >= 1, got {restarts} and {iterations}")
     if restarts > 1 and generator is None:
         raise ValueError("a torch.Generator is required for restarts > 1")
     theta0 = policy.to_flat().detach().clone()
+    if candidates is not None and (candidates.dim() != 2 or candidates.shape[1] != theta0.shape[0]
+                                   or candidates.shape[0] < 1):
+        raise ValueError(f"candidates must be (R, {theta0.shape[0]}) with R >= 1, got {tuple(candidates.shape)}")
+    if candidates is None and not keep_start:
+        raise ValueError("keep_start=False needs candidates to start from")
 
     def objective(theta: Tensor) -> Tensor:
         return rollout_prediction(m0, s0, dynamics, policy.with_flat(theta), horizon, cost, obs_noise_var).total
 
     with torch.no_grad():
         j0 = float(objective(theta0))
-    best_j, best_theta = (j0, theta0) if math.isfinite(j0) else (math.inf, theta0)
+    best_j, best_theta = (j0, theta0) if math.isfinite(j0) and keep_start else (math.inf, theta0)
+    evals, screen_j, chosen, origin = 0, [], -1, theta0
+    if candidates is not None:
+        starts = torch.cat([theta0[None], candidates.detach().to(theta0.dtype)]) if keep_start else candidates
+        screen = screen_policies(policy, starts.detach().clone(), dynamics, m0, s0, cost, horizon, screen_iters,
+                                 obs_noise_var)
+        evals += screen.evaluations
+        screen_j = [float(j) for j in screen.J]
+        chosen = int(torch.argmin(screen.J))
+        origin = screen.thetas[chosen].detach().clone()
+        if screen_j[chosen] < best_j:
+            best_j, best_theta = screen_j[chosen], origin
     restart_j: list[float] = []
-    evals = 0
     for r in range(restarts):
-        start = theta0 if r == 0 else theta0 + perturb_scale * torch.randn(
+        start = origin if r == 0 else origin + perturb_scale * torch.randn(
             theta0.shape, generator=generator, dtype=theta0.dtype)
         theta = start.clone().requires_grad_(True)
         opt = torch.optim.LBFGS([theta], lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe")
@@ -234,4 +353,4 @@ def optimise_policy(policy: Policy, dynamics: DynamicsModel, m0: Tensor, s0: Ten
     best = policy.with_flat(best_theta.detach())
     with torch.no_grad():
         pred = rollout_prediction(m0, s0, dynamics, best, horizon, cost, obs_noise_var).detach()
-    return PolicyOptResult(best, j0, float(pred.total), pred, restart_j, evals)
+    return PolicyOptResult(best, j0, float(pred.total), pred, restart_j, evals, screen_j, chosen)

@@ -9,7 +9,7 @@ from workers.algorithms.costs import ConstraintPenalty, SaturatingCost, arm_reac
 from workers.algorithms.features import joint_with_trig
 from workers.algorithms.gp_dynamics import GPDynamics
 from workers.algorithms.moment_matching import gp_precompute, moment_match_precomputed
-from workers.algorithms.pilco import rollout_prediction
+from workers.algorithms.pilco import fresh_starts, optimise_policy, rollout_prediction, screen_policies
 from workers.algorithms.pilco_batch import batched_total_cost, joint_with_trig_batch, moment_match_batch
 from workers.algorithms.policies import LinearPolicy, RBFPolicy
 
@@ -124,3 +124,64 @@ def test_batched_total_cost_refuses_bad_shapes() -> None:
         batched_total_cost(m0, s0, dyn, pol, pol.to_flat()[None], 0, cost)
     with pytest.raises(ValueError, match="obs_noise_var"):
         batched_total_cost(m0, s0, dyn, pol, pol.to_flat()[None], 3, cost, torch.ones(3, dtype=DT))
+
+
+# --------------------------------------------------------------------------- restarts from fresh policies
+
+
+def test_fresh_starts_are_fresh_and_seeded() -> None:
+    _, _, m0, s0, pol = _cartpole(4, n_basis=6)
+    a = fresh_starts(pol, m0, s0, 3, torch.Generator().manual_seed(7))
+    b = fresh_starts(pol, m0, s0, 3, torch.Generator().manual_seed(7))
+    c = fresh_starts(pol, m0, s0, 3, torch.Generator().manual_seed(8))
+    assert a.shape == (3, pol.num_params) and torch.equal(a, b) and not torch.equal(a, c)
+    for i in range(3):  # far from the warm start and from each other, each a valid initial policy
+        assert (a[i] - pol.to_flat()).abs().max() > 0.1
+        assert all((a[i] - a[j]).abs().max() > 0.1 for j in range(3) if j != i)
+        fresh = pol.with_flat(a[i])
+        assert torch.allclose(fresh.log_lengthscales, torch.zeros_like(fresh.log_lengthscales))
+    lin = LinearPolicy.initial(4, [10.0], angle_idx=[2])
+    rows = fresh_starts(lin, m0, s0, 2, torch.Generator().manual_seed(0))
+    assert rows.shape == (2, lin.num_params) and bool((rows != 0).any())
+    with pytest.raises(ValueError, match="count"):
+        fresh_starts(pol, m0, s0, 0, torch.Generator())
+
+
+def _screen_setup():
+    g, dyn, m0, s0, pol = _cartpole(5, n=25, n_basis=4)
+    return g, dyn, m0, s0, pol, cartpole_cost(0.6, 0.25)
+
+
+def test_screen_keeps_each_starts_best_j() -> None:
+    g, dyn, m0, s0, pol, cost = _screen_setup()
+    starts = fresh_starts(pol, m0, s0, 3, g)
+    res = screen_policies(pol, starts, dyn, m0, s0, cost, 6, iterations=4)
+    before = batched_total_cost(m0, s0, dyn, pol, starts, 6, cost).detach()
+    assert res.thetas.shape == starts.shape and res.J.shape == (3,) and res.evaluations >= 2
+    assert bool((before + 1e-12 >= res.J).all()) and bool((before > res.J).any())
+    # J is the predicted J of the kept parameters, row by row
+    again = batched_total_cost(m0, s0, dyn, pol, res.thetas, 6, cost).detach()
+    assert torch.allclose(again, res.J, atol=1e-10, rtol=0)
+    with pytest.raises(ValueError, match="starts must be"):
+        screen_policies(pol, starts[0], dyn, m0, s0, cost, 6)
+
+
+def test_optimise_policy_continues_the_best_screened_start() -> None:
+    g, dyn, m0, s0, pol, cost = _screen_setup()
+    cands = fresh_starts(pol, m0, s0, 3, g)
+    res = optimise_policy(pol, dyn, m0, s0, cost, 6, iterations=3, candidates=cands, screen_iters=3)
+    assert len(res.screen_J) == 4 and res.chosen == min(range(4), key=lambda i: res.screen_J[i])
+    assert res.J_after <= min(res.screen_J) + 1e-12 and res.J_after <= res.J_before
+    # a warm start far worse than every candidate is not the one continued
+    bad = pol.with_flat(pol.to_flat() + 3.0)
+    res_bad = optimise_policy(bad, dyn, m0, s0, cost, 6, iterations=2, candidates=cands, screen_iters=3)
+    assert res_bad.screen_J[0] > min(res_bad.screen_J[1:]) and res_bad.chosen != 0
+    # re-initialising: the warm start is neither screened nor kept, even when it is the best
+    good = res.policy
+    re = optimise_policy(good, dyn, m0, s0, cost, 6, iterations=1, candidates=cands, screen_iters=1,
+                         keep_start=False)
+    assert len(re.screen_J) == 3 and not torch.equal(re.policy.to_flat(), good.to_flat())
+    with pytest.raises(ValueError, match="keep_start=False needs candidates"):
+        optimise_policy(pol, dyn, m0, s0, cost, 6, keep_start=False)
+    with pytest.raises(ValueError, match="candidates must be"):
+        optimise_policy(pol, dyn, m0, s0, cost, 6, candidates=cands[:, :3])

@@ -9,7 +9,10 @@ Iteration 0 proposes ``initial_random_trials`` random-action rollouts. Every lat
    is made to respect the wall in the GP-MPC paper's comparison;
 3. starts from the policy of the latest PILCO trial (or a fresh :meth:`RBFPolicy.initial` /
    :meth:`LinearPolicy.initial`) and minimises the predicted cost ``J`` over the horizon with L-BFGS
-   (:func:`workers.algorithms.pilco.optimise_policy`);
+   (:func:`workers.algorithms.pilco.optimise_policy`); with ``fresh_starts`` it first screens that warm
+   start beside fresh initial policies in one batched L-BFGS and continues the best predicted ``J``, and
+   when the learning has stalled (:func:`stalled`: the last ``stall_trials`` learned trials failed and did
+   not lower the real cost) it leaves the warm start out, re-initialising from fresh policies;
 4. proposes one trial with the optimised policy, shipped as its ``to_dict()`` JSON form, and the
    predicted state trajectory (mean and covariance per step) so that the real rollout can be held
    against it.
@@ -34,7 +37,7 @@ from robots.registry import make_robot
 from schemas.messages import LearnJob, Proposal, TrialRecord
 from schemas.specs import PilcoConfig, PilcoPolicySpec, TrialSpec
 from workers.algorithms.gp_dynamics import GPTrainConfig
-from workers.algorithms.pilco import PolicyOptResult, optimise_policy
+from workers.algorithms.pilco import PolicyOptResult, fresh_starts, optimise_policy
 from workers.algorithms.policies import LinearPolicy, Policy, RBFPolicy, policy_from_dict
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
 from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
@@ -58,6 +61,23 @@ def latest_pilco_params(trials: Sequence[TrialRecord]) -> dict[str, Any] | None:
         if isinstance(t.spec.policy, PilcoPolicySpec):
             return dict(t.spec.policy.params)
     return None
+
+
+def stalled(trials: Sequence[TrialRecord], k: int, rel_tol: float) -> bool:
+    """Whether PILCO's learning has stalled: the last ``k`` finished learned (PILCO-policy) trials all
+    failed, and the best real total cost among them is not below ``(1 - rel_tol)`` times the best of the
+    learned trials before them (there must be at least one). ``k = 0``: never."""
+    if k < 1:
+        return False
+    learned = [t for t in trials if isinstance(t.spec.policy, PilcoPolicySpec) and t.result is not None]
+    if len(learned) <= k:
+        return False
+    recent, earlier = learned[-k:], learned[:-k]
+    if any(t.result is not None and t.result.success for t in recent):
+        return False
+    best_recent = min(t.result.total_cost for t in recent if t.result is not None)
+    best_before = min(t.result.total_cost for t in earlier if t.result is not None)
+    return not best_recent < best_before - rel_tol * abs(best_before)
 
 
 class PilcoStrategy(Strategy[PilcoConfig]):
@@ -108,10 +128,16 @@ class PilcoStrategy(Strategy[PilcoConfig]):
         policy, warm = self._initial_policy(job, config, robot, m0, s0)
         noise = robot.noise_std
         obs_noise = torch.full((robot.state_dim,), noise**2, dtype=DTYPE) if noise > 0 else None
+        candidates, reinit = None, False
+        if config.fresh_starts > 0:
+            gen = torch.Generator().manual_seed(stream_seed(seed, it, "pilco.fresh"))
+            candidates = fresh_starts(policy, m0, s0, config.fresh_starts, gen)
+            reinit = warm and stalled(job.trials, config.stall_trials, config.stall_rel_tol)
         result = optimise_policy(policy, dyn, m0, s0, cost, horizon,
                                  generator=torch.Generator().manual_seed(stream_seed(seed, it, "pilco.opt")),
                                  iterations=config.optimiser_iters, restarts=config.restarts,
-                                 obs_noise_var=obs_noise, rel_tol=config.optimiser_rel_tol)
+                                 obs_noise_var=obs_noise, rel_tol=config.optimiser_rel_tol,
+                                 candidates=candidates, screen_iters=config.screen_iters, keep_start=not reinit)
         t_opt = time.perf_counter()
 
         spec = PilcoPolicySpec(params=result.policy.to_dict())
@@ -121,8 +147,11 @@ class PilcoStrategy(Strategy[PilcoConfig]):
         diagnostics.update({
             "gp_seconds": t_gp - t0, "opt_seconds": t_opt - t_gp, "learn_seconds": time.perf_counter() - t0,
             "J_before": result.J_before, "J_after": result.J_after, "evaluations": float(result.evaluations),
-            "horizon_steps": float(horizon), "warm_start": float(warm),
+            "horizon_steps": float(horizon), "warm_start": float(warm), "reinitialised": float(reinit),
         })
+        if result.chosen >= 0:  # which screened start went on (0: the warm start unless re-initialised)
+            diagnostics["screen_chosen"] = float(result.chosen)
+            diagnostics["screen_best_J"] = min(result.screen_J)
         diagnostics = {k: v for k, v in diagnostics.items() if math.isfinite(v)}
         return Proposal(
             iteration=it,

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import torch
 
 from schemas.messages import LearnJob, Proposal, RolloutJob, TrialRecord
 from schemas.specs import ExperimentSpec, PilcoPolicySpec, RandomPolicySpec, TrialSpec
@@ -229,3 +230,56 @@ def test_pilco_refuses_a_robot_it_has_no_model_of() -> None:
     job = LearnJob(experiment_id="x", iteration=0, spec=spec, trials=[], remaining_trials=3)
     with pytest.raises(StrategyError, match=r"pilco knows no model of robot 'biped'; known: \['arm', 'cartpole'\]"):
         get_strategy("pilco").propose(job)
+
+
+def _record(index: int, cost: float, success: bool = False, learned: bool = True) -> TrialRecord:
+    from schemas.messages import TrialResult
+    policy = (PilcoPolicySpec(params={"type": "rbf"}) if learned else RandomPolicySpec())
+    return TrialRecord(index=index, state="done", spec=TrialSpec(policy=policy, seed=index, iteration=index),
+                       result=TrialResult(total_cost=cost, success=success, steps=30, interaction_s=3.0))
+
+
+def test_stall_rule() -> None:
+    stalled = pilco_module.stalled
+    random_first = [_record(0, 30.0, learned=False)]
+    # the last two learned trials failed and their best real cost is no better than before them
+    flat = [*random_first, _record(1, 20.0), _record(2, 20.5), _record(3, 19.9)]
+    assert stalled(flat, 2, 0.02)
+    assert not stalled(flat, 0, 0.02)  # off
+    assert not stalled(flat, 3, 0.02)  # needs a learned trial before the last three
+    assert not stalled([*random_first, _record(1, 20.0), _record(2, 25.0), _record(3, 15.0)], 2, 0.02)  # improved
+    assert not stalled([*random_first, _record(1, 20.0), _record(2, 21.0), _record(3, 20.0, success=True)], 2, 0.02)
+    # the random trial is not a learned one
+    assert not stalled([_record(0, 5.0, learned=False), _record(1, 20.0), _record(2, 20.0)], 2, 0.02)
+
+
+def test_fresh_starts_screen_and_reinitialise_on_stall(monkeypatch) -> None:
+    loop = Loop(make_spec(fresh_starts=2, screen_iters=2, stall_trials=1))
+    loop.step()
+    p1 = loop.step()
+    assert p1.diagnostics["reinitialised"] == 0 and p1.diagnostics["screen_chosen"] in (0, 1, 2)
+    calls: list[dict[str, Any]] = []
+    real = pilco_module.optimise_policy
+
+    def spy(policy, *args, **kwargs):
+        calls.append(kwargs)
+        return real(policy, *args, **kwargs)
+
+    monkeypatch.setattr(pilco_module, "optimise_policy", spy)
+    monkeypatch.setattr(pilco_module, "stalled", lambda trials, k, tol: True)
+    p2 = loop.step()
+    assert p2.diagnostics["warm_start"] == 1 and p2.diagnostics["reinitialised"] == 1
+    assert calls[0]["keep_start"] is False and calls[0]["candidates"].shape[0] == 2
+    # the fresh policies are seeded per (seed, iteration): the same job gets the same ones
+    monkeypatch.setattr(pilco_module, "stalled", lambda trials, k, tol: False)
+    job = loop.job()
+    get_strategy("pilco").propose(job, loop.data.accessor)
+    get_strategy("pilco").propose(job, loop.data.accessor)
+    assert calls[1]["keep_start"] is True and torch.equal(calls[1]["candidates"], calls[2]["candidates"])
+    assert not torch.equal(calls[0]["candidates"], calls[1]["candidates"])
+
+
+def test_stall_needs_fresh_starts() -> None:
+    with pytest.raises(ValueError, match="set fresh_starts"):
+        make_spec(stall_trials=2)
+    assert make_spec().algorithm.fresh_starts == 0  # type: ignore[union-attr]
