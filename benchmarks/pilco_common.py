@@ -22,6 +22,7 @@ import math
 import os
 import platform
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -208,10 +209,22 @@ def run_seeds(args: argparse.Namespace, make_spec: Callable[[int], ExperimentSpe
     return seeds
 
 
+def _commit() -> str | None:
+    """The checkout's commit, with ``+dirty`` when tracked files differ from it (``None`` outside git)."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                               capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
 def write_results(res: dict[str, Any], path: Path) -> None:
     """Add the machine, print the JSON and write it to ``path``."""
     res["machine"] = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
                       "note": "shared machine: other work may run beside the benchmark (see load_avg_1min per seed)"}
+    res["commit"] = _commit()
     print(json.dumps(res, indent=2))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=2) + "\n")
