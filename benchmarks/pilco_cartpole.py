@@ -47,7 +47,8 @@ TARGETS = {"seeds_solved_within_30s": "all (100 %)", "median_interaction_to_solv
 #: The strategy settings the benchmark runs (they match examples/cartpole-pilco-swingup.yaml).
 ALGORITHM: dict[str, Any] = {"kind": "pilco", "policy": "rbf", "n_basis": 50, "initial_random_trials": 1,
                              "optimiser_iters": 100, "restarts": 1, "fresh_starts": 3, "screen_iters": 10,
-                             "stall_trials": 2, "gp_iters": 150, "gp_restarts": 2, "cost_width": 0.25}
+                             "stall_trials": 1, "stall_rel_tol": 0.05, "gp_iters": 150, "gp_restarts": 2,
+                             "cost_width": 0.25}
 
 
 def make_spec(seed: int, duration_s: float, algorithm: dict[str, Any], noise: float) -> ExperimentSpec:

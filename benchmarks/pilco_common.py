@@ -99,6 +99,7 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
               "gp_s": round(p.diagnostics.get("gp_seconds", 0.0), 2),
               "opt_s": round(p.diagnostics.get("opt_seconds", 0.0), 2),
               "evaluations": p.diagnostics.get("evaluations"), "n_points": p.diagnostics.get("n_points"),
+              "screen_chosen": p.diagnostics.get("screen_chosen"), "reinitialised": p.diagnostics.get("reinitialised"),
               "message": p.message} for p in proposals]
     return {
         "seed": seed,
@@ -220,11 +221,15 @@ def _commit() -> str | None:
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
+#: The checkout's commit when the benchmark started (the code its processes run).
+COMMIT_AT_START = _commit()
+
+
 def write_results(res: dict[str, Any], path: Path) -> None:
     """Add the machine, print the JSON and write it to ``path``."""
     res["machine"] = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
                       "note": "shared machine: other work may run beside the benchmark (see load_avg_1min per seed)"}
-    res["commit"] = _commit()
+    res["commit"] = {"at_start": COMMIT_AT_START, "at_end": _commit()}
     print(json.dumps(res, indent=2))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=2) + "\n")

@@ -219,11 +219,12 @@ class PilcoConfig(Model):
                               "is continued (0: no screen)")
     screen_iters: int = Field(10, ge=1, le=1000, description="L-BFGS iterations of the batched screen")
     stall_trials: int = Field(0, ge=0, le=100,
-                              description="re-initialise when the last this many learned trials all failed and "
-                              "none of them lowered the best real cost of the learned trials before them by "
-                              "stall_rel_tol: the warm start is left out of the screen (needs fresh_starts; 0: "
-                              "never)")
-    stall_rel_tol: float = Field(0.02, ge=0, le=1, description="the relative improvement that is not a stall")
+                              description="re-initialise when the last this many learned trials all failed, none "
+                              "of them lowered the best real cost of the learned trials before them by "
+                              "stall_rel_tol, and the optimisation lowered the warm start's predicted J by less "
+                              "than stall_rel_tol: optimise again from the fresh starts alone (needs fresh_starts; "
+                              "0: never)")
+    stall_rel_tol: float = Field(0.05, ge=0, le=1, description="the relative improvement that is not a stall")
     gp_iters: int = Field(150, ge=1, le=5000)
     gp_restarts: int = Field(2, ge=1, le=20)
     sparse_threshold: int = Field(300, ge=10, le=100_000, description="training points before the sparse GP")

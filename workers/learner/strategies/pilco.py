@@ -10,9 +10,11 @@ Iteration 0 proposes ``initial_random_trials`` random-action rollouts. Every lat
 3. starts from the policy of the latest PILCO trial (or a fresh :meth:`RBFPolicy.initial` /
    :meth:`LinearPolicy.initial`) and minimises the predicted cost ``J`` over the horizon with L-BFGS
    (:func:`workers.algorithms.pilco.optimise_policy`); with ``fresh_starts`` it first screens that warm
-   start beside fresh initial policies in one batched L-BFGS and continues the best predicted ``J``, and
-   when the learning has stalled (:func:`stalled`: the last ``stall_trials`` learned trials failed and did
-   not lower the real cost) it leaves the warm start out, re-initialising from fresh policies;
+   start beside fresh initial policies in one batched L-BFGS and continues the best predicted ``J``; when
+   the learning has stalled (:func:`stalled`: the last ``stall_trials`` learned trials failed without
+   lowering the real cost, and this optimisation lowered the predicted ``J`` of the warm start by less than
+   ``stall_rel_tol`` too) it optimises again with the warm start left out, re-initialising from the fresh
+   policies, and proposes that;
 4. proposes one trial with the optimised policy, shipped as its ``to_dict()`` JSON form, and the
    predicted state trajectory (mean and covariance per step) so that the real rollout can be held
    against it.
@@ -128,16 +130,24 @@ class PilcoStrategy(Strategy[PilcoConfig]):
         policy, warm = self._initial_policy(job, config, robot, m0, s0)
         noise = robot.noise_std
         obs_noise = torch.full((robot.state_dim,), noise**2, dtype=DTYPE) if noise > 0 else None
-        candidates, reinit = None, False
+        candidates = None
         if config.fresh_starts > 0:
             gen = torch.Generator().manual_seed(stream_seed(seed, it, "pilco.fresh"))
             candidates = fresh_starts(policy, m0, s0, config.fresh_starts, gen)
-            reinit = warm and stalled(job.trials, config.stall_trials, config.stall_rel_tol)
-        result = optimise_policy(policy, dyn, m0, s0, cost, horizon,
-                                 generator=torch.Generator().manual_seed(stream_seed(seed, it, "pilco.opt")),
-                                 iterations=config.optimiser_iters, restarts=config.restarts,
-                                 obs_noise_var=obs_noise, rel_tol=config.optimiser_rel_tol,
-                                 candidates=candidates, screen_iters=config.screen_iters, keep_start=not reinit)
+
+        def optimise(keep_start: bool) -> PolicyOptResult:
+            return optimise_policy(policy, dyn, m0, s0, cost, horizon,
+                                   generator=torch.Generator().manual_seed(stream_seed(seed, it, "pilco.opt")),
+                                   iterations=config.optimiser_iters, restarts=config.restarts,
+                                   obs_noise_var=obs_noise, rel_tol=config.optimiser_rel_tol, candidates=candidates,
+                                   screen_iters=config.screen_iters, keep_start=keep_start)
+
+        result = optimise(True)
+        gain = (result.J_before - result.J_after) / abs(result.J_before) if result.J_before else math.inf
+        reinit = (candidates is not None and warm and not gain >= config.stall_rel_tol
+                  and stalled(job.trials, config.stall_trials, config.stall_rel_tol))
+        if reinit:  # the warm start's basin has stopped paying: start again from fresh policies
+            result = optimise(False)
         t_opt = time.perf_counter()
 
         spec = PilcoPolicySpec(params=result.policy.to_dict())

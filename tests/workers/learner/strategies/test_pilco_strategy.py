@@ -267,16 +267,25 @@ def test_fresh_starts_screen_and_reinitialise_on_stall(monkeypatch) -> None:
 
     monkeypatch.setattr(pilco_module, "optimise_policy", spy)
     monkeypatch.setattr(pilco_module, "stalled", lambda trials, k, tol: True)
-    p2 = loop.step()
-    assert p2.diagnostics["warm_start"] == 1 and p2.diagnostics["reinitialised"] == 1
-    assert calls[0]["keep_start"] is False and calls[0]["candidates"].shape[0] == 2
+    # stalled trials, but the predicted J of the warm start still falls by more than stall_rel_tol: kept
+    loop.spec = make_spec(fresh_starts=2, screen_iters=2, stall_trials=1, stall_rel_tol=0.0)
+    job = loop.job()
+    p2 = get_strategy("pilco").propose(job, loop.data.accessor)
+    assert p2.diagnostics["reinitialised"] == 0 and [c["keep_start"] for c in calls] == [True]
+    # and with a predicted gain below the tolerance: optimised again from the fresh starts alone
+    loop.spec = make_spec(fresh_starts=2, screen_iters=2, stall_trials=1, stall_rel_tol=1.0)
+    p3 = loop.step()
+    assert p3.diagnostics["warm_start"] == 1 and p3.diagnostics["reinitialised"] == 1
+    assert [c["keep_start"] for c in calls[1:]] == [True, False] and calls[2]["candidates"].shape[0] == 2
+    assert p3.trials[0].policy.params != job.trials[-1].spec.policy.params  # type: ignore[union-attr]
     # the fresh policies are seeded per (seed, iteration): the same job gets the same ones
     monkeypatch.setattr(pilco_module, "stalled", lambda trials, k, tol: False)
     job = loop.job()
     get_strategy("pilco").propose(job, loop.data.accessor)
     get_strategy("pilco").propose(job, loop.data.accessor)
-    assert calls[1]["keep_start"] is True and torch.equal(calls[1]["candidates"], calls[2]["candidates"])
-    assert not torch.equal(calls[0]["candidates"], calls[1]["candidates"])
+    assert [c["keep_start"] for c in calls[3:]] == [True, True]
+    assert torch.equal(calls[3]["candidates"], calls[4]["candidates"])
+    assert not torch.equal(calls[2]["candidates"], calls[3]["candidates"])
 
 
 def test_stall_needs_fresh_starts() -> None:
