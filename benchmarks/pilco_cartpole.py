@@ -122,7 +122,8 @@ def main() -> int:
                      "success": "tip within 0.08 m of the upright tip for the last 10 control steps",
                      "max_trials": math.floor(INTERACTION_LIMIT_S / args.duration + 1e-9),
                      "algorithm": algorithm, "processes": "orchestrator + 1 cart-pole worker + 1 learner (1 torch "
-                     "thread) on loopback, started fresh per seed; wall_s from submission to the experiment's end"},
+                     "thread) on loopback, started fresh per seed; wall_s from submission to the experiment's end",
+                     "seeds_run_at_once": args.jobs},
         "summary": summary(seeds, args.duration),
         "targets": TARGETS,
         "per_seed": seeds,

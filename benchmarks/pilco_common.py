@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import os
 import platform
 import shutil
@@ -27,6 +28,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -178,6 +180,9 @@ def add_arguments(ap: argparse.ArgumentParser, results: Path, seeds: int, timeou
                     help="measurement noise std on every state dimension (default 0.01, as pilco-matlab)")
     ap.add_argument("--extra-trials", type=int, default=1,
                     help="trials run past the first success before the experiment is cancelled (default 1)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="seeds run at once, each on its own processes (default 1: one after the other); the "
+                    "interaction figures do not change, the timings are then shared-CPU timings")
 
 
 def overrides(items: list[str]) -> dict[str, Any]:
@@ -197,16 +202,26 @@ def run_seeds(args: argparse.Namespace, make_spec: Callable[[int], ExperimentSpe
     and one line per seed goes to stderr as it finishes.
     """
     seeds = []
-    for seed in range(args.seed_offset, args.seed_offset + args.seeds):
-        load_before = os.getloadavg()[0]
-        res = run_seed(make_spec(seed), args.timeout, args.extra_trials)
+    numbers = range(args.seed_offset, args.seed_offset + args.seeds)
+    jobs = max(1, int(getattr(args, "jobs", 1)))
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) if jobs > 1 else None
+    load_start = os.getloadavg()[0]
+    futures = {seed: pool.submit(run_seed, make_spec(seed), args.timeout, args.extra_trials)
+               for seed in numbers} if pool is not None else {}
+    for seed in numbers:
+        load_before = load_start if pool is not None else os.getloadavg()[0]
+        res = futures[seed].result() if pool is not None else run_seed(make_spec(seed), args.timeout,
+                                                                        args.extra_trials)
         if extra is not None:
             extra(res)
         res["load_avg_1min"] = {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)}
+        res["seeds_run_at_once"] = jobs
         seeds.append(res)
         brief = ("seed", "success", "trials_to_success", "interaction_s_to_success", "solved",
                  "interaction_s_to_solved", "wall_s", "calibration_2sigma", "load_avg_1min")
         print(json.dumps({k: res[k] for k in brief}), file=sys.stderr, flush=True)
+    if pool is not None:
+        pool.shutdown()
     return seeds
 
 
