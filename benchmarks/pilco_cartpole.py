@@ -46,7 +46,8 @@ TARGETS = {"seeds_solved_within_30s": "all (100 %)", "median_interaction_to_solv
                                                      "wall_clock_per_seed_s": 300.0}}
 #: The strategy settings the benchmark runs (they match examples/cartpole-pilco-swingup.yaml).
 ALGORITHM: dict[str, Any] = {"kind": "pilco", "policy": "rbf", "n_basis": 50, "initial_random_trials": 1,
-                             "optimiser_iters": 100, "restarts": 1, "gp_iters": 150, "gp_restarts": 2,
+                             "optimiser_iters": 100, "restarts": 1, "fresh_starts": 3, "screen_iters": 10,
+                             "stall_trials": 1, "stall_rel_tol": 0.05, "gp_iters": 150, "gp_restarts": 2,
                              "cost_width": 0.25}
 
 
@@ -121,7 +122,8 @@ def main() -> int:
                      "success": "tip within 0.08 m of the upright tip for the last 10 control steps",
                      "max_trials": math.floor(INTERACTION_LIMIT_S / args.duration + 1e-9),
                      "algorithm": algorithm, "processes": "orchestrator + 1 cart-pole worker + 1 learner (1 torch "
-                     "thread) on loopback, started fresh per seed; wall_s from submission to the experiment's end"},
+                     "thread) on loopback, started fresh per seed; wall_s from submission to the experiment's end",
+                     "seeds_run_at_once": args.jobs},
         "summary": summary(seeds, args.duration),
         "targets": TARGETS,
         "per_seed": seeds,

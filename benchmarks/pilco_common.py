@@ -19,13 +19,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import os
 import platform
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +101,7 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
               "gp_s": round(p.diagnostics.get("gp_seconds", 0.0), 2),
               "opt_s": round(p.diagnostics.get("opt_seconds", 0.0), 2),
               "evaluations": p.diagnostics.get("evaluations"), "n_points": p.diagnostics.get("n_points"),
+              "screen_chosen": p.diagnostics.get("screen_chosen"), "reinitialised": p.diagnostics.get("reinitialised"),
               "message": p.message} for p in proposals]
     return {
         "seed": seed,
@@ -176,6 +180,9 @@ def add_arguments(ap: argparse.ArgumentParser, results: Path, seeds: int, timeou
                     help="measurement noise std on every state dimension (default 0.01, as pilco-matlab)")
     ap.add_argument("--extra-trials", type=int, default=1,
                     help="trials run past the first success before the experiment is cancelled (default 1)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="seeds run at once, each on its own processes (default 1: one after the other); the "
+                    "interaction figures do not change, the timings are then shared-CPU timings")
 
 
 def overrides(items: list[str]) -> dict[str, Any]:
@@ -195,23 +202,49 @@ def run_seeds(args: argparse.Namespace, make_spec: Callable[[int], ExperimentSpe
     and one line per seed goes to stderr as it finishes.
     """
     seeds = []
-    for seed in range(args.seed_offset, args.seed_offset + args.seeds):
-        load_before = os.getloadavg()[0]
-        res = run_seed(make_spec(seed), args.timeout, args.extra_trials)
+    numbers = range(args.seed_offset, args.seed_offset + args.seeds)
+    jobs = max(1, int(getattr(args, "jobs", 1)))
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) if jobs > 1 else None
+    load_start = os.getloadavg()[0]
+    futures = {seed: pool.submit(run_seed, make_spec(seed), args.timeout, args.extra_trials)
+               for seed in numbers} if pool is not None else {}
+    for seed in numbers:
+        load_before = load_start if pool is not None else os.getloadavg()[0]
+        res = futures[seed].result() if pool is not None else run_seed(make_spec(seed), args.timeout,
+                                                                        args.extra_trials)
         if extra is not None:
             extra(res)
         res["load_avg_1min"] = {"before": round(load_before, 2), "after": round(os.getloadavg()[0], 2)}
+        res["seeds_run_at_once"] = jobs
         seeds.append(res)
         brief = ("seed", "success", "trials_to_success", "interaction_s_to_success", "solved",
                  "interaction_s_to_solved", "wall_s", "calibration_2sigma", "load_avg_1min")
         print(json.dumps({k: res[k] for k in brief}), file=sys.stderr, flush=True)
+    if pool is not None:
+        pool.shutdown()
     return seeds
+
+
+def _commit() -> str | None:
+    """The checkout's commit, with ``+dirty`` when tracked files differ from it (``None`` outside git)."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                               capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+#: The checkout's commit when the benchmark started (the code its processes run).
+COMMIT_AT_START = _commit()
 
 
 def write_results(res: dict[str, Any], path: Path) -> None:
     """Add the machine, print the JSON and write it to ``path``."""
     res["machine"] = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
                       "note": "shared machine: other work may run beside the benchmark (see load_avg_1min per seed)"}
+    res["commit"] = {"at_start": COMMIT_AT_START, "at_end": _commit()}
     print(json.dumps(res, indent=2))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=2) + "\n")
