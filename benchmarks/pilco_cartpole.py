@@ -44,10 +44,12 @@ TARGETS = {"seeds_solved_within_30s": "all (100 %)", "median_interaction_to_solv
            "wall_clock_per_seed_s": 90.0, "earlier": {"seeds_succeeding_within_30s": "at least 9 of 10 (90 %)",
                                                      "median_interaction_to_success_s": 15.0,
                                                      "wall_clock_per_seed_s": 300.0}}
-#: The strategy settings the benchmark runs (they match examples/cartpole-pilco-swingup.yaml).
+#: The strategy settings the benchmark runs (they match examples/cartpole-pilco-swingup.yaml). The fresh-start
+#: screen and the stall rule are off: measured on seeds 0-4 they were slower to solve (median 18 s against 15 s,
+#: results/pilco_cartpole_restarts.json); rerun them with --set fresh_starts=3 --set screen_iters=10
+#: --set stall_trials=1 --set stall_rel_tol=0.05.
 ALGORITHM: dict[str, Any] = {"kind": "pilco", "policy": "rbf", "n_basis": 50, "initial_random_trials": 1,
-                             "optimiser_iters": 100, "restarts": 1, "fresh_starts": 3, "screen_iters": 10,
-                             "stall_trials": 1, "stall_rel_tol": 0.05, "gp_iters": 150, "gp_restarts": 2,
+                             "optimiser_iters": 100, "restarts": 1, "gp_iters": 150, "gp_restarts": 2,
                              "cost_width": 0.25}
 
 

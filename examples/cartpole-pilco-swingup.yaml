@@ -19,10 +19,6 @@ algorithm:
   initial_random_trials: 1
   optimiser_iters: 100
   restarts: 1
-  fresh_starts: 3
-  screen_iters: 10
-  stall_trials: 1
-  stall_rel_tol: 0.05
   gp_iters: 150
   gp_restarts: 2
 budget:
