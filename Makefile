@@ -64,16 +64,20 @@ unit: $(DEVSTAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/dispatch.py
 
-# The README's viewer screenshots: a PILCO and a BO demo (skipped when their data dirs hold an experiment),
+# The README's viewer screenshots: a PILCO, a BO and a GP-MPC demo (skipped when their data dirs hold an experiment),
 # opened in the Rerun web viewer in headless Chromium (installed from Debian when missing; needs root).
 SHOTS_PILCO := data/shots-pilco
 SHOTS_BO    := data/shots-bo
+SHOTS_MPC   := data/shots-gpmpc
 screenshots: $(STAMP)
 	@test -n "$$(ls $(SHOTS_PILCO)/experiments 2>/dev/null)" || $(BIN)/gplab demo --data-dir $(SHOTS_PILCO)
 	@test -n "$$(ls $(SHOTS_BO)/experiments 2>/dev/null)" || \
 	  $(BIN)/gplab demo --data-dir $(SHOTS_BO) --spec examples/cartpole-bo-balance.yaml
 	$(BIN)/python benchmarks/viewer_screenshots.py --install --data-dir $(SHOTS_PILCO) --out docs/screenshots
 	$(BIN)/python benchmarks/viewer_screenshots.py --install --data-dir $(SHOTS_BO) --out docs/screenshots
+	@test -n "$$(ls $(SHOTS_MPC)/experiments 2>/dev/null)" || \
+	  $(BIN)/gplab demo --data-dir $(SHOTS_MPC) --spec examples/cartpole-gpmpc-safe.yaml
+	$(BIN)/python benchmarks/viewer_screenshots.py --install --data-dir $(SHOTS_MPC) --out docs/screenshots
 
 clean:
 	rm -rf $(VENV) data .pytest_cache .mypy_cache .ruff_cache
