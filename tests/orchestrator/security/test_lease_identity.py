@@ -242,6 +242,8 @@ def test_a_worker_s_presence_is_declared_under_its_own_identity_only(lab: tuple[
     try:
         deadline = time.monotonic() + 5
         want = {keys.alive(LAB, SIM.worker_id, "w1"), keys.alive(LAB, "sim-of-w2", "w2")}
+        if not with_acl:  # wait for alice's token too: tokens arrive in no fixed order
+            want.add(keys.alive(LAB, "sim-of-alice", "alice"))
         while not want <= (seen := tokens(clients["orchestrator"])) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert want <= seen
