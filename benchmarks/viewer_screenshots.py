@@ -31,7 +31,6 @@ import contextlib
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -49,7 +48,7 @@ from harness import free_port  # noqa: E402
 
 from orchestrator.client.blueprint import tab_blueprints  # noqa: E402
 from orchestrator.client.monitor import APPLICATION_ID, recording_files  # noqa: E402
-from orchestrator.launcher import rerun_binary  # noqa: E402
+from orchestrator.launcher import rerun_binary, stop_group  # noqa: E402
 from schemas.specs import ExperimentSpec  # noqa: E402
 
 CHROMIUM_FLAGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -105,19 +104,6 @@ def experiment_spec(data_dir: Path, experiment_id: str) -> ExperimentSpec:
 
 
 # ----------------------------------------------------------------------------------------- viewer
-
-
-def stop_group(proc: subprocess.Popen[bytes]) -> None:
-    """Stop a process started with ``start_new_session`` and everything it started (``.venv/bin/rerun`` is a
-    Python wrapper around the real binary; Chromium runs a process per role)."""
-    for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, sig)
-        try:
-            proc.wait(wait)
-            return
-        except subprocess.TimeoutExpired:
-            continue
 
 
 @contextlib.contextmanager

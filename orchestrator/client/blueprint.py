@@ -36,6 +36,8 @@ entity                              from        what
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, field
 from typing import Literal
 
 import rerun.blueprint as rrb
@@ -139,23 +141,25 @@ def trial_color(trial: int, series: str = ACTUAL) -> tuple[int, int, int]:
 # ----------------------------------------------------------------------------------------- layout
 
 
+@dataclass(frozen=True)
 class RobotDisplay:
     """How a robot is shown: the state dimensions plotted, their y ranges, the body the 3-D view follows.
 
-    Args:
+    Attributes:
         plotted: State dimensions that get a plot (all when empty).
         ranges: ``{state name: (low, high)}``: the y range a plot opens on (the data may leave it: zoom out).
         track: Entity (under ``world/robot``) the 3-D camera follows, or ``None`` for a fixed camera.
-        eye: Camera position relative to what it looks at (m), and the look target.
+        eye: Camera position relative to what it looks at (m); target: the look target.
     """
 
-    def __init__(self, plotted: tuple[str, ...] = (), ranges: dict[str, tuple[float, float]] | None = None,
-                 track: str | None = None, eye: tuple[float, float, float] = (0.0, -3.0, 1.0),
-                 target: tuple[float, float, float] = (0.0, 0.0, 0.3)) -> None:
-        self.plotted, self.ranges, self.track, self.eye, self.target = plotted, ranges or {}, track, eye, target
+    plotted: tuple[str, ...] = ()
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
+    track: str | None = None
+    eye: tuple[float, float, float] = (0.0, -3.0, 1.0)
+    target: tuple[float, float, float] = (0.0, 0.0, 0.3)
 
 
-_PI = 3.14159265
+_PI = math.pi
 DISPLAYS: dict[str, RobotDisplay] = {
     "cartpole": RobotDisplay(ranges={"x": (-2.0, 2.0), "x_dot": (-5.0, 5.0), "theta": (-2 * _PI, 2 * _PI),
                                      "theta_dot": (-15.0, 15.0)},
