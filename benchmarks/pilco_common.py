@@ -62,14 +62,32 @@ def evaluate_policy(spec: ExperimentSpec, trial: TrialRecord, starts: int = EVAL
     return wins
 
 
-def calibration(proposal: Proposal, states: np.ndarray) -> float | None:
-    """Fraction of the entries of ``states`` ``(T+1, S)`` within the predicted mean +- 2 sigma."""
+def calibration(proposal: Proposal, states: np.ndarray, noise_std: float = 0.0) -> float | None:
+    """Fraction of the entries of ``states`` ``(T+1, S)`` within the predicted mean +- 2 sigma; with
+    ``noise_std`` the sigma is that of a measurement, ``sqrt(sigma^2 + noise_std^2)``."""
+    inside = _inside(proposal, states, noise_std)
+    return None if inside is None else float(np.mean(inside))
+
+
+def _inside(proposal: Proposal, states: np.ndarray, noise_std: float) -> np.ndarray | None:
     pred = proposal.predictions
     if "means" not in pred:
         return None
     mu, sd = np.asarray(pred["means"]), np.asarray(pred["stds"])
     k = min(len(mu), len(states))
-    return float(np.mean(np.abs(states[:k] - mu[:k]) <= 2.0 * sd[:k]))
+    return np.abs(states[:k] - mu[:k]) <= 2.0 * np.sqrt(sd[:k] ** 2 + noise_std**2)
+
+
+def calibration_detail(proposal: Proposal, states: np.ndarray, noise_std: float) -> dict[str, Any] | None:
+    """Where the predictions miss: the latent +- 2 sigma fraction per state dimension and per third of the
+    trial, and the fraction with the measurement noise in sigma (``states`` are measurements)."""
+    latent, obs = _inside(proposal, states, 0.0), _inside(proposal, states, noise_std)
+    if latent is None or obs is None:
+        return None
+    thirds = np.array_split(np.arange(latent.shape[0]), 3)
+    return {"per_dim": [round(float(x), 3) for x in latent.mean(0)],
+            "per_third": [round(float(latent[t].mean()), 3) for t in thirds],
+            "with_noise": round(float(obs.mean()), 3)}
 
 
 def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposal], files: dict[int, bytes],
@@ -79,14 +97,19 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
     by_iteration = {p.iteration: p for p in proposals}
     rows, interaction, first, solved = [], 0.0, None, None
     calib_all: list[float] = []
+    details: list[dict[str, Any]] = []
+    noise = float(spec.robot.noise_std) if spec is not None else 0.0
     for t in trials:
         r = t.result
         interaction += r.interaction_s if r is not None else 0.0
         p = by_iteration.get(t.spec.iteration)
         traj = read_trial_mcap(files[t.index]).trajectory if p is not None and t.index in files else None
         c = calibration(p, traj.states) if p is not None and traj is not None else None
-        if c is not None:
+        if c is not None and p is not None and traj is not None:
             calib_all.append(c)
+            detail = calibration_detail(p, traj.states, noise)
+            if detail is not None:
+                details.append(detail | {"success": bool(r and r.success)})
         wins = evaluate_policy(spec, t) if spec is not None and r is not None and r.success else None
         rows.append({"trial": t.index, "policy": t.spec.policy.kind, "cost": r.total_cost if r else None,
                      "success": bool(r and r.success), "interaction_s": round(interaction, 3),
@@ -116,9 +139,26 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
         "wall_s": round(wall_s, 1),
         "learn_wall_s_total": round(sum(x["learn_wall_s"] for x in learn if math.isfinite(x["learn_wall_s"])), 1),
         "calibration_2sigma": round(float(np.mean(calib_all)), 3) if calib_all else None,
+        "calibration_detail": _detail_summary(details),
         "iterations": learn,
         "per_trial": rows,
     }
+
+
+def _detail_summary(details: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Means over a seed's trials of :func:`calibration_detail`, and the latent fraction on successful and failed
+    trials apart."""
+    if not details:
+        return None
+
+    def mean(rows: list[list[float]]) -> list[float]:
+        return [round(float(x), 3) for x in np.mean(np.asarray(rows), 0)]
+
+    by = {k: [float(np.mean(d["per_dim"])) for d in details if d["success"] is k] for k in (True, False)}
+    return {"per_dim": mean([d["per_dim"] for d in details]), "per_third": mean([d["per_third"] for d in details]),
+            "with_noise": round(float(np.mean([d["with_noise"] for d in details])), 3),
+            "successful_trials": round(float(np.mean(by[True])), 3) if by[True] else None,
+            "failed_trials": round(float(np.mean(by[False])), 3) if by[False] else None}
 
 
 def run_seed(spec: ExperimentSpec, timeout_s: float, extra_trials: int | None = None) -> dict[str, Any]:

@@ -33,6 +33,7 @@ validate the tensors a model artifact carries (``log_hyp``, ``inputs``, ``target
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -42,6 +43,7 @@ import torch
 
 from workers.algorithms.features import normalise_angle_idx, state_features
 from workers.algorithms.moment_matching import gp_precompute, moment_match_precomputed, se_kernel
+from workers.algorithms.pair_sums import pair_weights
 
 Tensor = torch.Tensor
 DTYPE = torch.float64
@@ -158,9 +160,17 @@ class GPDynamics:
     def output_dim(self) -> int:
         return self.targets.shape[1]
 
+    @functools.cached_property
+    def pair_weights(self) -> Tensor:
+        """``(P, m, m)`` weights of the moment matching's output pairs (fixed with the model, made once)."""
+        e = self.output_dim
+        return pair_weights(self.beta, self.iK, *torch.triu_indices(e, e))
+
     def moments(self, m: Tensor, s: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Moment matching at ``x ~ N(m, s)``: ``M`` ``(E,)``, latent ``S`` ``(E, E)``, ``V`` ``(D, E)``."""
-        return moment_match_precomputed(self.support, self.beta, self.iK, self.log_hyp, m, s)
+        fixed = not (self.beta.requires_grad or self.iK.requires_grad)  # a cached graph would be walked twice
+        return moment_match_precomputed(self.support, self.beta, self.iK, self.log_hyp, m, s,
+                                        self.pair_weights if fixed else None)
 
     def predict(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Posterior mean ``(N, E)`` and latent variance ``(N, E)`` at points ``x`` ``(N, D)``."""

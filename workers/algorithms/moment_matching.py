@@ -15,10 +15,13 @@ returned ``V``/``C`` matrices are ``s^{-1} cov[x, y]``, computed without inverti
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
 import torch
+
+from workers.algorithms.pair_sums import augment, pair_sums, pair_weights
 
 Tensor = torch.Tensor
 
@@ -91,7 +94,8 @@ def gp_posterior(inputs: Tensor, targets: Tensor, log_hyp: Tensor, x: Tensor) ->
 
 
 def moment_match_precomputed(
-    inputs: Tensor, beta: Tensor, iK: Tensor | None, log_hyp: Tensor, m: Tensor, s: Tensor
+    inputs: Tensor, beta: Tensor, iK: Tensor | None, log_hyp: Tensor, m: Tensor, s: Tensor,
+    weights: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Moments of ``E`` independent SE-ARD GPs at ``x ~ N(m, s)`` from cached solves.
 
@@ -107,6 +111,9 @@ def moment_match_precomputed(
         log_hyp: ``(D + 2, E)`` log hyperparameters (the noise row is unused here).
         m: ``(D,)`` input mean.
         s: ``(D, D)`` input covariance (PSD, may be singular).
+        weights: optional ``pair_sums.pair_weights(beta, iK, *torch.triu_indices(E, E))`` ``(P, n, n)``,
+            cached by the caller when ``beta`` and ``iK`` are fixed (a trained dynamics model); computed
+            here when ``None``.
 
     Returns:
         ``M`` ``(E,)``, ``S`` ``(E, E)`` and ``V = s^{-1} cov[x, f(x)]`` ``(D, E)``.
@@ -151,12 +158,16 @@ def moment_match_precomputed(
     ha = ia @ half
     ra = kk[pi] + (ha * ia).sum(-1) - 0.5 * logdet_r[:, None]  # (P, n)
     rb = kk[pj] + ((jb @ half) * jb).sum(-1)
-    q = torch.exp(torch.baddbmm(ra[:, :, None] + rb[:, None, :], ha, jb.transpose(1, 2), alpha=2.0))
-    vals = (bt[pi][:, None, :] @ q @ bt[pj][:, :, None])[:, 0, 0]  # (P,)
+    if weights is None:
+        weights = pair_weights(beta, iK, pi, pj)
+    elif weights.shape != (len(pi), n, n):
+        raise ValueError(f"weights must have shape ({len(pi)}, {n}, {n}), got {tuple(weights.shape)}")
+    # beta_i^T Q beta_j, minus tr(iK_i Q) on the diagonal pairs (model uncertainty)
+    vals = pair_sums(*augment(ha, ra, jb, rb), weights)  # (P,)
     upper = torch.zeros(e, e, dtype=m.dtype, device=m.device).index_put((pi, pj), vals)
     cov = upper + upper.T - torch.diag(torch.diagonal(upper))
-    if iK is not None:  # model uncertainty: sf^2 - tr(iK Q_ii) (diagonal pairs come in order i = 0..E-1)
-        cov = cov + torch.diag(torch.exp(log_sf2) - (iK * q[pi == pj]).sum((-1, -2)))
+    if iK is not None:  # the prior variance sf^2 of the model-uncertainty term
+        cov = cov + torch.diag(torch.exp(log_sf2))
     cov = cov - mean[:, None] * mean[None, :]
     return mean, 0.5 * (cov + cov.T), v.T
 
@@ -295,9 +306,7 @@ def _one_trig(m: Tensor, v: Tensor, i: int, e: Tensor) -> tuple[Tensor, Tensor, 
     c2, s2 = cos * cos - sin * sin, 2.0 * sin * cos
     e2 = 0.5 * e[0] * e[0]
     cov = e2 * torch.stack([torch.stack([a - b * c2, b * s2]), torch.stack([b * s2, a + b * c2])])
-    d = m.shape[0]
-    c = torch.zeros(d, 2, dtype=m.dtype, device=m.device)
-    c = c.index_put((torch.tensor([i, i]), torch.tensor([0, 1])), torch.stack([mc, -ms]))
+    c = _one_hot(m.shape[0], i, m.dtype, m.device) * torch.stack([mc, -ms])  # (d, 2): only row i
     return torch.stack([ms, mc]), cov, c
 
 
@@ -337,25 +346,37 @@ def squash_moments(
     return mean, 0.5 * (cov + cov.T), c
 
 
-_SQUASH_COV = ((1.0, 3.0), (3.0, 9.0))  # cov of (x, 3x) per unit variance of x
-_SQUASH_W = (9.0 / 8.0, 1.0 / 8.0)  # squash(x) = (9 sin x + sin 3x) / 8
+# squash(x) = (9 sin x + sin 3x) / 8 as sum_k w_k sin(f_k x); the pairs (a, b) of its second moment
+_SQ_F, _SQ_W = (1.0, 3.0), (9.0 / 8.0, 1.0 / 8.0)
+_SQ_A, _SQ_B, _SQ_PW = (1.0, 1.0, 3.0), (1.0, 3.0, 3.0), (81.0 / 64.0, 18.0 / 64.0, 1.0 / 64.0)
+
+
+@functools.lru_cache(maxsize=64)
+def _consts(values: tuple[float, ...], dtype: torch.dtype, device: torch.device) -> Tensor:
+    return torch.tensor(values, dtype=dtype, device=device)
+
+
+@functools.lru_cache(maxsize=64)
+def _one_hot(d: int, i: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    return torch.eye(d, dtype=dtype, device=device)[:, i:i + 1]  # (d, 1)
 
 
 def _one_squash(m: Tensor, v: Tensor, i: int, e: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """:func:`squash_moments` of one dimension ``i`` (symmetric ``v``)."""
+    """:func:`squash_moments` of one dimension ``i`` (symmetric ``v``), from ``E[sin(f x)] = exp(-f^2 v / 2)
+    sin(f m)`` and ``cov[sin ax, sin bx] = exp(-(a^2 + b^2) v / 2) (expm1(ab v) cos((a - b) m) - expm1(-ab v)
+    cos((a + b) m)) / 2`` (gSin.m's formulas on the pair ``(x, 3x)``)."""
+    dt, dev = m.dtype, m.device
     mi, vii = m[i], v[i, i]
-    three = torch.tensor((1.0, 3.0), dtype=m.dtype, device=m.device)
-    my = three * mi
-    vy = torch.tensor(_SQUASH_COV, dtype=m.dtype, device=m.device) * vii
-    sss, _, _ = _sin_moments(my, vy)
-    w = e[0] * torch.tensor(_SQUASH_W, dtype=m.dtype, device=m.device)
-    msin = torch.exp(-0.5 * torch.diagonal(vy)) * torch.sin(my)
-    mean = (w * msin).sum().reshape(1)
-    cov = (w @ sss @ w).reshape(1, 1)
-    grad = e[0] * (9 * torch.exp(-0.5 * vii) * torch.cos(mi) + 3 * torch.exp(-4.5 * vii) * torch.cos(3 * mi)) / 8
-    c = torch.zeros(m.shape[0], 1, dtype=m.dtype, device=m.device).index_put((torch.tensor([i]), torch.tensor([0])),
-                                                                            grad.reshape(1))
-    return mean, cov, c
+    f, w = _consts(_SQ_F, dt, dev), _consts(_SQ_W, dt, dev)
+    damp = torch.exp(-0.5 * f * f * vii)  # (2,)
+    mean = (e[0] * (w * damp * torch.sin(f * mi)).sum()).reshape(1)
+    grad = e[0] * (w * f * damp * torch.cos(f * mi)).sum()  # E[d squash / dx] (Stein's lemma)
+    a, b, pw = _consts(_SQ_A, dt, dev), _consts(_SQ_B, dt, dev), _consts(_SQ_PW, dt, dev)
+    ab = a * b * vii
+    q = torch.exp(-0.5 * (a * a + b * b) * vii)
+    cov = 0.5 * q * (torch.expm1(ab) * torch.cos((a - b) * mi) - torch.expm1(-ab) * torch.cos((a + b) * mi))
+    var = (e[0] * e[0] * (pw * cov).sum()).reshape(1, 1)
+    return mean, var, _one_hot(m.shape[0], i, dt, dev) * grad
 
 
 def expected_saturating_cost(
