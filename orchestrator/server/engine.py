@@ -7,9 +7,11 @@ one transition inside a SAVEPOINT of a group commit: :meth:`Engine.submit` and :
 :meth:`Engine.worker_lost` and :meth:`Engine.expire_leases`. The engine asks the pure
 :mod:`orchestrator.server.scheduler` what to do and carries the answer out in the
 :class:`~orchestrator.server.store.Store` and the in-memory :class:`~orchestrator.server.index.Index`
-together: each kind of change has one private function below (``_queue_job``, ``_lease_next``,
-``_requeue_job``, ``_close_job``, ``_move_trial``, ...) that updates both, so they cannot drift apart;
-the index is rebuilt from the database at start-up and after any unexpected error. Reads that become
+together: each kind of change has one private function (``_queue_job``, ``_lease_next``,
+``_requeue_job``, ``_close_job``, ``_move_trial``, ..., in :mod:`orchestrator.server.changes`) that
+updates both, so they cannot drift apart; the index is rebuilt from the database at start-up and after
+any unexpected error. Worker presence and identities are :mod:`orchestrator.server.registry`, the
+start-up steps :mod:`orchestrator.server.startup`. Reads that become
 messages are in :mod:`orchestrator.server.queries`, model names (meta-RL) in
 :mod:`orchestrator.server.models`; progress events are collected in :attr:`Engine.events` and published by
 the daemon after the commit.
@@ -25,22 +27,22 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from pydantic import ValidationError
-
 from orchestrator.server import scheduler
 from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
+from orchestrator.server.changes import Changes
 from orchestrator.server.holders import check_holder
-from orchestrator.server.index import LEARNER, Census, Index, LiveLease, Presence, capability
+from orchestrator.server.index import LEARNER, Index, Presence, capability
 from orchestrator.server.limits import Limits
 from orchestrator.server.models import NamedModels, checked_model
 from orchestrator.server.queries import Queries
+from orchestrator.server.registry import WorkerRegistry
+from orchestrator.server.startup import StartUp
 from orchestrator.server.store import JobRow, Store
 from schemas.errors import BusyError, ConflictError, ForbiddenError, SpecError, StaleLeaseError, StorageFullError
 from schemas.messages import (
     Completion,
     CompletionReply,
     ExperimentStatus,
-    JobKind,
     LearnJob,
     Lease,
     LeaseRequest,
@@ -50,14 +52,12 @@ from schemas.messages import (
     RenewRequest,
     RolloutJob,
     TrialRecord,
-    TrialResult,
     TrialState,
-    WorkerDescriptor,
 )
 from schemas.specs import ExperimentSpec, TrialSpec
 
 
-class Engine:
+class Engine(Changes, StartUp, WorkerRegistry):
     """The state machine of the lab over one database.
 
     Args:
@@ -77,9 +77,7 @@ class Engine:
         self.limits = limits or Limits()
         #: The data disk is full: completions are refused "storage full" (retryable), nothing new is leased.
         self.storage_full = False
-        #: Renewals, completions and leases refused because another bus identity took the lease or the worker id.
         self.refused_identity = 0
-        #: Liveliness tokens not heeded: under another identity than the one that registered the worker id.
         self.ignored_tokens = 0
         self.store = store
         self.artifacts = artifacts
@@ -100,42 +98,6 @@ class Engine:
             self.expire_workers()
         self.rebuild_index()
 
-    # ------------------------------------------------------------------ start-up
-    def _quarantine_unreadable(self) -> list[tuple[str, str]]:
-        """Set aside every running experiment whose stored rows no longer validate (a damaged or hand-edited
-        database): state ``quarantined`` with the reason, its open jobs cancelled; the rest of the lab starts.
-
-        Returns:
-            ``(experiment id, reason)`` of each one quarantined.
-        """
-        out = []
-        for row in self.store.experiments("running"):
-            why = self.queries.unreadable(row.id)
-            if why is None:
-                continue
-            now = self.clock()
-            for job in self.store.jobs_of(row.id, ("queued", "leased")):
-                self.store.finish_job(job.id, "cancelled", now, "experiment quarantined")
-            reason = f"quarantined at start-up, its stored rows cannot be read: {why}"
-            self.store.finish_experiment(row.id, "quarantined", reason, now)
-            out.append((row.id, reason))
-        return out
-
-    def _resume(self, grace_s: float) -> None:
-        """Give leases that were live when the orchestrator stopped a fresh deadline; no worker is alive yet."""
-        deadline = self.clock() + grace_s
-        for job in self.store.jobs_in_state("leased"):
-            self.store.renew_job(job.id, deadline)
-        for row in self.store.workers():
-            try:
-                self.presence.descriptors[row.id] = WorkerDescriptor.model_validate_json(row.descriptor)
-            except ValidationError:  # an unreadable worker row: forget it (the worker registers again)
-                self.store.delete_worker(row.id)
-                continue
-            if row.identity is not None:
-                self.presence.identities[row.id] = row.identity
-            self.store.set_worker_alive(row.id, False, row.last_seen)
-
     def rebuild_index(self) -> None:
         """Rebuild the in-memory index from the database (worker presence is kept)."""
         self.index = self.rebuilt_index()
@@ -153,10 +115,6 @@ class Engine:
             old = self.index.stats.get(exp_id)
             stats.seen_by_learner = old.seen_by_learner if old is not None else 0
         return idx
-
-    def census(self) -> Census:
-        """Who is alive and busy now: the one count behind ``workers``, the lab rows and a learn job's parallelism."""
-        return self.presence.census(self.index.leases)
 
     # ------------------------------------------------------------------ submit / cancel
     def submitted_before(self, request_id: str) -> str | None:
@@ -361,27 +319,7 @@ class Engine:
                     expected_cost_after=p.expected_cost_after)
         self._plan(exp_id)
 
-    # ------------------------------------------------------------------ failures and presence
-    def worker_alive(self, worker_id: str, identity: str | None = None) -> None:
-        """A worker's liveliness token appeared (under ``identity``'s key: heeded only if that identity
-        registered the worker id, or nobody did yet)."""
-        if self._foreign_token(worker_id, identity):
-            return
-        self._set_alive(worker_id, True)
-
-    def worker_lost(self, worker_id: str, identity: str | None = None) -> int:
-        """Requeue every lease of a worker whose liveliness token disappeared; returns how many. A token
-        under another identity than the one that registered the worker id is not heeded (0)."""
-        if self._foreign_token(worker_id, identity):
-            return 0
-        self._set_alive(worker_id, False)
-        lost = self.index.leases_of(worker_id)
-        for lid in lost:
-            job = self.store.job_by_lease(lid)
-            assert job is not None
-            self._fail_attempt(job, f"worker {worker_id} was lost", retryable=True)
-        return len(lost)
-
+    # ------------------------------------------------------------------ failures
     def expire_leases(self) -> int:
         """Fail (and requeue, while attempts remain) every lease past its deadline; returns how many."""
         overdue = self.index.overdue(self.monotonic())
@@ -435,34 +373,7 @@ class Engine:
         self._event(exp_id, "finished", state=state, message=reason)  # while the index still knows the experiment
         self._close_experiment(exp_id, state, reason, now)
 
-    # ------------------------------------------------------------------ changes: the store and the index together
-    def _add_experiment(self, exp_id: str, seq: int, spec: ExperimentSpec, now: float,
-                        request_id: str | None = None, owner: str | None = None) -> None:
-        self.store.insert_experiment(exp_id, seq, spec.name, spec.model_dump_json(), spec.robot.name,
-                                     spec.algorithm.kind, spec.priority, now, request_id, owner)
-        self.index.add_experiment(exp_id, spec, seq)
-
-    def _close_experiment(self, exp_id: str, state: str, reason: str, now: float) -> None:
-        self.store.finish_experiment(exp_id, state, reason, now)
-        self.index.drop_experiment(exp_id)
-
-    def _add_trial(self, exp_id: str, idx: int, trial: TrialSpec, iteration: int) -> None:
-        self.store.insert_trial(exp_id, idx, trial.model_dump_json(), iteration)
-        self.index.stats[exp_id].move(None, "queued")
-
-    def _move_trial(self, exp_id: str, idx: int, old: TrialState, new: TrialState, *, worker_id: str | None = None,
-                    attempts: int | None = None, reason: str | None = None) -> None:
-        self.store.set_trial_state(exp_id, idx, new, worker_id=worker_id, attempts=attempts, reason=reason)
-        self.index.stats[exp_id].move(old, new)
-
-    def _trial_done(self, exp_id: str, idx: int, result: TrialResult, mcap: Path | None, worker_id: str,
-                    size: int | None = None, digest: str | None = None) -> None:
-        self.store.complete_trial(exp_id, idx, result.model_dump(mode="json"), str(mcap) if mcap else None, worker_id,
-                                  size, digest)
-        stats = self.index.stats[exp_id]
-        stats.move("running", "done")
-        stats.add_result(idx, result)
-
+    # ------------------------------------------------------------------ artifacts
     def _store_model(self, exp_id: str, iteration: int, p: Proposal) -> Proposal:
         """Write a proposal's model artifact (before the commit) and check every trial's reference to it.
 
@@ -490,32 +401,6 @@ class Engine:
                                        "returns (leasing is paused until then)") from None
             raise
 
-    def _record_proposal(self, exp_id: str, body: Proposal, now: float) -> None:
-        """Store a proposal and move the experiment to the next iteration."""
-        self.store.insert_proposal(exp_id, body.iteration, body.model_dump_json(), now)
-        self.store.set_iteration(exp_id, body.iteration + 1, body.stop)
-        stats = self.index.stats[exp_id]
-        stats.iteration, stats.strategy_stop = body.iteration + 1, body.stop
-
-    def _queue_job(self, exp_id: str, kind: JobKind, cap: str, trial_idx: int | None, iteration: int,
-                   now: float) -> None:
-        job_id = self.store.insert_job(exp_id, kind, cap, trial_idx, iteration, now)
-        self.index.queue(cap, exp_id, job_id)
-        if kind == "learn":
-            self.index.stats[exp_id].learn_open += 1
-
-    def _lease_next(self, cap: str, exp_id: str, worker_id: str, now: float,
-                    identity: str | None) -> tuple[JobRow, str]:
-        """Lease the next queued job of ``exp_id`` for ``cap``; returns the job (as it was queued) and the lease id."""
-        job = self.store.job(self.index.take(cap, exp_id))
-        assert job is not None and job.state == "queued", job
-        self.index.served(cap, exp_id)
-        lease_id = uuid.uuid4().hex
-        self.store.lease_job(job.id, lease_id, worker_id, now + self.lease_ttl_s, now, identity)
-        self.index.add_lease(lease_id, LiveLease(job.id, exp_id, worker_id, self.monotonic() + self.lease_ttl_s,
-                                                 identity))
-        return job, lease_id
-
     def _check_holder(self, holder: str | None, identity: str, lease_id: str, what: str) -> None:
         """Refuse (and count) a renewal or completion of a lease that another identity took."""
         try:
@@ -523,70 +408,6 @@ class Engine:
         except StaleLeaseError:
             self.refused_identity += 1
             raise
-
-    def _renew_lease(self, live: LiveLease) -> None:
-        live.deadline = self.monotonic() + self.lease_ttl_s
-        self.store.renew_job(live.job_id, self.clock() + self.lease_ttl_s)
-
-    def _requeue_job(self, job: JobRow, now: float) -> None:
-        """Put a failed attempt's job back at the front of its queue, as attempt + 1."""
-        self.index.drop_lease(job.lease_id)
-        self.store.requeue_job(job.id, job.attempt + 1, now)
-        self.index.queue(job.capability, job.experiment_id, job.id, front=True)
-
-    def _close_job(self, job: JobRow, state: str, now: float, reason: str | None = None) -> None:
-        """Close a job for good (``done``, ``failed`` or ``cancelled``); a done job counts for its worker."""
-        self.index.drop_lease(job.lease_id)
-        self.store.finish_job(job.id, state, now, reason)
-        if state == "done" and job.worker_id is not None:
-            self.store.count_worker_job(job.worker_id)
-        if job.kind == "learn" and (stats := self.index.stats.get(job.experiment_id)) is not None:
-            stats.learn_open -= 1
-
-    def expire_workers(self) -> int:
-        """Forget worker rows that are not alive and were not seen for ``limits.worker_ttl_s``; returns how many."""
-        cutoff = self.clock() - self.limits.worker_ttl_s
-        gone = [r.id for r in self.store.workers() if r.id not in self.presence.alive and r.last_seen < cutoff]
-        for wid in gone:
-            self.store.delete_worker(wid)
-            self.presence.descriptors.pop(wid, None)
-            self.presence.identities.pop(wid, None)
-        return len(gone)
-
-    def _see_worker(self, w: WorkerDescriptor, now: float, identity: str | None = None) -> None:
-        """Register a worker's descriptor; the first identity to lease under a worker id owns that id.
-
-        Raises:
-            ForbiddenError: another identity registered this worker id.
-            BusyError: the lab's bound on worker rows is reached.
-        """
-        bound = self.presence.identities.get(w.worker_id)
-        if identity is not None and bound is not None and bound != identity:
-            self.refused_identity += 1
-            raise ForbiddenError(f"worker id {w.worker_id!r} is registered by identity {bound!r}, not {identity!r}: "
-                                 "give this worker another --id")
-        if w.worker_id not in self.presence.descriptors and len(self.presence.descriptors) >= self.limits.max_workers:
-            raise BusyError(f"{len(self.presence.descriptors)} workers are registered, the bound of this lab "
-                            "(--max-workers)")
-        if self.presence.see(w) or (identity is not None and bound is None):
-            self.store.upsert_worker(w.worker_id, w.model_dump_json(), w.worker_id in self.presence.alive, now,
-                                     identity)
-            if identity is not None:
-                self.presence.identities[w.worker_id] = identity
-
-    def _foreign_token(self, worker_id: str, identity: str | None) -> bool:
-        """A liveliness token for ``worker_id`` under an identity that did not register it (counted)."""
-        bound = self.presence.identities.get(worker_id)
-        if identity is None or bound is None or bound == identity:
-            return False
-        self.ignored_tokens += 1
-        return True
-
-    def _set_alive(self, worker_id: str, alive: bool) -> None:
-        if alive and worker_id not in self.presence.alive and len(self.presence.alive) >= self.limits.max_workers:
-            return  # a flood of liveliness tokens: the bound holds (a real worker registers when it leases)
-        if self.presence.set_alive(worker_id, alive):
-            self.store.set_worker_alive(worker_id, alive, self.clock())
 
     # ------------------------------------------------------------------ reads (the daemon uses self.queries)
     def status(self, exp_id: str | None = None) -> list[ExperimentStatus]:
@@ -599,14 +420,3 @@ class Engine:
         return self.queries.trial_data(exp_id, index)
 
     # ------------------------------------------------------------------ events
-    def _event(self, exp_id: str, kind: str, **kw: object) -> None:
-        spec_seq = self.index.specs.get(exp_id)
-        stats = self.index.stats.get(exp_id)
-        done = stats.counts["done"] if stats else self.store.trial_counts(exp_id).get("done", 0)
-        self.events.append(ProgressEvent.model_validate(dict(
-            experiment_id=exp_id, kind=kind, time=self.clock(), trials_done=done,
-            max_trials=spec_seq[0].budget.max_trials if spec_seq else 0, **kw)))
-
-    def take_events(self) -> list[ProgressEvent]:
-        ev, self.events = self.events, []
-        return ev
