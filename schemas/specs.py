@@ -254,6 +254,9 @@ class PilcoConfig(Model):
     stall_rel_tol: float = Field(0.05, ge=0, le=1, description="the relative improvement that is not a stall")
     gp_iters: int = Field(150, ge=1, le=5000)
     gp_restarts: int = Field(2, ge=1, le=20)
+    gp_optimizer: Literal["adam", "lbfgs"] = Field(
+        "adam", description="the GP hyperparameter fit: Adam (lr 0.05, gp_iters steps) or L-BFGS (strong Wolfe, "
+        "at most gp_iters iterations)")
     sparse_threshold: int = Field(300, ge=10, le=100_000, description="training points before the sparse GP")
     cost_width: float | None = Field(None, gt=0, description="default: task.cost_width")
 
