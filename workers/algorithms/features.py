@@ -22,6 +22,7 @@ exact cross-covariance with ``x``).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import torch
@@ -67,6 +68,23 @@ def feature_index(state_dim: int, angle_idx: Sequence[int]) -> list[int]:
         ``S + A`` indices into the augmented vector of length ``S + 2A``.
     """
     return non_angle_idx(state_dim, angle_idx) + list(range(state_dim, state_dim + 2 * len(angle_idx)))
+
+
+@functools.lru_cache(maxsize=256)
+def _index_tensor(idx: tuple[int, ...], device: torch.device) -> Tensor:
+    return torch.tensor(idx, dtype=torch.long, device=device)
+
+
+def take(m: Tensor, s: Tensor, idx: Sequence[int]) -> tuple[Tensor, Tensor]:
+    """``m[idx]`` and ``s[idx][:, idx]`` of a Gaussian (the index tensor made once per ``idx``; list indexing
+    converts the list on every call, which the long-term prediction's hot path cannot afford)."""
+    t = _index_tensor(tuple(idx), m.device)
+    return m.index_select(0, t), s.index_select(0, t).index_select(1, t)
+
+
+def columns(s: Tensor, idx: Sequence[int]) -> Tensor:
+    """``s[:, idx]`` with the index tensor made once per ``idx``."""
+    return s.index_select(1, _index_tensor(tuple(idx), s.device))
 
 
 def trig_augment(x: Tensor, angle_idx: Sequence[int]) -> Tensor:
@@ -133,7 +151,7 @@ def append_gaussian(
     Returns:
         ``(m, s)`` of ``[z, y]`` with shapes ``(Z + K,)`` and ``(Z + K, Z + K)``.
     """
-    q = sz[:, list(idx)] @ c
+    q = columns(sz, idx) @ c
     top = torch.cat([sz, q], dim=1)
     bottom = torch.cat([q.T, sk], dim=1)
     return torch.cat([mz, mk]), torch.cat([top, bottom], dim=0)

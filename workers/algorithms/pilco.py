@@ -32,7 +32,7 @@ from typing import Protocol
 import torch
 
 from workers.algorithms.costs import ExpectedCost, JointCost
-from workers.algorithms.features import append_gaussian, check_gaussian, feature_index, joint_with_trig
+from workers.algorithms.features import append_gaussian, check_gaussian, columns, feature_index, joint_with_trig, take
 from workers.algorithms.pilco_batch import batched_total_cost
 from workers.algorithms.policies import LinearPolicy, Policy, RBFPolicy
 
@@ -79,17 +79,17 @@ def _step(m: Tensor, s: Tensor, mz: Tensor, sz: Tensor, dynamics: DynamicsModel,
     sdim, angles = m.shape[0], policy.angle_idx
     f = feature_index(sdim, angles)
     if obs_noise_var is None:
-        mu, su, cu = policy.moments_features(mz[f], sz[f][:, f])
+        mu, su, cu = policy.moments_features(*take(mz, sz, f))
     else:
         mn, sn, _ = joint_with_trig(m, s + torch.diag(obs_noise_var), angles)
-        mu, su, cu = policy.moments_features(mn[f], sn[f][:, f])
+        mu, su, cu = policy.moments_features(*take(mn, sn, f))
     mz, sz = append_gaussian(mz, sz, f, mu, su, cu)
     zdim = sdim + 2 * len(angles)
     din = f + list(range(zdim, zdim + policy.action_dim))
-    md, sd, vd = dynamics.moments(mz[din], sz[din][:, din])
+    md, sd, vd = dynamics.moments(*take(mz, sz, din))
     if md.shape != (sdim,):
         raise ValueError(f"dynamics must predict {sdim} state differences, got shape {tuple(md.shape)}")
-    cxd = sz[:sdim][:, din] @ vd  # cov[x, delta]
+    cxd = columns(sz[:sdim], din) @ vd  # cov[x, delta]
     s_next = s + sd + cxd + cxd.T
     return m + md, 0.5 * (s_next + s_next.T)
 
