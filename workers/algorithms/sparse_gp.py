@@ -10,12 +10,14 @@ it holds no training data, so it cannot be conditioned on new transitions.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
 
 from workers.algorithms.gp_dynamics import check_float64, predict_on_support
 from workers.algorithms.moment_matching import moment_match_precomputed
+from workers.algorithms.pair_sums import pair_weights
 
 Tensor = torch.Tensor
 _NAMES = ("log_hyp", "support", "beta", "iK")
@@ -47,9 +49,17 @@ class SparseGPDynamics:
     def sparse(self) -> bool:
         return True
 
+    @functools.cached_property
+    def pair_weights(self) -> Tensor:
+        """``(P, M, M)`` weights of the moment matching's output pairs (fixed with the model, made once)."""
+        e = self.output_dim
+        return pair_weights(self.beta, self.iK, *torch.triu_indices(e, e))
+
     def moments(self, m: Tensor, s: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Moment matching at ``x ~ N(m, s)``: ``M`` ``(E,)``, latent ``S`` ``(E, E)``, ``V`` ``(D, E)``."""
-        return moment_match_precomputed(self.support, self.beta, self.iK, self.log_hyp, m, s)
+        fixed = not (self.beta.requires_grad or self.iK.requires_grad)  # a cached graph would be walked twice
+        return moment_match_precomputed(self.support, self.beta, self.iK, self.log_hyp, m, s,
+                                        self.pair_weights if fixed else None)
 
     def predict(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Posterior mean ``(N, E)`` and latent variance ``(N, E)`` at points ``x`` ``(N, D)``."""
