@@ -27,7 +27,7 @@ from collections.abc import Sequence
 
 import torch
 
-from workers.algorithms.moment_matching import trig_moments
+from workers.algorithms.gaussian_moments import trig_moments
 
 Tensor = torch.Tensor
 

@@ -1,7 +1,7 @@
 """Gaussian moments with forward-mode tangents in NumPy: the trig augmentation and the saturating cost.
 
 Place in the loop: the building blocks of ``mpc_numpy.rollout`` (GP-MPC's fast planner pass), the
-NumPy twins of ``features.joint_with_trig`` (gTrig.m) and ``moment_matching.expected_saturating_cost``
+NumPy twins of ``features.joint_with_trig`` (gTrig.m) and ``gaussian_moments.expected_saturating_cost``
 (lossSat.m), in the same conventions. Every function takes optional tangents of its inputs, ``dm``
 ``(..., P, S)`` and ``ds`` ``(..., P, S, S)`` (``P`` directions after any batch dimensions), and
 returns the tangents of its outputs alike; without them it computes values only.

@@ -6,11 +6,11 @@ tensor carries a leading batch dimension ``B`` through the same step as ``pilco.
 policy moments and squash, dynamics GP, ``x' = x + delta``) and the same closed-form cost, so the
 per-operation overhead, which dominates one policy's evaluation, is paid once for all ``B``.
 
-The formulas are those of ``moment_matching`` (gp0.m/gp2.m, gTrig.m, gSin.m, lossSat.m) written over a
-batch dimension; ``tests/workers/algorithms/test_pilco_batch.py`` holds them equal to the per-policy
-``rollout_prediction``. A dynamics model without the cached GP solves (``support``, ``beta``, ``iK``,
-``log_hyp``) or a cost this module does not know is evaluated per policy and stacked: still exact,
-only not faster.
+The formulas are those of ``moment_matching`` (gp0.m/gp2.m) and ``gaussian_moments`` (gTrig.m, gSin.m,
+lossSat.m) written over a batch dimension; ``tests/workers/algorithms/test_pilco_batch.py`` holds them
+equal to the per-policy ``rollout_prediction``. A dynamics model without the cached GP solves
+(``support``, ``beta``, ``iK``, ``log_hyp``) or a cost this module does not know is evaluated per policy
+and stacked: still exact, only not faster.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ def _sub(s: Tensor, idx: Sequence[int]) -> Tensor:
 
 
 def _sin_moments(mi: Tensor, vi: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """``moment_matching._sin_moments`` over a batch: ``mi`` ``(B, k)``, ``vi`` ``(B, k, k)``."""
+    """``gaussian_moments._sin_moments`` over a batch: ``mi`` ``(B, k)``, ``vi`` ``(B, k, k)``."""
     vii = _diag(vi)
     lq = -0.5 * (vii[..., :, None] + vii[..., None, :])
     q = torch.exp(lq)

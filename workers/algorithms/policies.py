@@ -39,7 +39,8 @@ from workers.algorithms.features import (
     normalise_angle_idx,
     state_features,
 )
-from workers.algorithms.moment_matching import gp_precompute, moment_match_mean, se_kernel, squash_moments
+from workers.algorithms.gaussian_moments import squash_moments
+from workers.algorithms.moment_matching import gp_precompute, moment_match_mean, se_kernel
 
 Tensor = torch.Tensor
 DTYPE = torch.float64

@@ -1,4 +1,4 @@
-"""Monte Carlo, limit and gradient checks for workers.algorithms.moment_matching."""
+"""Monte Carlo, limit and gradient checks for workers.algorithms.moment_matching and gaussian_moments."""
 
 from __future__ import annotations
 
@@ -6,15 +6,13 @@ import pytest
 import torch
 
 from tests.workers.algorithms.mc import assert_cov, assert_mean, sample
+from workers.algorithms.gaussian_moments import expected_saturating_cost, squash_moments, trig_moments
 from workers.algorithms.moment_matching import (
-    expected_saturating_cost,
     gp_posterior,
     gp_precompute,
     moment_match,
     moment_match_precomputed,
     se_kernel,
-    squash_moments,
-    trig_moments,
 )
 
 DT = torch.float64
