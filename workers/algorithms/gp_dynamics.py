@@ -22,8 +22,12 @@ ratio above ``snr_max``); afterwards the noise std is clipped to at least
 
 Sparse variant (``n > sparse_threshold``): hyperparameters are fitted on a seeded
 random subset of ``sparse_threshold`` points (subset of data), then a FITC
-predictor over all ``n`` points is built on ``n_inducing`` k-means centres of
-the inputs. Moment matching then runs over the inducing points (gp1.m).
+predictor over all ``n`` points is built on ``n_inducing`` inducing inputs: k-means
+centres of the inputs, moved by ``inducing_iters`` L-BFGS iterations on the FITC
+negative log marginal likelihood with the hyperparameters fixed (``fitc``; as
+pilco-matlab's train.m, which starts from a random subset instead). Moment
+matching then runs over the inducing points (gp1.m). ``GPDynamics.fit`` records
+the seconds of each stage and the FITC NLML before and after.
 
 Online data and artifacts: ``GPDynamics.condition`` adds transitions with the hyperparameters (and
 the inducing points) held fixed and the cached solves redone, which is how the GP-MPC controller
@@ -34,13 +38,15 @@ validate the tensors a model artifact carries (``log_hyp``, ``inputs``, ``target
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gpytorch
 import torch
 
 from workers.algorithms.features import normalise_angle_idx, state_features
+from workers.algorithms.fitc import InducingFit, fitc_precompute, optimise_inducing
 from workers.algorithms.moment_matching import gp_precompute, moment_match_precomputed, se_kernel
 
 Tensor = torch.Tensor
@@ -95,7 +101,18 @@ class GPTrainConfig:
     sparse_threshold: int = 300
     n_inducing: int | None = None  # default: sparse_threshold
     kmeans_iters: int = 25
+    inducing_iters: int = 0  # L-BFGS iterations on the pseudo-inputs' FITC NLML (0: the k-means centres as they are)
     jitter: float = 1e-8
+
+
+@dataclass(frozen=True)
+class FitReport:
+    """How ``train_dynamics`` spent its time: hyperparameters (full GP), then, when sparse, the inducing
+    inputs (k-means and the pseudo-input optimisation, whose outcome ``inducing`` holds)."""
+
+    hyp_seconds: float
+    inducing_seconds: float = 0.0
+    inducing: InducingFit | None = None
 
 
 def check_float64(tensors: dict[str, Tensor]) -> None:
@@ -130,6 +147,7 @@ class GPDynamics:
         support: ``(m, D)`` points the predictor is expanded on (``inputs`` when exact).
         beta: ``(m, E)``; iK: ``(E, m, m)`` (``(K + sn^2 I)^{-1}`` or its FITC analogue).
         sparse: whether the FITC predictor is used.
+        fit: how ``train_dynamics`` made it (``None`` when built otherwise, e.g. by ``condition``).
     """
 
     log_hyp: Tensor
@@ -139,6 +157,7 @@ class GPDynamics:
     beta: Tensor
     iK: Tensor
     sparse: bool = False
+    fit: FitReport | None = None
 
     @classmethod
     def from_data(cls, inputs: Tensor, targets: Tensor, log_hyp: Tensor, inducing: Tensor | None = None,
@@ -147,7 +166,7 @@ class GPDynamics:
         if inducing is None:
             beta, ik = gp_precompute(inputs, targets, log_hyp)
             return cls(log_hyp, inputs, targets, inputs, beta, ik, False)
-        beta, ik = _fitc_precompute(inputs, targets, log_hyp, inducing, jitter)
+        beta, ik = fitc_precompute(inputs, targets, log_hyp, inducing, jitter)
         return cls(log_hyp, inputs, targets, inducing, beta, ik, True)
 
     @property
@@ -216,23 +235,6 @@ class GPDynamics:
             raise ValueError(f"inducing must be (M, D) = (M, {d}), got {tuple(z.shape)}")
         return cls.from_data(x.detach().clone(), y.detach().clone(), hyp.detach().clone(),
                              None if z is None else z.detach().clone(), jitter)
-
-
-def _fitc_precompute(x: Tensor, y: Tensor, log_hyp: Tensor, z: Tensor, jitter: float) -> tuple[Tensor, Tensor]:
-    """FITC ``beta = Sigma Kmn L^{-1} y`` and ``iK = Kmm^{-1} - Sigma``, ``Sigma = (Kmm + Kmn L^{-1} Knm)^{-1}``."""
-    d, m = x.shape[1], z.shape[0]
-    sf2, sn2 = torch.exp(2 * log_hyp[d]), torch.exp(2 * log_hyp[d + 1])
-    eye = torch.eye(m, dtype=x.dtype)
-    chol = torch.linalg.cholesky(se_kernel(z, z, log_hyp) + jitter * sf2[:, None, None] * eye)
-    v = torch.linalg.solve_triangular(chol, se_kernel(z, x, log_hyp), upper=False)  # (E, m, n)
-    lam = (sf2[:, None] - (v**2).sum(1)).clamp_min(0.0) + sn2[:, None]  # (E, n)
-    chol_a = torch.linalg.cholesky(eye + (v / lam[:, None, :]) @ v.transpose(1, 2))
-    a_inv = torch.cholesky_inverse(chol_a)
-    w = a_inv @ (v @ (y.T / lam)[:, :, None])  # (E, m, 1)
-    beta = torch.linalg.solve_triangular(chol.transpose(1, 2), w, upper=True)[..., 0].T
-    l_inv = torch.linalg.solve_triangular(chol, eye.expand(len(sf2), m, m), upper=False)
-    ik = l_inv.transpose(1, 2) @ (eye - a_inv) @ l_inv
-    return beta, 0.5 * (ik + ik.transpose(1, 2))
 
 
 def _kmeans(x: Tensor, k: int, iters: int, generator: torch.Generator) -> Tensor:
@@ -339,7 +341,7 @@ def train_dynamics(inputs: Tensor, targets: Tensor, generator: torch.Generator,
         config: training budget and limits; defaults to ``GPTrainConfig()``.
 
     Returns:
-        ``GPDynamics`` with ``log_hyp`` ``(D + 2, E)`` in raw data units.
+        ``GPDynamics`` with ``log_hyp`` ``(D + 2, E)`` in raw data units and its ``fit`` report.
     """
     cfg = config or GPTrainConfig()
     if inputs.dim() != 2 or targets.dim() != 2 or inputs.shape[0] != targets.shape[0] or inputs.shape[0] < 2:
@@ -354,6 +356,7 @@ def train_dynamics(inputs: Tensor, targets: Tensor, generator: torch.Generator,
     sy = torch.where(rms > 1e-12, rms, torch.ones_like(rms))
     xn, yn = (x - mu) / sx, y / sy
     sparse = n > cfg.sparse_threshold
+    t0 = time.perf_counter()
     fit_idx = torch.randperm(n, generator=generator)[: cfg.sparse_threshold] if sparse else torch.arange(n)
     hyp = _fit_normalised(xn[fit_idx], yn[fit_idx], cfg, generator)  # (E, D + 2)
     d = x.shape[1]
@@ -363,8 +366,15 @@ def train_dynamics(inputs: Tensor, targets: Tensor, generator: torch.Generator,
     log_sn = torch.maximum(hyp[:, d + 1] + torch.log(sy), torch.log(floor))
     log_sn = torch.maximum(log_sn, log_sf - math.log(cfg.snr_max))
     log_hyp = torch.cat([log_ls.T, log_sf[None], log_sn[None]], 0)
+    t1 = time.perf_counter()
     if not sparse:
-        return GPDynamics.from_data(x, y, log_hyp)
+        return replace(GPDynamics.from_data(x, y, log_hyp), fit=FitReport(t1 - t0))
     k = min(cfg.n_inducing or cfg.sparse_threshold, n)
     inducing = _kmeans(xn, k, cfg.kmeans_iters, generator) * sx + mu
-    return GPDynamics.from_data(x, y, log_hyp, inducing, cfg.jitter)
+    found = optimise_inducing(x, y, log_hyp, inducing, cfg.inducing_iters, cfg.jitter)
+    report = FitReport(t1 - t0, time.perf_counter() - t1, found)
+    return replace(GPDynamics.from_data(x, y, log_hyp, found.z, cfg.jitter), fit=report)
+
+
+#: The FITC solves under their former name (now :func:`workers.algorithms.fitc.fitc_precompute`).
+_fitc_precompute = fitc_precompute
