@@ -255,6 +255,11 @@ class PilcoConfig(Model):
     gp_iters: int = Field(150, ge=1, le=5000)
     gp_restarts: int = Field(2, ge=1, le=20)
     sparse_threshold: int = Field(300, ge=10, le=100_000, description="training points before the sparse GP")
+    inducing_iters: int = Field(100, ge=0, le=5000,
+                                description="past sparse_threshold: L-BFGS iterations that move the FITC GP's "
+                                "pseudo-inputs (from k-means centres) to lower its negative log marginal "
+                                "likelihood, hyperparameters fixed (pilco-matlab's train.m: 500 line searches; "
+                                "0: the k-means centres as they are)")
     cost_width: float | None = Field(None, gt=0, description="default: task.cost_width")
 
     @model_validator(mode="after")

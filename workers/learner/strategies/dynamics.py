@@ -147,4 +147,10 @@ def fit_diagnostics(dyn: GPDynamics, robot: Robot, n_trials: int) -> dict[str, f
     out = gp_diagnostics(dyn, input_names(robot), robot.state_names)
     out.update({"n_points": float(dyn.inputs.shape[0]), "n_trials_used": float(n_trials),
                 "gp_sparse": float(dyn.sparse), "gp_support": float(dyn.support.shape[0])})
+    if dyn.fit is not None:  # seconds of the hyperparameters and of the inducing inputs; FITC NLML before/after
+        out.update({"gp_hyp_seconds": dyn.fit.hyp_seconds, "gp_inducing_seconds": dyn.fit.inducing_seconds})
+        if dyn.fit.inducing is not None:
+            found = dyn.fit.inducing
+            out.update({"fitc_nlml_before": found.nlml_before, "fitc_nlml_after": found.nlml_after,
+                        "fitc_evaluations": float(found.evaluations), "fitc_failed": float(found.failed)})
     return {k: v for k, v in out.items() if math.isfinite(v)}

@@ -118,7 +118,7 @@ class PilcoStrategy(Strategy[PilcoConfig]):
         seed, it = job.spec.seed, job.iteration
         robot = make_robot(job.spec.robot, job.spec.task)
         gp_config = GPTrainConfig(iterations=config.gp_iters, restarts=config.gp_restarts,
-                                  sparse_threshold=config.sparse_threshold)
+                                  sparse_threshold=config.sparse_threshold, inducing_iters=config.inducing_iters)
         dyn, n_trials = fit_dynamics(job, robot, usable, data, gp_config, "pilco.gp")
         t_gp = time.perf_counter()
 

@@ -18,7 +18,7 @@ from workers.learner.strategies import pilco as pilco_module
 from workers.recording import write_trial_mcap
 from workers.sim.rollout import run_rollout
 
-TIMING_KEYS = {"gp_seconds", "opt_seconds", "learn_seconds"}
+TIMING_KEYS = {"gp_seconds", "opt_seconds", "learn_seconds", "gp_hyp_seconds", "gp_inducing_seconds"}
 STEPS = 10  # 1 s trials at dt = 0.1 s
 
 
@@ -143,6 +143,23 @@ def test_the_proposed_policy_runs_on_the_worker_and_is_warm_started_next(monkeyp
     assert starts == [p1.trials[0].policy.params]  # type: ignore[union-attr]
     assert p1.trials[0].policy != p2.trials[0].policy
     assert loop.data.fetches == [0, 1]  # each file fetched once, then served from the cache
+
+
+def test_past_the_threshold_the_pseudo_inputs_are_optimised_and_reported(monkeypatch) -> None:
+    loop = Loop(make_spec(initial_random_trials=2, sparse_threshold=12, inducing_iters=7))
+    loop.step()
+    budgets: list[int] = []
+    real = dynamics_module.train_dynamics
+
+    def spy(x, y, gen, config):
+        budgets.append(config.inducing_iters)
+        return real(x, y, gen, config)
+
+    monkeypatch.setattr(dynamics_module, "train_dynamics", spy)
+    d = loop.step().diagnostics
+    assert budgets == [7] and d["gp_sparse"] == 1 and d["n_points"] == 2 * STEPS and d["gp_support"] == 12
+    assert d["fitc_nlml_after"] < d["fitc_nlml_before"] and 2 <= d["fitc_evaluations"] <= 10
+    assert d["fitc_failed"] == 0 and d["gp_seconds"] >= d["gp_hyp_seconds"] + d["gp_inducing_seconds"] > 0
 
 
 def test_same_job_same_proposal() -> None:
