@@ -14,6 +14,14 @@ mean +- 2 sigma).
 
 Prints JSON and writes ``benchmarks/results/pilco_arm.json``. Target: at least 4 of 5 seeds succeed
 within 8 trials.
+
+The sparse path (``--sparse``, results in ``benchmarks/results/pilco_arm_sparse.json``): every seed runs
+all 8 trials (no stop at success), so from the 6th trial on the GP has ``n = 360 > sparse_threshold``
+(300) points and is the FITC GP, hyperparameters fitted on a 300-point subset, then the pseudo-inputs
+moved by ``inducing_iters`` L-BFGS iterations (``--set inducing_iters=0``: k-means centres only). It
+reports per learning iteration ``n``, whether sparse, the seconds of the GP fit (hyperparameters,
+pseudo-inputs) and of the policy optimisation, the FITC NLML before/after, success per trial, and the
+fraction of the trials proposed from a sparse model that succeed.
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ from schemas.specs import ExperimentSpec, load_spec  # noqa: E402
 SPEC_FILE = ROOT / "examples" / "arm-pilco-reach.yaml"
 TRIAL_LIMIT = 8
 TARGETS = {"seeds_succeeding_within_8_trials": "at least 4 of 5 (80 %)"}
+SPARSE_RESULTS = ROOT / "benchmarks" / "results" / "pilco_arm_sparse.json"
 
 
 def make_spec(seed: int, overrides: dict[str, Any], noise: float) -> ExperimentSpec:
@@ -78,10 +87,51 @@ def summary(seeds: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _median(values: list[float | None]) -> float | None:
+    got = [v for v in values if v is not None]
+    return round(statistics.median(got), 2) if got else None
+
+
+def sparse_summary(seeds: list[dict[str, Any]], threshold: int) -> dict[str, Any]:
+    """The sparse path's figures: per seed the trials that succeeded and ``n`` at the last learning iteration;
+    over the seeds the success of the trials proposed from a FITC model, and median seconds per iteration."""
+    rows = [r for s in seeds for r in s["per_trial"] if r["gp_sparse"]]
+    its = [i for s in seeds for i in s["iterations"] if i["n_points"] is not None]
+    sparse_its, exact_its = [i for i in its if i["gp_sparse"]], [i for i in its if not i["gp_sparse"]]
+    wins = sum(r["success"] for r in rows)
+    return {
+        "sparse_threshold": threshold,
+        "per_seed": [{"seed": s["seed"], "trials": s["trials"],
+                      "trials_succeeded": [r["trial"] + 1 for r in s["per_trial"] if r["success"]],
+                      "n_last_iteration": max((i["n_points"] for i in s["iterations"] if i["n_points"]), default=None),
+                      "sparse_iterations": sum(i["gp_sparse"] for i in s["iterations"])} for s in seeds],
+        "trials_from_sparse_model": len(rows),
+        "trials_from_sparse_model_succeeding": wins,
+        "fraction_from_sparse_model_succeeding": round(wins / len(rows), 3) if rows else None,
+        "median_s_per_iteration": {
+            kind: {"gp_hyp_s": _median([i["gp_hyp_s"] for i in group]),
+                   "gp_inducing_s": _median([i["gp_inducing_s"] for i in group]),
+                   "gp_s": _median([i["gp_s"] for i in group]), "opt_s": _median([i["opt_s"] for i in group]),
+                   "iterations": len(group)}
+            for kind, group in (("exact", exact_its), ("sparse", sparse_its))},
+        "fitc_nlml_drop": [round(i["fitc_nlml_before"] - i["fitc_nlml_after"], 2) for i in sparse_its
+                           if i["fitc_nlml_before"] is not None and i["fitc_nlml_after"] is not None],
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_arguments(ap, ROOT / "benchmarks" / "results" / "pilco_arm.json", seeds=5, timeout_s=1800.0)
+    ap.add_argument("--sparse", action="store_true",
+                    help="run all 8 trials of every seed (no stop at success) so that the FITC GP is used from the "
+                    "6th trial on; results to benchmarks/results/pilco_arm_sparse.json unless --results is given")
     args = ap.parse_args()
+    if args.sparse:
+        args.extra_trials = None
+        if args.results == ROOT / "benchmarks" / "results" / "pilco_arm.json":
+            args.results = SPARSE_RESULTS
+        if args.timeout == 1800.0:
+            args.timeout = 3600.0
     changes = overrides(args.set)
     seeds = run_seeds(args, lambda seed: make_spec(seed, changes, args.noise))
     spec = make_spec(args.seed_offset, changes, args.noise)
@@ -93,9 +143,11 @@ def main() -> int:
                      "success": "hand within 0.02 m of the target over the last 0.5 s of a trial",
                      "solved": "a successful trial whose policy succeeds from >= 18 of 20 fresh starts",
                      "measurement_noise_std": args.noise, "trials_past_first_success": args.extra_trials,
+                     "sparse": args.sparse,
                      "processes": "orchestrator + 1 arm worker + 1 learner on loopback, started fresh per seed; "
                      "wall_s from submission to the experiment's end"},
         "summary": summary(seeds),
+        **({"sparse_summary": sparse_summary(seeds, spec.algorithm.sparse_threshold)} if args.sparse else {}),
         "targets": TARGETS,
         "per_seed": seeds,
     }

@@ -90,6 +90,8 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
         wins = evaluate_policy(spec, t) if spec is not None and r is not None and r.success else None
         rows.append({"trial": t.index, "policy": t.spec.policy.kind, "cost": r.total_cost if r else None,
                      "success": bool(r and r.success), "interaction_s": round(interaction, 3),
+                     "gp_n_points": p.diagnostics.get("n_points") if p else None,
+                     "gp_sparse": bool(p.diagnostics.get("gp_sparse")) if p else None,
                      "expected_cost_before": p.expected_cost_before if p else None,
                      "expected_cost_after": p.expected_cost_after if p else None,
                      "calibration_2sigma": c, "fresh_start_successes": wins})
@@ -100,6 +102,12 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
     learn = [{"iteration": p.iteration, "learn_wall_s": round(p.diagnostics.get("learn_wall_s", math.nan), 2),
               "gp_s": round(p.diagnostics.get("gp_seconds", 0.0), 2),
               "opt_s": round(p.diagnostics.get("opt_seconds", 0.0), 2),
+              "gp_hyp_s": _rounded(p.diagnostics.get("gp_hyp_seconds")),
+              "gp_inducing_s": _rounded(p.diagnostics.get("gp_inducing_seconds")),
+              "gp_sparse": bool(p.diagnostics.get("gp_sparse")),
+              "fitc_nlml_before": p.diagnostics.get("fitc_nlml_before"),
+              "fitc_nlml_after": p.diagnostics.get("fitc_nlml_after"),
+              "fitc_evaluations": p.diagnostics.get("fitc_evaluations"),
               "evaluations": p.diagnostics.get("evaluations"), "n_points": p.diagnostics.get("n_points"),
               "screen_chosen": p.diagnostics.get("screen_chosen"), "reinitialised": p.diagnostics.get("reinitialised"),
               "message": p.message} for p in proposals]
@@ -119,6 +127,10 @@ def summarise_seed(seed: int, trials: list[TrialRecord], proposals: list[Proposa
         "iterations": learn,
         "per_trial": rows,
     }
+
+
+def _rounded(value: float | None) -> float | None:
+    return None if value is None else round(value, 2)
 
 
 def run_seed(spec: ExperimentSpec, timeout_s: float, extra_trials: int | None = None) -> dict[str, Any]:
