@@ -16,8 +16,8 @@ Prints JSON and writes ``benchmarks/results/pilco_arm.json``. Target: at least 4
 within 8 trials.
 
 The sparse path (``--sparse``, results in ``benchmarks/results/pilco_arm_sparse.json``): every seed runs
-all 8 trials (no stop at success), so from the 6th trial on the GP has ``n = 360 > sparse_threshold``
-(300) points and is the FITC GP, hyperparameters fitted on a 300-point subset, then the pseudo-inputs
+all 8 trials (no stop at success), so the GPs that propose trials 7 and 8 have ``n = 360, 420 >
+sparse_threshold`` (300) points and are FITC GPs, hyperparameters fitted on a 300-point subset, then the pseudo-inputs
 moved by ``inducing_iters`` L-BFGS iterations (``--set inducing_iters=0``: k-means centres only). It
 reports per learning iteration ``n``, whether sparse, the seconds of the GP fit (hyperparameters,
 pseudo-inputs) and of the policy optimisation, the FITC NLML before/after, success per trial, and the
@@ -123,8 +123,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_arguments(ap, ROOT / "benchmarks" / "results" / "pilco_arm.json", seeds=5, timeout_s=1800.0)
     ap.add_argument("--sparse", action="store_true",
-                    help="run all 8 trials of every seed (no stop at success) so that the FITC GP is used from the "
-                    "6th trial on; results to benchmarks/results/pilco_arm_sparse.json unless --results is given")
+                    help="run all 8 trials of every seed (no stop at success) so that the FITC GP proposes the "
+                    "7th and 8th; results to benchmarks/results/pilco_arm_sparse.json unless --results is given")
     args = ap.parse_args()
     if args.sparse:
         args.extra_trials = None
