@@ -43,9 +43,10 @@ from typing import Literal
 import rerun.blueprint as rrb
 import rerun.blueprint.encodings as rrbe
 
+from schemas.algorithms import BOConfig
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
 from schemas.robots import robot_info
-from schemas.specs import BOConfig, ExperimentSpec
+from schemas.specs import ExperimentSpec
 
 TRIAL = "trial"
 SIM_TIME = "sim_time"

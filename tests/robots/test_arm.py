@@ -12,8 +12,9 @@ import pytest
 from robots.arm import Arm
 from robots.arm.model import arm_mjcf
 from robots.arm.task import INITIAL_STD, SUCCESS_RADIUS, hand_position, inverse_kinematics
+from schemas.algorithms import PilcoConfig
 from schemas.robots import ArmConfig
-from schemas.specs import PilcoConfig, TaskConfig, load_spec
+from schemas.specs import TaskConfig, load_spec
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from schemas.specs import PilcoConfig
+from schemas.algorithms import PilcoConfig
 from workers.algorithms.fitc import fitc_nlml, fitc_precompute, optimise_inducing
 from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, _kmeans, train_dynamics
 from workers.algorithms.moment_matching import se_kernel

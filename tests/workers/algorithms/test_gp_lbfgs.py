@@ -6,7 +6,7 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from schemas.specs import PilcoConfig
+from schemas.algorithms import PilcoConfig
 from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, train_dynamics
 from workers.algorithms.moment_matching import se_kernel
 

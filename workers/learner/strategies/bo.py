@@ -70,8 +70,8 @@ from typing import Any
 
 import torch
 
+from schemas.algorithms import BOConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
-from schemas.specs import BOConfig
 from workers.algorithms.bo import DTYPE, BOSeeds, BOStep, acquire, box_tensor, posterior_slices, sobol_points
 from workers.learner.strategies.base import Strategy, TrialData
 from workers.learner.strategies.observations import (

@@ -36,8 +36,9 @@ import torch
 
 from robots.base import Robot
 from robots.registry import make_robot
+from schemas.algorithms import PilcoConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
-from schemas.specs import PilcoConfig, PilcoPolicySpec, TrialSpec
+from schemas.specs import PilcoPolicySpec, TrialSpec
 from workers.algorithms.gp_dynamics import GPTrainConfig
 from workers.algorithms.pilco import PolicyOptResult, fresh_starts, optimise_policy
 from workers.algorithms.policies import LinearPolicy, Policy, RBFPolicy, policy_from_dict

@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import torch
 
+from schemas.algorithms import RandomSearchConfig
 from schemas.messages import LearnJob, Proposal
-from schemas.specs import RandomSearchConfig
 from workers.learner.strategies.base import Strategy, TrialData
 from workers.learner.strategies.observations import collect_observations, observation_summary, survivors_to_confirm
 from workers.learner.strategies.params import candidate_count, make_trials, repeat_rows

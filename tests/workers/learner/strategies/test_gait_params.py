@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from robots.biped import GAIT_BOUNDS
-from schemas.specs import GAIT_PARAMS, BOConfig, ExperimentSpec, GaitPolicySpec, LinearPolicySpec, load_spec
+from schemas.algorithms import BOConfig
+from schemas.specs import GAIT_PARAMS, ExperimentSpec, GaitPolicySpec, LinearPolicySpec, load_spec
 from workers.learner.strategies import (
     PolicyLayout,
     collect_observations,

@@ -6,9 +6,10 @@ import math
 
 import pytest
 
+from schemas.algorithms import RandomSearchConfig
 from schemas.errors import GplabError
 from schemas.messages import Proposal
-from schemas.specs import ExperimentSpec, LinearPolicySpec, RandomPolicySpec, RandomSearchConfig, TrialSpec
+from schemas.specs import ExperimentSpec, LinearPolicySpec, RandomPolicySpec, TrialSpec
 from workers.learner.strategies import (
     SEED_BOUND,
     PolicyLayout,
