@@ -306,14 +306,14 @@ def _fit_normalised(x: Tensor, y: Tensor, cfg: GPTrainConfig, generator: torch.G
         try:
             if cfg.optimizer == "lbfgs":
                 opt = torch.optim.LBFGS(params, lr=1.0, max_iter=cfg.iterations, line_search_fn="strong_wolfe")
-                best = [math.inf]
+                lowest = [math.inf]
 
                 def closure() -> Tensor:
                     nonlocal good
                     opt.zero_grad()
                     loss = losses().sum()
-                    if torch.isfinite(loss) and float(loss) < best[0]:  # the fallback: the best state seen
-                        best[0] = float(loss)
+                    if torch.isfinite(loss) and float(loss) < lowest[0]:  # the fallback: the best state seen
+                        lowest[0] = float(loss)
                         good = {k: v.clone() for k, v in model.state_dict().items()}
                     loss.backward()
                     return loss
