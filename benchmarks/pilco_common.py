@@ -23,7 +23,6 @@ import multiprocessing
 import os
 import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,6 +38,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from harness import Platform  # noqa: E402
+from provenance import commit  # noqa: E402
 
 from schemas.messages import Proposal, RolloutJob, TrialRecord  # noqa: E402
 from schemas.specs import ExperimentSpec  # noqa: E402
@@ -277,26 +277,15 @@ def run_seeds(args: argparse.Namespace, make_spec: Callable[[int], ExperimentSpe
     return seeds
 
 
-def _commit() -> str | None:
-    """The checkout's commit, with ``+dirty`` when tracked files differ from it (``None`` outside git)."""
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                               capture_output=True, text=True, check=True)
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-
-
 #: The checkout's commit when the benchmark started (the code its processes run).
-COMMIT_AT_START = _commit()
+COMMIT_AT_START = commit(ROOT)
 
 
 def write_results(res: dict[str, Any], path: Path) -> None:
     """Add the machine, print the JSON and write it to ``path``."""
     res["machine"] = {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
                       "note": "shared machine: other work may run beside the benchmark (see load_avg_1min per seed)"}
-    res["commit"] = {"at_start": COMMIT_AT_START, "at_end": _commit()}
+    res["commit"] = {"at_start": COMMIT_AT_START, "at_end": commit(ROOT)}
     print(json.dumps(res, indent=2))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=2) + "\n")

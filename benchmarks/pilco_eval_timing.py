@@ -30,6 +30,10 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from provenance import commit  # noqa: E402
+
 RESULTS = ROOT / "benchmarks" / "results" / "pilco_eval_timing.json"
 
 _CHILD = r"""
@@ -79,14 +83,6 @@ def _stats(rows: list[tuple[float, float]]) -> dict[str, float]:
             "total_s_median": round(statistics.median(tot), 4), "total_s_min": round(min(tot), 4)}
 
 
-def _commit(code: Path) -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=code).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", default="30,150,300", help="training-set sizes, comma-separated")
@@ -109,7 +105,7 @@ def main() -> int:
         "benchmark": "pilco_eval_timing",
         "settings": {"horizon": 30, "policy": "rbf, 50 centres", "gp": "exact, D = 6, E = 4", "threads": 1,
                      "repeats": args.repeats, "rounds": args.rounds},
-        "codes": {name: {"path": str(code), "commit": _commit(code)} for name, code in codes.items()},
+        "codes": {name: {"path": str(code), "commit": commit(code)} for name, code in codes.items()},
         "per_n": {name: {str(n): _stats(r) for n, r in by_n.items()} for name, by_n in rows.items()},
         "load_avg_1min": {"before": round(load[0], 2), "after": round(load[1], 2)},
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},

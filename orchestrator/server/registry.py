@@ -33,8 +33,8 @@ class WorkerRegistry:
     #: Liveliness tokens not heeded: under another identity than the one that registered the worker id.
     ignored_tokens: int
 
-    def _fail_attempt(self, job: JobRow, reason: str, retryable: bool) -> None:
-        raise NotImplementedError  # the engine's
+    #: The engine's: fail (or requeue) one attempt of a job.
+    _fail_attempt: Callable[[JobRow, str, bool], None]
 
     def census(self) -> Census:
         """Who is alive and busy now: the one count behind ``workers``, the lab rows and a learn job's parallelism."""
@@ -57,7 +57,7 @@ class WorkerRegistry:
         for lid in lost:
             job = self.store.job_by_lease(lid)
             assert job is not None
-            self._fail_attempt(job, f"worker {worker_id} was lost", retryable=True)
+            self._fail_attempt(job, f"worker {worker_id} was lost", True)  # retryable
         return len(lost)
 
     def expire_workers(self) -> int:

@@ -98,8 +98,8 @@ def pair_weights(beta: Tensor, iK: Tensor | None, pi: Tensor, pj: Tensor) -> Ten
     w = bt[pi][:, :, None] * bt[pj][:, None, :]
     if iK is None:
         return w
-    same = pi == pj
-    return w - torch.where(same[:, None, None], iK[pi], torch.zeros((), dtype=w.dtype, device=w.device))
+    diagonal = torch.nonzero(pi == pj)[:, 0]
+    return w.index_add(0, diagonal, iK[pi[diagonal]], alpha=-1.0)
 
 
 __all__ = ["augment", "pair_sums", "pair_weights"]
