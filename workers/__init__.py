@@ -1,0 +1,11 @@
+"""The workers: the processes that run trials and learn from them, and what they share.
+
+Subpackages: ``sim`` (the sim worker, step 4 of the loop), ``learner`` (the learner service and its
+strategies, step 5), ``algorithms`` (the pure numerics) and ``monitoring`` (Rerun logging, ``gplab replay`` /
+``gplab report``). Modules both services use:
+
+* ``runtime``: the lease loop (lease, renew, complete, retry) over a client, and the service options;
+* ``recording``: the one :class:`~workers.recording.Trajectory` and its MCAP trial file;
+* ``model_artifacts``: a GP dynamics model as safetensors bytes (GP-MPC's model artifact);
+* ``robot_models``: what the model-based methods know about each robot (start distribution, closed-form cost).
+"""
