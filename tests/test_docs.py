@@ -8,6 +8,9 @@ Where it sits: a repository check beside the packaging tests, outside the loop. 
 * Every relative link and image in ``README.md`` and ``docs/*.md`` points at a file or folder that exists, and an
   anchor (``#heading``) at a heading of the target page, slugged as GitHub slugs headings.
 * Every page of ``docs/`` is linked from the README.
+* Every repository path (``workers/algorithms/fitc.py``, ``results/…``), module file name (``pair_sums.py``) and
+  dotted module (``workers.recording.read_trial_mcap``) the pages name in code spans exists in the tree, so a
+  module that moves takes its mentions with it.
 """
 
 from __future__ import annotations
@@ -116,3 +119,51 @@ def test_slug_follows_github() -> None:
     assert _slug("`gplab demo` and `make test`") == "gplab-demo-and-make-test"
     assert _slug("Meta-RL: one GP across robot configurations, few-shot control") == (
         "meta-rl-one-gp-across-robot-configurations-few-shot-control")
+
+
+_TOP_FOLDERS = "schemas|orchestrator|robots|workers|tests|benchmarks|examples|deploy|docs|results"
+_REPO_PATH = re.compile(rf"^(?:{_TOP_FOLDERS})/[\w./*-]*$")
+_MODULE_PATH = re.compile(r"^(?:schemas|orchestrator|robots|workers)(?:\.[A-Za-z_]\w*)+$")
+_FILE_NAME = re.compile(r"^[\w*]+\.py$")
+_FILE_SUFFIXES = ("py", "rrd", "mcap", "json", "yaml", "md", "png")
+
+
+def _code_spans(page: Path) -> list[str]:
+    """The contents of the page's code spans, outside fenced blocks."""
+    prose = _FENCE.sub("", page.read_text(encoding="utf-8"))
+    return [m.group(0).strip("`").strip() for m in _CODE_SPAN.finditer(prose)]
+
+
+def _path_exists(span: str) -> bool:
+    """Whether a repository path (``results/`` is short for ``benchmarks/results/``; ``*`` globs) names a file."""
+    rel = "benchmarks/" + span if span.startswith("results/") else span
+    return any(ROOT.glob(rel)) if "*" in rel else (ROOT / rel).exists()
+
+
+def _file_name_exists(name: str) -> bool:
+    """Whether a bare module file name (``pair_sums.py``, ``mpc_*.py``) names a file somewhere in the tree."""
+    return any(p for top in (*TOP_PACKAGES, "benchmarks", "tests") for p in (ROOT / top).rglob(name))
+
+
+def _module_exists(dotted: str) -> bool:
+    """Whether ``a.b.c.name`` names a package or module of the tree, then (optionally) a name defined in it."""
+    head, *rest = dotted.split(".")
+    path = ROOT / head
+    for i, part in enumerate(rest):
+        if (path / part / "__init__.py").is_file():
+            path = path / part
+        elif (path / f"{part}.py").is_file():
+            attrs = rest[i + 1:]
+            return not attrs or _names((path / f"{part}.py").read_text(encoding="utf-8"), attrs[0])
+        else:
+            return _names((path / "__init__.py").read_text(encoding="utf-8"), part)
+    return True
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_named_paths_and_modules_exist(page: Path) -> None:
+    spans = _code_spans(page)
+    stale = [s for s in spans if _REPO_PATH.match(s) and not _path_exists(s)]
+    stale += [s for s in spans if _FILE_NAME.match(s) and not _file_name_exists(s)]
+    stale += [s for s in spans if _MODULE_PATH.match(s) and not s.endswith(_FILE_SUFFIXES) and not _module_exists(s)]
+    assert not stale, f"{page.relative_to(ROOT)}: names paths or modules the tree does not have: {stale}"
