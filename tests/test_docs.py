@@ -7,7 +7,8 @@ Where it sits: a repository check beside the packaging tests, outside the loop. 
   docstring what it holds: each module and each subpackage is named, by its stem as a whole word.
 * Every relative link and image in ``README.md`` and ``docs/*.md`` points at a file or folder that exists, and an
   anchor (``#heading``) at a heading of the target page, slugged as GitHub slugs headings.
-* Every page of ``docs/`` is linked from the README.
+* Every page of ``docs/`` is linked from the README, and every package is listed in the Layout of
+  ``docs/design.md``.
 * Every repository path (``workers/algorithms/fitc.py``, ``results/…``), module file name (``pair_sums.py``) and
   dotted module (``workers.recording.read_trial_mcap``) the pages name in code spans exists in the tree, so a
   module that moves takes its mentions with it.
@@ -167,3 +168,12 @@ def test_named_paths_and_modules_exist(page: Path) -> None:
     stale += [s for s in spans if _FILE_NAME.match(s) and not _file_name_exists(s)]
     stale += [s for s in spans if _MODULE_PATH.match(s) and not s.endswith(_FILE_SUFFIXES) and not _module_exists(s)]
     assert not stale, f"{page.relative_to(ROOT)}: names paths or modules the tree does not have: {stale}"
+
+
+def test_every_package_is_in_the_design_layout() -> None:
+    design = (ROOT / "docs" / "design.md").read_text(encoding="utf-8")
+    start = design.index("## Layout\n")
+    layout = design[start:design.find("\n## ", start + 1)]
+    names = [p.relative_to(ROOT).as_posix() for p in _packages()]
+    missing = [name for name in names if f"`{name}/`" not in layout]
+    assert not missing, f"packages docs/design.md's Layout does not list: {missing}"
