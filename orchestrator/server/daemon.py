@@ -4,13 +4,14 @@ Zenoh callbacks never do work: they put the query on one inbox queue (a completi
 file receiver, :mod:`orchestrator.server.receiver`, which makes its trial file durable). A single engine thread takes
 a burst of requests, handles each inside its own SAVEPOINT, commits the burst once, and only then
 replies and publishes progress events (group commit: durable and fast). Each request is decoded in
-one place through the endpoint table (:data:`schemas.endpoints.ENDPOINTS`), handled by the one small
-method of its endpoint (``_submit``, ``_lease``, ..., in :mod:`orchestrator.server.handlers`), and its
-reply encoded in one place (:func:`_send`). Lease requests that find no work are parked (long poll)
-and answered when work is queued or their wait runs out. A lease is bound to the identity in the key that took it, an
-experiment to the one that submitted it (:mod:`orchestrator.server.holders`; the engine records them
-in the database). A malformed request is refused with a readable error; an unexpected error rolls
-back that one request, rebuilds the in-memory index from the database, and the daemon keeps serving.
+one place through the endpoint table (:data:`schemas.endpoints.ENDPOINTS`), handled by the function
+the handler table binds to its endpoint (:data:`orchestrator.server.handlers.HANDLERS`), and its reply
+encoded in one place (:func:`_send`). Lease requests that find no work are parked (long poll,
+:class:`~orchestrator.server.callers.LongPolls`) and answered when work is queued or their wait runs out.
+A lease is bound to the identity in the key that took it, an experiment to the one that submitted it
+(:mod:`orchestrator.server.callers` reads it from the key; the engine records it in the database). A
+malformed request is refused with a readable error; an unexpected error rolls back that one request,
+rebuilds the in-memory index from the database, and the daemon keeps serving.
 Each published event also goes to :class:`~orchestrator.server.telemetry.Telemetry` (the
 experiment's Rerun recording), which only buffers on this thread and never raises into it.
 """
@@ -24,7 +25,6 @@ import queue
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +34,10 @@ from pydantic import BaseModel
 from orchestrator.client.bus import check_listen, listen_endpoints, router_config
 from orchestrator.client.monitor import Monitor
 from orchestrator.server.artifacts import ArtifactStore, disk_full
+from orchestrator.server.callers import Callers, LongPolls, Reply
 from orchestrator.server.check import data_dir_lock, recover_incoming
 from orchestrator.server.engine import Engine
-from orchestrator.server.handlers import Handlers, Reply
-from orchestrator.server.holders import Callers, Parked
+from orchestrator.server.handlers import HANDLERS, Call
 from orchestrator.server.limits import Limits
 from orchestrator.server.receiver import BURST, FileReceiver, Prepared, busy
 from orchestrator.server.receiver import send_reply as _send
@@ -56,12 +56,7 @@ log = logging.getLogger("gplab.orchestrator")
 SWITCH_INTERVAL_S = 0.0002
 
 
-#: The handler of one endpoint: its decoded request and the query (kept only by a parked lease) in; the
-#: reply out, or ``None`` when the query was parked.
-Handler = Callable[[Any, zenoh.Query], BaseModel | bytes | None]
-
-
-class Orchestrator(Handlers):
+class Orchestrator:
     """Owns the router session, the database and the engine thread."""
 
     def __init__(self, data_dir: Path, listen: list[str] | None = None, lab: str = keys.DEFAULT_LAB,
@@ -90,10 +85,8 @@ class Orchestrator(Handlers):
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(self.limits.max_inbox)
         self._presence: collections.deque[tuple[str, Any]] = collections.deque(maxlen=self.limits.max_workers)
         self.refused_busy = 0
-        self.parked: list[Parked] = []
-        self.callers = Callers(lab)  # the identities in the lease endpoints' keys
-        #: One handler per endpoint, the method named after it (``trial-data``: ``_trial_data``).
-        self._handlers: dict[str, Handler] = {name: getattr(self, "_" + name.replace("-", "_")) for name in ENDPOINTS}
+        self.polls = LongPolls(self.limits.max_parked)  # lease requests waiting for work
+        self.callers = Callers(lab)  # the identities in the endpoints' keys
         self._stop = threading.Event()
         self._telemetry_warned = False
         self.telemetry = Telemetry(Monitor("orchestrator", self.data_dir, rerun_url)) if monitor else None
@@ -215,7 +208,7 @@ class Orchestrator(Handlers):
             self._tick_telemetry()
             if time.monotonic() >= self._next_sweep:
                 self._sweep()
-        self._reply_parked_empty()
+        self.polls.reply_empty()
 
     def _watch_storage(self) -> None:
         """Log a full disk once; while it lasts, probe for space every second and resume by itself."""
@@ -246,7 +239,7 @@ class Orchestrator(Handlers):
 
     def _next_timeout(self) -> float:
         now = time.monotonic()
-        times = [p.until for p in self.parked]
+        times = self.polls.deadlines()
         dl = self.engine.next_deadline()
         if dl is not None:
             times.append(dl)
@@ -260,7 +253,7 @@ class Orchestrator(Handlers):
                     replies.extend(self._one(kind, obj))
                 with self.store.savepoint():
                     self.engine.expire_leases()
-                replies.extend(self._serve_parked())
+                replies.extend(self.polls.serve(self.engine))
                 self.engine.artifacts.publish()  # every file of the burst durable before the commit
         except Exception as e:
             self.engine.artifacts.discard()
@@ -320,13 +313,15 @@ class Orchestrator(Handlers):
 
         A completion the file receiver prepared comes decoded, with its trial file received.
         """
-        if prepared is not None:
-            return self._complete(prepared.request, q, prepared.incoming)
-        endpoint, handler = ENDPOINTS.get(kind), self._handlers.get(kind)
+        endpoint = ENDPOINTS.get(kind)
+        handler = HANDLERS.get(endpoint) if endpoint is not None else None
         if endpoint is None or handler is None:
             raise GplabError(f"unknown endpoint {kind}")
-        request = endpoint.decode_request(q.payload.to_bytes() if q.payload is not None else b"")
-        return handler(request, q)
+        if prepared is not None:
+            request, incoming = prepared.request, prepared.incoming
+        else:
+            request, incoming = endpoint.decode_request(q.payload.to_bytes() if q.payload is not None else b""), None
+        return handler(self.engine, Call(q, self.callers.identity(endpoint.name, q), self.polls, incoming), request)
 
     def _publish(self, ev: ProgressEvent) -> None:
         try:

@@ -1,42 +1,39 @@
 """The orchestrator's engine: every state transition of experiments, trials, jobs and leases.
 
-Where it sits: the daemon (:mod:`orchestrator.server.daemon`) decodes a request from the bus and calls
-one transition inside a SAVEPOINT of a group commit: :meth:`Engine.submit` and :meth:`Engine.cancel`
-(step 1 of the loop), :meth:`Engine.lease` and :meth:`Engine.renew` (step 3), :meth:`Engine.complete`
-(steps 4 and 5), and on liveliness changes and lease deadlines :meth:`Engine.worker_alive`,
-:meth:`Engine.worker_lost` and :meth:`Engine.expire_leases`. The engine asks the pure
-:mod:`orchestrator.server.scheduler` what to do and carries the answer out in the
-:class:`~orchestrator.server.store.Store` and the in-memory :class:`~orchestrator.server.index.Index`
-together: each kind of change has one private function (``_queue_job``, ``_lease_next``,
-``_requeue_job``, ``_close_job``, ``_move_trial``, ..., in :mod:`orchestrator.server.changes`) that
-updates both, so they cannot drift apart; the index is rebuilt from the database at start-up and after
-any unexpected error. Worker presence and identities are :mod:`orchestrator.server.registry`, the
-start-up steps :mod:`orchestrator.server.startup`. Reads that become
-messages are in :mod:`orchestrator.server.queries`, model names (meta-RL) in
-:mod:`orchestrator.server.models`; progress events are collected in :attr:`Engine.events` and published by
-the daemon after the commit.
+Where it sits: the daemon (:mod:`orchestrator.server.daemon`) decodes a request from the bus and its
+handler (:mod:`orchestrator.server.handlers`) calls one transition inside a SAVEPOINT of a group commit:
+:meth:`Engine.submit` and :meth:`Engine.cancel` (step 1 of the loop), :meth:`Engine.lease` and
+:meth:`Engine.renew` (step 3), :meth:`Engine.complete` (steps 4 and 5), and on liveliness changes and lease
+deadlines :meth:`Engine.worker_alive`, :meth:`Engine.worker_lost` and :meth:`Engine.expire_leases`.
+
+The engine is composed of parts with their own interfaces: the :class:`~orchestrator.server.ledger.Ledger`
+(the store and the in-memory index, changed together, and the progress events), the
+:class:`~orchestrator.server.registry.WorkerRegistry` (worker presence and identities: it returns a lost
+worker's leases, the engine fails them), the :class:`~orchestrator.server.queries.Queries` (reads as
+messages) and the :class:`~orchestrator.server.models.NamedModels` (model names, meta-RL). At construction
+it runs the start-up recovery (:mod:`orchestrator.server.startup`). A transition checks its request here,
+writes its files (the :class:`~orchestrator.server.artifacts.ArtifactStore`) and leaves what follows to
+:mod:`orchestrator.server.course` (a done trial, a proposal, a failed attempt, the end of an experiment),
+which asks the pure :mod:`orchestrator.server.scheduler`. The engine imports no bus: the daemon side owns
+the queries, the keys' identities and the parked long polls.
 """
 
 from __future__ import annotations
 
-import base64
-import binascii
 import hashlib
 import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from orchestrator.server import scheduler
+from orchestrator.server import codec, course, scheduler, startup
 from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
-from orchestrator.server.changes import Changes
-from orchestrator.server.holders import check_holder
-from orchestrator.server.index import LEARNER, Index, Presence, capability
+from orchestrator.server.index import Census, Index, capability
+from orchestrator.server.ledger import Ledger
 from orchestrator.server.limits import Limits
 from orchestrator.server.models import NamedModels, checked_model
 from orchestrator.server.queries import Queries
 from orchestrator.server.registry import WorkerRegistry
-from orchestrator.server.startup import StartUp
 from orchestrator.server.store import JobRow, Store
 from schemas.errors import BusyError, ConflictError, ForbiddenError, SpecError, StaleLeaseError, StorageFullError
 from schemas.messages import (
@@ -52,12 +49,11 @@ from schemas.messages import (
     RenewRequest,
     RolloutJob,
     TrialRecord,
-    TrialState,
 )
-from schemas.specs import ExperimentSpec, TrialSpec
+from schemas.specs import ExperimentSpec
 
 
-class Engine(Changes, StartUp, WorkerRegistry):
+class Engine:
     """The state machine of the lab over one database.
 
     Args:
@@ -77,44 +73,39 @@ class Engine(Changes, StartUp, WorkerRegistry):
         self.limits = limits or Limits()
         #: The data disk is full: completions are refused "storage full" (retryable), nothing new is leased.
         self.storage_full = False
-        self.refused_identity = 0
-        self.ignored_tokens = 0
         self.store = store
         self.artifacts = artifacts
         self.lease_ttl_s = lease_ttl_s
         self.clock = clock
-        self.monotonic = monotonic
-        self.restart_grace_s = restart_grace_s
-        self.events: list[ProgressEvent] = []
-        self.presence = Presence()
-        self.queries = Queries(store, artifacts)
+        #: The store and the in-memory index, changed together; the progress events.
+        self.ledger = Ledger(store, clock, monotonic, lease_ttl_s, restart_grace_s)
+        self.queries = Queries(store, artifacts, self.ledger.running_spec)
         #: Model names (meta-RL): who holds each, what it points at, what an experiment is pinned to.
         self.models = NamedModels(store)
-        self.index = Index()
         with store.transaction():
             #: Experiments set aside at start-up because their rows could not be read (id, reason).
-            self.quarantined = self._quarantine_unreadable()
-            self._resume(restart_grace_s)
-            self.expire_workers()
-        self.rebuild_index()
+            self.quarantined = startup.quarantine_unreadable(store, self.queries, clock)
+            #: Worker presence, rows and identities.
+            self.workers = WorkerRegistry(store, self.limits, clock, startup.resume(store, clock(), restart_grace_s))
+            self.workers.expire_workers()
+        self.ledger.rebuild_index()
+
+    @property
+    def index(self) -> Index:
+        """The ledger's in-memory index (read it here; it changes through the ledger only)."""
+        return self.ledger.index
 
     def rebuild_index(self) -> None:
         """Rebuild the in-memory index from the database (worker presence is kept)."""
-        self.index = self.rebuilt_index()
+        self.ledger.rebuild_index()
 
-    def rebuilt_index(self) -> Index:
-        """A fresh index of what the database holds. Live leases keep their monotonic deadlines (a lease the
-        index did not know, at start-up, gets the restart grace period from now) and the fair-share passes
-        and what each learner has seen are kept (they live in memory only: after a restart every experiment
-        starts level, and its next learn job sends every trial)."""
-        known = {lid: live.deadline for lid, live in self.index.leases.items()}
-        fresh = self.monotonic() + self.restart_grace_s
-        idx = Index.rebuild(self.store, lambda job: known.get(job.lease_id or "", fresh))
-        idx.passes, idx.floor = self.index.passes, self.index.floor
-        for exp_id, stats in idx.stats.items():  # what the learner has seen: in memory only, kept too
-            old = self.index.stats.get(exp_id)
-            stats.seen_by_learner = old.seen_by_learner if old is not None else 0
-        return idx
+    def census(self) -> Census:
+        """Who is alive and busy now: the one count behind ``workers``, the lab rows and a learn job's parallelism."""
+        return self.workers.census(self.ledger.index.leases)
+
+    def take_events(self) -> list[ProgressEvent]:
+        """The progress events of the transitions since the last call (the daemon publishes them)."""
+        return self.ledger.take_events()
 
     # ------------------------------------------------------------------ submit / cancel
     def submitted_before(self, request_id: str) -> str | None:
@@ -134,17 +125,18 @@ class Engine(Changes, StartUp, WorkerRegistry):
         """
         if request_id is not None and (known := self.submitted_before(request_id)) is not None:
             return known
-        if len(self.index.specs) >= self.limits.max_running_experiments:
-            raise BusyError(f"{len(self.index.specs)} experiments are running, the bound of this lab "
+        running = len(self.ledger.index.specs)
+        if running >= self.limits.max_running_experiments:
+            raise BusyError(f"{running} experiments are running, the bound of this lab "
                             f"(--max-running-experiments); submit again when one has finished")
         pin = self.models.admit(spec)  # before anything is stored: a refusal leaves the index as it was
         now = self.clock()
         seq = self.store.next_seq()
         exp_id = f"{spec.name[:40]}-{seq:04d}-{uuid.uuid4().hex[:6]}"
-        self._add_experiment(exp_id, seq, spec, now, request_id, owner)
+        self.ledger.add_experiment(exp_id, seq, spec, now, request_id, owner)
         self.models.record(exp_id, spec, pin, now)
-        self._event(exp_id, "submitted", message=f"{spec.algorithm.kind} on {spec.robot.name}/{spec.task.name}")
-        self._plan(exp_id)
+        self.ledger.event(exp_id, "submitted", message=f"{spec.algorithm.kind} on {spec.robot.name}/{spec.task.name}")
+        course.plan(self.ledger, exp_id)
         return exp_id
 
     def cancel(self, exp_id: str, identity: str | None = None) -> None:
@@ -161,7 +153,8 @@ class Engine(Changes, StartUp, WorkerRegistry):
                                  "only its owner may cancel it; nothing changed")
         if row.state != "running":
             raise ConflictError(f"experiment {exp_id} is already {row.state}")
-        self._finish(exp_id, "cancelled", "cancelled by user" if identity is None else f"cancelled by {identity}")
+        course.finish(self.ledger, exp_id, "cancelled",
+                      "cancelled by user" if identity is None else f"cancelled by {identity}")
 
     # ------------------------------------------------------------------ leases
     def lease(self, req: LeaseRequest, identity: str | None = None) -> Lease | None:
@@ -174,35 +167,37 @@ class Engine(Changes, StartUp, WorkerRegistry):
         w = req.worker
         if w.role == "sim" and not w.robot:
             raise SpecError("worker.robot: a sim worker must name its robot")
-        self._see_worker(w, now, identity)
+        self.workers.see(w, now, identity)
         if self.storage_full:  # a trial's result could not be stored: hand out no work until space returns
             return None
+        ledger = self.ledger
         cap = capability(w)
-        exp_id = scheduler.choose_experiment(self.index.candidates(cap))
+        exp_id = scheduler.choose_experiment(ledger.index.candidates(cap))
         if exp_id is None:
             return None
-        job, lease_id = self._lease_next(cap, exp_id, w.worker_id, now, identity)
-        spec = self.index.specs[exp_id][0]
+        job, lease_id = ledger.lease_next(cap, exp_id, w.worker_id, now, identity)
+        spec = ledger.spec(exp_id)
         payload: RolloutJob | LearnJob
         if job.kind == "rollout":
             assert job.trial_idx is not None
-            self._move_trial(exp_id, job.trial_idx, "queued", "running", worker_id=w.worker_id, attempts=job.attempt)
+            ledger.move_trial(exp_id, job.trial_idx, "queued", "running", worker_id=w.worker_id, attempts=job.attempt)
             trow = self.store.trial(exp_id, job.trial_idx)
             assert trow is not None
-            trial = TrialSpec.model_validate_json(trow.spec)
+            trial = codec.trial_spec(trow)
             payload = RolloutJob(experiment_id=exp_id, trial_index=job.trial_idx, robot=spec.robot_for(trial.variant),
                                  task=spec.task, trial=trial)
         else:
-            first = self.index.stats[exp_id].seen_by_learner
+            stats = ledger.index.stats[exp_id]
+            first = stats.seen_by_learner
             payload = LearnJob(experiment_id=exp_id, iteration=int(job.iteration or 0), spec=spec,
                                trials=self.queries.trial_records(exp_id, since=first), first_trial=first,
                                parallelism=max(1, self.census().count("sim", spec.robot.name).alive),
-                               remaining_trials=max(0, spec.budget.max_trials - self.index.stats[exp_id].created),
+                               remaining_trials=max(0, spec.budget.max_trials - stats.created),
                                base_model=self.models.pin(exp_id))
         return Lease(lease_id=lease_id, job_id=job.id, attempt=job.attempt, ttl_s=self.lease_ttl_s, job=payload)
 
     def has_work(self, cap: str) -> bool:
-        return self.index.has_work(cap)
+        return self.ledger.index.has_work(cap)
 
     def renew(self, req: RenewRequest, identity: str | None = None) -> RenewReply:
         """Extend a live lease; a lease whose experiment was cancelled answers ``cancelled``.
@@ -210,20 +205,53 @@ class Engine(Changes, StartUp, WorkerRegistry):
         Raises:
             StaleLeaseError: the lease is not live, not this worker's, or another identity took it.
         """
-        live = self.index.leases.get(req.lease_id)
+        live = self.ledger.index.leases.get(req.lease_id)
         if live is not None and identity is not None:
-            self._check_holder(live.holder, identity, req.lease_id, "renewal")
+            self.workers.check_holder(live.holder, identity, req.lease_id, "renewal")
         if live is None or live.worker_id != req.worker_id:
             job = self.store.job_by_lease(req.lease_id)
             if job is not None and job.state == "cancelled":
                 return RenewReply(ttl_s=0.0, cancelled=True)
             raise StaleLeaseError(f"lease {req.lease_id} is no longer current")
-        self._renew_lease(live)
+        self.ledger.renew_lease(live)
         if live.holder is None and identity is not None:  # taken before version 4: bound by this renewal
-            live.holder = identity
-            self.store.bind_holder(live.job_id, identity)
+            self.ledger.bind_holder(live.job_id, identity, live)
         return RenewReply(ttl_s=self.lease_ttl_s)
 
+    def expire_leases(self) -> int:
+        """Fail (and requeue, while attempts remain) every lease past its deadline; returns how many."""
+        overdue = self.ledger.index.overdue(self.ledger.monotonic())
+        for lid in overdue:
+            job = self.store.job_by_lease(lid)
+            assert job is not None
+            course.fail_attempt(self.ledger, job, f"lease expired (no renewal from {job.worker_id} for "
+                                f"{self.lease_ttl_s:g} s)", retryable=True)
+        return len(overdue)
+
+    def next_deadline(self) -> float | None:
+        """The earliest lease deadline (monotonic seconds), or ``None`` without leases."""
+        return self.ledger.index.next_deadline()
+
+    # ------------------------------------------------------------------ workers
+    def worker_alive(self, worker_id: str, identity: str | None = None) -> None:
+        """A worker's liveliness token appeared (see :meth:`WorkerRegistry.worker_alive`)."""
+        self.workers.worker_alive(worker_id, identity)
+
+    def worker_lost(self, worker_id: str, identity: str | None = None) -> int:
+        """Requeue every lease of a worker whose liveliness token disappeared; returns how many. A token
+        under another identity than the one that registered the worker id is not heeded (0)."""
+        lost = self.workers.worker_lost(worker_id, identity, self.ledger.index.leases)
+        for lid in lost:
+            job = self.store.job_by_lease(lid)
+            assert job is not None
+            course.fail_attempt(self.ledger, job, f"worker {worker_id} was lost", True)  # retryable
+        return len(lost)
+
+    def expire_workers(self) -> int:
+        """Forget worker rows not alive and not seen for ``limits.worker_ttl_s``; returns how many."""
+        return self.workers.expire_workers()
+
+    # ------------------------------------------------------------------ completions
     def complete(self, c: Completion, incoming: Incoming | None = None, identity: str | None = None) -> CompletionReply:
         """Close a lease exactly once: a result, a proposal or a failure.
 
@@ -238,7 +266,7 @@ class Engine(Changes, StartUp, WorkerRegistry):
         """
         job = self.store.job_by_lease(c.lease_id)
         if job is not None and identity is not None:
-            self._check_holder(job.holder, identity, c.lease_id, "completion")
+            self.workers.check_holder(job.holder, identity, c.lease_id, "completion")
         if job is None or job.worker_id != c.worker_id:
             raise StaleLeaseError(f"lease {c.lease_id} is not current (requeued after the worker was lost or "
                                   "the lease expired); the result was discarded")
@@ -249,9 +277,9 @@ class Engine(Changes, StartUp, WorkerRegistry):
         if job.state != "leased":
             raise StaleLeaseError(f"lease {c.lease_id} is not current (job is {job.state})")
         if job.holder is None and identity is not None:  # taken before version 4 (an error rolls this back)
-            self.store.bind_holder(job.id, identity)
+            self.ledger.bind_holder(job.id, identity)
         if c.outcome == "failed":
-            self._fail_attempt(job, c.failure_reason or "worker reported a failure", c.retryable)
+            course.fail_attempt(self.ledger, job, c.failure_reason or "worker reported a failure", c.retryable)
         elif job.kind == "rollout":
             self._complete_rollout(job, c, incoming)
         else:
@@ -259,121 +287,31 @@ class Engine(Changes, StartUp, WorkerRegistry):
         return CompletionReply(accepted=True)
 
     def _complete_rollout(self, job: JobRow, c: Completion, incoming: Incoming | None = None) -> None:
+        """Put the rollout's trial file in place (before the commit), then record its result."""
         if c.result is None:
             raise SpecError("result: a rollout completion with outcome 'done' must carry a TrialResult")
         assert job.trial_idx is not None
+        idx = job.trial_idx
         path: Path | None = None
         size: int | None = None
         digest: str | None = None
         if incoming is not None:
-            idx = job.trial_idx
             path = self._write(lambda: self.artifacts.adopt_trial(job.experiment_id, idx, incoming))
             size, digest = incoming.size, incoming.sha256
         elif c.mcap_b64 is not None:
-            try:
-                data = base64.b64decode(c.mcap_b64, validate=True)
-            except (binascii.Error, ValueError):
-                raise SpecError("mcap_b64: not valid base64") from None
-            idx = job.trial_idx
+            data = codec.decode_b64(c.mcap_b64, "mcap_b64")
             path = self._write(lambda: self.artifacts.write_trial(job.experiment_id, idx, data))
             size, digest = len(data), hashlib.sha256(data).hexdigest()
-        self._trial_done(job.experiment_id, job.trial_idx, c.result, path, c.worker_id, size, digest)
-        self._close_job(job, "done", self.clock())
-        stats = self.index.stats[job.experiment_id]
-        self._event(job.experiment_id, "trial_done", trial_index=job.trial_idx, total_cost=c.result.total_cost,
-                    success=c.result.success, best_cost=stats.best[0] if stats.best else None,
-                    message=f"trial {job.trial_idx}: cost {c.result.total_cost:.3f}"
-                    + (" (success)" if c.result.success else ""))
-        self._plan(job.experiment_id)
+        course.rollout_done(self.ledger, job, c.result, c.worker_id, path, size, digest)
 
     def _complete_learn(self, job: JobRow, c: Completion) -> None:
-        p = c.proposal
-        if p is None:
-            raise SpecError("proposal: a learn completion with outcome 'done' must carry a Proposal")
-        exp_id = job.experiment_id
-        iteration = int(job.iteration or 0)
-        if p.iteration != iteration:
-            raise SpecError(f"proposal.iteration is {p.iteration}; this learn job is iteration {iteration}")
-        spec = self.index.specs[exp_id][0]
-        created = self.index.stats[exp_id].created
-        asked = min(self.limits.max_proposal_trials, max(0, spec.budget.max_trials - created))
-        if len(p.trials) > asked:
-            raise SpecError(f"proposal.trials: {len(p.trials)} trials; this learn job asked for at most {asked} "
-                            "(what is left of the budget, and the lab's bound)")
-        for k, t in enumerate(p.trials):
-            try:
-                spec.check_variant(t.variant)
-            except ValueError as e:
-                raise SpecError(f"proposal.trials[{k}].variant: {e}") from None
-        n = scheduler.trials_to_create(len(p.trials), created, spec.budget.max_trials)
+        """Check the proposal, store its model artifact (before the commit), then create its trials."""
+        p = course.check_proposal(self.ledger, job, c.proposal, self.limits.max_proposal_trials)
         now = self.clock()
-        self.index.stats[exp_id].seen_by_learner = created
-        p = self._store_model(exp_id, iteration, p)
-        for k, t in enumerate(p.trials[:n]):
-            self._add_trial(exp_id, created + k, t.model_copy(update={"iteration": iteration}), iteration)
-            self._queue_job(exp_id, "rollout", spec.robot.name, created + k, iteration, now)
-        self._record_proposal(exp_id, p.model_copy(update={"stop": p.stop or not p.trials}), now)
-        self._close_job(job, "done", now)
-        self._event(exp_id, "proposal", message=p.message or f"iteration {iteration}: {n} trial(s) proposed",
-                    trial_index=created if n else None, expected_cost_before=p.expected_cost_before,
-                    expected_cost_after=p.expected_cost_after)
-        self._plan(exp_id)
+        self.ledger.index.stats[job.experiment_id].seen_by_learner = self.ledger.index.stats[job.experiment_id].created
+        p = self._store_model(job.experiment_id, int(job.iteration or 0), p)
+        course.proposal_done(self.ledger, job, p, now)
 
-    # ------------------------------------------------------------------ failures
-    def expire_leases(self) -> int:
-        """Fail (and requeue, while attempts remain) every lease past its deadline; returns how many."""
-        overdue = self.index.overdue(self.monotonic())
-        for lid in overdue:
-            job = self.store.job_by_lease(lid)
-            assert job is not None
-            self._fail_attempt(job, f"lease expired (no renewal from {job.worker_id} for {self.lease_ttl_s:g} s)",
-                               retryable=True)
-        return len(overdue)
-
-    def next_deadline(self) -> float | None:
-        """The earliest lease deadline (monotonic seconds), or ``None`` without leases."""
-        return self.index.next_deadline()
-
-    def _fail_attempt(self, job: JobRow, reason: str, retryable: bool) -> None:
-        now = self.clock()
-        spec = self.index.specs[job.experiment_id][0]
-        self.store.record_failure(job.id, job.attempt, job.worker_id, reason, now)
-        if scheduler.after_failure(job.attempt, spec.max_attempts, retryable) == "requeue":
-            self._requeue_job(job, now)
-            if job.trial_idx is not None:
-                self._move_trial(job.experiment_id, job.trial_idx, "running", "queued", reason=reason)
-            self._event(job.experiment_id, "requeued", trial_index=job.trial_idx,
-                        message=f"attempt {job.attempt} failed: {reason}; requeued")
-            return
-        self._close_job(job, "failed", now, reason)
-        if job.kind == "learn":
-            self._finish(job.experiment_id, "failed", f"learner failed after {job.attempt} attempt(s): {reason}")
-            return
-        assert job.trial_idx is not None
-        self._move_trial(job.experiment_id, job.trial_idx, "running", "failed", reason=reason)
-        self._event(job.experiment_id, "trial_failed", trial_index=job.trial_idx, message=reason)
-        self._plan(job.experiment_id)
-
-    # ------------------------------------------------------------------ planning
-    def _plan(self, exp_id: str) -> None:
-        s = self.index.stats[exp_id]
-        d = scheduler.plan(s.view(self.index.specs[exp_id][0].budget))
-        if d.action == "learn":
-            self._queue_job(exp_id, "learn", LEARNER, None, s.iteration, self.clock())
-        elif d.action == "finish":
-            self._finish(exp_id, "done", d.reason)
-
-    def _finish(self, exp_id: str, state: str, reason: str) -> None:
-        now = self.clock()
-        for job in self.store.jobs_of(exp_id, ("queued", "leased")):
-            self._close_job(job, "cancelled", now, reason)
-            if job.trial_idx is not None:
-                old: TrialState = "running" if job.state == "leased" else "queued"
-                self._move_trial(exp_id, job.trial_idx, old, "cancelled", reason=reason)
-        self._event(exp_id, "finished", state=state, message=reason)  # while the index still knows the experiment
-        self._close_experiment(exp_id, state, reason, now)
-
-    # ------------------------------------------------------------------ artifacts
     def _store_model(self, exp_id: str, iteration: int, p: Proposal) -> Proposal:
         """Write a proposal's model artifact (before the commit) and check every trial's reference to it.
 
@@ -387,7 +325,7 @@ class Engine(Changes, StartUp, WorkerRegistry):
         data, digest = checked_model(self.artifacts, exp_id, iteration, p)
         if data is not None and digest is not None:
             self._write(lambda: self.artifacts.write_model(exp_id, iteration, data))
-            self.models.artifact_stored(exp_id, self.index.specs[exp_id][0], iteration, digest, len(data), self.clock())
+            self.models.artifact_stored(exp_id, self.ledger.spec(exp_id), iteration, digest, len(data), self.clock())
         return p.model_copy(update={"model_b64": None})
 
     def _write(self, write: Callable[[], Path]) -> Path:
@@ -401,15 +339,7 @@ class Engine(Changes, StartUp, WorkerRegistry):
                                        "returns (leasing is paused until then)") from None
             raise
 
-    def _check_holder(self, holder: str | None, identity: str, lease_id: str, what: str) -> None:
-        """Refuse (and count) a renewal or completion of a lease that another identity took."""
-        try:
-            check_holder(holder, identity, lease_id, what)
-        except StaleLeaseError:
-            self.refused_identity += 1
-            raise
-
-    # ------------------------------------------------------------------ reads (the daemon uses self.queries)
+    # ------------------------------------------------------------------ reads (the handlers use self.queries)
     def status(self, exp_id: str | None = None) -> list[ExperimentStatus]:
         return self.queries.status(exp_id)
 
@@ -418,5 +348,3 @@ class Engine(Changes, StartUp, WorkerRegistry):
 
     def trial_data(self, exp_id: str, index: int) -> bytes:
         return self.queries.trial_data(exp_id, index)
-
-    # ------------------------------------------------------------------ events

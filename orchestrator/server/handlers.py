@@ -1,35 +1,45 @@
-"""The daemon's endpoint handlers: one small method per endpoint, and the parked long polls.
+"""The daemon's endpoint handlers: one small function per endpoint, bound in one typed table.
 
-Where it sits: :class:`~orchestrator.server.daemon.Orchestrator` inherits these. Its engine thread decodes
-each request through the endpoint table and calls the handler of its endpoint (``_submit``, ``_lease``, ...)
-inside the request's SAVEPOINT; a handler asks the :class:`~orchestrator.server.engine.Engine` for the
-transition, with the caller's identity from the key (:class:`~orchestrator.server.holders.Callers`), and
-returns the reply. A lease request that finds no work is parked (long poll); ``_serve_parked`` answers the
-parked ones when work is queued or their wait runs out.
+Where it sits: the daemon's engine thread (:mod:`orchestrator.server.daemon`) decodes each request through
+its :class:`~schemas.endpoints.Endpoint` and calls the handler :data:`HANDLERS` binds to that endpoint,
+inside the request's SAVEPOINT. A handler takes the :class:`~orchestrator.server.engine.Engine`
+explicitly, with the :class:`Call` (the query, the identity its key names, the daemon's parked long
+polls) and the decoded request; it asks the engine for the transition or the read and returns the reply,
+or ``None`` when the query was parked (a lease request that found no work: long poll, see
+:class:`~orchestrator.server.callers.LongPolls`).
 """
 
 from __future__ import annotations
 
 import logging
-import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 from pydantic import BaseModel
 
 from orchestrator.server.artifacts import Incoming
+from orchestrator.server.callers import LongPolls
 from orchestrator.server.engine import Engine
-from orchestrator.server.holders import Callers, Parked
-from orchestrator.server.index import capability
-from orchestrator.server.limits import Limits
-from orchestrator.server.receiver import send_reply as _send
-from orchestrator.server.store import Store
-from schemas.endpoints import CANCEL, COMPLETE, LEASE, RENEW, SUBMIT
-from schemas.errors import BusyError
+from schemas.endpoints import (
+    CANCEL,
+    COMPLETE,
+    LEASE,
+    MODEL_DATA,
+    MODELS,
+    RENEW,
+    STATUS,
+    SUBMIT,
+    TRIAL_DATA,
+    TRIALS,
+    WORKERS,
+    Endpoint,
+)
 from schemas.messages import (
     CancelRequest,
     Completion,
     CompletionReply,
-    ErrorReply,
     LeaseReply,
     LeaseRequest,
     ModelDataRequest,
@@ -50,108 +60,96 @@ from schemas.messages import (
 
 log = logging.getLogger("gplab.orchestrator")
 
-#: A query and what answers it: a reply message, raw bytes (a trial file) or an :class:`ErrorReply`.
-Reply = tuple[zenoh.Query, BaseModel | bytes]
+
+@dataclass
+class Call:
+    """One request at its handler, beside its decoded body.
+
+    Attributes:
+        query: The query (a parked lease request keeps it, to answer later).
+        identity: The identity its key names (``""`` for an endpoint whose key names none).
+        polls: The daemon's parked long polls.
+        incoming: A completion's trial file, received and synced by the daemon's file receiver.
+    """
+
+    query: zenoh.Query
+    identity: str
+    polls: LongPolls
+    incoming: Incoming | None = None
 
 
-class Handlers:
-    """The endpoint handlers over the daemon's engine, store, callers and parked polls (a mixin of the daemon)."""
+def submit(engine: Engine, call: Call, req: SubmitRequest) -> SubmitReply:
+    spec = req.spec
+    if req.request_id is not None and (known := engine.submitted_before(req.request_id)) is not None:
+        return SubmitReply(experiment_id=known, existing=True)  # a retried submit: its reply was lost
+    exp_id = engine.submit(spec, req.request_id, call.identity)
+    log.info("submitted %s (%s on %s)", exp_id, spec.algorithm.kind, spec.robot.name)
+    return SubmitReply(experiment_id=exp_id)
 
-    engine: Engine
-    store: Store
-    callers: Callers
-    limits: Limits
-    parked: list[Parked]
 
-    def _submit(self, req: SubmitRequest, q: zenoh.Query) -> SubmitReply:
-        spec = req.spec
-        if req.request_id is not None and (known := self.engine.submitted_before(req.request_id)) is not None:
-            return SubmitReply(experiment_id=known, existing=True)  # a retried submit: its reply was lost
-        exp_id = self.engine.submit(spec, req.request_id, self.callers.identity(SUBMIT.name, q))
-        log.info("submitted %s (%s on %s)", exp_id, spec.algorithm.kind, spec.robot.name)
-        return SubmitReply(experiment_id=exp_id)
+def status(engine: Engine, call: Call, req: StatusRequest) -> StatusReply:
+    return StatusReply(experiments=engine.queries.status(req.experiment_id), storage_full=engine.storage_full)
 
-    def _status(self, req: StatusRequest, q: zenoh.Query) -> StatusReply:
-        return StatusReply(experiments=self.engine.queries.status(req.experiment_id),
-                           storage_full=self.engine.storage_full)
 
-    def _trials(self, req: TrialsRequest, q: zenoh.Query) -> TrialsReply:
-        reads = self.engine.queries
-        return TrialsReply(trials=reads.trial_records(req.experiment_id), proposals=reads.proposals(req.experiment_id))
+def trials(engine: Engine, call: Call, req: TrialsRequest) -> TrialsReply:
+    reads = engine.queries
+    return TrialsReply(trials=reads.trial_records(req.experiment_id), proposals=reads.proposals(req.experiment_id))
 
-    def _cancel(self, req: CancelRequest, q: zenoh.Query) -> StatusReply:
-        self.engine.cancel(req.experiment_id, self.callers.identity(CANCEL.name, q))
-        return StatusReply(experiments=self.engine.queries.status(req.experiment_id))
 
-    def _workers(self, req: WorkersRequest, q: zenoh.Query) -> WorkersReply:
-        return WorkersReply(workers=self.engine.queries.workers(self.engine.census()))
+def cancel(engine: Engine, call: Call, req: CancelRequest) -> StatusReply:
+    engine.cancel(req.experiment_id, call.identity)
+    return StatusReply(experiments=engine.queries.status(req.experiment_id))
 
-    def _lease(self, req: LeaseRequest, q: zenoh.Query) -> LeaseReply | None:
-        """A lease, or none; with nothing queued and ``wait_s`` > 0 the query is parked (long poll)."""
-        who = self.callers.identity(LEASE.name, q)
-        lease = self.engine.lease(req, who)
-        if lease is None and req.wait_s > 0:
-            wid = req.worker.worker_id
-            for old in [p for p in self.parked if p.request.worker.worker_id == wid]:
-                self.parked.remove(old)  # one long poll per worker: its newer one replaces it
-                _send(old.query, LeaseReply())
-            if len(self.parked) >= self.limits.max_parked:
-                raise BusyError(f"{self.limits.max_parked} lease requests are waiting already; poll again shortly")
-            self.parked.append(Parked(q, req, capability(req.worker), time.monotonic() + req.wait_s, who))
-            return None
-        return LeaseReply(lease=lease)
 
-    def _renew(self, req: RenewRequest, q: zenoh.Query) -> RenewReply:
-        return self.engine.renew(req, self.callers.identity(RENEW.name, q))
+def workers(engine: Engine, call: Call, req: WorkersRequest) -> WorkersReply:
+    return WorkersReply(workers=engine.queries.workers(engine.census()))
 
-    def _complete(self, req: Completion, q: zenoh.Query, incoming: Incoming | None = None) -> CompletionReply:
-        """Complete a lease (the identity that took it only) and, when the worker asked for it, lease its next
-        job in the same round trip."""
-        who = self.callers.identity(COMPLETE.name, q)
-        ack = self.engine.complete(req, incoming, who)
-        if req.next_lease is not None and not ack.duplicate:
-            try:  # the completion stands even if the piggybacked lease fails
-                with self.store.savepoint():
-                    ack.lease = self.engine.lease(req.next_lease, who)
-            except Exception as exc:
-                log.warning("piggybacked lease failed: %s", exc)
-                self.engine.rebuild_index()
-        return ack
 
-    def _trial_data(self, req: TrialDataRequest, q: zenoh.Query) -> bytes:
-        return self.engine.queries.trial_data(req.experiment_id, req.index)
+def lease(engine: Engine, call: Call, req: LeaseRequest) -> LeaseReply | None:
+    """A lease, or none; with nothing queued and ``wait_s`` > 0 the query is parked (long poll)."""
+    got = engine.lease(req, call.identity)
+    if got is None and req.wait_s > 0:
+        call.polls.park(call.query, req, call.identity)
+        return None
+    return LeaseReply(lease=got)
 
-    def _model_data(self, req: ModelDataRequest, q: zenoh.Query) -> bytes:
-        return self.engine.queries.model_data(req.experiment_id, req.iteration)
 
-    def _models(self, req: ModelsRequest, q: zenoh.Query) -> ModelsReply:
-        return ModelsReply(models=self.engine.models.listing(req.name))
+def renew(engine: Engine, call: Call, req: RenewRequest) -> RenewReply:
+    return engine.renew(req, call.identity)
 
-    # ------------------------------------------------------------------ parked long polls
-    def _serve_parked(self) -> list[Reply]:
-        if not self.parked:
-            return []
-        now = time.monotonic()
-        out: list[Reply] = []
-        keep: list[Parked] = []
-        for p in self.parked:
-            lease = None
-            if self.engine.has_work(p.capability):
-                try:
-                    with self.store.savepoint():
-                        lease = self.engine.lease(p.request, p.identity)
-                except Exception as e:
-                    out.append((p.query, ErrorReply(code="internal", message=str(e))))
-                    self.engine.rebuild_index()
-                    continue
-            if lease is not None or now >= p.until:
-                out.append((p.query, LeaseReply(lease=lease)))
-            else:
-                keep.append(p)
-        self.parked = keep
-        return out
 
-    def _reply_parked_empty(self) -> None:
-        for p in self.parked:
-            _send(p.query, LeaseReply())
-        self.parked = []
+def complete(engine: Engine, call: Call, req: Completion) -> CompletionReply:
+    """Complete a lease (the identity that took it only) and, when the worker asked for it, lease its next
+    job in the same round trip."""
+    ack = engine.complete(req, call.incoming, call.identity)
+    if req.next_lease is not None and not ack.duplicate:
+        try:  # the completion stands even if the piggybacked lease fails
+            with engine.store.savepoint():
+                ack.lease = engine.lease(req.next_lease, call.identity)
+        except Exception as exc:
+            log.warning("piggybacked lease failed: %s", exc)
+            engine.rebuild_index()
+    return ack
+
+
+def trial_data(engine: Engine, call: Call, req: TrialDataRequest) -> bytes:
+    return engine.queries.trial_data(req.experiment_id, req.index)
+
+
+def model_data(engine: Engine, call: Call, req: ModelDataRequest) -> bytes:
+    return engine.queries.model_data(req.experiment_id, req.iteration)
+
+
+def models(engine: Engine, call: Call, req: ModelsRequest) -> ModelsReply:
+    return ModelsReply(models=engine.models.listing(req.name))
+
+
+#: The handler of one endpoint: the engine, the call and the decoded request in; the reply out, or ``None``
+#: when the query was parked.
+Handler = Callable[[Engine, Call, Any], BaseModel | bytes | None]
+
+#: Every endpoint's handler (a test checks that it binds every endpoint of :data:`schemas.endpoints.ENDPOINTS`).
+HANDLERS: dict[Endpoint[Any, Any], Handler] = {
+    SUBMIT: submit, STATUS: status, TRIALS: trials, CANCEL: cancel, WORKERS: workers, LEASE: lease, RENEW: renew,
+    COMPLETE: complete, TRIAL_DATA: trial_data, MODEL_DATA: model_data, MODELS: models,
+}

@@ -2,10 +2,10 @@
 
 Where it sits: the engine (:mod:`orchestrator.server.engine`) answers the hot paths of the loop from
 here without scanning SQLite: which experiment a free worker serves next (step 3), whether a batch
-is complete (step 5), which leases are overdue. :class:`Index` mirrors the database: the engine
-changes both through one function per kind of change, and :meth:`Index.rebuild` builds it afresh
-from the :class:`~orchestrator.server.store.Store` at start-up and after any unexpected error (a rolled
-back SAVEPOINT leaves the database right, the index perhaps not).
+is complete (step 5), which leases are overdue. :class:`Index` mirrors the database: the ledger
+(:mod:`orchestrator.server.ledger`) changes both through one function per kind of change, and
+:meth:`Index.rebuild` builds it afresh from the :class:`~orchestrator.server.store.Store` at start-up and
+after any unexpected error (a rolled back SAVEPOINT leaves the database right, the index perhaps not).
 
 :class:`Presence` (which workers hold a liveliness token, and what each said it is) is not derived
 from the database, so it survives a rebuild. :class:`Census` is the one count of alive and busy
@@ -19,7 +19,7 @@ from collections.abc import Callable, Mapping
 from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field, replace
 
-from orchestrator.server import scheduler
+from orchestrator.server import codec, scheduler
 from orchestrator.server.store import JobRow, Store
 from schemas.messages import TrialResult, WorkerDescriptor
 from schemas.specs import Budget, ExperimentSpec
@@ -131,7 +131,7 @@ class Index:
         """
         idx = cls()
         for row in store.experiments("running"):
-            idx.specs[row.id] = (ExperimentSpec.model_validate_json(row.spec), row.seq)
+            idx.specs[row.id] = (codec.experiment_spec(row), row.seq)  # parsed once, kept parsed
             agg = store.trial_aggregates(row.id)
             best = None if agg.best_cost is None or agg.best_trial is None else (agg.best_cost, agg.best_trial)
             idx.stats[row.id] = Stats(
@@ -202,9 +202,6 @@ class Index:
         live = self.leases.pop(lease_id, None) if lease_id else None
         if live is not None:
             self.running[live.experiment_id] -= 1
-
-    def leases_of(self, worker_id: str) -> list[str]:
-        return [lid for lid, live in self.leases.items() if live.worker_id == worker_id]
 
     def overdue(self, now: float) -> list[str]:
         return [lid for lid, live in self.leases.items() if scheduler.lease_expired(live.deadline, now)]

@@ -18,11 +18,18 @@ Versions:
    ``experiments.owner``: the identity that submitted it; a cancel from another identity is refused.
    ``workers.identity``: the identity that registered a worker id; another identity's lease under that
    id is refused, and its liveliness token under another identity is not heeded.
+5. ``experiments.max_trials``: the spec's trial budget, so that ``gplab status`` reads it without parsing
+   every experiment's spec; filled for the experiments already stored (``0`` where a stored spec no longer
+   validates, as ``gplab status`` showed it before). A migration step is an SQL statement or, where SQL
+   cannot compute it, a function of the connection (:func:`_fill_max_trials`).
 """
 
 from __future__ import annotations
 
 import sqlite3
+from collections.abc import Callable
+
+from orchestrator.server.codec import max_trials_of
 
 #: The version-1 tables (later versions add to them through :data:`MIGRATIONS`).
 SCHEMA = """
@@ -62,8 +69,18 @@ CREATE TABLE IF NOT EXISTS workers (
 """
 
 
-#: ``(version reached, statements)`` in order.
-MIGRATIONS: list[tuple[int, list[str]]] = [
+
+def _fill_max_trials(db: sqlite3.Connection) -> None:
+    """Version 5: each stored experiment's trial budget, read from its spec once."""
+    rows = db.execute("SELECT id, spec FROM experiments").fetchall()
+    db.executemany("UPDATE experiments SET max_trials=? WHERE id=?", [(max_trials_of(spec), i) for i, spec in rows])
+
+
+#: One step of a migration: an SQL statement, or a function of the connection (in the same transaction).
+Step = str | Callable[[sqlite3.Connection], None]
+
+#: ``(version reached, steps)`` in order.
+MIGRATIONS: list[tuple[int, list[Step]]] = [
     (2, ["ALTER TABLE experiments ADD COLUMN request_id TEXT",
          "CREATE UNIQUE INDEX IF NOT EXISTS experiments_request ON experiments (request_id)",
          "ALTER TABLE trials ADD COLUMN mcap_size INTEGER",
@@ -77,6 +94,7 @@ MIGRATIONS: list[tuple[int, list[str]]] = [
          " created_at REAL NOT NULL)"]),
     (4, ["ALTER TABLE jobs ADD COLUMN holder TEXT", "ALTER TABLE experiments ADD COLUMN owner TEXT",
          "ALTER TABLE workers ADD COLUMN identity TEXT"]),
+    (5, ["ALTER TABLE experiments ADD COLUMN max_trials INTEGER NOT NULL DEFAULT 0", _fill_max_trials]),
 ]
 #: The version this code reads and writes.
 STORE_VERSION = MIGRATIONS[-1][0]
@@ -97,13 +115,16 @@ def migrate(db: sqlite3.Connection, name: str = "database") -> int:
         found = int(row[0])
     if found > STORE_VERSION:
         raise RuntimeError(f"{name}: store version {found} is newer than this orchestrator's ({STORE_VERSION})")
-    for version, statements in MIGRATIONS:
+    for version, steps in MIGRATIONS:
         if version <= found:
             continue
         db.execute("BEGIN IMMEDIATE")
         try:
-            for statement in statements:
-                db.execute(statement)
+            for step in steps:
+                if isinstance(step, str):
+                    db.execute(step)
+                else:
+                    step(db)
             db.execute("UPDATE meta SET value=? WHERE key='version'", (str(version),))
         except BaseException:
             db.execute("ROLLBACK")

@@ -17,10 +17,9 @@ experiment, since later experiments may be pinned to it.
 
 from __future__ import annotations
 
-import base64
-import binascii
 import hashlib
 
+from orchestrator.server import codec
 from orchestrator.server.artifacts import ArtifactStore
 from orchestrator.server.store import ModelPinRow, NamedModelRow, Store
 from schemas.errors import ConflictError, NotFoundError, SpecError, TooLargeError
@@ -145,10 +144,7 @@ def checked_model(artifacts: ArtifactStore, exp_id: str, iteration: int,
     """
     data: bytes | None = None
     if p.model_b64 is not None:
-        try:
-            data = base64.b64decode(p.model_b64, validate=True)
-        except (binascii.Error, ValueError):
-            raise SpecError("proposal.model_b64: not valid base64") from None
+        data = codec.decode_b64(p.model_b64, "proposal.model_b64")
         if len(data) > artifacts.max_model_bytes:
             raise TooLargeError(f"proposal.model_b64: a model artifact of {len(data)} bytes exceeds the bound "
                                 f"of {artifacts.max_model_bytes}")

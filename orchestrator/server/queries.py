@@ -5,19 +5,24 @@ endpoints answer from here (``gplab status/watch/workers`` and the SDK), and so 
 it builds a learn job (step 5 of the loop: the experiment's trial records). Every read goes to the
 :class:`~orchestrator.server.store.Store` or the :class:`~orchestrator.server.artifacts.ArtifactStore`;
 nothing here changes state. Who is alive and busy comes in as a
-:class:`~orchestrator.server.index.Census` (the engine's in-memory view).
+:class:`~orchestrator.server.index.Census` (the engine's in-memory view). Stored rows are parsed by the
+row codec (:mod:`orchestrator.server.codec`); a running experiment's spec comes parsed from the index,
+and a status reads the trial budget from its column, parsing no spec.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from pydantic import ValidationError
 
+from orchestrator.server import codec
 from orchestrator.server.artifacts import ArtifactStore
 from orchestrator.server.index import Census
-from orchestrator.server.store import ExperimentRow, Store, TrialRow, WorkerRow
-from schemas.errors import NotFoundError, UnreadableError
-from schemas.messages import ExperimentStatus, Proposal, TrialRecord, TrialResult, WorkerDescriptor, WorkerStatus
-from schemas.specs import ExperimentSpec, TrialSpec, format_validation_error
+from orchestrator.server.store import ExperimentRow, Store, WorkerRow
+from schemas.errors import NotFoundError
+from schemas.messages import ExperimentStatus, Proposal, TrialRecord, WorkerStatus
+from schemas.specs import ExperimentSpec
 
 
 class Queries:
@@ -26,11 +31,15 @@ class Queries:
     Args:
         store: The database.
         artifacts: The trial files.
+        running_spec: The parsed spec of a running experiment, ``None`` for one that is not running (its
+            row is parsed then); default: every spec is parsed from its row.
     """
 
-    def __init__(self, store: Store, artifacts: ArtifactStore) -> None:
+    def __init__(self, store: Store, artifacts: ArtifactStore,
+                 running_spec: Callable[[str], ExperimentSpec | None] | None = None) -> None:
         self.store = store
         self.artifacts = artifacts
+        self.running_spec = running_spec or (lambda exp_id: None)
 
     def experiment(self, exp_id: str) -> ExperimentRow:
         """The experiment's row.
@@ -53,17 +62,13 @@ class Queries:
         return [self._status(r) for r in rows]
 
     def _status(self, r: ExperimentRow) -> ExperimentStatus:
-        try:
-            max_trials = ExperimentSpec.model_validate_json(r.spec).budget.max_trials
-        except ValidationError:  # a quarantined experiment: its status is still readable
-            max_trials = 0
         counts = self.store.trial_counts(r.id)
         agg = self.store.trial_aggregates(r.id)
         return ExperimentStatus(
             experiment_id=r.id, name=r.name, state=r.state,
             robot=r.robot, algorithm=r.algorithm, trials_done=counts.get("done", 0),
             trials_failed=counts.get("failed", 0), trials_running=counts.get("running", 0),
-            trials_queued=counts.get("queued", 0), max_trials=max_trials,
+            trials_queued=counts.get("queued", 0), max_trials=r.max_trials,
             iteration=r.iteration, best_cost=agg.best_cost, best_trial=agg.best_trial,
             any_success=agg.any_success, interaction_s=agg.interaction_s, created_at=r.created_at,
             finished_at=r.finished_at, reason=r.reason, data_dir=str(self.artifacts.experiment_dir(r.id)),
@@ -78,36 +83,34 @@ class Queries:
         """
         row = self.experiment(exp_id)
         try:
-            records = [_trial_record(r) for r in self.store.trials(exp_id) if r.idx >= since]
+            records = [codec.trial_record(r) for r in self.store.trials(exp_id) if r.idx >= since]
             if any(t.spec.variant is not None for t in records):  # say what each trial's robot variant changes
-                spec = ExperimentSpec.model_validate_json(row.spec)
+                spec = self.running_spec(exp_id) or codec.experiment_spec(row)
                 records = [t.model_copy(update={"variant_overrides": spec.variant_overrides(t.spec.variant)})
                            for t in records]
             return records
         except ValidationError as e:
-            raise UnreadableError(f"the stored trials of {exp_id} cannot be read: "
-                                  f"{format_validation_error(e).replace(chr(10), '; ')}") from None
+            raise codec.unreadable("trials", exp_id, e) from None
 
     def unreadable(self, exp_id: str) -> str | None:
         """Why the stored rows of an experiment cannot be read (spec, trials, proposals), or ``None``."""
         row = self.experiment(exp_id)
         try:
-            ExperimentSpec.model_validate_json(row.spec)
+            codec.experiment_spec(row)
             for t in self.store.trials(exp_id):
-                _trial_record(t)
+                codec.trial_record(t)
             for p in self.store.proposals(exp_id):
-                Proposal.model_validate_json(p.body)
+                codec.proposal(p)
         except ValidationError as e:
-            return format_validation_error(e).replace("\n", "; ")
+            return codec.reason(e)
         return None
 
     def proposals(self, exp_id: str) -> list[Proposal]:
         """The learner's proposals for the experiment, in iteration order."""
         try:
-            return [Proposal.model_validate_json(r.body) for r in self.store.proposals(exp_id)]
+            return [codec.proposal(r) for r in self.store.proposals(exp_id)]
         except ValidationError as e:
-            raise UnreadableError(f"the stored proposals of {exp_id} cannot be read: "
-                                  f"{format_validation_error(e).replace(chr(10), '; ')}") from None
+            raise codec.unreadable("proposals", exp_id, e) from None
 
     def trial_data(self, exp_id: str, index: int) -> bytes:
         """One trial's MCAP file.
@@ -132,15 +135,7 @@ class Queries:
         return [_worker_status(r, census) for r in self.store.workers()]
 
 
-def _trial_record(r: TrialRow) -> TrialRecord:
-    return TrialRecord(index=r.idx, state=r.state,
-                       spec=TrialSpec.model_validate_json(r.spec),
-                       result=TrialResult.model_validate_json(r.result) if r.result else None,
-                       attempts=r.attempts, worker_id=r.worker_id, mcap_path=r.mcap_path,
-                       failure_reason=r.failure_reason)
-
-
 def _worker_status(r: WorkerRow, census: Census) -> WorkerStatus:
-    return WorkerStatus(descriptor=WorkerDescriptor.model_validate_json(r.descriptor), alive=census.is_alive(r.id),
+    return WorkerStatus(descriptor=codec.descriptor(r), alive=census.is_alive(r.id),
                         busy=census.is_busy(r.id), leases=census.leases_of(r.id), last_seen=r.last_seen,
                         jobs_done=r.jobs_done)

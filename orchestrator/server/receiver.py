@@ -11,7 +11,6 @@ it always gives: this stage only moves work off the engine thread.
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import logging
 import queue
@@ -22,6 +21,7 @@ from typing import Any
 import zenoh
 from pydantic import BaseModel
 
+from orchestrator.server import codec
 from orchestrator.server.artifacts import ArtifactStore, Incoming
 from schemas.endpoints import COMPLETE, encode
 from schemas.messages import Completion, ErrorReply
@@ -119,7 +119,7 @@ class FileReceiver:
                 if req.mcap_b64 is None:
                     ready.append((q, Prepared(q, req, None)))
                     continue
-                data = base64.b64decode(req.mcap_b64, validate=True)
+                data = codec.decode_b64(req.mcap_b64, "mcap_b64")
                 if len(data) > self.artifacts.max_bytes:
                     raise ValueError("too large")
             except Exception:

@@ -1,44 +1,60 @@
-"""The engine's worker registry: liveliness, worker rows and the identity that owns each worker id.
+"""The worker registry: liveliness, worker rows, and who may act under a worker id and on a lease.
 
-Where it sits: :class:`~orchestrator.server.engine.Engine` inherits these transitions. The daemon calls
-:meth:`WorkerRegistry.worker_alive` and :meth:`WorkerRegistry.worker_lost` when a worker's liveliness token
-appears or goes (step 3 of the loop: a lost worker's leases are requeued), and
-:meth:`WorkerRegistry.expire_workers` on its timer; a lease request registers its worker's descriptor
-(``_see_worker``). The first bus identity to lease under a worker id owns it: a token or a lease under
-another identity is not heeded and is counted. The presence itself (who is alive, their descriptors) is
-:class:`~orchestrator.server.index.Presence`, in memory; the rows are in the store.
+Where it sits: the engine (:mod:`orchestrator.server.engine`) holds one. The daemon's liveliness changes
+reach :meth:`WorkerRegistry.worker_alive` and :meth:`WorkerRegistry.worker_lost` through the engine (step 3
+of the loop): a lost worker's leases are *returned*, and the engine fails each one's attempt (requeued while
+attempts remain); :meth:`WorkerRegistry.expire_workers` runs on the daemon's timer; a lease request
+registers its worker's descriptor (:meth:`WorkerRegistry.see`). The presence itself (who is alive, their
+descriptors, the identity that registered each worker id) is :class:`~orchestrator.server.index.Presence`,
+in memory; the rows are in the store.
+
+Identities. A worker leases, renews and completes on ``gplab/<lab>/orch/<endpoint>/<identity>``
+(:func:`schemas.keys.orch_as`), where ``<identity>`` is its certificate's CN or its ``usrpwd`` user
+(``anonymous`` without credentials); the daemon reads it from the key (:mod:`orchestrator.server.callers`).
+A query carries no verified sender: the lab's access rules (``gplab acl``) stop one identity from querying
+another's key, and the records here make the key mean something. The first identity to lease under a
+worker id owns it: a lease or a liveliness token under another identity is refused or not heeded, and
+counted. The identity that took each lease is recorded in its job's row (``jobs.holder``, so it survives
+a restart) and :meth:`WorkerRegistry.check_holder` refuses a renewal or completion from any other
+identity before anything changes (so the holder's own completion still counts). A lease taken before
+the store had that column (version 4) is bound by its first accepted renewal or completion.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
-from orchestrator.server.index import Census, Index, Presence
+from orchestrator.server import codec
+from orchestrator.server.index import Census, LiveLease, Presence
 from orchestrator.server.limits import Limits
-from orchestrator.server.store import JobRow, Store
-from schemas.errors import BusyError, ForbiddenError
+from orchestrator.server.store import Store
+from schemas.errors import BusyError, ForbiddenError, StaleLeaseError
 from schemas.messages import WorkerDescriptor
 
 
 class WorkerRegistry:
-    """Worker presence and identities over the engine's store, index and limits (a mixin of the engine)."""
+    """Worker presence and identities over one database.
 
-    store: Store
-    index: Index
-    presence: Presence
-    limits: Limits
-    clock: Callable[[], float]
-    #: Renewals, completions and leases refused because another bus identity took the lease or the worker id.
-    refused_identity: int
-    #: Liveliness tokens not heeded: under another identity than the one that registered the worker id.
-    ignored_tokens: int
+    Args:
+        store: The database (the engine groups the calls in its transactions).
+        limits: The bounds on worker rows and their time to live.
+        clock: Wall-clock seconds (last seen).
+        presence: Who is alive, as reloaded at start-up (:func:`orchestrator.server.startup.resume`).
+    """
 
-    #: The engine's: fail (or requeue) one attempt of a job.
-    _fail_attempt: Callable[[JobRow, str, bool], None]
+    def __init__(self, store: Store, limits: Limits, clock: Callable[[], float], presence: Presence) -> None:
+        self.store = store
+        self.limits = limits
+        self.clock = clock
+        self.presence = presence
+        #: Renewals, completions and leases refused because another bus identity took the lease or the worker id.
+        self.refused_identity = 0
+        #: Liveliness tokens not heeded: under another identity than the one that registered the worker id.
+        self.ignored_tokens = 0
 
-    def census(self) -> Census:
-        """Who is alive and busy now: the one count behind ``workers``, the lab rows and a learn job's parallelism."""
-        return self.presence.census(self.index.leases)
+    def census(self, leases: Mapping[str, LiveLease]) -> Census:
+        """Who is alive and busy now, holding ``leases`` (the index's live leases)."""
+        return self.presence.census(leases)
 
     def worker_alive(self, worker_id: str, identity: str | None = None) -> None:
         """A worker's liveliness token appeared (under ``identity``'s key: heeded only if that identity
@@ -47,18 +63,14 @@ class WorkerRegistry:
             return
         self._set_alive(worker_id, True)
 
-    def worker_lost(self, worker_id: str, identity: str | None = None) -> int:
-        """Requeue every lease of a worker whose liveliness token disappeared; returns how many. A token
-        under another identity than the one that registered the worker id is not heeded (0)."""
+    def worker_lost(self, worker_id: str, identity: str | None, leases: Mapping[str, LiveLease]) -> list[str]:
+        """A worker's liveliness token disappeared: the ids of its ``leases`` (the index's live leases), for the
+        caller to fail and requeue. None for a token under another identity than the one that registered the
+        worker id: it is not heeded."""
         if self._foreign_token(worker_id, identity):
-            return 0
+            return []
         self._set_alive(worker_id, False)
-        lost = self.index.leases_of(worker_id)
-        for lid in lost:
-            job = self.store.job_by_lease(lid)
-            assert job is not None
-            self._fail_attempt(job, f"worker {worker_id} was lost", True)  # retryable
-        return len(lost)
+        return [lid for lid, live in leases.items() if live.worker_id == worker_id]
 
     def expire_workers(self) -> int:
         """Forget worker rows that are not alive and were not seen for ``limits.worker_ttl_s``; returns how many."""
@@ -70,7 +82,7 @@ class WorkerRegistry:
             self.presence.identities.pop(wid, None)
         return len(gone)
 
-    def _see_worker(self, w: WorkerDescriptor, now: float, identity: str | None = None) -> None:
+    def see(self, w: WorkerDescriptor, now: float, identity: str | None = None) -> None:
         """Register a worker's descriptor; the first identity to lease under a worker id owns that id.
 
         Raises:
@@ -86,10 +98,24 @@ class WorkerRegistry:
             raise BusyError(f"{len(self.presence.descriptors)} workers are registered, the bound of this lab "
                             "(--max-workers)")
         if self.presence.see(w) or (identity is not None and bound is None):
-            self.store.upsert_worker(w.worker_id, w.model_dump_json(), w.worker_id in self.presence.alive, now,
+            self.store.upsert_worker(w.worker_id, codec.descriptor_json(w), w.worker_id in self.presence.alive, now,
                                      identity)
             if identity is not None:
                 self.presence.identities[w.worker_id] = identity
+
+    def check_holder(self, holder: str | None, identity: str, lease_id: str, what: str) -> None:
+        """Refuse (and count) a renewal or completion (``what``) by ``identity`` of a lease that ``holder`` took.
+
+        ``holder`` ``None``: the lease was taken before identities were recorded, or in-process; allowed.
+
+        Raises:
+            StaleLeaseError: another identity took the lease; the caller changes nothing.
+        """
+        if holder is not None and holder != identity:
+            self.refused_identity += 1
+            raise StaleLeaseError(f"lease {lease_id} was taken by identity {holder!r}, not {identity!r}: its {what} "
+                                  "is refused and nothing changed (each identity renews and completes its own leases "
+                                  "only)")
 
     def _foreign_token(self, worker_id: str, identity: str | None) -> bool:
         """A liveliness token for ``worker_id`` under an identity that did not register it (counted)."""

@@ -52,6 +52,7 @@ class ExperimentRow:
     reason: str | None
     request_id: str | None = None
     owner: str | None = None  # the bus identity that submitted it (None: before version 4, or in-process)
+    max_trials: int = 0  # the spec's trial budget (``gplab status`` reads it here; 0: a stored spec unreadable)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "strategy_stop", bool(self.strategy_stop))  # stored as 0 / 1
@@ -227,11 +228,11 @@ class Store:
 
     def insert_experiment(self, exp_id: str, seq: int, name: str, spec_json: str, robot: str,
                           algorithm: str, priority: int, now: float, request_id: str | None = None,
-                          owner: str | None = None) -> None:
+                          owner: str | None = None, max_trials: int = 0) -> None:
         self.db.execute(
             "INSERT INTO experiments (id, seq, name, spec, robot, algorithm, priority, state, created_at, request_id,"
-            " owner) VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?, ?, ?)",
-            (exp_id, seq, name, spec_json, robot, algorithm, priority, now, request_id, owner),
+            " owner, max_trials) VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?, ?, ?, ?)",
+            (exp_id, seq, name, spec_json, robot, algorithm, priority, now, request_id, owner, max_trials),
         )
 
     def experiment_by_request(self, request_id: str) -> ExperimentRow | None:

@@ -13,6 +13,7 @@ import pytest
 
 from orchestrator.client.bus import Client, wait_ready
 from orchestrator.server.daemon import Orchestrator
+from orchestrator.server.handlers import HANDLERS
 from schemas.endpoints import CANCEL, COMPLETE, ENDPOINTS, LEASE, RENEW, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS
 from schemas.errors import ConflictError, NotFoundError, SpecError, StaleLeaseError
 from schemas.messages import (
@@ -51,9 +52,8 @@ def daemon(tmp_path: Path, endpoint: str) -> Iterator[tuple[Orchestrator, Client
         sys.setswitchinterval(switch)
 
 
-def test_every_endpoint_has_one_handler(daemon: tuple[Orchestrator, Client]) -> None:
-    orch, _ = daemon
-    assert set(orch._handlers) == set(ENDPOINTS)
+def test_every_endpoint_has_one_handler() -> None:
+    assert set(HANDLERS) == set(ENDPOINTS.values())
 
 
 def test_the_loop_through_every_endpoint(daemon: tuple[Orchestrator, Client]) -> None:

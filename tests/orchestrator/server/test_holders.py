@@ -68,7 +68,7 @@ def test_a_lease_is_renewed_and_completed_by_the_identity_that_took_it_only(tmp_
         tx(e, e.renew, renew, "w2")
     with pytest.raises(StaleLeaseError, match="'w1', not 'mallory': its completion is refused"):
         tx(e, e.complete, done(lease), None, "mallory")
-    assert e.refused_identity == 2 and e.status(exp)[0].trials_done == 0
+    assert e.workers.refused_identity == 2 and e.status(exp)[0].trials_done == 0
     tx(e, e.renew, renew, "w1")
     assert tx(e, e.complete, done(lease), None, "w1").accepted  # the holder's own result still counts
     assert e.status(exp)[0].trials_done == 1
@@ -142,7 +142,7 @@ def test_a_worker_id_is_the_first_leasing_identity_s_and_other_tokens_for_it_are
         tx(e, e.lease, LeaseRequest(worker=SIM), "w2")
     # w2 declares a token under its own name for w1's worker and drops it: w1's lease stays
     e.worker_alive(SIM.worker_id, "w2")
-    assert tx(e, e.worker_lost, SIM.worker_id, "w2") == 0 and e.ignored_tokens == 2
+    assert tx(e, e.worker_lost, SIM.worker_id, "w2") == 0 and e.workers.ignored_tokens == 2
     assert SIM.worker_id in e.census().alive and lease.lease_id in e.index.leases
     e.store.close()
     e2 = open_engine(tmp_path, clock)  # the binding is in the database

@@ -16,7 +16,7 @@ SIM3 = WorkerDescriptor(worker_id="sim-3", role="sim", robot="cartpole")
 
 def assert_mirrors_the_database(e: Engine) -> None:
     """The incrementally maintained index equals one rebuilt from SQLite, part by part."""
-    live, fresh = e.index.snapshot(), e.rebuilt_index().snapshot()
+    live, fresh = e.index.snapshot(), e.ledger.rebuilt_index().snapshot()
     for part in live:
         assert live[part] == fresh[part], part
 

@@ -47,7 +47,7 @@ def test_worker_rows_are_bounded_and_stale_ones_expire(tmp_path: Path) -> None:
         tx(e, e.lease, LeaseRequest(worker=made_up))
     for k in range(1000):  # a flood of liveliness tokens does not grow the presence set past the bound
         tx(e, e.worker_alive, f"token-{k}")
-    assert len(e.presence.alive) <= 2
+    assert len(e.workers.presence.alive) <= 2
     clock.t += 101.0
     assert tx(e, e.expire_workers) == 2  # neither alive nor seen for the ttl: forgotten
     assert e.store.workers() == []

@@ -21,11 +21,12 @@ from orchestrator.server.store import (
     TrialRow,
     WorkerRow,
 )
+from tests.conftest import make_spec
 
-#: The on-disk format (store version 4): changing a column needs a migration and a new version.
+#: The on-disk format (store version 5): changing a column needs a migration and a new version.
 COLUMNS = {
     "experiments": ("id", "seq", "name", "spec", "robot", "algorithm", "priority", "state", "iteration",
-                    "strategy_stop", "created_at", "finished_at", "reason", "request_id", "owner"),
+                    "strategy_stop", "created_at", "finished_at", "reason", "request_id", "owner", "max_trials"),
     "trials": ("experiment_id", "idx", "state", "spec", "iteration", "result", "attempts", "worker_id", "mcap_path",
                "failure_reason", "total_cost", "success", "interaction_s", "mcap_size", "mcap_sha256"),
     "jobs": ("id", "experiment_id", "kind", "capability", "trial_idx", "iteration", "state", "attempt", "lease_id",
@@ -48,7 +49,7 @@ def columns(db: sqlite3.Connection, table: str) -> tuple[str, ...]:
 
 def test_the_on_disk_format_is_unchanged_and_each_row_type_names_its_columns(tmp_path: Path) -> None:
     s = Store(tmp_path / "gplab.db")
-    assert STORE_VERSION == 4 and s.version == 1  # a new database starts at 1 and migrates
+    assert STORE_VERSION == 5 and s.version == 1  # a new database starts at 1 and migrates
     tables = {str(r[0]) for r in s.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert tables - {"sqlite_sequence"} == set(COLUMNS)
     for table, cols in COLUMNS.items():
@@ -159,3 +160,55 @@ def test_a_version_2_database_gains_the_named_model_tables(tmp_path: Path) -> No
     assert s.named_model("nope") is None and s.pin("v2-0001-abc") is None
     s.close()
     assert Store(path).version == STORE_VERSION
+
+
+def test_a_version_4_database_gains_each_experiments_trial_budget(tmp_path: Path) -> None:
+    """A database an orchestrator of store version 4 wrote (its schema: version 1 and the migrations to 4)
+    opens at version 5 with ``max_trials`` filled from each stored spec, 0 where a spec no longer validates;
+    ``gplab status`` then reads the budget without parsing a spec."""
+    path = tmp_path / "gplab.db"
+    db = sqlite3.connect(str(path))
+    db.executescript(SCHEMA)
+    db.execute("INSERT INTO meta VALUES ('version', '4')")
+    for version, steps in MIGRATIONS:
+        if version <= 4:
+            for step in steps:
+                assert isinstance(step, str)  # versions 2-4 were plain SQL
+                db.execute(step)
+    assert "max_trials" not in columns(db, "experiments")
+    good = make_spec(name="v4", budget={"max_trials": 7})
+    db.execute("INSERT INTO experiments (id, seq, name, spec, robot, algorithm, priority, state, created_at) VALUES"
+               " ('v4-0001-abc', 1, 'v4', ?, 'cartpole', 'random', 0, 'running', 1.0)", (good.model_dump_json(),))
+    db.execute("INSERT INTO experiments (id, seq, name, spec, robot, algorithm, priority, state, created_at) VALUES"
+               " ('v4-0002-def', 2, 'bad', '{\"robot\": \"toaster\"}', 'toaster', 'bo', 0, 'done', 1.0)")
+    db.commit()
+    db.close()
+    s = Store(path)
+    assert s.version == 4 and columns(s.db, "experiments") == COLUMNS["experiments"]
+    assert [(r.id, r.max_trials) for r in s.experiments()] == [("v4-0001-abc", 7), ("v4-0002-def", 0)]
+    with s.transaction():
+        s.insert_experiment("new-0003-abc", 3, "new", "{}", "cartpole", "bo", 0, 2.0, max_trials=3)
+    assert s.experiment("new-0003-abc").max_trials == 3  # type: ignore[union-attr]
+    s.close()
+    assert Store(path).version == STORE_VERSION
+
+
+def test_a_status_reads_the_trial_budget_from_its_column_and_parses_no_spec(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    from orchestrator.server.artifacts import ArtifactStore
+    from orchestrator.server.queries import Queries
+    from schemas.specs import ExperimentSpec
+
+    s = Store(tmp_path / "gplab.db")
+    spec = make_spec(budget={"max_trials": 5})
+    with s.transaction():
+        s.insert_experiment("e-0001-abc", 1, "e", spec.model_dump_json(), "cartpole", "random", 0, 1.0,
+                            max_trials=spec.budget.max_trials)
+
+    def refuse(*_: object, **__: object) -> ExperimentSpec:
+        raise AssertionError("a status parsed a stored spec")
+
+    monkeypatch.setattr(ExperimentSpec, "model_validate_json", refuse)
+    (st,) = Queries(s, ArtifactStore(tmp_path)).status()
+    assert st.max_trials == 5 and st.state == "running"
+    s.close()
