@@ -13,6 +13,7 @@ never costs a trial its result).
 from __future__ import annotations
 
 import math
+import re
 from typing import Annotated, Any
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, StringConstraints
@@ -26,6 +27,22 @@ MAX_TEXT = 4096
 MAX_JSON_DEPTH = 16
 #: Most numbers and strings in one free-form JSON value.
 MAX_JSON_ITEMS = 2_000_000
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+def check_name(value: str, what: str = "name") -> str:
+    """Return ``value`` if it is a safe key chunk (letters, digits, ``_.-``, at most 64), else raise.
+
+    The names that become a chunk of a Zenoh key (:mod:`schemas.keys`) or of a path: a lab, an identity, a
+    worker or experiment id, a model name.
+    """
+    if not _NAME.match(value):
+        raise ValueError(
+            f"{what} {value!r} is not allowed: use 1-64 letters, digits, '_', '.', '-', "
+            "starting with a letter or digit"
+        )
+    return value
 
 
 class Model(BaseModel):

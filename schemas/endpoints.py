@@ -3,9 +3,11 @@
 Where it sits: every request/reply on the bus (steps 1, 3-6 of the loop). The daemon dispatches a
 query through :data:`ENDPOINTS` (decode the request, run the handler, :func:`encode` the reply); the
 client layer (:func:`orchestrator.client.bus.call`) sends a typed request to an :class:`Endpoint` and
-gets the typed reply back. The key of each endpoint is ``gplab/<lab>/orch/<name>``
-(:func:`schemas.keys.orch`); a test checks that this table and :data:`schemas.keys.ORCH_ENDPOINTS`
-name the same endpoints.
+gets the typed reply back. Each endpoint is named here once: the key space (:mod:`schemas.keys`) takes
+its lists of endpoints from this table (:data:`schemas.keys.ORCH_ENDPOINTS`, and by :attr:`Endpoint.binding`
+the endpoints whose key ends in the caller's identity), the daemon binds a handler to each endpoint
+object, and the access rules name the endpoints a role reads through these objects. The key of each
+endpoint is ``gplab/<lab>/orch/<name>`` (:func:`schemas.keys.orch`).
 
 A refusal travels as an error reply holding an :class:`~schemas.messages.ErrorReply`, never as a
 reply of the endpoint's type.
@@ -16,7 +18,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
@@ -105,6 +107,9 @@ class Endpoint(Generic[Req, Rep]):
         doc: What it does, in a line.
         decoder: Builds the request from its bytes when the plain model validation is not the one
             (the spec's readable multi-line refusal); ``None``: :func:`parse`.
+        binding: ``lease``: an endpoint of a lease, bound to the identity that took it; ``owner``: it acts on
+            an experiment as its owner (the identity that submitted it); either way its key ends in the
+            caller's identity (:func:`schemas.keys.orch_as`). ``None``: answered on its exact key.
     """
 
     name: str
@@ -112,6 +117,7 @@ class Endpoint(Generic[Req, Rep]):
     reply: type[Rep]
     doc: str
     decoder: Callable[[bytes], Req] | None = None
+    binding: Literal["lease", "owner"] | None = None
 
     def decode_request(self, data: bytes) -> Req:
         """The request from its wire bytes; an empty payload is ``{}`` (every field at its default).
@@ -138,19 +144,22 @@ class Endpoint(Generic[Req, Rep]):
 
 
 SUBMIT = Endpoint("submit", SubmitRequest, SubmitReply, "store a spec and start its experiment",
-                  decoder=decode_submit)
+                  decoder=decode_submit, binding="owner")
 STATUS = Endpoint("status", StatusRequest, StatusReply, "one experiment's status, or every experiment's")
 TRIALS = Endpoint("trials", TrialsRequest, TrialsReply, "one experiment's trials and proposals")
-CANCEL = Endpoint("cancel", CancelRequest, StatusReply, "cancel an experiment; answers its final status")
+CANCEL = Endpoint("cancel", CancelRequest, StatusReply, "cancel an experiment; answers its final status",
+                  binding="owner")
 WORKERS = Endpoint("workers", WorkersRequest, WorkersReply, "workers and learners, alive / busy / idle")
-LEASE = Endpoint("lease", LeaseRequest, LeaseReply, "lease the next job (long poll)")
-RENEW = Endpoint("renew", RenewRequest, RenewReply, "renew a lease; tells a worker its job was cancelled")
-COMPLETE = Endpoint("complete", Completion, CompletionReply, "finish a lease (exactly once); may lease the next")
+LEASE = Endpoint("lease", LeaseRequest, LeaseReply, "lease the next job (long poll)", binding="lease")
+RENEW = Endpoint("renew", RenewRequest, RenewReply, "renew a lease; tells a worker its job was cancelled",
+                 binding="lease")
+COMPLETE = Endpoint("complete", Completion, CompletionReply, "finish a lease (exactly once); may lease the next",
+                    binding="lease")
 TRIAL_DATA = Endpoint("trial-data", TrialDataRequest, bytes, "one trial's recorded MCAP file")
 MODEL_DATA = Endpoint("model-data", ModelDataRequest, bytes, "a model artifact a learn iteration stored")
 MODELS = Endpoint("models", ModelsRequest, ModelsReply, "the named models: who holds each, the artifact it names")
 
-#: Every endpoint by name, in the order of :data:`schemas.keys.ORCH_ENDPOINTS`.
+#: Every endpoint by name (the one list of them: :data:`schemas.keys.ORCH_ENDPOINTS` is its names).
 ENDPOINTS: dict[str, Endpoint[Any, Any]] = {
     e.name: e for e in (SUBMIT, STATUS, TRIALS, CANCEL, WORKERS, LEASE, RENEW, COMPLETE, TRIAL_DATA, MODEL_DATA,
                         MODELS)

@@ -33,35 +33,25 @@ gplab/<lab>/events/<experiment_id>          pub/sub    ProgressEvent
 
 from __future__ import annotations
 
-import re
+from schemas.base import check_name as check_name  # the rule of every key chunk (defined below the messages)
+from schemas.endpoints import ENDPOINTS
 
 PREFIX = "gplab"
 DEFAULT_LAB = "default"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
-ORCH_ENDPOINTS = ("submit", "status", "trials", "cancel", "workers", "lease", "renew", "complete",
-                  "trial-data", "model-data", "models")
+#: The name of every orchestrator endpoint, in the order of the endpoint table (:data:`schemas.endpoints.ENDPOINTS`,
+#: where each endpoint is named once).
+ORCH_ENDPOINTS = tuple(ENDPOINTS)
 
 #: The endpoints of a lease: a lease is bound to the identity that took it.
-LEASE_ENDPOINTS = ("lease", "renew", "complete")
+LEASE_ENDPOINTS = tuple(name for name, e in ENDPOINTS.items() if e.binding == "lease")
 #: The endpoints that act on an experiment as its owner: the identity that submits one owns it, only it cancels.
-OWNER_ENDPOINTS = ("submit", "cancel")
+OWNER_ENDPOINTS = tuple(name for name, e in ENDPOINTS.items() if e.binding == "owner")
 #: The endpoints whose key ends in the caller's identity, ``orch/<endpoint>/<identity>``.
 BOUND_ENDPOINTS = LEASE_ENDPOINTS + OWNER_ENDPOINTS
 #: The identity of a caller without credentials (loopback, ``--insecure``); the bare key means it too.
 ANONYMOUS = "anonymous"
-
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
-
-
-def check_name(value: str, what: str = "name") -> str:
-    """Return ``value`` if it is a safe key chunk (letters, digits, ``_.-``, at most 64), else raise."""
-    if not _NAME.match(value):
-        raise ValueError(
-            f"{what} {value!r} is not allowed: use 1-64 letters, digits, '_', '.', '-', "
-            "starting with a letter or digit"
-        )
-    return value
 
 
 def root(lab: str = DEFAULT_LAB) -> str:

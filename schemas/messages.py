@@ -14,9 +14,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, StringConstraints, field_validator
 
-from schemas.base import SCHEMA_VERSION, Ident, Model, Text, finite_json
+from schemas.base import SCHEMA_VERSION, Ident, Model, Text, check_name, finite_json
 from schemas.gpmpc import MAX_MODEL_BYTES
-from schemas.keys import check_name
 from schemas.robots import RobotConfig
 from schemas.specs import ExperimentSpec, TaskConfig, TrialSpec
 

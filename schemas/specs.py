@@ -33,10 +33,9 @@ from schemas.algorithms import (
     BOConfig,
     RandomSearchConfig,
 )
-from schemas.base import Model, finite_json
+from schemas.base import Model, check_name, finite_json
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec, MetaGPMPCConfig
-from schemas.keys import check_name
 from schemas.robots import RobotConfig, robot_info
 
 #: Parameters of the biped's finite-state-machine gait controller (see robots/biped).

@@ -13,7 +13,7 @@ it was written) may do nothing. The roles:
   (``w2`` gets no answer on ``orch/complete/w1``); no puts, subscriptions or queryables. The
   orchestrator binds each lease to the identity that took it and each worker id to the first
   identity that leased under it, and heeds a worker's token only under that identity
-  (:mod:`orchestrator.server.holders`).
+  (:mod:`orchestrator.server.registry`).
 * **users** (``user``): submit and cancel on ``orch/{submit,cancel}/<own identity>`` (the
   orchestrator records who submitted each experiment and refuses anyone else's cancel, so ``bob``
   cannot cancel ``alice``'s), read their lab (``status``, ``trials``, ``trial-data``,
@@ -53,6 +53,7 @@ from typing import Any
 from orchestrator.security import certs
 from orchestrator.security.identities import check_name, check_role
 from schemas import keys
+from schemas.endpoints import MODEL_DATA, MODELS, STATUS, TRIAL_DATA, TRIALS, WORKERS
 
 SERVE = "orch endpoints are the orchestrator's"
 EVENTS = "events are the orchestrator's"
@@ -61,9 +62,9 @@ FOLLOW = "users follow progress events"
 FOLLOWED = "progress events reach users"
 LOOPBACK = "this host (loopback)"
 #: What a worker or a learner reads (beside its own lease keys).
-WORKER_READS = ("trials", "trial-data", "model-data")
+WORKER_READS = tuple(e.name for e in (TRIALS, TRIAL_DATA, MODEL_DATA))
 #: What a user reads (beside submit and cancel on its own keys).
-USER_READS = ("status", "trials", "trial-data", "model-data", "models", "workers")
+USER_READS = tuple(e.name for e in (STATUS, TRIALS, TRIAL_DATA, MODEL_DATA, MODELS, WORKERS))
 WORKING_ROLES = ("worker", "learner")
 #: Every message kind Zenoh's access control knows (1.x).
 MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply", "liveliness_token",

@@ -31,9 +31,9 @@ import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
 
+from schemas.base import check_name
 from schemas.errors import NotFoundError, TooLargeError
 from schemas.gpmpc import MAX_MODEL_BYTES
-from schemas.keys import check_name
 from schemas.messages import MAX_ARTIFACT_BYTES
 
 

@@ -22,10 +22,10 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from orchestrator.server import codec
 from orchestrator.server.artifacts import ArtifactStore
 from orchestrator.server.store import Store
 from schemas.gpmpc import GPMPCPolicySpec
-from schemas.specs import TrialSpec
 
 LOCK_NAME = "orchestrator.lock"
 
@@ -148,7 +148,7 @@ def check(data_dir: Path, sweep: bool = True) -> CheckReport:
                     _check_file(rep, artifacts.trial_path(exp.id, t.idx), t.mcap_size, t.mcap_sha256,
                                 f"trial {t.idx} of {exp.id}")
                 try:
-                    policy = TrialSpec.model_validate_json(t.spec).policy
+                    policy = codec.trial_spec(t).policy
                 except ValidationError:
                     rep.problems.append(f"trial {t.idx} of {exp.id}: its spec cannot be read")
                     continue

@@ -1,6 +1,7 @@
 """The row codec: each stored message written and parsed in one place, each base64 payload decoded in one place.
 
-Where it sits: between the :class:`~orchestrator.server.store.Store` (rows that hold JSON text) and the
+Where it sits: between the :class:`~orchestrator.server.store.Store`'s rows (:mod:`orchestrator.server.rows`,
+which hold JSON text) and the
 rest of the daemon side, which sees only typed messages. The ledger (:mod:`orchestrator.server.ledger`)
 writes a spec, a trial, a result, a proposal through the ``*_json`` functions; the index, the queries,
 the start-up recovery and the migrations read them back through the parsers here, so a stored row has
@@ -18,16 +19,14 @@ from __future__ import annotations
 
 import base64
 import binascii
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pydantic import ValidationError
 
+from orchestrator.server.rows import ExperimentRow, ProposalRow, TrialRow, WorkerRow
 from schemas.errors import SpecError, UnreadableError
 from schemas.messages import Proposal, TrialRecord, TrialResult, WorkerDescriptor
 from schemas.specs import ExperimentSpec, TrialSpec, format_validation_error
-
-if TYPE_CHECKING:  # the store opens through the migrations, which read specs here: the row types for typing only
-    from orchestrator.server.store import ExperimentRow, ProposalRow, TrialRow, WorkerRow
 
 
 def decode_b64(text: str, where: str) -> bytes:

@@ -15,7 +15,7 @@ from pathlib import Path
 from orchestrator.server import scheduler
 from orchestrator.server.index import LEARNER
 from orchestrator.server.ledger import Ledger
-from orchestrator.server.store import JobRow
+from orchestrator.server.rows import JobRow
 from schemas.errors import SpecError
 from schemas.messages import Proposal, TrialResult, TrialState
 

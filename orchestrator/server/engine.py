@@ -34,7 +34,8 @@ from orchestrator.server.limits import Limits
 from orchestrator.server.models import NamedModels, checked_model
 from orchestrator.server.queries import Queries
 from orchestrator.server.registry import WorkerRegistry
-from orchestrator.server.store import JobRow, Store
+from orchestrator.server.rows import JobRow
+from orchestrator.server.store import Store
 from schemas.errors import BusyError, ConflictError, ForbiddenError, SpecError, StaleLeaseError, StorageFullError
 from schemas.messages import (
     Completion,
@@ -308,7 +309,8 @@ class Engine:
         """Check the proposal, store its model artifact (before the commit), then create its trials."""
         p = course.check_proposal(self.ledger, job, c.proposal, self.limits.max_proposal_trials)
         now = self.clock()
-        self.ledger.index.stats[job.experiment_id].seen_by_learner = self.ledger.index.stats[job.experiment_id].created
+        stats = self.ledger.index.stats[job.experiment_id]
+        stats.seen_by_learner = stats.created  # the next learn job sends the trials from here on
         p = self._store_model(job.experiment_id, int(job.iteration or 0), p)
         course.proposal_done(self.ledger, job, p, now)
 

@@ -20,7 +20,8 @@ from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field, replace
 
 from orchestrator.server import codec, scheduler
-from orchestrator.server.store import JobRow, Store
+from orchestrator.server.rows import JobRow
+from orchestrator.server.store import Store
 from schemas.messages import TrialResult, WorkerDescriptor
 from schemas.specs import Budget, ExperimentSpec
 

@@ -18,7 +18,8 @@ from pathlib import Path
 
 from orchestrator.server import codec
 from orchestrator.server.index import Index, LiveLease
-from orchestrator.server.store import JobRow, Store
+from orchestrator.server.rows import JobRow
+from orchestrator.server.store import Store
 from schemas.messages import JobKind, ProgressEvent, Proposal, TrialResult, TrialState
 from schemas.specs import ExperimentSpec, TrialSpec
 

@@ -21,7 +21,8 @@ import hashlib
 
 from orchestrator.server import codec
 from orchestrator.server.artifacts import ArtifactStore
-from orchestrator.server.store import ModelPinRow, NamedModelRow, Store
+from orchestrator.server.rows import ModelPinRow, NamedModelRow
+from orchestrator.server.store import Store
 from schemas.errors import ConflictError, NotFoundError, SpecError, TooLargeError
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.messages import NamedModel, NamedModelRef, Proposal

@@ -19,7 +19,8 @@ from pydantic import ValidationError
 from orchestrator.server import codec
 from orchestrator.server.artifacts import ArtifactStore
 from orchestrator.server.index import Census
-from orchestrator.server.store import ExperimentRow, Store, WorkerRow
+from orchestrator.server.rows import ExperimentRow, WorkerRow
+from orchestrator.server.store import Store
 from schemas.errors import NotFoundError
 from schemas.messages import ExperimentStatus, Proposal, TrialRecord, WorkerStatus
 from schemas.specs import ExperimentSpec

@@ -10,17 +10,17 @@ from pathlib import Path
 import pytest
 
 from orchestrator.server.migrations import MIGRATIONS, SCHEMA, STORE_VERSION
-from orchestrator.server.store import (
+from orchestrator.server.rows import (
     ExperimentRow,
     JobRow,
     ModelPinRow,
     NamedModelRow,
     ProposalRow,
-    Store,
     TrialAggregates,
     TrialRow,
     WorkerRow,
 )
+from orchestrator.server.store import Store
 from tests.conftest import make_spec
 
 #: The on-disk format (store version 5): changing a column needs a migration and a new version.
