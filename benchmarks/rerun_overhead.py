@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT))
 
 from harness import free_port  # noqa: E402
 
-from orchestrator.client.monitor import Monitor  # noqa: E402
+from orchestrator.telemetry.monitor import Monitor  # noqa: E402
 from schemas.messages import RolloutJob  # noqa: E402
 from schemas.robots import CartPoleConfig  # noqa: E402
 from schemas.specs import RandomPolicySpec, TaskConfig, TrialSpec  # noqa: E402

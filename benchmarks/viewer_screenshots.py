@@ -3,7 +3,7 @@
 For one experiment's recordings (every process's ``.rrd`` part under ``<data-dir>/experiments/<id>/rerun``)
 this script serves the Rerun 0.41 web viewer on loopback (``rerun --serve-web``), opens it in headless
 Chromium and saves a PNG of each tab of the experiment's default blueprint
-(:func:`orchestrator.client.blueprint.default_blueprint`), with the time cursor at the end of the
+(:func:`orchestrator.telemetry.blueprint.default_blueprint`), with the time cursor at the end of the
 recording and playback paused.
 
     python benchmarks/viewer_screenshots.py [--data-dir data/demo] [--experiment ID] [--out docs/screenshots]
@@ -46,9 +46,9 @@ sys.path.insert(0, str(ROOT))
 
 from harness import free_port  # noqa: E402
 
-from orchestrator.client.blueprint import tab_blueprints  # noqa: E402
-from orchestrator.client.monitor import APPLICATION_ID, recording_files  # noqa: E402
 from orchestrator.launcher import rerun_binary, stop_group  # noqa: E402
+from orchestrator.telemetry.blueprint import tab_blueprints  # noqa: E402
+from orchestrator.telemetry.monitor import APPLICATION_ID, recording_files  # noqa: E402
 from schemas.specs import ExperimentSpec  # noqa: E402
 
 CHROMIUM_FLAGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",

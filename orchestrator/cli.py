@@ -150,9 +150,9 @@ def run_check(data_dir: Path) -> int:
 
 def run_orchestrator(args: argparse.Namespace) -> int:
     from orchestrator.client.bus import OpenBindError
-    from orchestrator.client.monitor import normalize_url
     from orchestrator.server.check import DataDirBusy
     from orchestrator.server.daemon import Orchestrator
+    from orchestrator.telemetry.monitor import normalize_url
 
     if args.check:
         return run_check(args.data_dir)
@@ -299,8 +299,8 @@ def view_command(data_dir: Path, experiment_id: str) -> list[str]:
     Raises:
         NotFoundError: no recording was saved for it under ``data_dir``.
     """
-    from orchestrator.client.monitor import recording_files, rerun_dir
     from orchestrator.launcher import rerun_binary
+    from orchestrator.telemetry.monitor import recording_files, rerun_dir
 
     files = recording_files(data_dir, experiment_id)
     if not files:

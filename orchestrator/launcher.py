@@ -210,7 +210,7 @@ class Processes:
 
 
 def start_all(args: argparse.Namespace) -> tuple[Processes, str]:
-    from orchestrator.client.monitor import normalize_url
+    from orchestrator.telemetry.monitor import normalize_url
 
     endpoint = args.listen or keys.DEFAULT_ENDPOINT
     data_dir: Path = args.data_dir

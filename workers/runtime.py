@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from orchestrator.client.bus import Client
-from orchestrator.client.monitor import Monitor
+from orchestrator.telemetry.monitor import Monitor
 from schemas import keys
 from schemas.endpoints import COMPLETE, LEASE, MODEL_DATA, RENEW, Endpoint
 from schemas.errors import ConflictError, ForbiddenError, GplabError, StaleLeaseError, UnavailableError

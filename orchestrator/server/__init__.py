@@ -6,6 +6,7 @@
 * :mod:`~orchestrator.server.queries`: reads of the database as messages;
 * :mod:`~orchestrator.server.store`: SQLite, typed rows;
 * :mod:`~orchestrator.server.scheduler`: the pure scheduling rules;
-* :mod:`~orchestrator.server.artifacts`: trial files on disk;
-* :mod:`~orchestrator.server.telemetry`: the orchestrator's rows in each experiment's Rerun recording.
+* :mod:`~orchestrator.server.artifacts`: trial files on disk.
+
+The orchestrator's rows in each experiment's Rerun recording are :mod:`orchestrator.telemetry.lab`.
 """

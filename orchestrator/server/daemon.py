@@ -11,7 +11,7 @@ and answered when work is queued or their wait runs out. A lease is bound to the
 experiment to the one that submitted it (:mod:`orchestrator.server.holders`; the engine records them
 in the database). A malformed request is refused with a readable error; an unexpected error rolls
 back that one request, rebuilds the in-memory index from the database, and the daemon keeps serving.
-Each published event also goes to :class:`~orchestrator.server.telemetry.Telemetry` (the
+Each published event also goes to :class:`~orchestrator.telemetry.lab.Telemetry` (the
 experiment's Rerun recording), which only buffers on this thread and never raises into it.
 """
 
@@ -32,7 +32,6 @@ import zenoh
 from pydantic import BaseModel
 
 from orchestrator.client.bus import check_listen, listen_endpoints, router_config
-from orchestrator.client.monitor import Monitor
 from orchestrator.server.artifacts import ArtifactStore, disk_full
 from orchestrator.server.check import data_dir_lock, recover_incoming
 from orchestrator.server.engine import Engine
@@ -42,7 +41,8 @@ from orchestrator.server.limits import Limits
 from orchestrator.server.receiver import BURST, FileReceiver, Prepared, busy
 from orchestrator.server.receiver import send_reply as _send
 from orchestrator.server.store import Store
-from orchestrator.server.telemetry import Telemetry, warm_up
+from orchestrator.telemetry.lab import Telemetry, warm_up
+from orchestrator.telemetry.monitor import Monitor
 from schemas import keys
 from schemas.endpoints import COMPLETE, ENDPOINTS, encode
 from schemas.errors import GplabError

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.client.blueprint import SIM_TIME, default_blueprint, plan_path, plan_time_path
-from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
+from orchestrator.telemetry.blueprint import SIM_TIME, default_blueprint, plan_path, plan_time_path
+from orchestrator.telemetry.monitor import recording_files
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.specs import RandomPolicySpec, spec_from_data
 from tests.blueprint_check import empty_views

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from orchestrator.client.blueprint import LATENTS, SIM_TIME, default_blueprint
-from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
+from orchestrator.telemetry.blueprint import LATENTS, SIM_TIME, default_blueprint
+from orchestrator.telemetry.monitor import recording_files
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.specs import RandomPolicySpec, spec_from_data
 from tests.blueprint_check import empty_views

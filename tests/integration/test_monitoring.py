@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.client.blueprint import SIM_TIME, TRIAL, default_blueprint
-from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
 from orchestrator.launcher import start_hub, stop_group
+from orchestrator.telemetry.blueprint import SIM_TIME, TRIAL, default_blueprint
+from orchestrator.telemetry.monitor import recording_files
 from schemas.specs import spec_from_data
 from tests.blueprint_check import empty_views, view_count
 from tests.conftest import free_port

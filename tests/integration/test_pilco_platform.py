@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.client.blueprint import DIAGNOSTICS_TABLE, SIM_TIME, default_blueprint, state_path
-from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
+from orchestrator.telemetry.blueprint import DIAGNOSTICS_TABLE, SIM_TIME, default_blueprint, state_path
+from orchestrator.telemetry.monitor import recording_files
 from schemas.specs import PilcoPolicySpec, RandomPolicySpec, spec_from_data
 from tests.blueprint_check import empty_views
 from tests.procs import ProcGroup, wait_ready

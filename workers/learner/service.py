@@ -6,7 +6,7 @@ strategy named by the spec's ``algorithm.kind``, gives it the trial records and 
 artifacts (a named model the experiment starts from, ``job.base_model``) from the orchestrator on
 demand, and completes the lease with the strategy's proposal. A strategy that
 raises becomes a failed, retryable completion carrying the reason. Each proposal's predictions and
-diagnostics also go to the experiment's Rerun recording (:mod:`workers.monitoring.learner`; saved
+diagnostics also go to the experiment's Rerun recording (:mod:`orchestrator.telemetry.learner`; saved
 under ``--data-dir``, live to ``--rerun-url``), best effort; what is drawn is read from the proposal
 alone (for BO, ``predictions["slices"]``, the posterior slices through the incumbent).
 """
@@ -22,7 +22,8 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
-from orchestrator.client.monitor import Monitor, normalize_url, safe_name
+from orchestrator.telemetry.learner import DiagnosticsTable, log_proposal
+from orchestrator.telemetry.monitor import Monitor, normalize_url, safe_name
 from schemas.endpoints import TRIAL_DATA, TRIALS
 from schemas.errors import GplabError
 from schemas.messages import (
@@ -36,7 +37,6 @@ from schemas.messages import (
     WorkerDescriptor,
 )
 from workers.learner.strategies import TrialData, get_strategy
-from workers.monitoring.learner import DiagnosticsTable, log_proposal
 from workers.runtime import (
     JobContext,
     LeaseLoop,

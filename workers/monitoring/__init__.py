@@ -1,7 +1,11 @@
-"""Monitoring of the lab in Rerun (worker side): MuJoCo geometry, trial streams, learner predictions.
+"""Monitoring on the worker side: what reads a simulator or a recorded trial file and hands it to telemetry.
 
-The orchestrator side (sinks, recording layout, blueprint, per-trial telemetry) is in
-:mod:`orchestrator.client.monitor`, :mod:`orchestrator.client.blueprint` and :mod:`orchestrator.server.telemetry`; this
-package holds what needs MuJoCo, torch or MCAP parsing, and the ``gplab replay`` / ``gplab report``
-commands (``python -m workers.monitoring.replay`` / ``.report``).
+The telemetry layer (sinks, recording layout, blueprint, the lab view, learner logging, shapes) is
+:mod:`orchestrator.telemetry`, which needs no MuJoCo or torch; this package holds what does need MuJoCo
+or MCAP parsing:
+
+* :mod:`~workers.monitoring.geometry`: a MuJoCo model's visible geoms and their poses, as arrays;
+* :mod:`~workers.monitoring.sim`: one trial's per-step stream, fed by the rollout (or a replay);
+* :mod:`~workers.monitoring.replay`: ``gplab replay`` (``python -m workers.monitoring.replay``);
+* :mod:`~workers.monitoring.report`: ``gplab report`` (``python -m workers.monitoring.report``).
 """

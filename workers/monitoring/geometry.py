@@ -1,13 +1,11 @@
-"""MuJoCo geometry as Rerun shapes, generic for any MJCF (the robot 3-D view of step 4 of the loop).
+"""MuJoCo geometry read into arrays for the telemetry layer (the robot 3-D view of step 4 of the loop).
 
 Where it sits: the sim worker's trial stream (:mod:`workers.monitoring.sim`) builds a
-:class:`GeomScene` from a robot's ``mujoco.MjModel``. Every visible geom becomes one entity
-``world/robot/<geom>`` holding its shape in the geom's own frame — boxes as ``Boxes3D``, spheres and
-ellipsoids as ``Ellipsoids3D``, capsules as ``Capsules3D``, cylinders as ``Cylinders3D``, planes as
-thin boxes, meshes as ``Mesh3D`` — logged once as static data, and its pose as a ``Transform3D``
-(``translation = data.geom_xpos``, ``mat3x3 = data.geom_xmat``; the entity tree above is the
-identity, so these are world poses). Geoms welded to the world are posed once, statically; the
-others get one pose per logged step, sent as columns. Height fields and SDFs are not drawn.
+:class:`GeomScene` from a robot's ``mujoco.MjModel``. This is the MuJoCo side only: it picks the
+visible geoms (groups 0-2, not transparent; height fields and SDFs are not drawn), reads each one's
+kind, size, colour and mesh into a :class:`~orchestrator.telemetry.shapes.GeomShape` once, and reads
+the geoms' world poses (``data.geom_xpos``, ``data.geom_xmat``) from an ``MjData`` as arrays. Drawing
+them as Rerun shapes and pose columns is :class:`orchestrator.telemetry.shapes.ShapeScene`'s.
 """
 
 from __future__ import annotations
@@ -19,17 +17,17 @@ import numpy as np
 import rerun as rr
 from rerun.chunk import Chunk
 
-from orchestrator.client.blueprint import geom_path
+from orchestrator.telemetry.blueprint import geom_path
+from orchestrator.telemetry.shapes import GeomShape, ShapeKind, ShapeScene
 
 #: MuJoCo's default renderer shows geom groups 0-2; higher groups are usually collision-only.
 VISIBLE_GROUPS = 3
-#: Half extent used for an infinite plane (MJCF ``size="0 0 ..."``), m.
-INFINITE_PLANE = 5.0
-_PLANE_HALF_THICKNESS = 1e-3
-
 _G = mujoco.mjtGeom
-DRAWN = {int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE), int(_G.mjGEOM_ELLIPSOID),
-         int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_BOX), int(_G.mjGEOM_MESH)}
+#: The drawn geom types and their kind of shape.
+DRAWN: dict[int, ShapeKind] = {int(_G.mjGEOM_PLANE): "plane", int(_G.mjGEOM_SPHERE): "sphere",
+                               int(_G.mjGEOM_CAPSULE): "capsule", int(_G.mjGEOM_ELLIPSOID): "ellipsoid",
+                               int(_G.mjGEOM_CYLINDER): "cylinder", int(_G.mjGEOM_BOX): "box",
+                               int(_G.mjGEOM_MESH): "mesh"}
 
 
 @dataclass(frozen=True)
@@ -56,39 +54,24 @@ def _rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
     return out
 
 
-def shape(model: mujoco.MjModel, g: int) -> rr.AsComponents:
-    """The Rerun archetype drawing geom ``g`` in its own frame (centred on the geom's origin).
+def geom_shape(model: mujoco.MjModel, g: int, path: str, static: bool) -> GeomShape:
+    """Geom ``g`` of ``model`` as data: kind, size, colour and, for a mesh, its vertices and faces.
 
     Raises:
         ValueError: for a geom type that is not drawn (height field, SDF).
     """
     t = int(model.geom_type[g])
-    size = np.asarray(model.geom_size[g], dtype=np.float64)
-    color = [_rgba(model, g)]
-    solid = rr.components.FillMode.Solid
-    if t == _G.mjGEOM_BOX:
-        return rr.Boxes3D(half_sizes=[size], colors=color, fill_mode=solid)
-    if t == _G.mjGEOM_PLANE:
-        hx = size[0] if size[0] > 0 else INFINITE_PLANE
-        hy = size[1] if size[1] > 0 else INFINITE_PLANE
-        return rr.Boxes3D(half_sizes=[[hx, hy, _PLANE_HALF_THICKNESS]], centers=[[0, 0, -_PLANE_HALF_THICKNESS]],
-                          colors=color, fill_mode=solid)
-    if t == _G.mjGEOM_SPHERE:
-        return rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], colors=color, fill_mode=solid)
-    if t == _G.mjGEOM_ELLIPSOID:
-        return rr.Ellipsoids3D(half_sizes=[size], colors=color, fill_mode=solid)
-    if t == _G.mjGEOM_CAPSULE:  # MuJoCo: radius size[0], half length size[1] along z, centred
-        return rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[[0, 0, -size[1]]], colors=color)
-    if t == _G.mjGEOM_CYLINDER:
-        return rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], colors=color, fill_mode=solid)
+    if t not in DRAWN:
+        raise ValueError(f"geom {g} of type {t} is not drawn")
+    vertices = faces = None
     if t == _G.mjGEOM_MESH:
         m = int(model.geom_dataid[g])
         v0, nv = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
         f0, nf = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
-        return rr.Mesh3D(vertex_positions=np.asarray(model.mesh_vert[v0:v0 + nv], dtype=np.float32),
-                         triangle_indices=np.asarray(model.mesh_face[f0:f0 + nf], dtype=np.uint32),
-                         albedo_factor=color[0])
-    raise ValueError(f"geom {g} of type {t} is not drawn")
+        vertices = np.asarray(model.mesh_vert[v0:v0 + nv], dtype=np.float32)
+        faces = np.asarray(model.mesh_face[f0:f0 + nf], dtype=np.uint32)
+    return GeomShape(path, DRAWN[t], np.array(model.geom_size[g], dtype=np.float64), _rgba(model, g), static,
+                     vertices, faces)
 
 
 class GeomScene:
@@ -114,7 +97,9 @@ class GeomScene:
             static = int(model.body_weldid[int(model.geom_bodyid[g])]) == 0
             geoms.append(Geom(g, path, t, static))
         self.geoms = geoms
+        self.shapes = ShapeScene([geom_shape(model, gm.index, gm.path, gm.static) for gm in geoms])
         self.dynamic = [gm for gm in geoms if not gm.static]
+        self.geoms_by_index = {gm.index: gm for gm in geoms}
         self._dyn = np.array([gm.index for gm in self.dynamic], dtype=np.int64)
 
     @property
@@ -138,11 +123,7 @@ class GeomScene:
             rec: The stream.
             static_poses: From :meth:`static_poses` (taken when the caller had the data).
         """
-        for gm in self.geoms:
-            rec.log(gm.path, shape(self.model, gm.index), static=True)
-            if gm.index in static_poses:
-                pos, rot = static_poses[gm.index]
-                rec.log(gm.path, rr.Transform3D(translation=pos, mat3x3=rot), static=True)
+        self.shapes.log_static(rec, {self.geoms_by_index[g].path: pose for g, pose in static_poses.items()})
 
     def pose_chunks(self, indexes: list[rr.TimeColumn], positions: np.ndarray, rotations: np.ndarray) -> list[Chunk]:
         """Chunks holding ``(T, G, 3)`` positions and ``(T, G, 3, 3)`` rotations of the moving geoms.
@@ -155,6 +136,4 @@ class GeomScene:
         Returns:
             One chunk per moving geom (send with ``RecordingStream.send_chunks``).
         """
-        return [Chunk.from_columns(gm.path, indexes=indexes,
-                                   columns=rr.Transform3D.columns(translation=positions[:, j], mat3x3=rotations[:, j]))
-                for j, gm in enumerate(self.dynamic)]
+        return self.shapes.pose_chunks(indexes, positions, rotations)

@@ -22,7 +22,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from orchestrator.client.monitor import Monitor, normalize_url
+from orchestrator.telemetry.monitor import Monitor, normalize_url
 from robots.registry import make_robot
 from workers.monitoring.sim import TrialStream
 from workers.recording import RecordedTrial, read_trial_mcap

@@ -33,9 +33,9 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from orchestrator.telemetry.learner import BAND, predicted_trajectory
 from schemas.messages import ExperimentStatus, Proposal, TrialRecord
 from schemas.robots import ROBOTS
-from workers.monitoring.learner import BAND, predicted_trajectory
 from workers.recording import read_trial_mcap
 
 

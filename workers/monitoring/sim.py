@@ -7,7 +7,7 @@ so the live and the replayed trial are logged by the same code.
 
 Speed: the simulation thread only copies a few arrays per step (the moving geoms' poses, the state,
 the action and the cost) into lists. Every ``flush_s`` seconds of wall time, and at the end of the
-trial, the buffered steps go to the process's :class:`~orchestrator.client.monitor.Monitor` as one batch:
+trial, the buffered steps go to the process's :class:`~orchestrator.telemetry.monitor.Monitor` as one batch:
 one column chunk per entity, built once on the monitor's file thread and sent to every sink.
 ``pose_every`` decimates the geometry (every n-th step).
 """
@@ -23,7 +23,7 @@ import numpy as np
 import rerun as rr
 from rerun.chunk import Chunk
 
-from orchestrator.client.blueprint import (
+from orchestrator.telemetry.blueprint import (
     ACTUAL,
     LABEL,
     LOWER,
@@ -40,7 +40,7 @@ from orchestrator.client.blueprint import (
     step_cost_path,
     trial_color,
 )
-from orchestrator.client.monitor import Monitor
+from orchestrator.telemetry.monitor import Monitor
 from workers.monitoring.geometry import GeomScene
 
 if TYPE_CHECKING:

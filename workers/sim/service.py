@@ -26,7 +26,7 @@ import numpy as np
 
 import workers.sim.gait  # noqa: F401  (registers the "gait" policy kind)
 from orchestrator.client.bus import Client
-from orchestrator.client.monitor import Monitor, normalize_url, safe_name
+from orchestrator.telemetry.monitor import Monitor, normalize_url, safe_name
 from robots.base import Robot
 from schemas.errors import NotFoundError, SpecError
 from schemas.gpmpc import GPMPCPolicySpec, ModelRef

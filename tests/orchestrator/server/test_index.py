@@ -6,7 +6,7 @@ from pathlib import Path
 
 from orchestrator.server.engine import Engine
 from orchestrator.server.index import Census, Index, LiveLease, Presence, capability
-from orchestrator.server.telemetry import lab_status
+from orchestrator.telemetry.lab import lab_status
 from schemas.messages import Completion, Lease, LeaseRequest, RenewRequest, WorkerDescriptor
 from tests.conftest import make_spec
 from tests.orchestrator.server.test_engine import LEARN, SIM, SIM2, Clock, open_engine, propose, result, tx

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from orchestrator.client.blueprint import ROBOT
-from orchestrator.client.monitor import Monitor, recording_files
+from orchestrator.telemetry.blueprint import ROBOT
+from orchestrator.telemetry.monitor import Monitor, recording_files
 from robots.cartpole import CartPole
 from robots.registry import get_robot, robot_names
 from schemas.robots import ROBOTS, CartPoleConfig

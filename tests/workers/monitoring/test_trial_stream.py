@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.client.blueprint import LABEL, ROBOT, action_path, state_path, step_cost_path, trial_color
-from orchestrator.client.monitor import Monitor, recording_files
+from orchestrator.telemetry.blueprint import LABEL, ROBOT, action_path, state_path, step_cost_path, trial_color
+from orchestrator.telemetry.monitor import Monitor, recording_files
 from robots.cartpole import CartPole
 from schemas.messages import RolloutJob
 from schemas.robots import CartPoleConfig
@@ -107,7 +107,7 @@ def test_replay_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
 
 
 def test_a_planner_s_tube_limit_and_time_are_logged(tmp_path: Path) -> None:
-    from orchestrator.client.blueprint import plan_path, plan_time_path
+    from orchestrator.telemetry.blueprint import plan_path, plan_time_path
     from workers.sim.policies import StepInfo
 
     m = Monitor("w", tmp_path)

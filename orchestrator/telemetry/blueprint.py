@@ -1,8 +1,8 @@
 """The layout of an experiment's Rerun recording (entity paths, timelines) and its default blueprint.
 
 Where it sits: this is the one place that names what each process logs, like ``schemas/keys.py`` for
-the bus. The sim worker (``workers.monitoring.sim``), the learner (``workers.monitoring.learner``) and
-the orchestrator (``orchestrator.server.telemetry``) build their entity paths with these helpers; the
+the bus. The sim worker (``workers.monitoring.sim``), the learner (``orchestrator.telemetry.learner``) and
+the orchestrator (``orchestrator.telemetry.lab``) build their entity paths with these helpers; the
 orchestrator sends :func:`default_blueprint` when an experiment is submitted.
 
 Timelines: ``trial`` (sequence: the trial index) and ``sim_time`` (duration: simulated seconds since

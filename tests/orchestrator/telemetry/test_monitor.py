@@ -12,7 +12,7 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from orchestrator.client.monitor import (
+from orchestrator.telemetry.monitor import (
     APPLICATION_ID,
     Monitor,
     fresh_path,

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from orchestrator.client.blueprint import DIAGNOSTICS, LOWER, MEAN, UPPER, slice_path, state_path
-from orchestrator.client.monitor import Monitor, recording_files
+from orchestrator.telemetry.blueprint import DIAGNOSTICS, LOWER, MEAN, UPPER, slice_path, state_path
+from orchestrator.telemetry.learner import log_proposal, predicted_trajectory
+from orchestrator.telemetry.monitor import Monitor, recording_files
 from schemas.messages import Proposal
 from tests.rrd import read_rows, scalars
 from tests.workers.learner.strategies.conftest import make_job, make_spec, run_loop
 from workers.algorithms.bo import SLICE_POINTS
 from workers.learner.strategies.bo import BOStrategy
-from workers.monitoring.learner import log_proposal, predicted_trajectory
 
 NAMES = ["x", "x_dot", "theta", "theta_dot"]
 
@@ -105,7 +105,7 @@ def test_bo_slices_through_the_incumbent(tmp_path: Path, one_thread: None) -> No
 
 
 def test_diagnostics_table_keeps_the_latest_iterations_headline_first() -> None:
-    from workers.monitoring.learner import DiagnosticsTable
+    from orchestrator.telemetry.learner import DiagnosticsTable
 
     table = DiagnosticsTable(iterations=3, experiments=2)
     for it in range(5):

@@ -2,7 +2,7 @@
 
 Where it sits: the learner service (:mod:`workers.learner.service`) calls :func:`log_proposal` with
 the learn job and the strategy's :class:`~schemas.messages.Proposal`; the operations go to the
-learner's :class:`~orchestrator.client.monitor.Monitor`. Logged (paths in :mod:`orchestrator.client.blueprint`):
+learner's :class:`~orchestrator.telemetry.monitor.Monitor`. Logged (paths in :mod:`orchestrator.telemetry.blueprint`):
 
 * the predicted state trajectory of the proposed policy, when ``predictions`` holds ``"means"``
   (``(H+1) x S``) with ``"stds"`` (``(H+1) x S``) or ``"covs"`` (``(H+1) x S x S``), as mean, mean + 2σ
@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from orchestrator.client.blueprint import (
+from orchestrator.telemetry.blueprint import (
     DIAGNOSTICS,
     DIAGNOSTICS_TABLE,
     LATENTS,
@@ -51,7 +51,7 @@ from orchestrator.client.blueprint import (
     state_path,
     trial_color,
 )
-from orchestrator.client.monitor import Monitor
+from orchestrator.telemetry.monitor import Monitor
 from schemas.messages import LearnJob, Proposal
 from schemas.robots import ROBOTS
 

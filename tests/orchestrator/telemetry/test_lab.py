@@ -10,10 +10,10 @@ import numpy as np
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from orchestrator.client.blueprint import default_blueprint, state_path
-from orchestrator.client.monitor import Monitor, recording_files
 from orchestrator.server.index import Presence
-from orchestrator.server.telemetry import Telemetry, lab_status, warm_up
+from orchestrator.telemetry.blueprint import default_blueprint, state_path
+from orchestrator.telemetry.lab import Telemetry, lab_status, warm_up
+from orchestrator.telemetry.monitor import Monitor, recording_files
 from schemas.messages import ProgressEvent, WorkerDescriptor
 from tests.conftest import make_spec
 from tests.rrd import read_rows, scalars

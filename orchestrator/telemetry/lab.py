@@ -1,10 +1,12 @@
-"""What the orchestrator logs to each experiment's Rerun recording (step 6 of the loop, beside the events).
+"""The lab view: what the orchestrator logs to each experiment's Rerun recording (step 6 of the loop).
 
 Where it sits: the daemon's engine thread calls :meth:`Telemetry.on_event` for every progress event
-it publishes after a commit and :meth:`Telemetry.tick` once per loop turn. Both only append to
+it publishes after a commit and :meth:`Telemetry.tick` once per loop turn, handing over the engine as
+an :class:`EngineView` (what is read of it: the running specs, the census, the stored trials; this
+layer imports nothing of the daemon side). Both only append to
 in-memory buffers; at most every ``flush_s`` seconds per experiment the buffered rows go to the
-process's :class:`~orchestrator.client.monitor.Monitor` as one operation (columns, not rows), so the engine's
-latency does not depend on Rerun. Logged (see :mod:`orchestrator.client.blueprint`):
+process's :class:`~orchestrator.telemetry.monitor.Monitor` as one operation (columns, not rows), so the engine's
+latency does not depend on Rerun. Logged (see :mod:`orchestrator.telemetry.blueprint`):
 
 * cost, success and best-so-far per trial as series on the ``trial`` timeline;
 * the same as static bar charts (``trials/bars/*``: real cost, the successful trials' cost, the cost the
@@ -18,16 +20,25 @@ latency does not depend on Rerun. Logged (see :mod:`orchestrator.client.blueprin
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import rerun as rr
 
-from orchestrator.client.blueprint import EVENTS, LAB, LAB_STATUS, SIM_TIME, TRIAL, TRIALS, bars_path, default_blueprint
-from orchestrator.client.monitor import APPLICATION_ID, Monitor
-from orchestrator.server.engine import Engine
-from schemas.messages import ProgressEvent
+from orchestrator.telemetry.blueprint import (
+    EVENTS,
+    LAB,
+    LAB_STATUS,
+    SIM_TIME,
+    TRIAL,
+    TRIALS,
+    bars_path,
+    default_blueprint,
+)
+from orchestrator.telemetry.monitor import APPLICATION_ID, Monitor
+from schemas.messages import ProgressEvent, TrialRecord
 from schemas.specs import ExperimentSpec
 
 #: Progress messages kept per flush (the rest are counted, not logged).
@@ -43,7 +54,35 @@ class LabStatus:
     workers_idle: int
 
 
-def lab_status(engine: Engine) -> LabStatus:
+class _Count(Protocol):
+    @property
+    def busy(self) -> int: ...
+
+    @property
+    def idle(self) -> int: ...
+
+
+class _Census(Protocol):
+    def count(self, role: str = "sim", robot: str | None = None) -> _Count: ...
+
+
+class _Index(Protocol):
+    @property
+    def specs(self) -> Mapping[str, tuple[ExperimentSpec, int]]: ...
+
+
+class EngineView(Protocol):
+    """What the lab view reads of the daemon's engine (:class:`orchestrator.server.engine.Engine` is one)."""
+
+    @property
+    def index(self) -> _Index: ...
+
+    def census(self) -> _Census: ...
+
+    def trial_records(self, exp_id: str) -> Sequence[TrialRecord]: ...
+
+
+def lab_status(engine: EngineView) -> LabStatus:
     """Running experiments and busy / idle sim workers (alive ones), without touching the database."""
     sims = engine.census().count("sim")
     return LabStatus(len(engine.index.specs), sims.busy, sims.idle)
@@ -67,7 +106,7 @@ class _Buffer:
     last_flush: float = 0.0
 
 
-def _stored_costs(engine: Engine, exp_id: str) -> tuple[dict[int, float], set[int]]:
+def _stored_costs(engine: EngineView, exp_id: str) -> tuple[dict[int, float], set[int]]:
     """Total costs of the experiment's finished trials and the successful ones, from the database (once per
     experiment)."""
     try:
@@ -103,7 +142,7 @@ class Telemetry:
         self.flush_s = flush_s
         self._buffers: dict[str, _Buffer] = {}
 
-    def on_event(self, ev: ProgressEvent, engine: Engine) -> None:
+    def on_event(self, ev: ProgressEvent, engine: EngineView) -> None:
         """Record one published progress event (engine thread; cheap)."""
         buf = self._buffers.get(ev.experiment_id)
         if buf is None:
@@ -139,7 +178,7 @@ class Telemetry:
             self.monitor.close_experiment(ev.experiment_id)
             del self._buffers[ev.experiment_id]
 
-    def tick(self, engine: Engine, now: float | None = None) -> None:
+    def tick(self, engine: EngineView, now: float | None = None) -> None:
         """Hand over the rows of experiments whose oldest unsent row is older than ``flush_s``."""
         if not self._buffers:
             return

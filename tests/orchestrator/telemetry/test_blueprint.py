@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 import rerun.blueprint as rrb
 
-from orchestrator.client.blueprint import (
+from orchestrator.telemetry.blueprint import (
     ACTUAL,
     LOWER,
     MEAN,

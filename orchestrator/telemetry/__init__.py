@@ -1,0 +1,13 @@
+"""The telemetry layer of gplab: everything that writes an experiment's Rerun recording from plain data.
+
+Imported by the daemon (the lab view), the workers and learners (their sinks, entity paths and shapes)
+and the CLI (where the ``.rrd`` files are); it imports neither :mod:`orchestrator.client` nor
+:mod:`orchestrator.server`, nor MuJoCo or torch (what reads a simulator lives in :mod:`workers.monitoring`
+and hands arrays here).
+
+* :mod:`~orchestrator.telemetry.monitor`: the Rerun sinks of a process (``.rrd`` files, live stream);
+* :mod:`~orchestrator.telemetry.blueprint`: the recording layout (entity paths, timelines, default blueprint);
+* :mod:`~orchestrator.telemetry.lab`: the lab view the daemon logs (costs per trial, lab status, events);
+* :mod:`~orchestrator.telemetry.learner`: what a learner logs after each proposal (predictions, diagnostics);
+* :mod:`~orchestrator.telemetry.shapes`: robot geometry as Rerun shapes, from arrays (no MuJoCo).
+"""
