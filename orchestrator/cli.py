@@ -18,40 +18,30 @@ import json
 import logging
 import os
 import shlex
-import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Protocol
 
-from orchestrator.client.bus import default_endpoint
-from orchestrator.lab_commands import EXIT_REFUSED, add_lab_commands, run_acl, run_certs
+from orchestrator.client.shell import ExitCode, Settings, StopSignals
+from orchestrator.lab_commands import add_lab_commands, run_acl, run_certs
 from orchestrator.server.limits import Limits
 from schemas import keys
 from schemas.errors import GplabError, NotFoundError, SpecError, UnavailableError
 
-EXIT_UNAVAILABLE = 3
 #: Commands that replace this process with a module of the ``workers`` package (torch / MuJoCo / MCAP).
 EXEC_MODULES = {"worker": "workers.sim", "learner": "workers.learner", "replay": "workers.monitoring.replay",
                 "report": "workers.monitoring.report"}
 
 
 def _client_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", default=None, help="orchestrator endpoint (default: $GPLAB_CONNECT or "
-                   f"{keys.DEFAULT_ENDPOINT})")
-    p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB), help="lab name (key prefix)")
-
-
-def add_rerun_url(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
-                   help="also stream the Rerun recordings live to this gRPC server (rerun+http://HOST:PORT/proxy, "
-                   "HOST:PORT or a port; default $GPLAB_RERUN_URL); .rrd files are always saved")
+    Settings.add_flags(p, "connect", "lab")
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="gplab", description="gplab: a lab platform for data-efficient robot learning")
-    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "INFO"))
+    Settings.add_flags(ap, "log_level")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     p = sub.add_parser("orchestrator", help="run the orchestrator daemon (Zenoh router + SQLite)")
@@ -64,8 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the bus's access control (JSON from `gplab acl`): only the orchestrator serves orch/* "
                    "and publishes events, each worker leases only under its own identity, users never lease; "
                    "everything else is denied")
-    p.add_argument("--data-dir", default=os.environ.get("GPLAB_DATA", "data"), type=Path)
-    p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
+    Settings.add_flags(p, "data_dir", "lab", help={"lab": None})
     p.add_argument("--lease-ttl", type=float, default=3.0, help="seconds a lease lives without renewal")
     p.add_argument("--zenoh-config", default=None, help="a Zenoh JSON5 config (TLS, auth) to start from")
     p.add_argument("--sync", default="full", choices=["full", "normal"],
@@ -81,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true",
                    help="verify the database and every trial / model file against what was committed, remove "
                    "orphan temporary files, and exit (0: all good) instead of serving")
-    add_rerun_url(p)
+    Settings.add_flags(p, "rerun_url")
 
     for name, help_ in (("worker", "run a simulated robot worker"), ("learner", "run a learner service"),
                         ("replay", "log a recorded trial (MCAP) to Rerun: replay TRIAL.mcap [--out F.rrd] "
@@ -93,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("view", help="open an experiment's Rerun recordings (.rrd) in the viewer")
     p.add_argument("experiment_id")
-    p.add_argument("--data-dir", default=os.environ.get("GPLAB_DATA", "data"), type=Path)
+    Settings.add_flags(p, "data_dir")
     p.add_argument("--print", dest="print_only", action="store_true",
                    help="only print the viewer command (the default when there is no display)")
 
@@ -142,22 +131,21 @@ def run_check(data_dir: Path) -> int:
             rep = check(data_dir)
     except DataDirBusy as e:
         print(f"gplab: {e}; stop it first", file=sys.stderr)
-        return EXIT_REFUSED
+        return ExitCode.REFUSED
     for line in rep.lines():
         print(line)
-    return 0 if rep.ok else 1
+    return ExitCode.OK if rep.ok else ExitCode.FAILED
 
 
 def run_orchestrator(args: argparse.Namespace) -> int:
     from orchestrator.client.bus import OpenBindError
     from orchestrator.server.check import DataDirBusy
     from orchestrator.server.daemon import Orchestrator
-    from orchestrator.telemetry.monitor import normalize_url
 
     if args.check:
         return run_check(args.data_dir)
     try:
-        url = normalize_url(args.rerun_url)
+        url = Settings.from_args(args).live_url()
     except ValueError as e:
         raise SystemExit(f"gplab: {e}") from None
     try:
@@ -168,10 +156,10 @@ def run_orchestrator(args: argparse.Namespace) -> int:
                             limits=limits, insecure=args.insecure, acl_file=args.acl).start()
     except OpenBindError as e:
         print(f"gplab: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
     except (DataDirBusy, ValueError) as e:
         raise SystemExit(f"gplab: {e}") from None
-    return serve(orch, _install_stop_handlers())
+    return serve(orch, StopSignals().install().requested)
 
 
 class Served(Protocol):
@@ -187,11 +175,11 @@ def serve(orch: Served, stop: Callable[[], bool], poll_s: float = 0.2, name: str
     """Run until asked to stop (0) or until the engine thread dies (1, within ``poll_s``: a supervisor
     such as systemd then restarts the orchestrator instead of leaving a router that answers nothing)."""
     log = logging.getLogger(f"gplab.{name}")
-    code = 0
+    code = ExitCode.OK
     try:
         while not stop():
             if orch.crashed is not None:
-                code = 1
+                code = ExitCode.FAILED
                 break
             time.sleep(poll_s)
     finally:
@@ -203,35 +191,18 @@ def serve(orch: Served, stop: Callable[[], bool], poll_s: float = 0.2, name: str
     return code
 
 
-def _install_stop_handlers() -> Callable[[], bool]:
-    flag = {"stop": False}
-
-    def handler(signum: int, frame: object) -> None:
-        flag["stop"] = True
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-    parent = os.environ.get("GPLAB_PARENT_PID")
-
-    def stopped() -> bool:
-        if parent and os.getppid() != int(parent):
-            return True  # the launcher is gone: never linger as an orphan
-        return flag["stop"]
-
-    return stopped
-
-
 def run_client(args: argparse.Namespace) -> int:
     from orchestrator.client.console import format_models, format_status, format_trial, format_worker, watch
     from orchestrator.client.sdk import Lab
 
-    with Lab.connect(args.connect or default_endpoint(), args.lab) as lab:
+    settings = Settings.from_args(args)
+    with Lab.connect(settings.endpoint(), settings.lab) as lab:
         if args.cmd == "submit":
             exp = lab.submit(args.spec)
             print(exp.id)
             if args.wait:
                 final = watch(lab, exp.id)
-                return 0 if final.state == "done" else 1
+                return ExitCode.OK if final.state == "done" else ExitCode.FAILED
         elif args.cmd == "status":
             reply = lab.status()
             if reply.storage_full:
@@ -253,7 +224,7 @@ def run_client(args: argparse.Namespace) -> int:
                 print(format_trial(t))
         elif args.cmd == "watch":
             final = watch(lab, args.experiment_id)
-            return 0 if final.state == "done" else 1
+            return ExitCode.OK if final.state == "done" else ExitCode.FAILED
         elif args.cmd == "cancel":
             print(format_status(lab.experiment(args.experiment_id).cancel()))
         elif args.cmd == "workers":
@@ -272,7 +243,7 @@ def run_client(args: argparse.Namespace) -> int:
                 print("no named models yet (a spec registers one with model: {save_as: NAME})")
             for line in [] if args.json or not models else format_models(models):
                 print(line)
-    return 0
+    return ExitCode.OK
 
 
 def run_router(args: argparse.Namespace) -> int:
@@ -284,8 +255,8 @@ def run_router(args: argparse.Namespace) -> int:
         router = Router(args.listen, args.connect, args.zenoh_config, args.insecure, args.acl)
     except (OpenBindError, ValueError) as e:
         print(f"gplab: {e}", file=sys.stderr)
-        return EXIT_REFUSED
-    return serve(router, _install_stop_handlers(), name="router")
+        return ExitCode.REFUSED
+    return serve(router, StopSignals().install().requested, name="router")
 
 
 def has_display() -> bool:
@@ -315,9 +286,9 @@ def run_view(args: argparse.Namespace) -> int:
             print("gplab view: no display ($DISPLAY / $WAYLAND_DISPLAY unset); run this where there is one:",
                   file=sys.stderr)
         print(shlex.join(cmd))
-        return 0
+        return ExitCode.OK
     os.execvp(cmd[0], cmd)
-    return 0  # not reached
+    return ExitCode.OK  # not reached
 
 
 def exec_target(argv: Sequence[str]) -> tuple[str, list[str]] | None:
@@ -341,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         module, rest = target
         os.execv(sys.executable, [sys.executable, "-m", module, *rest])
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    Settings.from_args(args).configure_logging()
     try:
         if args.cmd == "orchestrator":
             return run_orchestrator(args)
@@ -360,15 +331,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_client(args)
     except SpecError as e:
         print(f"gplab: refused: {e}", file=sys.stderr)
-        return EXIT_REFUSED
+        return ExitCode.REFUSED
     except UnavailableError as e:
         print(f"gplab: {e}", file=sys.stderr)
-        return EXIT_UNAVAILABLE
+        return ExitCode.UNAVAILABLE
     except GplabError as e:
         print(f"gplab: {e}", file=sys.stderr)
-        return EXIT_REFUSED
+        return ExitCode.REFUSED
     except KeyboardInterrupt:
-        return 130
+        return ExitCode.INTERRUPTED
 
 
 if __name__ == "__main__":

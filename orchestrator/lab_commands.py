@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
+from orchestrator.client.shell import ExitCode, Settings
 from schemas import keys
-
-EXIT_REFUSED = 2  # as every refusal of ``gplab``
 
 
 def add_lab_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -25,7 +23,7 @@ def add_lab_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 
     p = sub.add_parser("acl", help="write the bus's access control for the lab's routers (--acl of orchestrator "
                        "and router)")
-    p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
+    Settings.add_flags(p, "lab", help={"lab": None})
     p.add_argument("--certs", type=Path, default=None, metavar="DIR",
                    help="every identity certificate in DIR, each allowed what its role (OU) allows")
     p.add_argument("--username", action="append", default=[], metavar="NAME:ROLE",
@@ -65,8 +63,7 @@ def add_certs_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     csub = p.add_subparsers(dest="certs_cmd", required=True)
     c = csub.add_parser("init", help="create the lab CA (ca.pem 0644, ca-key.pem 0600)")
     c.add_argument("--dir", default=None, help=dir_help)
-    c.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB),
-                   help="lab name, recorded as O='gplab LAB' (default $GPLAB_LAB, else default)")
+    Settings.add_flags(c, "lab", help={"lab": "lab name, recorded as O='gplab LAB' (default $GPLAB_LAB, else default)"})
     c.add_argument("--days", type=int, default=3650, help="validity of the CA in days (default 3650)")
     c.add_argument("--force", action="store_true", help="replace an existing CA (its certificates stop being trusted)")
     c = csub.add_parser("issue", help="issue NAME.pem (0644) and NAME-key.pem (0600), signed by the CA in --dir")
@@ -94,7 +91,7 @@ def run_acl(args: argparse.Namespace) -> int:
         text = json.dumps(lab_acl(args.lab, cns, args.username, args.trust_loopback), indent=2) + "\n"
     except (ValueError, OSError) as e:
         print(f"gplab acl: {e}", file=sys.stderr)
-        return EXIT_REFUSED
+        return ExitCode.REFUSED
     if args.out is None:
         sys.stdout.write(text)
     else:
@@ -103,7 +100,7 @@ def run_acl(args: argparse.Namespace) -> int:
               "nobody else anything (workers and learners lease under their own name only, users submit and cancel "
               "under theirs, nobody but the orchestrator serves orch/* or publishes events"
               + ("; loopback links are trusted)" if args.trust_loopback else ")"))
-    return 0
+    return ExitCode.OK
 
 
 def run_certs(args: argparse.Namespace) -> int:
@@ -125,5 +122,5 @@ def run_certs(args: argparse.Namespace) -> int:
                 print(line)
     except (ValueError, OSError) as e:
         print(f"gplab certs: {e}", file=sys.stderr)
-        return EXIT_REFUSED
-    return 0
+        return ExitCode.REFUSED
+    return ExitCode.OK

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from orchestrator.client.bus import is_loopback
+from orchestrator.client.shell import ENV_PARENT, ExitCode, Settings
 from schemas import keys
 
 if TYPE_CHECKING:
@@ -46,13 +47,13 @@ def add_launcher_commands(sub: Any) -> None:
                        help="robot=count[,robot=count] (default: cartpole=2 for up; for demo, workers of the "
                        "spec's robot, 2 or the BO batch size up to 4)")
         p.add_argument("--learners", type=int, default=1)
-        p.add_argument("--data-dir", type=Path, default=Path(os.environ.get("GPLAB_DATA", "data")))
+        Settings.add_flags(p, "data_dir")
         p.add_argument("--listen", default=None, help=f"orchestrator endpoint (default {keys.DEFAULT_ENDPOINT})")
-        p.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
+        Settings.add_flags(p, "lab", help={"lab": None})
         p.add_argument("--lease-ttl", type=float, default=3.0)
-        p.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
-                       help="stream every process's Rerun recording live to this gRPC server "
-                       "(default $GPLAB_RERUN_URL); .rrd files are always saved under --data-dir")
+        Settings.add_flags(p, "rerun_url", help={"rerun_url": "stream every process's Rerun recording live to this "
+                                                 "gRPC server (default $GPLAB_RERUN_URL); .rrd files are always saved "
+                                                 "under --data-dir"})
         p.add_argument("--viewer", action="store_true",
                        help="start a headless Rerun gRPC hub (rerun --serve-grpc) and stream to it; "
                        "watch with `rerun --connect URL`")
@@ -171,7 +172,8 @@ class Processes:
         self.log_dir: Path | None = None
 
     def spawn(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
-        env = dict(os.environ, GPLAB_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env[ENV_PARENT] = str(os.getpid())
         out = None
         if self.log_dir is not None:  # the demo's terminal shows its progress and report only
             self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -210,13 +212,11 @@ class Processes:
 
 
 def start_all(args: argparse.Namespace) -> tuple[Processes, str]:
-    from orchestrator.telemetry.monitor import normalize_url
-
     endpoint = args.listen or keys.DEFAULT_ENDPOINT
     data_dir: Path = args.data_dir
     data_dir.mkdir(parents=True, exist_ok=True)
     try:
-        url = normalize_url(args.rerun_url)
+        url = Settings.from_args(args).live_url()
     except ValueError as e:
         raise SystemExit(f"gplab: {e}") from None
     procs = Processes()
@@ -266,7 +266,7 @@ def run_launcher(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     procs, endpoint = start_all(args)
-    code = 0
+    code: int = ExitCode.OK
     if args.rerun_url:
         print(f"rerun: streaming live to {args.rerun_url}; watch with `rerun --connect {args.rerun_url}`",
               flush=True)
@@ -280,7 +280,7 @@ def run_launcher(args: argparse.Namespace) -> int:
                 assert procs.orchestrator is not None
                 if procs.orchestrator.poll() is not None:
                     log.error("the orchestrator exited (code %s); stopping", procs.orchestrator.returncode)
-                    code = 1
+                    code = ExitCode.FAILED
                     break
                 for name, p in procs.others:
                     if p.poll() is not None and p.returncode not in (0, -signal.SIGTERM):
@@ -320,7 +320,7 @@ def run_demo(args: argparse.Namespace, spec: ExperimentSpec, endpoint: str, stop
             final = follow(exp.wait, view, sys.stdout, line, stop_requested, live=not args.verbose, poll_s=0.5)
         except KeyboardInterrupt:
             print("interrupted; the experiment stays in the database and resumes with `gplab up`", flush=True)
-            return 130
+            return ExitCode.INTERRUPTED
         trials = exp.trials()
         print("\n=== gplab demo report ===")
         print(format_status(final))
@@ -341,4 +341,4 @@ def run_demo(args: argparse.Namespace, spec: ExperimentSpec, endpoint: str, stop
             print(f"report (PNG plots + summary.md): {report_dir}/")
         else:
             print(f"report failed: {rep.stderr.strip()[-500:]}")
-        return 0 if final.state == "done" else 1
+        return ExitCode.OK if final.state == "done" else ExitCode.FAILED

@@ -11,25 +11,22 @@ calls of ``lease``, ``renew`` and ``complete``, and the presence token), so its 
 against a fake client; :meth:`LeaseLoop.connect` opens the real one. The client's bus identity (its
 certificate's CN, its ``usrpwd`` user, or ``anonymous``) ends the key of each of those three calls,
 ``orch/lease/<identity>``: the orchestrator binds a lease to the identity that took it, and refuses a
-renewal or completion from any other (as for a stale lease, the loop then abandons the job).
+renewal or completion from any other (as for a stale lease, the loop then abandons the job). The
+process around the loop (options, sinks, signals) is :mod:`workers.shell`.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
-import signal
 import socket
 import threading
 import time
 import uuid
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any, Protocol
 
 from orchestrator.client.bus import Client
-from orchestrator.telemetry.monitor import Monitor
 from schemas import keys
 from schemas.endpoints import COMPLETE, LEASE, MODEL_DATA, RENEW, Endpoint
 from schemas.errors import ConflictError, ForbiddenError, GplabError, StaleLeaseError, UnavailableError
@@ -258,49 +255,3 @@ class LeaseLoop:
                 log.info("completion of lease %s not acknowledged (%s); retrying in %.1f s", c.lease_id, e, delay)
                 time.sleep(delay)
                 delay = min(2.0, delay * 2)
-
-
-def stop_on_signals(loop: LeaseLoop) -> None:
-    """SIGTERM/SIGINT stop the loop after the current job; a vanished launcher stops it too."""
-    def handler(signum: int, frame: object) -> None:
-        loop.stop()
-
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
-    parent = os.environ.get("GPLAB_PARENT_PID")
-    if parent:
-        def watch_parent() -> None:
-            while not loop.wait_stopped(1.0):
-                if os.getppid() != int(parent):
-                    log.warning("launcher %s is gone; stopping", parent)
-                    loop.stop()
-
-        threading.Thread(target=watch_parent, daemon=True).start()
-
-
-def service_parser(prog: str, description: str, role: str) -> argparse.ArgumentParser:
-    """The options every worker and learner process takes (``--connect``, ``--lab``, ``--id``, ...)."""
-    ap = argparse.ArgumentParser(prog=prog, description=description)
-    ap.add_argument("--connect", default=None, help="orchestrator endpoint (default $GPLAB_CONNECT or local)")
-    ap.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
-    ap.add_argument("--id", default=None, help=f"{role} id (default: derived from host and pid)")
-    ap.add_argument("--data-dir", type=Path, default=Path(os.environ.get("GPLAB_DATA", "data")),
-                    help=f"where this {role} saves its Rerun recordings (experiments/<id>/rerun/; default data)")
-    ap.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
-                    help="also stream to this Rerun gRPC server (default $GPLAB_RERUN_URL)")
-    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "INFO"))
-    return ap
-
-
-def run_service(loop: LeaseLoop, monitor: Monitor, name: str) -> int:
-    """Serve until SIGTERM/SIGINT (or the launcher vanishes), then close the session and the recordings."""
-    stop_on_signals(loop)
-    try:
-        loop.run()
-    finally:
-        try:
-            loop.close()
-        finally:  # the recordings are closed even when the session's close fails
-            monitor.close()
-            log.info("%s stopped", name)
-    return 2 if loop.fatal else 0

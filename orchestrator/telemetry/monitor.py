@@ -22,7 +22,6 @@ from __future__ import annotations
 import atexit
 import contextlib
 import logging
-import os
 import queue
 import re
 import socket
@@ -39,7 +38,6 @@ from rerun.chunk import Chunk
 log = logging.getLogger("gplab.monitor")
 
 APPLICATION_ID = "gplab"
-ENV_URL = "GPLAB_RERUN_URL"
 #: Default port of a Rerun gRPC server (viewer or hub).
 DEFAULT_PORT = 9876
 
@@ -70,11 +68,6 @@ def normalize_url(url: str | None) -> str | None:
     if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
         raise ValueError(f"--rerun-url {url!r}: expected rerun+http://HOST:PORT/proxy, HOST:PORT or a port")
     return url if url.rstrip("/").endswith("/proxy") else url.rstrip("/") + "/proxy"
-
-
-def default_url() -> str | None:
-    """The live URL from ``GPLAB_RERUN_URL`` (``None`` when unset)."""
-    return normalize_url(os.environ.get(ENV_URL))
 
 
 def reachable(url: str, timeout: float = 0.5) -> bool:

@@ -16,14 +16,11 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import socket
-import sys
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
 from orchestrator.telemetry.learner import DiagnosticsTable, log_proposal
-from orchestrator.telemetry.monitor import Monitor, normalize_url, safe_name
+from orchestrator.telemetry.monitor import Monitor, safe_name
 from schemas.endpoints import TRIAL_DATA, TRIALS
 from schemas.errors import GplabError
 from schemas.messages import (
@@ -34,18 +31,11 @@ from schemas.messages import (
     TrialRecord,
     TrialsReply,
     TrialsRequest,
-    WorkerDescriptor,
 )
+from workers.cache import ArtifactCache
 from workers.learner.strategies import TrialData, get_strategy
-from workers.runtime import (
-    JobContext,
-    LeaseLoop,
-    OrchestratorLink,
-    model_fetcher,
-    new_worker_id,
-    run_service,
-    service_parser,
-)
+from workers.runtime import Handler, JobContext, OrchestratorLink, model_fetcher
+from workers.shell import Service, run_service, service_parser
 
 log = logging.getLogger("gplab.learner")
 
@@ -74,20 +64,21 @@ class TrialHistory:
 
     def __init__(self, fetch_all: Callable[[str], list[TrialRecord]], size: int = 32) -> None:
         self._fetch_all = fetch_all
-        self._size = size
-        self._known: OrderedDict[str, dict[int, TrialRecord]] = OrderedDict()
-        self.fetches = 0
+        self._known: ArtifactCache[str, dict[int, TrialRecord]] = ArtifactCache(size)
+
+    @property
+    def fetches(self) -> int:
+        """How many times every record of an experiment was fetched."""
+        return self._known.fetches
 
     def complete(self, job: LearnJob) -> LearnJob:
         """``job`` with every trial (``first_trial = 0``)."""
-        known = self._known.pop(job.experiment_id, {})
+        exp_id = job.experiment_id
+        known = self._known.pop(exp_id) or {}
         if any(i not in known for i in range(job.first_trial)):
-            known = {t.index: t for t in self._fetch_all(job.experiment_id)}
-            self.fetches += 1
+            known = self._known.get(exp_id, lambda: {t.index: t for t in self._fetch_all(exp_id)})
         known.update({t.index: t for t in job.trials})
-        self._known[job.experiment_id] = known
-        while len(self._known) > self._size:
-            self._known.popitem(last=False)
+        self._known.put(exp_id, known)
         return job.model_copy(update={"trials": [known[i] for i in sorted(known)], "first_trial": 0})
 
 
@@ -100,8 +91,8 @@ def trials_fetcher(client: OrchestratorLink) -> Callable[[str], list[TrialRecord
     return fetch
 
 
-def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink],  # type: ignore[no-untyped-def]
-                  monitor: Monitor | None = None, history: TrialHistory | None = None):
+def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink], monitor: Monitor | None = None,
+                  history: TrialHistory | None = None) -> Handler:
     history = history or TrialHistory(lambda exp_id: trials_fetcher(client_of())(exp_id))
     table = DiagnosticsTable()
 
@@ -140,23 +131,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        url = normalize_url(args.rerun_url)
-    except ValueError as e:
-        print(f"gplab learner: {e}", file=sys.stderr)
-        return 2
-    import torch
 
-    # one learner = one core: BoTorch/gpytorch with several threads on a shared machine is often far
-    # slower (and less reproducible) than with one; run more learners to use more cores
-    torch.set_num_threads(args.threads)
-    worker_id = args.id or new_worker_id("learner")
-    desc = WorkerDescriptor(worker_id=worker_id, role="learner", host=socket.gethostname(), pid=os.getpid())
-    holder: list[LeaseLoop] = []
-    part = worker_id if worker_id.startswith("learner") else f"learner-{worker_id}"
-    monitor = Monitor(safe_name(part), args.data_dir, url)
-    loop = LeaseLoop.connect(desc, learn_handler(worker_id, lambda: holder[0].client, monitor), args.connect,
-                             args.lab)
-    holder.append(loop)
-    return run_service(loop, monitor, f"learner {worker_id}")
+    def prepare() -> None:
+        import torch
+
+        # one learner = one core: BoTorch/gpytorch with several threads on a shared machine is often far
+        # slower (and less reproducible) than with one; run more learners to use more cores
+        torch.set_num_threads(args.threads)
+
+    def handler_of(worker_id: str, client: OrchestratorLink, monitor: Monitor) -> Handler:
+        return learn_handler(worker_id, lambda: client, monitor)
+
+    def part_of(worker_id: str) -> str:
+        return safe_name(worker_id if worker_id.startswith("learner") else f"learner-{worker_id}")
+
+    return run_service(Service("gplab learner", "learner", "learner", handler_of, id_prefix="learner",
+                               part_of=part_of, prepare=prepare), args)

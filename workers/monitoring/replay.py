@@ -22,7 +22,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from orchestrator.telemetry.monitor import Monitor, normalize_url
+from orchestrator.client.shell import ExitCode, Settings
+from orchestrator.telemetry.monitor import Monitor
 from robots.registry import make_robot
 from workers.monitoring.sim import TrialStream
 from workers.recording import RecordedTrial, read_trial_mcap
@@ -68,20 +69,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="gplab replay", description="log a recorded trial (MCAP) to Rerun")
     ap.add_argument("mcap", type=Path, help="a trial file, e.g. data/experiments/ID/trials/00003.mcap")
     ap.add_argument("--out", type=Path, default=None, help="write the recording to this .rrd file")
-    ap.add_argument("--rerun-url", default=os.environ.get("GPLAB_RERUN_URL") or None,
-                    help="stream it to this Rerun gRPC server (default $GPLAB_RERUN_URL)")
+    Settings.add_flags(ap, "rerun_url", help={"rerun_url": "stream it to this Rerun gRPC server (default "
+                                              "$GPLAB_RERUN_URL)"})
     ap.add_argument("--pose-every", type=int, default=1, help="log the geometry every n-th step")
-    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "WARNING"))
+    Settings.add_flags(ap, "log_level", log_level="WARNING")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    settings = Settings.from_args(args)
+    settings.configure_logging()
     try:
-        url = normalize_url(args.rerun_url)
+        url = settings.live_url()
     except ValueError as e:
         print(f"gplab replay: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
     if not args.mcap.is_file():
         print(f"gplab replay: no such file {args.mcap}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
     out: Path | None = args.out
     if out is None and url is None:
         out = args.mcap.with_suffix(".rrd")
@@ -90,14 +92,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         data = replay_trial(args.mcap, monitor, pose_every=args.pose_every)
     except ValueError as e:
         print(f"gplab replay: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
     finally:
         monitor.close(timeout=60.0, live_timeout=5.0)
     assert data.info is not None
     where = ", ".join(([str(out)] if out else []) + ([url] if url else []))
     print(f"replayed {data.info.experiment_id} trial {data.info.trial_index} ({len(data.trajectory.times)} steps) "
           f"to {where}")
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
-import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -282,30 +280,29 @@ def summary_markdown(status: ExperimentStatus, trials: Sequence[TrialRecord], re
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from orchestrator.client.bus import default_endpoint
     from orchestrator.client.sdk import Lab
-    from schemas import keys
+    from orchestrator.client.shell import ExitCode, Settings
     from schemas.errors import GplabError
 
     ap = argparse.ArgumentParser(prog="gplab report", description="plots and a summary of one experiment")
     ap.add_argument("experiment_id")
     ap.add_argument("--out", type=Path, default=None, help="output folder (default report-<id>)")
-    ap.add_argument("--connect", default=None, help="orchestrator endpoint (default $GPLAB_CONNECT or local)")
-    ap.add_argument("--lab", default=os.environ.get("GPLAB_LAB", keys.DEFAULT_LAB))
-    ap.add_argument("--log-level", default=os.environ.get("GPLAB_LOG", "WARNING"))
+    Settings.add_flags(ap, "connect", "lab", "log_level", log_level="WARNING",
+                       help={"connect": "orchestrator endpoint (default $GPLAB_CONNECT or local)", "lab": None})
     args = ap.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    settings = Settings.from_args(args)
+    settings.configure_logging()
     out = args.out or Path(f"report-{args.experiment_id}")
     try:
-        with Lab.connect(args.connect or default_endpoint(), args.lab, timeout=30.0) as lab:
+        with Lab.connect(settings.endpoint(), settings.lab, timeout=30.0) as lab:
             exp = lab.experiment(args.experiment_id)
             status = exp.status()
             rep = build_report(status, exp.trials(), exp.proposals(), exp.trial_data, out)
     except GplabError as e:
         print(f"gplab report: {e}", file=sys.stderr)
-        return 3 if e.code == "unavailable" else 2
+        return ExitCode.UNAVAILABLE if e.code == "unavailable" else ExitCode.REFUSED
     print(f"report of {args.experiment_id} in {out}: " + ", ".join(p.name for p in rep.files))
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

@@ -16,33 +16,25 @@ import argparse
 import base64
 import logging
 import os
-import socket
 import sys
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
 import workers.sim.gait  # noqa: F401  (registers the "gait" policy kind)
-from orchestrator.client.bus import Client
-from orchestrator.telemetry.monitor import Monitor, normalize_url, safe_name
+from orchestrator.client.shell import ExitCode
+from orchestrator.telemetry.monitor import Monitor, safe_name
 from robots.base import Robot
 from schemas.errors import NotFoundError, SpecError
 from schemas.gpmpc import GPMPCPolicySpec, ModelRef
-from schemas.messages import Completion, Lease, RolloutJob, WorkerDescriptor
+from schemas.messages import Completion, Lease, RolloutJob
 from schemas.robots import robot_info
+from workers.cache import ArtifactCache
 from workers.monitoring.sim import TrialStream
 from workers.recording import write_trial_mcap
-from workers.runtime import (
-    Handler,
-    JobContext,
-    LeaseLoop,
-    model_fetcher,
-    new_worker_id,
-    run_service,
-    service_parser,
-)
+from workers.runtime import Handler, JobContext, OrchestratorLink, model_fetcher
+from workers.shell import Service, run_service, service_parser
 from workers.sim.policies import PolicyContext
 from workers.sim.rollout import StepCallback, run_rollout
 
@@ -91,22 +83,11 @@ class ModelCache:
 
     def __init__(self, fetch: Callable[[str, int], bytes], size: int = 8) -> None:
         self._fetch = fetch
-        self._size = size
-        self._items: OrderedDict[str, bytes] = OrderedDict()
-        self.fetches = 0
+        self.cache: ArtifactCache[str, bytes] = ArtifactCache(size)
 
     def get(self, experiment_id: str, ref: ModelRef) -> bytes:
         """The bytes of ``ref`` (fetched once; checked against the reference when the policy is built)."""
-        hit = self._items.get(ref.sha256)
-        if hit is not None:
-            self._items.move_to_end(ref.sha256)
-            return hit
-        data = self._fetch(experiment_id, ref.iteration)
-        self.fetches += 1
-        self._items[ref.sha256] = data
-        while len(self._items) > self._size:
-            self._items.popitem(last=False)
-        return data
+        return self.cache.get(ref.sha256, lambda: self._fetch(experiment_id, ref.iteration))
 
 
 def constraint_lines(spec: GPMPCPolicySpec, state_names: Sequence[str]) -> dict[str, float]:
@@ -179,24 +160,22 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        url = normalize_url(args.rerun_url)
-    except ValueError as e:
-        print(f"gplab worker: {e}", file=sys.stderr)
-        return 2
+def known_robot(name: str) -> int | None:
+    """``None`` when ``name`` is a registered robot, else the refusal's exit code (and its reason on stderr)."""
     from robots.registry import robot_names
 
-    if args.robot not in robot_names():
-        print(f"gplab worker: unknown robot {args.robot!r}; available: {', '.join(robot_names())}", file=sys.stderr)
-        return 2
-    worker_id = args.id or new_worker_id(args.robot)
-    desc = WorkerDescriptor(worker_id=worker_id, role="sim", robot=args.robot, host=socket.gethostname(),
-                            pid=os.getpid())
-    monitor = Monitor(f"worker-{safe_name(worker_id)}", args.data_dir, url)
-    client = Client.connect(args.connect, args.lab, wait_forever=True)
-    handler = rollout_handler(worker_id, args.realtime, monitor, ModelCache(model_fetcher(client)))
-    loop = LeaseLoop(desc, handler, client, own_client=True)
-    return run_service(loop, monitor, f"worker {worker_id}")
+    if name in robot_names():
+        return None
+    print(f"gplab worker: unknown robot {name!r}; available: {', '.join(robot_names())}", file=sys.stderr)
+    return ExitCode.REFUSED
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def handler_of(worker_id: str, client: OrchestratorLink, monitor: Monitor) -> Handler:
+        return rollout_handler(worker_id, args.realtime, monitor, ModelCache(model_fetcher(client)))
+
+    return run_service(Service("gplab worker", "worker", "sim", handler_of, id_prefix=args.robot,
+                               part_of=lambda worker_id: f"worker-{safe_name(worker_id)}", robot=args.robot,
+                               prepare=lambda: known_robot(args.robot)), args)

@@ -12,7 +12,6 @@ diagnostics.
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from collections.abc import Sequence
 
 import numpy as np
@@ -22,6 +21,7 @@ from robots.base import Robot
 from schemas.messages import LearnJob, TrialRecord
 from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
 from workers.algorithms.moment_matching import se_kernel
+from workers.cache import ArtifactCache
 from workers.learner.strategies.base import StrategyError, TrialData
 from workers.learner.strategies.seeding import stream_seed
 from workers.recording import read_trial_mcap
@@ -30,7 +30,7 @@ DTYPE = torch.float64
 Tensor = torch.Tensor
 
 _CACHE_SIZE = 4096
-_TRAJECTORIES: OrderedDict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = OrderedDict()
+_TRAJECTORIES: ArtifactCache[tuple[str, int], tuple[np.ndarray, np.ndarray]] = ArtifactCache(_CACHE_SIZE)
 
 
 def clear_trajectory_cache() -> None:
@@ -40,19 +40,13 @@ def clear_trajectory_cache() -> None:
 
 def trajectory(experiment_id: str, index: int, data: TrialData) -> tuple[np.ndarray, np.ndarray]:
     """``(states (T+1, S), actions (T, U))`` of a trial, fetched and parsed at most once per process."""
-    key = (experiment_id, index)
-    hit = _TRAJECTORIES.get(key)
-    if hit is not None:
-        _TRAJECTORIES.move_to_end(key)
-        return hit
-    parsed = read_trial_mcap(data.mcap(index)).trajectory
-    states = np.asarray(parsed.states, dtype=np.float64)
-    actions = np.asarray(parsed.actions, dtype=np.float64)
-    states = states[: actions.shape[0] + 1]
-    _TRAJECTORIES[key] = (states, actions)
-    while len(_TRAJECTORIES) > _CACHE_SIZE:
-        _TRAJECTORIES.popitem(last=False)
-    return states, actions
+    def parse() -> tuple[np.ndarray, np.ndarray]:
+        parsed = read_trial_mcap(data.mcap(index)).trajectory
+        states = np.asarray(parsed.states, dtype=np.float64)
+        actions = np.asarray(parsed.actions, dtype=np.float64)
+        return states[: actions.shape[0] + 1], actions
+
+    return _TRAJECTORIES.get((experiment_id, index), parse)
 
 
 
