@@ -5,8 +5,7 @@ The daemon side, which holds the bus (Zenoh):
 * :mod:`~orchestrator.server.daemon`: the Zenoh router, queryables, liveliness and the engine thread;
 * :mod:`~orchestrator.server.handlers`: one function per endpoint, bound in a typed table;
 * :mod:`~orchestrator.server.callers`: the identity in a query's key, and the parked long polls;
-* :mod:`~orchestrator.server.receiver`: trial files written and synced before their completion's turn;
-* :mod:`~orchestrator.server.telemetry`: the orchestrator's rows in each experiment's Rerun recording.
+* :mod:`~orchestrator.server.receiver`: trial files written and synced before their completion's turn.
 
 The state machine, which imports no bus (an import-linter contract says so):
 
@@ -29,4 +28,6 @@ Storage:
 * :mod:`~orchestrator.server.migrations`: the on-disk format and its migrations;
 * :mod:`~orchestrator.server.artifacts`: trial files and model artifacts on disk;
 * :mod:`~orchestrator.server.check`: ``gplab orchestrator --check`` and the data dir's lock.
+
+The orchestrator's rows in each experiment's Rerun recording are :mod:`orchestrator.telemetry.lab`.
 """
