@@ -15,7 +15,7 @@ it runs the start-up recovery (:mod:`orchestrator.server.startup`). A transition
 writes its files (the :class:`~orchestrator.server.artifacts.ArtifactStore`) and leaves what follows to
 :mod:`orchestrator.server.course` (a done trial, a proposal, a failed attempt, the end of an experiment),
 which asks the pure :mod:`orchestrator.server.scheduler`. The engine imports no bus: the daemon side owns
-the queries, the keys' identities and the parked long polls.
+the bus's query objects, the identities read from their keys and the parked long polls.
 """
 
 from __future__ import annotations
