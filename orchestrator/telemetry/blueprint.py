@@ -1,7 +1,7 @@
 """The layout of an experiment's Rerun recording (entity paths, timelines) and its default blueprint.
 
 Where it sits: this is the one place that names what each process logs, like ``schemas/keys.py`` for
-the bus. The sim worker (``workers.monitoring.sim``), the learner (``orchestrator.telemetry.learner``) and
+the bus. The sim worker (``orchestrator.telemetry.trial``), the learner (``orchestrator.telemetry.learner``) and
 the orchestrator (``orchestrator.telemetry.lab``) build their entity paths with these helpers; the
 orchestrator sends :func:`default_blueprint` when an experiment is submitted.
 

@@ -1,11 +1,11 @@
 """Monitoring on the worker side: what reads a simulator or a recorded trial file and hands it to telemetry.
 
-The telemetry layer (sinks, recording layout, blueprint, the lab view, learner logging, shapes) is
-:mod:`orchestrator.telemetry`, which needs no MuJoCo or torch; this package holds what does need MuJoCo
-or MCAP parsing:
+The telemetry layer (sinks, recording layout, blueprint, the lab view, learner logging, the trial
+stream, shapes) is :mod:`orchestrator.telemetry`, which needs no MuJoCo or torch; this package holds
+what does need MuJoCo or MCAP parsing:
 
 * :mod:`~workers.monitoring.geometry`: a MuJoCo model's visible geoms and their poses, as arrays;
-* :mod:`~workers.monitoring.sim`: one trial's per-step stream, fed by the rollout (or a replay);
+* :mod:`~workers.monitoring.sim`: the trial stream bound to a MuJoCo robot (fed by the rollout or a replay);
 * :mod:`~workers.monitoring.replay`: ``gplab replay`` (``python -m workers.monitoring.replay``);
 * :mod:`~workers.monitoring.report`: ``gplab report`` (``python -m workers.monitoring.report``).
 """
