@@ -26,7 +26,6 @@ from enum import IntEnum
 from pathlib import Path
 from typing import Literal
 
-from orchestrator.client.bus import default_endpoint
 from schemas import keys
 
 ENV_CONNECT = "GPLAB_CONNECT"
@@ -118,6 +117,8 @@ class Settings:
 
     def endpoint(self) -> str:
         """The endpoint to connect to: ``--connect``, else ``GPLAB_CONNECT``, else the local default."""
+        from orchestrator.client.bus import default_endpoint  # Zenoh loads only where a process connects
+
         return self.connect or default_endpoint()
 
     def live_url(self) -> str | None:
