@@ -24,11 +24,12 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from orchestrator.client.bus import is_loopback
-from orchestrator.client.shell import ENV_PARENT, ExitCode, Settings
+from orchestrator.client.shell import ENV_PARENT, ExitCode, Settings, StopSignals
 from schemas import keys
 
 if TYPE_CHECKING:
@@ -244,11 +245,6 @@ def start_all(args: argparse.Namespace) -> tuple[Processes, str]:
 
 
 def run_launcher(args: argparse.Namespace) -> int:
-    stop = {"now": False}
-
-    def on_signal(signum: int, frame: object) -> None:
-        stop["now"] = True
-
     spec: ExperimentSpec | None = None
     if args.cmd == "demo":  # a bad spec is refused before anything starts
         from schemas.errors import SpecError
@@ -263,8 +259,7 @@ def run_launcher(args: argparse.Namespace) -> int:
             args.robots = demo_robots(spec)
     if args.robots is None:
         args.robots = "cartpole=2"
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = StopSignals(launched=False).install().requested
     procs, endpoint = start_all(args)
     code: int = ExitCode.OK
     if args.rerun_url:
@@ -276,7 +271,7 @@ def run_launcher(args: argparse.Namespace) -> int:
         else:
             print(f"gplab is up on {endpoint} (lab {args.lab!r}, data in {args.data_dir}); Ctrl-C stops it",
                   flush=True)
-            while not stop["now"]:
+            while not stop():
                 assert procs.orchestrator is not None
                 if procs.orchestrator.poll() is not None:
                     log.error("the orchestrator exited (code %s); stopping", procs.orchestrator.returncode)
@@ -295,7 +290,7 @@ def run_launcher(args: argparse.Namespace) -> int:
     return code
 
 
-def run_demo(args: argparse.Namespace, spec: ExperimentSpec, endpoint: str, stop: dict[str, bool]) -> int:
+def run_demo(args: argparse.Namespace, spec: ExperimentSpec, endpoint: str, stop: Callable[[], bool]) -> int:
     from orchestrator.client.bus import wait_ready
     from orchestrator.client.console import LINE_EVENTS, format_status, progress_line
     from orchestrator.client.live import LiveView, follow
@@ -309,7 +304,7 @@ def run_demo(args: argparse.Namespace, spec: ExperimentSpec, endpoint: str, stop
         view = LiveView(exp.status(), lab.workers if sys.stdout.isatty() and not args.verbose else None)
 
         def stop_requested(ev: Any) -> None:
-            if stop["now"]:
+            if stop():
                 raise KeyboardInterrupt
 
         def line(ev: Any) -> None:

@@ -141,12 +141,14 @@ class StopSignals:
 
     Args:
         on_stop: Called (from the signal handler or the watcher thread) when a stop is requested.
+        launched: Whether this process may have been started by a launcher (``False`` for the launcher
+            itself: only the signals count).
     """
 
-    def __init__(self, on_stop: Callable[[], None] | None = None) -> None:
+    def __init__(self, on_stop: Callable[[], None] | None = None, launched: bool = True) -> None:
         self._on_stop = on_stop
         self._flag = False
-        parent = os.environ.get(ENV_PARENT)
+        parent = os.environ.get(ENV_PARENT) if launched else None
         #: The launcher's pid (``GPLAB_PARENT_PID``), or ``None`` when no launcher started this process.
         self.parent = int(parent) if parent else None
 
