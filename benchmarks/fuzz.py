@@ -1,7 +1,7 @@
 """Fuzz benchmark: thousands of broken messages against a real orchestrator process; does the lab stay up?
 
 Starts ``python -m orchestrator orchestrator`` on a fresh loopback port and data dir, sets up the
-fuzzer's ids (``tests/fuzzing.py``: an experiment with a recorded trial and a model, leases it handed
+fuzzer's ids (``benchmarks/fuzzing/``: an experiment with a recorded trial and a model, leases it handed
 out), and sends ``--messages`` messages drawn by Hypothesis from ``--seed``: every endpoint's valid
 examples, mutated (NaN/Infinity tokens, huge and negative numbers, wrong types, 100k strings, nesting
 1000 deep, unknown and missing keys, truncated payloads, random bytes, empty payloads), plus
@@ -41,8 +41,8 @@ from hypothesis import HealthCheck, Phase, given, settings  # noqa: E402
 from hypothesis import seed as hypothesis_seed  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
+from benchmarks.fuzzing import Answer, Target, fuzz_one, oversize, reopen_problems, status_answers  # noqa: E402
 from schemas.endpoints import ENDPOINTS  # noqa: E402
-from tests.fuzzing import Answer, Target, fuzz_one, oversize, reopen_problems, status_answers  # noqa: E402
 
 LEASE_TTL_S = 30.0
 PROBE_EVERY = 1000

@@ -1,6 +1,6 @@
 """Multi-host benchmark: throughput and requeue times across hosts played by network namespaces (root).
 
-The five hosts of ``tests/integration/test_multihost.py`` (``tests/netns.py``): ``lab`` (orchestrator
+The five hosts of ``tests/integration/test_multihost.py`` (``benchmarks/netns.py``): ``lab`` (orchestrator
 and a learner), ``room`` (``gplab router``), ``w1`` and ``w2`` (a cart-pole worker each, behind the
 router), ``user`` (the CLI), every link mutual TLS with that host's own certificate. Two parts:
 
@@ -8,7 +8,7 @@ router), ``user`` (the CLI), every link mutual TLS with that host's own certific
   as fast as the workers go, proposed in batches of 100) from the user's host: trials per second
   from the first to the last completed trial, through two TLS hops (worker -> router -> orchestrator);
 * ``throughput_lossy``: the same with 100 ms of delay and 2 % loss each way on both worker links (a
-  user-space link emulator, ``tests/netem.py``: this kernel has no netem qdisc);
+  user-space link emulator, ``benchmarks/netem.py``: this kernel has no netem qdisc);
 * ``requeue``: ``--cuts`` times, ``w1``'s link is cut while it runs a 2 s trial at real time; the
   seconds until that trial is leased by ``w2`` (target: lease TTL + 1 s), then the link returns.
 
@@ -32,7 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.netns import TTL, FiveHosts, Hosts, can_make_namespaces  # noqa: E402
+from benchmarks.netns import TTL, FiveHosts, Hosts, can_make_namespaces  # noqa: E402
 
 
 def throughput(tmp: Path, trials: int, delay_s: float = 0.0, loss: float = 0.0) -> dict[str, float]:

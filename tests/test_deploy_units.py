@@ -14,8 +14,8 @@ import pytest
 
 from orchestrator.cli import build_parser
 from orchestrator.client.sdk import Lab
-from tests.conftest import make_spec
-from tests.procs import ROOT, ProcGroup, wait_ready
+from tests.helpers.procs import ROOT, ProcGroup, wait_ready
+from tests.helpers.specs import make_spec
 from workers.learner.service import build_parser as learner_parser
 from workers.sim.service import build_parser as sim_parser
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT
+from tests.helpers.procs import ROOT
 
 pytestmark = pytest.mark.integration
 

@@ -13,15 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import free_port
-from tests.procs import ROOT, ProcGroup, wait_ready
+from tests.helpers.ports import free_port
+from tests.helpers.procs import ROOT, ProcGroup, gplab, wait_ready
 
 pytestmark = pytest.mark.integration
-
-
-def gplab(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "orchestrator", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
 
 
 @pytest.fixture

@@ -21,10 +21,9 @@ from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.specs import RandomPolicySpec, spec_from_data
-from tests.blueprint_check import empty_views
-from tests.integration.test_cli import gplab
-from tests.procs import ProcGroup, wait_ready
-from tests.rrd import read_rows
+from tests.helpers.blueprint_check import empty_views
+from tests.helpers.procs import ProcGroup, gplab, wait_ready
+from tests.helpers.rrd import read_rows
 from workers.model_artifacts import model_from_bytes
 from workers.recording import read_trial_mcap
 

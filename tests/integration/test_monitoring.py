@@ -20,10 +20,10 @@ from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
 from orchestrator.launcher import start_hub, stop_group
 from schemas.specs import spec_from_data
-from tests.blueprint_check import empty_views, view_count
-from tests.conftest import free_port
-from tests.procs import ROOT, ProcGroup, wait_ready
-from tests.rrd import read_rows, recording_ids, scalars
+from tests.helpers.blueprint_check import empty_views, view_count
+from tests.helpers.ports import free_port
+from tests.helpers.procs import ROOT, ProcGroup, wait_ready
+from tests.helpers.rrd import read_rows, recording_ids, scalars
 
 pytestmark = pytest.mark.integration
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.netns import TTL, FiveHosts, Hosts, can_make_namespaces
+from benchmarks.netns import TTL, FiveHosts, Hosts, can_make_namespaces
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(not can_make_namespaces(), reason="needs root to make network namespaces")]

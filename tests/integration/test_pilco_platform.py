@@ -18,9 +18,9 @@ from orchestrator.client.blueprint import DIAGNOSTICS_TABLE, SIM_TIME, default_b
 from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
 from schemas.specs import PilcoPolicySpec, RandomPolicySpec, spec_from_data
-from tests.blueprint_check import empty_views
-from tests.procs import ProcGroup, wait_ready
-from tests.rrd import read_rows
+from tests.helpers.blueprint_check import empty_views
+from tests.helpers.procs import ProcGroup, wait_ready
+from tests.helpers.rrd import read_rows
 from workers.recording import read_trial_mcap
 
 pytestmark = pytest.mark.integration

@@ -18,7 +18,7 @@ import pytest
 
 from orchestrator.client.sdk import Experiment, Lab
 from schemas.specs import spec_from_data
-from tests.procs import ProcGroup, wait_ready
+from tests.helpers.procs import ProcGroup, wait_ready
 from workers.recording import read_trial_mcap
 
 pytestmark = pytest.mark.integration

@@ -26,8 +26,7 @@ from schemas.endpoints import COMPLETE, LEASE
 from schemas.errors import ConflictError, NotFoundError, SpecError
 from schemas.messages import Completion, LearnJob, Lease, LeaseRequest, Proposal, WorkerDescriptor
 from schemas.specs import RandomPolicySpec, TrialSpec, spec_from_data
-from tests.integration.test_cli import gplab
-from tests.procs import ProcGroup, wait_ready
+from tests.helpers.procs import ProcGroup, gplab, wait_ready
 from workers.learner.service import model_fetcher, trial_fetcher
 from workers.learner.strategies import StrategyError, TrialData
 from workers.recording import read_trial_mcap

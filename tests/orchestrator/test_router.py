@@ -17,9 +17,10 @@ from schemas import keys
 from schemas.endpoints import STATUS
 from schemas.errors import UnavailableError
 from schemas.messages import StatusReply, StatusRequest
-from tests.conftest import free_port, make_spec
-from tests.orchestrator.test_tls import make_certs, templated
-from tests.procs import ROOT, ProcGroup, wait_ready
+from tests.helpers.ports import free_port
+from tests.helpers.procs import ROOT, ProcGroup, wait_ready
+from tests.helpers.specs import make_spec
+from tests.helpers.tls import make_certs, templated
 
 pytestmark = pytest.mark.integration
 

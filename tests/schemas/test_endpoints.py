@@ -8,7 +8,7 @@ from schemas import keys
 from schemas.endpoints import ENDPOINTS, STATUS, SUBMIT, TRIAL_DATA, decode_json, encode, parse
 from schemas.errors import SpecError, TooLargeError
 from schemas.messages import MAX_MESSAGE_BYTES, StatusReply, StatusRequest, SubmitRequest
-from tests.conftest import make_spec
+from tests.helpers.specs import make_spec
 
 
 def test_table_names_every_key_of_the_key_space() -> None:

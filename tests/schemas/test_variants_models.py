@@ -20,7 +20,7 @@ from schemas.specs import (
     format_overrides,
     parse_spec,
 )
-from tests.conftest import make_spec
+from tests.helpers.specs import make_spec
 
 VARIANTS = [{"pole_mass": 0.4, "pole_length": 0.6}, {"pole_mass": 0.8}, {}]
 ARM = {"robot": {"name": "arm"}, "task": {"name": "reach"},

@@ -18,9 +18,9 @@ from orchestrator.client.blueprint import (
     tab_blueprints,
     trial_color,
 )
-from tests.blueprint_check import empty_views, view_count, walk
-from tests.conftest import make_spec
-from tests.rrd import Row
+from tests.helpers.blueprint_check import empty_views, view_count, walk
+from tests.helpers.rrd import Row
+from tests.helpers.specs import make_spec
 
 
 def test_tabs_per_algorithm() -> None:

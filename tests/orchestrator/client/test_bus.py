@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -15,43 +15,9 @@ from schemas import keys
 from schemas.endpoints import STATUS, SUBMIT, TRIAL_DATA, encode
 from schemas.errors import GplabError, NotFoundError, SpecError, StaleLeaseError, UnavailableError
 from schemas.messages import ErrorReply, StatusReply, StatusRequest, SubmitReply, SubmitRequest, TrialDataRequest
-from tests.conftest import free_port, make_spec
-
-Answer = Callable[[bytes], tuple[bytes | None, bytes | None]]
-
-
-class Stub:
-    """A router session serving scripted answers on ``gplab/<lab>/orch/**`` (ok bytes, or error bytes), by endpoint."""
-
-    def __init__(self, endpoint: str, lab: str = keys.DEFAULT_LAB) -> None:
-        self.session = zenoh.open(router_config([endpoint]))
-        self.answers: dict[str, Answer] = {}
-        self.hold: set[str] = set()  # endpoints whose queries are kept unanswered (a hung orchestrator)
-        self.held: list[zenoh.Query] = []
-        self.seen: list[tuple[str, bytes]] = []
-        self.queryable = self.session.declare_queryable(f"{keys.root(lab)}/orch/**", self._on)
-
-    def _on(self, q: zenoh.Query) -> None:
-        name = str(q.key_expr).split("/orch/", 1)[1].split("/")[0]  # orch/<endpoint>[/<identity>]
-        payload = q.payload.to_bytes() if q.payload is not None else b""
-        self.seen.append((name, payload))
-        if name in self.hold:
-            self.held.append(q)
-            return
-        answer = self.answers.get(name)
-        if answer is not None:  # no answer: the query ends without a reply
-            ok, err = answer(payload)
-            if err is not None:
-                q.reply_err(err)
-            else:
-                q.reply(q.key_expr, ok or b"")
-        q.drop()
-
-    def close(self) -> None:
-        for q in self.held:
-            q.drop()
-        self.queryable.undeclare()
-        self.session.close()
+from tests.helpers.ports import free_port
+from tests.helpers.specs import make_spec
+from tests.helpers.stub import Stub
 
 
 @pytest.fixture

@@ -14,7 +14,7 @@ from orchestrator.client.console import (
 )
 from schemas.messages import WorkerDescriptor, WorkerStatus
 from schemas.specs import RandomPolicySpec, TrialSpec
-from tests.orchestrator.client.test_sdk import EXP, event, named, status, trial
+from tests.helpers.stub import EXP, event, named, status, trial
 
 
 def test_status_line_shows_counts_best_and_the_reason_once_ended() -> None:

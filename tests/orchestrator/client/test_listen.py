@@ -12,7 +12,7 @@ import pytest
 
 from orchestrator.client.bus import OpenBindError, check_listen, listen_endpoints, open_binds
 from schemas.keys import DEFAULT_ENDPOINT
-from tests.conftest import free_port
+from tests.helpers.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[3]
 TLS_CONF = ROOT / "deploy" / "zenoh" / "orchestrator-tls.json5"

@@ -20,8 +20,8 @@ from orchestrator.client.monitor import (
     recording_files,
     rerun_dir,
 )
-from tests.conftest import free_port
-from tests.rrd import read_rows, recording_ids, scalars
+from tests.helpers.ports import free_port
+from tests.helpers.rrd import read_rows, recording_ids, scalars
 
 
 def scalar_op(path: str, trial: int, value: float):  # type: ignore[no-untyped-def]

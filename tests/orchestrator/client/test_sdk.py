@@ -16,36 +16,18 @@ from schemas.endpoints import CANCEL, MODELS, STATUS, SUBMIT, TRIAL_DATA, TRIALS
 from schemas.errors import ConflictError, NotFoundError, SpecError
 from schemas.messages import (
     ErrorReply,
-    ExperimentStatus,
     ModelsReply,
-    NamedModel,
     ProgressEvent,
     StatusReply,
     SubmitReply,
-    TrialRecord,
-    TrialResult,
     TrialsReply,
     WorkerDescriptor,
     WorkersReply,
     WorkerStatus,
 )
 from schemas.specs import RandomPolicySpec, TrialSpec
-from tests.conftest import ROOT
-from tests.orchestrator.client.test_bus import Stub
-
-EXP = "t-0001-abcdef"
-
-
-def status(state: str = "running", done: int = 0) -> ExperimentStatus:
-    return ExperimentStatus(experiment_id=EXP, name="t", state=state, robot="cartpole", algorithm="random",
-                            trials_done=done, trials_failed=0, trials_running=0, trials_queued=0, max_trials=4,
-                            iteration=1, created_at=1.0)
-
-
-def trial(i: int, cost: float | None, state: str = "done", failure: str | None = None) -> TrialRecord:
-    res = None if cost is None else TrialResult(total_cost=cost, success=False, steps=10, interaction_s=1.0,
-                                                failure_reason=failure)
-    return TrialRecord(index=i, state=state, spec=TrialSpec(policy=RandomPolicySpec(), seed=i), result=res)
+from tests.helpers.procs import ROOT
+from tests.helpers.stub import EXP, Stub, event, named, status, trial
 
 
 @pytest.fixture
@@ -108,10 +90,6 @@ def test_cancel_returns_the_final_status_or_the_conflict(lab: tuple[Stub, Lab]) 
         lb.experiment(EXP).cancel()
 
 
-def event(kind: str, done: int, **kw: object) -> ProgressEvent:
-    return ProgressEvent(experiment_id=EXP, kind=kind, time=time.time(), trials_done=done, max_trials=4, **kw)
-
-
 def test_wait_follows_events_until_the_experiment_ends(lab: tuple[Stub, Lab]) -> None:
     s, lb = lab
     state = {"now": status()}
@@ -154,12 +132,6 @@ def test_a_submit_whose_reply_was_lost_is_retried_with_the_same_request_id(lab: 
     assert len(ids) == 3 and len(set(ids)) == 1 and ids[0] is not None
     lb.submit(ROOT / "examples/cartpole-random-balance.yaml")  # a new call is a new request
     assert SUBMIT.decode_request(s.seen[-1][1]).request_id != ids[0]
-
-
-def named(name: str = "cp-meta", iteration: int | None = 2) -> NamedModel:
-    return NamedModel(name=name, experiment_id=EXP, iteration=iteration, sha256=None if iteration is None else "a" * 64,
-                      size=None if iteration is None else 4096, robot="cartpole", algorithm="gpmpc", created_at=1.0,
-                      updated_at=2.0)
 
 
 def test_models_lists_the_named_models_or_one(lab: tuple[Stub, Lab]) -> None:

@@ -30,8 +30,8 @@ from orchestrator.security.acl import (
 from schemas import keys
 from schemas.endpoints import STATUS
 from schemas.messages import StatusReply, StatusRequest
-from tests.conftest import free_port
-from tests.procs import ROOT, ProcGroup
+from tests.helpers.ports import free_port
+from tests.helpers.procs import ROOT, ProcGroup
 
 USERS = {"orchestrator": "o-secret", "rogue-worker": "r-secret", "alice": "a-secret"}
 

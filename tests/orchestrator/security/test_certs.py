@@ -25,7 +25,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from orchestrator.security import certs
 from orchestrator.security.certs import ROLES
-from tests.conftest import ROOT, free_port
+from tests.helpers.ports import free_port
+from tests.helpers.procs import ROOT
 
 E = TypeVar("E", bound=x509.ExtensionType)
 

@@ -39,7 +39,8 @@ from schemas.messages import (
     WorkerDescriptor,
 )
 from schemas.specs import RandomPolicySpec, TrialSpec
-from tests.conftest import free_port, make_spec
+from tests.helpers.ports import free_port
+from tests.helpers.specs import make_spec
 
 LAB = keys.DEFAULT_LAB
 USERS = {"orchestrator": "o-secret", "w1": "w1-secret", "w2": "w2-secret", "l1": "l1-secret",

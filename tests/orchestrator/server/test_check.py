@@ -12,8 +12,8 @@ from orchestrator.cli import main
 from orchestrator.server.check import DataDirBusy, check, data_dir_lock
 from orchestrator.server.daemon import Orchestrator
 from schemas.messages import Completion, LeaseRequest
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import SIM, Clock, open_engine, propose, result, tx
+from tests.helpers.engine import SIM, Clock, open_engine, propose, result, tx
+from tests.helpers.specs import make_spec
 
 
 def lab_with_two_trials(tmp: Path) -> tuple[str, list[Path]]:

@@ -8,8 +8,8 @@ from orchestrator.server.artifacts import ArtifactStore
 from orchestrator.server.engine import Engine
 from orchestrator.server.store import Store
 from schemas.messages import LeaseRequest, RenewRequest
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import SIM, Clock, propose, tx
+from tests.helpers.engine import SIM, Clock, propose, tx
+from tests.helpers.specs import make_spec
 
 
 def engines(tmp: Path) -> tuple[Engine, Clock, Clock]:

@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import base64
-import sys
 import threading
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
-from orchestrator.client.bus import Client, wait_ready
+from orchestrator.client.bus import Client
 from orchestrator.server.daemon import Orchestrator
 from schemas.endpoints import CANCEL, COMPLETE, ENDPOINTS, LEASE, RENEW, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS
 from schemas.errors import ConflictError, NotFoundError, SpecError, StaleLeaseError
@@ -31,24 +28,10 @@ from schemas.messages import (
     WorkersRequest,
 )
 from schemas.specs import RandomPolicySpec, TrialSpec
-from tests.conftest import make_spec
+from tests.helpers.specs import make_spec
 
 SIM = WorkerDescriptor(worker_id="sim-1", role="sim", robot="cartpole")
 LEARN = WorkerDescriptor(worker_id="learn-1", role="learner")
-
-
-@pytest.fixture
-def daemon(tmp_path: Path, endpoint: str) -> Iterator[tuple[Orchestrator, Client]]:
-    switch = sys.getswitchinterval()
-    orch = Orchestrator(tmp_path / "data", listen=[endpoint], monitor=False).start()
-    client = Client.connect(endpoint, timeout=10.0)
-    try:
-        wait_ready(client.session, client.lab)
-        yield orch, client
-    finally:
-        client.close()
-        orch.close()
-        sys.setswitchinterval(switch)
 
 
 def test_every_endpoint_has_one_handler(daemon: tuple[Orchestrator, Client]) -> None:

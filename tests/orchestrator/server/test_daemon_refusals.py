@@ -13,7 +13,7 @@ from schemas import keys
 from schemas.endpoints import STATUS
 from schemas.errors import GplabError, NotFoundError, SpecError
 from schemas.messages import StatusReply, StatusRequest
-from tests.procs import ProcGroup, wait_ready
+from tests.helpers.procs import ProcGroup, wait_ready
 
 pytestmark = pytest.mark.integration
 

@@ -19,8 +19,8 @@ from schemas.endpoints import COMPLETE, LEASE, STATUS, SUBMIT
 from schemas.errors import StorageFullError
 from schemas.messages import Completion, LeaseRequest, Proposal, StatusRequest, SubmitRequest, TrialResult
 from schemas.specs import RandomPolicySpec, TrialSpec
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import LEARN, SIM, SIM2
+from tests.helpers.engine import LEARN, SIM, SIM2
+from tests.helpers.specs import make_spec
 
 pytestmark = pytest.mark.integration
 

@@ -7,48 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.server.artifacts import ArtifactStore
-from orchestrator.server.engine import Engine
-from orchestrator.server.store import Store
 from schemas.errors import ConflictError, SpecError, StaleLeaseError
-from schemas.messages import Completion, LeaseRequest, Proposal, RenewRequest, TrialResult, WorkerDescriptor
+from schemas.messages import Completion, LeaseRequest, Proposal, RenewRequest, WorkerDescriptor
 from schemas.specs import RandomPolicySpec, TrialSpec
-from tests.conftest import make_spec
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 1000.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
-def open_engine(tmp: Path, clock: Clock) -> Engine:
-    return Engine(Store(tmp / "gplab.db"), ArtifactStore(tmp), lease_ttl_s=3.0, clock=clock, monotonic=clock)
-
-
-def tx(engine: Engine, fn, *a):  # type: ignore[no-untyped-def]
-    with engine.store.transaction():
-        return fn(*a)
-
-
-SIM = WorkerDescriptor(worker_id="sim-1", role="sim", robot="cartpole")
-SIM2 = WorkerDescriptor(worker_id="sim-2", role="sim", robot="cartpole")
-LEARN = WorkerDescriptor(worker_id="learn-1", role="learner")
-
-
-def propose(engine: Engine, n: int) -> None:
-    lease = tx(engine, engine.lease, LeaseRequest(worker=LEARN))
-    assert lease is not None and lease.job.kind == "learn"
-    trials = [TrialSpec(policy=RandomPolicySpec(), seed=k) for k in range(n)]
-    c = Completion(lease_id=lease.lease_id, worker_id=LEARN.worker_id, outcome="done",
-                   proposal=Proposal(iteration=lease.job.iteration, trials=trials))
-    assert tx(engine, engine.complete, c).accepted
-
-
-def result(cost: float = 1.0, success: bool = False) -> TrialResult:
-    return TrialResult(total_cost=cost, success=success, steps=10, interaction_s=1.0)
+from tests.helpers.engine import LEARN, SIM, SIM2, Clock, open_engine, propose, result, tx
+from tests.helpers.specs import make_spec
 
 
 def test_full_cycle_until_budget(tmp_path: Path) -> None:

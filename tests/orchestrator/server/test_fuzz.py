@@ -1,6 +1,6 @@
 """Fuzzing an in-process daemon on real Zenoh and SQLite: every broken message is answered or refused alone.
 
-The messages come from ``tests/fuzzing.py`` (valid examples with the daemon's real ids, mutated by
+The messages come from ``benchmarks/fuzzing/`` (valid examples with the daemon's real ids, mutated by
 Hypothesis): each must get a reply of its endpoint's type or a refusal with a clear code, the engine
 thread must live on, and the database must reopen cleanly afterwards. The spec alone is fuzzed too:
 ``spec_from_data`` / ``parse_spec`` validate or raise ``SpecError``, and a valid spec survives a JSON
@@ -22,15 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from orchestrator.client.bus import Client, wait_ready
-from orchestrator.server.daemon import Orchestrator
-from orchestrator.server.limits import Limits
-from schemas.endpoints import ENDPOINTS, SUBMIT
-from schemas.errors import SpecError
-from schemas.messages import SubmitRequest, TrialResult
-from schemas.specs import ExperimentSpec, parse_spec, spec_from_data
-from tests.conftest import free_port
-from tests.fuzzing import (
+from benchmarks.fuzzing import (
     Answer,
     Payload,
     Target,
@@ -42,6 +34,14 @@ from tests.fuzzing import (
     spec_docs,
     status_answers,
 )
+from orchestrator.client.bus import Client, wait_ready
+from orchestrator.server.daemon import Orchestrator
+from orchestrator.server.limits import Limits
+from schemas.endpoints import ENDPOINTS, SUBMIT
+from schemas.errors import SpecError
+from schemas.messages import SubmitRequest, TrialResult
+from schemas.specs import ExperimentSpec, parse_spec, spec_from_data
+from tests.helpers.ports import free_port
 
 FUZZ = settings(max_examples=40, derandomize=True, database=None, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,

@@ -12,8 +12,8 @@ from orchestrator.server.engine import Engine
 from schemas import keys
 from schemas.errors import ForbiddenError, StaleLeaseError
 from schemas.messages import Completion, Lease, LeaseRequest, RenewRequest
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import SIM, SIM2, Clock, open_engine, propose, result, tx
+from tests.helpers.engine import SIM, SIM2, Clock, open_engine, propose, result, tx
+from tests.helpers.specs import make_spec
 
 
 def test_the_key_of_a_lease_endpoint_names_its_caller() -> None:

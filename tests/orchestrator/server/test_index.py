@@ -8,8 +8,8 @@ from orchestrator.server.engine import Engine
 from orchestrator.server.index import Census, Index, LiveLease, Presence, capability
 from orchestrator.server.telemetry import lab_status
 from schemas.messages import Completion, Lease, LeaseRequest, RenewRequest, WorkerDescriptor
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import LEARN, SIM, SIM2, Clock, open_engine, propose, result, tx
+from tests.helpers.engine import LEARN, SIM, SIM2, Clock, open_engine, propose, result, tx
+from tests.helpers.specs import make_spec
 
 SIM3 = WorkerDescriptor(worker_id="sim-3", role="sim", robot="cartpole")
 

@@ -17,8 +17,8 @@ from orchestrator.server.store import Store
 from schemas.endpoints import LEASE, STATUS
 from schemas.errors import BusyError
 from schemas.messages import Completion, LearnJob, LeaseRequest, StatusRequest, WorkerDescriptor
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import LEARN, SIM, Clock, propose, result, tx
+from tests.helpers.engine import LEARN, SIM, Clock, propose, result, tx
+from tests.helpers.specs import make_spec
 
 
 def engine(tmp: Path, clock: Clock, **limits: float) -> Engine:

@@ -2,34 +2,16 @@
 
 from __future__ import annotations
 
-import base64
-import hashlib
 from pathlib import Path
 
 import pytest
 
-from orchestrator.server.engine import Engine
 from schemas.errors import NotFoundError, SpecError
-from schemas.gpmpc import GPMPCPolicySpec, ModelRef
-from schemas.messages import Completion, LeaseRequest, Proposal
+from schemas.gpmpc import GPMPCPolicySpec
+from schemas.messages import LeaseRequest
 from schemas.specs import TrialSpec
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import LEARN, SIM, Clock, open_engine, tx
-
-BLOB = b"safetensors-header-and-tensors" * 100
-
-
-def gpmpc_trial(iteration: int, data: bytes = BLOB, seed: int = 0) -> TrialSpec:
-    ref = ModelRef(iteration=iteration, sha256=hashlib.sha256(data).hexdigest(), size=len(data))
-    return TrialSpec(policy=GPMPCPolicySpec(model=ref, horizon=10, cost_width=0.25), seed=seed)
-
-
-def learn(e: Engine, trials: list[TrialSpec], model: bytes | None) -> Completion:
-    lease = tx(e, e.lease, LeaseRequest(worker=LEARN))
-    assert lease is not None and lease.job.kind == "learn"
-    return Completion(lease_id=lease.lease_id, worker_id=LEARN.worker_id, outcome="done",
-                      proposal=Proposal(iteration=lease.job.iteration, trials=trials,
-                                        model_b64=None if model is None else base64.b64encode(model).decode()))
+from tests.helpers.engine import BLOB, SIM, Clock, gpmpc_trial, learn, open_engine, tx
+from tests.helpers.specs import make_spec
 
 
 def test_a_proposal_stores_its_model_and_keeps_only_the_reference(tmp_path: Path) -> None:

@@ -12,9 +12,8 @@ import pytest
 from orchestrator.cli import serve
 from schemas.errors import GplabError, UnreadableError
 from schemas.messages import Completion, LeaseRequest, WorkerDescriptor
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_daemon import daemon  # noqa: F401  (fixture)
-from tests.orchestrator.server.test_engine import LEARN, SIM, Clock, open_engine, propose, result, tx
+from tests.helpers.engine import LEARN, SIM, Clock, open_engine, propose, result, tx
+from tests.helpers.specs import make_spec
 
 
 def damage(db_path: Path, sql: str, *args: object) -> None:
@@ -75,7 +74,7 @@ def test_serve_exits_non_zero_soon_after_the_engine_dies() -> None:
     assert serve(calm, lambda: time.monotonic() > stop_at, poll_s=0.05) == 0 and calm.closed
 
 
-def test_the_engine_thread_records_what_killed_it(daemon, monkeypatch) -> None:  # noqa: F811
+def test_the_engine_thread_records_what_killed_it(daemon, monkeypatch) -> None:
     orch, _client = daemon
 
     def broken() -> float:

@@ -15,8 +15,8 @@ from orchestrator.client.monitor import Monitor, recording_files
 from orchestrator.server.index import Presence
 from orchestrator.server.telemetry import Telemetry, lab_status, warm_up
 from schemas.messages import ProgressEvent, WorkerDescriptor
-from tests.conftest import make_spec
-from tests.rrd import read_rows, scalars
+from tests.helpers.rrd import read_rows, scalars
+from tests.helpers.specs import make_spec
 
 
 def fake_engine(spec: object, busy: int = 1, idle: int = 2) -> SimpleNamespace:

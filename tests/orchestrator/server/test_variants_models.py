@@ -19,9 +19,8 @@ from orchestrator.server.engine import Engine
 from schemas.errors import ConflictError, NotFoundError, SpecError
 from schemas.messages import Completion, LeaseRequest, NamedModelRef, Proposal
 from schemas.specs import RandomPolicySpec, TrialSpec
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import LEARN, SIM, Clock, open_engine, result, tx
-from tests.orchestrator.server.test_models import gpmpc_trial, learn
+from tests.helpers.engine import LEARN, SIM, Clock, gpmpc_trial, learn, open_engine, result, tx
+from tests.helpers.specs import make_spec
 
 VARIANTS = [{"pole_mass": 0.4, "pole_length": 0.6}, {"pole_mass": 0.8}]
 BLOB0 = b"meta-model-0" * 50

@@ -10,7 +10,7 @@ import torch
 from torch import Tensor
 
 import workers.algorithms.gpmpc as gpmpc_module
-from tests.workers.algorithms.mc import N_MC, assert_cov, assert_mean, sample
+from tests.helpers.mc import N_MC, assert_cov, assert_mean, sample
 from workers.algorithms.costs import cartpole_cost, quadratic_target_cost
 from workers.algorithms.features import state_features
 from workers.algorithms.gp_dynamics import GPDynamics

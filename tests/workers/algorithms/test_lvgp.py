@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.workers.algorithms.mc import assert_cov, assert_mean, sample
+from tests.helpers.mc import assert_cov, assert_mean, sample
 from workers.algorithms.lvgp import (
     LatentGP,
     LVGPConfig,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from tests.workers.algorithms.mc import assert_cov, assert_mean, sample
+from tests.helpers.mc import assert_cov, assert_mean, sample
 from workers.algorithms.gaussian_moments import expected_saturating_cost, squash_moments, trig_moments
 from workers.algorithms.moment_matching import (
     gp_posterior,

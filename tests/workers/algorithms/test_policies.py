@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from tests.workers.algorithms.mc import assert_cov, assert_mean, sample
+from tests.helpers.mc import assert_cov, assert_mean, sample
 from workers.algorithms.features import joint_with_trig, state_features
 from workers.algorithms.policies import LinearPolicy, RBFPolicy, policy_from_dict
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from schemas.messages import LearnJob, TrialRecord, TrialResult
 from schemas.specs import RandomPolicySpec, TrialSpec
-from tests.conftest import make_spec
+from tests.helpers.specs import make_spec
 from workers.learner.service import TrialHistory
 
 

@@ -15,7 +15,7 @@ from robots.cartpole import CartPole
 from robots.registry import get_robot, robot_names
 from schemas.robots import ROBOTS, CartPoleConfig
 from schemas.specs import TaskConfig
-from tests.rrd import read_rows
+from tests.helpers.rrd import read_rows
 from workers.monitoring.geometry import GeomScene
 from workers.monitoring.sim import TrialStream
 

@@ -11,8 +11,8 @@ import torch
 from orchestrator.client.blueprint import DIAGNOSTICS, LOWER, MEAN, UPPER, slice_path, state_path
 from orchestrator.client.monitor import Monitor, recording_files
 from schemas.messages import Proposal
-from tests.rrd import read_rows, scalars
-from tests.workers.learner.strategies.conftest import make_job, make_spec, run_loop
+from tests.helpers.rrd import read_rows, scalars
+from tests.helpers.toy_loop import make_job, make_spec, run_loop
 from workers.algorithms.bo import SLICE_POINTS
 from workers.learner.strategies.bo import BOStrategy
 from workers.monitoring.learner import log_proposal, predicted_trajectory

@@ -13,7 +13,7 @@ from robots.cartpole import CartPole
 from schemas.messages import RolloutJob
 from schemas.robots import CartPoleConfig
 from schemas.specs import RandomPolicySpec, TaskConfig, TrialSpec
-from tests.rrd import Row, read_rows, recording_ids, scalars
+from tests.helpers.rrd import Row, read_rows, recording_ids, scalars
 from workers.monitoring.replay import main as replay_main
 from workers.monitoring.replay import replay_trial
 from workers.monitoring.sim import TrialStream

@@ -15,7 +15,7 @@ from schemas.gpmpc import GPMPCPolicySpec
 from schemas.messages import LearnJob, Proposal, RolloutJob, TrialRecord
 from schemas.robots import ArmConfig
 from schemas.specs import ExperimentSpec, RandomPolicySpec, TaskConfig
-from tests.workers.learner.strategies.test_pilco_strategy import FakeData
+from tests.helpers.pilco_loop import FakeData
 from workers.learner.strategies import StrategyError, get_strategy
 from workers.learner.strategies import dynamics as dynamics_module
 from workers.model_artifacts import model_from_bytes

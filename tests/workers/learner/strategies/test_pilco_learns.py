@@ -10,7 +10,7 @@ every machine (real cost 17.1 -> 3.1 here); it takes about 10 s on 2 cores.
 from __future__ import annotations
 
 from schemas.specs import ExperimentSpec, PilcoPolicySpec, RandomPolicySpec
-from tests.workers.learner.strategies.test_pilco_strategy import Loop
+from tests.helpers.pilco_loop import Loop
 
 
 def test_one_pilco_iteration_halves_the_cost_of_balancing() -> None:

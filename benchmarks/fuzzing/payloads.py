@@ -1,5 +1,5 @@
 """Fuzzing payloads: JSON trees, the Hypothesis strategy that breaks an example, and valid experiment specs
-(see :mod:`tests.fuzzing`)."""
+(see :mod:`benchmarks.fuzzing`)."""
 
 from __future__ import annotations
 

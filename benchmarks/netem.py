@@ -6,7 +6,7 @@ from its TUN device, dropped with probability ``loss`` (a seeded generator), and
 the other side's device ``delay`` seconds later, in order. Both directions are treated alike, so the
 round trip is ``2 * delay``. TCP above it sees real loss (retransmissions) and real latency.
 
-Run by :meth:`tests.netns.Hosts.emulated_link` as ``python -m tests.netem NS_A IF_A NS_B IF_B DELAY
+Run by :meth:`benchmarks.netns.Hosts.emulated_link` as ``python -m benchmarks.netem NS_A IF_A NS_B IF_B DELAY
 LOSS SEED``: it makes both devices (entering each namespace with ``setns``), prints ``ready``, and
 relays until it is terminated; the devices go away with it. It prints how many packets it relayed and
 dropped when it ends.

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 
 import rerun.blueprint as rrb
 
-from tests.rrd import Row
+from tests.helpers.rrd import Row
 
 #: The component (``Archetype:field``) prefixes each kind of view draws; ``None``: anything.
 DRAWS: dict[type, tuple[str, ...] | None] = {

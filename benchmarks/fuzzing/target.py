@@ -1,5 +1,5 @@
 """The fuzzing target: a running orchestrator seen through one session, its valid examples and the checks
-(see :mod:`tests.fuzzing`)."""
+(see :mod:`benchmarks.fuzzing`)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from typing import Any
 import zenoh
 from hypothesis import strategies as st
 
+from benchmarks.fuzzing.payloads import Payload, mutated, spec_docs
 from orchestrator.client.bus import call, query
 from schemas import keys
 from schemas.endpoints import COMPLETE, ENDPOINTS, LEASE, STATUS, SUBMIT
@@ -30,7 +31,6 @@ from schemas.messages import (
     WorkerDescriptor,
 )
 from schemas.specs import RandomPolicySpec, TrialSpec, spec_from_data
-from tests.fuzzing.payloads import Payload, mutated, spec_docs
 
 #: The refusal codes a bad request may get: anything else is a failure of the promise.
 REFUSAL_CODES = frozenset({"invalid", "not_found", "stale_lease", "conflict", "too_large", "busy", "unreadable",

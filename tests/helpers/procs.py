@@ -1,4 +1,5 @@
-"""Process helpers for integration tests: real orchestrator / worker / learner processes on loopback."""
+"""Process helpers for integration tests: real orchestrator / worker / learner processes on loopback, and the
+``gplab`` CLI run as a child, all from the checkout (:data:`ROOT`)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,13 @@ from schemas.endpoints import STATUS
 from schemas.errors import UnavailableError
 from schemas.messages import StatusRequest
 
-ROOT = Path(__file__).resolve().parents[1]
+#: The checkout: the children run from here (``python -m ...``).
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def gplab(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "orchestrator", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
 
 
 class ProcGroup:

@@ -4,9 +4,12 @@
 ``10.<net>.<k>.0`` (the test's own addresses, never routed anywhere else), runs processes inside a
 host with ``ip netns exec``, cuts and restores links (``ip link set down/up``), and deletes everything
 it made when it closes, also after a failed test. A link with delay and loss
-(:meth:`Hosts.emulated_link`) is a TUN pair joined by the user-space relay of :mod:`tests.netem`,
+(:meth:`Hosts.emulated_link`) is a TUN pair joined by the user-space relay of :mod:`benchmarks.netem`,
 since this machine's kernel has no netem qdisc for ``tc netem``. Names carry a per-process tag so
 that concurrent runs never collide.
+
+Used by ``benchmarks/multihost.py`` and ``tests/integration/test_multihost.py`` alike; it lives with the
+benchmarks because benchmarks import nothing from ``tests/``.
 """
 
 from __future__ import annotations
@@ -103,10 +106,10 @@ class Hosts:
 
     def emulated_link(self, a: str, b: str, delay_s: float, loss: float, seed: int) -> Link:
         """A link whose packets wait ``delay_s`` each way and are dropped with probability ``loss`` each way
-        (:mod:`tests.netem`); addressed like :meth:`link`, cut and restored the same way."""
+        (:mod:`benchmarks.netem`); addressed like :meth:`link`, cut and restored the same way."""
         a_if, b_if, a_ip, b_ip = self._next_link("t")
         out = open(self.log_dir / f"netem-{a}-{b}.log", "ab")  # noqa: SIM115 - lives as long as the relay
-        p = subprocess.Popen([sys.executable, "-m", "tests.netem", self.hosts[a], a_if, self.hosts[b], b_if,
+        p = subprocess.Popen([sys.executable, "-m", "benchmarks.netem", self.hosts[a], a_if, self.hosts[b], b_if,
                               str(delay_s), str(loss), str(seed)], cwd=ROOT, stdout=subprocess.PIPE,
                              stderr=out, start_new_session=True)
         self.procs.append((f"netem-{a}-{b}", p))
@@ -175,7 +178,7 @@ class FiveHosts:
     """The five hosts, their certificates and configs, and the processes on them."""
 
     def __init__(self, tmp: Path, hosts: Hosts, worker_delay_s: float = 0.0, worker_loss: float = 0.0) -> None:
-        """``worker_delay_s``, ``worker_loss``: the worker links delay and drop packets each way (tests/netem.py)."""
+        """``worker_delay_s``, ``worker_loss``: the worker links delay and drop packets each way (netem.py)."""
         self.tmp, self.h = tmp, hosts
         for name in ("lab", "room", "w1", "w2", "user"):
             hosts.add_host(name)

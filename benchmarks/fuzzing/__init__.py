@@ -2,8 +2,13 @@
 the checks that every answer is a valid reply or a clear refusal (ARCHITECTURE.md section 4: "no message
 can take the lab down").
 
-Shared by ``tests/orchestrator/server/test_fuzz.py`` (an in-process daemon, a few hundred messages) and
-``benchmarks/fuzz.py`` (a real orchestrator process, 10,000 messages by default).
+Run at full size by ``benchmarks/fuzz.py`` (a real orchestrator process, 10,000 messages by default) and
+small by ``tests/orchestrator/server/test_fuzz.py`` (an in-process daemon, a few hundred messages). It lives
+here, not under ``tests/``, because the benchmark uses it and benchmarks import nothing from ``tests/``; nor
+in the package proper, since it needs Hypothesis (a dev extra) and is no part of the lab.
+
+Modules: ``payloads`` (JSON trees, the mutating strategy, valid specs) and ``target`` (the orchestrator
+seen through one session, its valid examples, the answer checks).
 
 * :class:`Target` holds a session to a running orchestrator and builds, for every endpoint of
   :data:`schemas.endpoints.ENDPOINTS`, valid example requests as JSON trees (:meth:`Target.example`) with
@@ -25,8 +30,8 @@ Shared by ``tests/orchestrator/server/test_fuzz.py`` (an in-process daemon, a fe
 """
 
 
-from tests.fuzzing.payloads import Payload, Raw, dumps, mutated, nodes, oversize, spec_docs, where
-from tests.fuzzing.target import (
+from benchmarks.fuzzing.payloads import Payload, Raw, dumps, mutated, nodes, oversize, spec_docs, where
+from benchmarks.fuzzing.target import (
     FUZZ_LEARNER,
     FUZZ_SIM,
     REFUSAL_CODES,

@@ -1,0 +1,11 @@
+"""Free loopback ports: where a test's own orchestrator, router or stub listens (never a shipped port)."""
+
+from __future__ import annotations
+
+import socket
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
