@@ -10,7 +10,7 @@ from orchestrator.server.index import LiveLease, Presence
 from orchestrator.server.limits import Limits
 from orchestrator.server.registry import WorkerRegistry
 from orchestrator.server.store import Store
-from tests.orchestrator.server.test_engine import SIM, SIM2
+from tests.helpers.engine import SIM, SIM2
 
 
 def test_a_lost_worker_s_leases_are_returned_not_requeued(tmp_path: Path) -> None:

@@ -21,7 +21,7 @@ from orchestrator.server.rows import (
     WorkerRow,
 )
 from orchestrator.server.store import Store
-from tests.conftest import make_spec
+from tests.helpers.specs import make_spec
 
 #: The on-disk format (store version 5): changing a column needs a migration and a new version.
 COLUMNS = {
