@@ -1,6 +1,6 @@
 """Robot geometry as Rerun shapes, from plain arrays (the robot 3-D view of step 4 of the loop).
 
-Where it sits: the sim worker's MuJoCo side (:mod:`workers.monitoring.geometry`) reads every visible
+Where it sits: the sim worker's MuJoCo side (:mod:`workers.monitoring.sim`) reads every visible
 geom of a model into a :class:`GeomShape` (its kind, size, colour and, for a mesh, its vertices and
 faces) and the geoms' world poses into arrays; this module turns them into what the recording holds,
 without MuJoCo. Each geom is one entity ``world/robot/<geom>`` (:func:`orchestrator.telemetry.blueprint.geom_path`)

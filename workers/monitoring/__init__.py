@@ -4,8 +4,8 @@ The telemetry layer (sinks, recording layout, blueprint, the lab view, learner l
 stream, shapes) is :mod:`orchestrator.telemetry`, which needs no MuJoCo or torch; this package holds
 what does need MuJoCo or MCAP parsing:
 
-* :mod:`~workers.monitoring.geometry`: a MuJoCo model's visible geoms and their poses, as arrays;
-* :mod:`~workers.monitoring.sim`: the trial stream bound to a MuJoCo robot (fed by the rollout or a replay);
+* :mod:`~workers.monitoring.sim`: the trial stream bound to a MuJoCo robot (fed by the rollout or a replay),
+  the robot's visible geoms and their poses read as arrays;
 * :mod:`~workers.monitoring.replay`: ``gplab replay`` (``python -m workers.monitoring.replay``);
 * :mod:`~workers.monitoring.report`: ``gplab report`` (``python -m workers.monitoring.report``).
 """

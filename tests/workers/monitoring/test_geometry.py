@@ -16,8 +16,7 @@ from robots.registry import get_robot, robot_names
 from schemas.robots import ROBOTS, CartPoleConfig
 from schemas.specs import TaskConfig
 from tests.helpers.rrd import read_rows
-from workers.monitoring.geometry import GeomScene
-from workers.monitoring.sim import TrialStream
+from workers.monitoring.sim import GeomScene, TrialStream
 
 ALL_SHAPES = """
 <mujoco>
