@@ -7,8 +7,8 @@ Where it sits: a repository check beside the packaging tests, outside the loop. 
   docstring what it holds: each module and each subpackage is named, by its stem as a whole word.
 * Every relative link and image in ``README.md`` and ``docs/*.md`` points at a file or folder that exists, and an
   anchor (``#heading``) at a heading of the target page, slugged as GitHub slugs headings.
-* Every page of ``docs/`` is linked from the README, and every package is listed in the Layout of
-  ``docs/design.md``.
+* Every page of ``docs/`` is linked from the README; every package is listed in the Layout of ``docs/design.md``
+  and every import-linter contract of ``pyproject.toml`` by its name in its Layers.
 * Every repository path (``workers/algorithms/fitc.py``, ``results/…``), module file name (``pair_sums.py``) and
   dotted module (``workers.recording.read_trial_mcap``) the pages name in code spans exists in the tree, so a
   module that moves takes its mentions with it.
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ast
 import re
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -177,3 +178,11 @@ def test_every_package_is_in_the_design_layout() -> None:
     names = [p.relative_to(ROOT).as_posix() for p in _packages()]
     missing = [name for name in names if f"`{name}/`" not in layout]
     assert not missing, f"packages docs/design.md's Layout does not list: {missing}"
+
+
+def test_every_import_contract_is_in_the_design_notes() -> None:
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    contracts = pyproject["tool"]["importlinter"]["contracts"]
+    design = re.sub(r"\s+", " ", (ROOT / "docs" / "design.md").read_text(encoding="utf-8"))
+    missing = [c["name"] for c in contracts if re.sub(r"\s+", " ", c["name"]) not in design]
+    assert not missing, f"import-linter contracts docs/design.md does not list: {missing}"

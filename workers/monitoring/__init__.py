@@ -1,13 +1,11 @@
-"""Monitoring of the lab in Rerun (worker side): MuJoCo geometry, trial streams, learner predictions.
+"""Monitoring on the worker side: what reads a simulator or a recorded trial file and hands it to telemetry.
 
-* ``geometry``: MuJoCo geometry as Rerun shapes, for any MJCF;
-* ``sim``: one trial's per-step stream (robot, states, actions, costs; step 4 of the loop);
-* ``learner``: what the learner logs after each proposal (step 5);
-* ``replay``: ``gplab replay TRIAL.mcap``, a recorded trial logged again with the live code;
-* ``report``: ``gplab report ID``, PNG plots and a markdown summary of an experiment.
+The telemetry layer (sinks, recording layout, blueprint, the lab view, learner logging, the trial
+stream, shapes) is :mod:`orchestrator.telemetry`, which needs no MuJoCo or torch; this package holds
+what does need MuJoCo or MCAP parsing:
 
-The orchestrator side (sinks, recording layout, blueprint, per-trial telemetry) is in
-:mod:`orchestrator.client.monitor`, :mod:`orchestrator.client.blueprint` and :mod:`orchestrator.server.telemetry`; this
-package holds what needs MuJoCo, torch or MCAP parsing, and the ``gplab replay`` / ``gplab report``
-commands (``python -m workers.monitoring.replay`` / ``.report``).
+* :mod:`~workers.monitoring.sim`: the trial stream bound to a MuJoCo robot (fed by the rollout or a replay),
+  the robot's visible geoms and their poses read as arrays;
+* :mod:`~workers.monitoring.replay`: ``gplab replay`` (``python -m workers.monitoring.replay``);
+* :mod:`~workers.monitoring.report`: ``gplab report`` (``python -m workers.monitoring.report``).
 """

@@ -17,8 +17,8 @@ from orchestrator.server.store import Store
 from schemas.endpoints import LEASE, STATUS
 from schemas.errors import BusyError
 from schemas.messages import Completion, LearnJob, LeaseRequest, StatusRequest, WorkerDescriptor
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import LEARN, SIM, Clock, propose, result, tx
+from tests.helpers.engine import LEARN, SIM, Clock, propose, result, tx
+from tests.helpers.specs import make_spec
 
 
 def engine(tmp: Path, clock: Clock, **limits: float) -> Engine:
@@ -47,7 +47,7 @@ def test_worker_rows_are_bounded_and_stale_ones_expire(tmp_path: Path) -> None:
         tx(e, e.lease, LeaseRequest(worker=made_up))
     for k in range(1000):  # a flood of liveliness tokens does not grow the presence set past the bound
         tx(e, e.worker_alive, f"token-{k}")
-    assert len(e.presence.alive) <= 2
+    assert len(e.workers.presence.alive) <= 2
     clock.t += 101.0
     assert tx(e, e.expire_workers) == 2  # neither alive nor seen for the ttl: forgotten
     assert e.store.workers() == []
