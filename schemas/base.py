@@ -3,9 +3,9 @@
 Every spec, message and record in gplab derives from :class:`Model`: unknown fields are refused
 (``extra="forbid"``), so a typo in a spec is an error rather than a silent default, and every float
 must be finite (``allow_inf_nan=False``): a ``NaN`` or ``Infinity`` anywhere in a message is refused
-with the field's name, so nothing non-finite is ever stored. Free-form JSON (a proposal's
-predictions, a policy's parameters) is checked by :func:`finite_json`: finite numbers, bounded depth
-and size. Identifiers on the wire are :data:`Ident` (bounded, a safe alphabet); human-readable text
+with the field's name, so nothing non-finite is ever stored. :func:`finite_json` checks a JSON value
+for finite numbers, bounded depth and size (a proposal's predictions are checked with it once typed, as a
+bound on their size). Identifiers on the wire are :data:`Ident` (bounded, a safe alphabet); human-readable text
 is :data:`Text` (cut at :data:`MAX_TEXT` characters rather than refused, so a long error message
 never costs a trial its result).
 """
@@ -22,7 +22,7 @@ SCHEMA_VERSION = 1
 MAX_ID = 128
 #: Longest free text (messages, reasons); longer text is cut.
 MAX_TEXT = 4096
-#: Deepest nesting of free-form JSON values (predictions, policy parameters).
+#: Deepest nesting of free-form JSON values.
 MAX_JSON_DEPTH = 16
 #: Most numbers and strings in one free-form JSON value.
 MAX_JSON_ITEMS = 2_000_000

@@ -3,20 +3,21 @@
 A worker sends a :class:`LeaseRequest` (long poll) and receives a :class:`LeaseReply` holding a
 :class:`Lease` for a :class:`RolloutJob` or a :class:`LearnJob`. It renews with :class:`RenewRequest`
 and finishes with a :class:`Completion` carrying a :class:`TrialResult` (+ MCAP bytes) or a
-:class:`Proposal`. Refusals travel as :class:`ErrorReply`. Named model artifacts (meta-RL) are listed
-as :class:`NamedModel` records; a learn job of an experiment that starts from one carries its pin, a
-:class:`NamedModelRef`.
+:class:`Proposal` (its ``predictions`` are one variant of :mod:`schemas.predictions`). Refusals travel
+as :class:`ErrorReply`. Named model artifacts (meta-RL) are listed as :class:`NamedModel` records; a
+learn job of an experiment that starts from one carries its pin, a :class:`NamedModelRef`.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, StringConstraints, field_validator
 
 from schemas.base import SCHEMA_VERSION, Ident, Model, Text, finite_json
 from schemas.gpmpc import MAX_MODEL_BYTES
 from schemas.keys import check_name
+from schemas.predictions import NoPredictions, Predictions
 from schemas.robots import RobotConfig
 from schemas.specs import ExperimentSpec, TaskConfig, TrialSpec
 
@@ -132,15 +133,17 @@ class Proposal(Model):
     expected_cost_before: float | None = None
     expected_cost_after: float | None = None
     diagnostics: dict[str, float] = Field(default_factory=dict)
-    predictions: dict[str, Any] = Field(default_factory=dict)
+    predictions: Predictions = Field(default_factory=NoPredictions, description="what the learner predicted: "
+                                     "one variant of schemas.predictions, discriminated on kind")
     model_b64: str | None = Field(
         None, description="a model artifact the proposed trials plan with (safetensors, base64); the "
                           "orchestrator stores it and keeps only its reference in the proposal")
 
     @field_validator("predictions")
     @classmethod
-    def _finite_predictions(cls, v: dict[str, Any]) -> dict[str, Any]:
-        return finite_json(v, "predictions")  # type: ignore[no-any-return]
+    def _bounded_predictions(cls, v: Predictions) -> Predictions:
+        finite_json(v.model_dump(), "predictions")  # finite numbers (the types say so too), bounded size
+        return v
 
 
 class WorkerDescriptor(Model):

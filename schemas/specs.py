@@ -24,6 +24,7 @@ from pydantic import (
     StrictInt,
     StringConstraints,
     ValidationError,
+    ValidatorFunctionWrapHandler,
     field_validator,
     model_validator,
 )
@@ -33,10 +34,11 @@ from schemas.algorithms import (
     BOConfig,
     RandomSearchConfig,
 )
-from schemas.base import Model, finite_json
+from schemas.base import Model
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec, MetaGPMPCConfig
 from schemas.keys import check_name
+from schemas.policy_params import REQUIRED_KEYS, PilcoParams
 from schemas.robots import RobotConfig, robot_info
 
 #: Parameters of the biped's finite-state-machine gait controller (see robots/biped).
@@ -108,20 +110,31 @@ class LinearPolicySpec(Model):
 class PilcoPolicySpec(Model):
     """A PILCO policy (RBF network or linear, through the sine squash) as shipped by the learner.
 
-    ``params`` is the JSON form of :mod:`workers.algorithms.policies` (``to_dict()``): nested float
-    lists only. The worker rebuilds the policy with the same code the learner optimised.
+    ``params`` is one of :data:`schemas.policy_params.PilcoParams` (the JSON form of
+    ``workers/algorithms/policies.py``, ``to_dict()``), its shapes and finite values checked here. The
+    worker rebuilds the policy with the same code the learner optimised.
     """
 
     kind: Literal["pilco"] = "pilco"
-    params: dict[str, Any]
+    params: PilcoParams
 
-    @field_validator("params")
+    @field_validator("params", mode="wrap")
     @classmethod
-    def _params(cls, v: dict[str, Any]) -> dict[str, Any]:
-        finite_json(v, "params")
-        if v.get("type") not in ("rbf", "linear"):
-            raise ValueError(f"params.type must be 'rbf' or 'linear', got {v.get('type')!r}")
-        return v
+    def _params(cls, v: Any, handler: ValidatorFunctionWrapHandler) -> PilcoParams:
+        kind = v.get("type") if isinstance(v, dict) else getattr(v, "type", None)
+        if kind not in REQUIRED_KEYS:
+            raise ValueError(f"params.type must be 'rbf' or 'linear', got {kind!r}")
+        missing = [k for k in REQUIRED_KEYS[kind] if k not in v] if isinstance(v, dict) else []
+        if missing:
+            raise ValueError(f"pilco policy params of type {kind!r} lacks keys {missing}")
+        try:
+            return handler(v)  # type: ignore[no-any-return]
+        except ValidationError as e:
+            errors = e.errors()
+            reasons = "; ".join(".".join(str(p) for p in err["loc"][1:]) + (": " if len(err["loc"]) > 1 else "")
+                                + err["msg"].removeprefix("Value error, ") for err in errors[:3])
+            more = f" ({len(errors) - 3} more)" if len(errors) > 3 else ""
+            raise ValueError(f"pilco policy params are invalid: {reasons}{more}") from None
 
 
 class GaitPolicySpec(Model):

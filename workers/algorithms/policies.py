@@ -2,8 +2,9 @@
 
 Place in the learning loop: the learner optimises a policy with
 ``pilco.optimise_policy`` (Gaussian path, ``moments``/``moments_features``), ships
-it to the simulation worker as ``to_dict()`` and the worker rebuilds it with
-``policy_from_dict`` and calls ``act(x)`` every control step (deterministic path).
+it to the simulation worker as ``to_params()`` (its typed spec form, :mod:`schemas.policy_params`, whose
+JSON is ``to_dict()``) and the worker rebuilds it with ``policy_from_params`` and calls ``act(x)`` every
+control step (deterministic path).
 
 Both paths start from the raw state ``x`` (length ``S``) and the policy's
 ``angle_idx``: the policy input is ``phi(x) = [non-angle x, sin/cos of angles]``
@@ -31,7 +32,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+from pydantic import TypeAdapter
 
+from schemas.policy_params import LinearPolicyParams, PilcoParams, RBFPolicyParams
 from workers.algorithms.features import (
     check_gaussian,
     feature_index,
@@ -154,6 +157,14 @@ class Policy(abc.ABC):
         head = {"type": self.kind, "version": 1, "state_dim": self.state_dim,
                 "angle_idx": list(self.angle_idx), "u_max": self.u_max.tolist()}
         return head | {k: v.detach().tolist() for k, v in self._param_dict().items()}
+
+    def to_params(self) -> RBFPolicyParams | LinearPolicyParams:
+        """The typed form a trial spec ships (:mod:`schemas.policy_params`); ``to_dict()`` is its JSON.
+
+        Raises:
+            pydantic.ValidationError: a parameter is not finite.
+        """
+        return _PARAMS.validate_python(self.to_dict())
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Policy:
@@ -304,6 +315,18 @@ class LinearPolicy(Policy):
 
 _KEYS = {"rbf": ("centres", "targets", "log_lengthscales", "log_signal_std", "log_noise_std"),
          "linear": ("W", "b")}
+
+
+_PARAMS: TypeAdapter[RBFPolicyParams | LinearPolicyParams] = TypeAdapter(PilcoParams)
+
+
+def policy_from_params(p: RBFPolicyParams | LinearPolicyParams) -> Policy:
+    """Rebuild a policy from its typed spec form (shapes already checked there)."""
+    head = (p.state_dim, p.angle_idx, p.u_max)
+    if isinstance(p, RBFPolicyParams):
+        return RBFPolicy(*head, *(torch.tensor(v, dtype=DTYPE) for v in (
+            p.centres, p.targets, p.log_lengthscales, p.log_signal_std, p.log_noise_std)))
+    return LinearPolicy(*head, torch.tensor(p.W, dtype=DTYPE), torch.tensor(p.b, dtype=DTYPE))
 
 
 def policy_from_dict(d: dict[str, Any]) -> Policy:

@@ -4,20 +4,22 @@ Where it sits: the learner service (:mod:`workers.learner.service`) calls :func:
 the learn job and the strategy's :class:`~schemas.messages.Proposal`; the operations go to the
 learner's :class:`~orchestrator.client.monitor.Monitor`. Logged (paths in :mod:`orchestrator.client.blueprint`):
 
-* the predicted state trajectory of the proposed policy, when ``predictions`` holds ``"means"``
-  (``(H+1) x S``) with ``"stds"`` (``(H+1) x S``) or ``"covs"`` (``(H+1) x S x S``), as mean, mean + 2σ
-  and mean − 2σ series per state dimension, on the same ``trial`` / ``sim_time`` timelines as the
-  trial's actual states (``dt`` from ``predictions["dt"]``, else the robot's control period);
+* the predicted state trajectory of the proposed policy, when ``predictions`` is a
+  :class:`~schemas.predictions.PredictedTrajectory` (PILCO's, a GP-MPC plan: ``means`` ``(H+1) x S`` with
+  ``stds`` or ``covs``), as mean, mean + 2σ and mean − 2σ series per state dimension, on the same
+  ``trial`` / ``sim_time`` timelines as the trial's actual states (rows ``dt`` apart);
 * the fit diagnostics (``proposal.diagnostics``: hyperparameters, marginal likelihood, ...), as series on
   the ``trial`` timeline and as a markdown table of the latest iterations (:class:`DiagnosticsTable`:
   a static document, so it reads on every timeline);
-* for meta-RL, ``predictions["latents"]`` (each configuration's ``q(h_p)``) as 2-D points with their 2σ
-  ellipses under ``learner/latents/<p>``, labelled with the configuration's parameters (green: solved);
-* for BO, ``predictions["slices"]`` as 2-D line strips: the posterior cost mean and ±2σ along each
-  parameter through the incumbent, the acquisition scaled into the same box, and the incumbent.
+* for meta-RL, the ``latents`` of a :class:`~schemas.predictions.LatentPlan` (each configuration's
+  ``q(h_p)``) as 2-D points with their 2σ ellipses under ``learner/latents/<p>``, labelled with the
+  configuration's parameters (green: solved);
+* for BO, the ``slices`` of :class:`~schemas.predictions.BOPredictions` as 2-D line strips: the
+  posterior cost mean and ±2σ along each parameter through the incumbent, the acquisition scaled into
+  the same box, and the incumbent.
 
 The slices are computed by the BO strategy (:func:`workers.algorithms.bo.posterior_slices`) and
-travel in the proposal, so this module only reads ``predictions["slices"]`` (and ``gplab report`` can
+travel in the proposal, so this module only reads them (and ``gplab report`` can
 plot them too): for parameter ``i`` a slice varies ``x_i`` over its bounds and keeps the others at the
 incumbent, with the posterior cost mean and std and the acquisition at each point (``None`` where
 not finite). This module needs no torch.
@@ -31,7 +33,6 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -53,6 +54,7 @@ from orchestrator.client.blueprint import (
 )
 from orchestrator.client.monitor import Monitor
 from schemas.messages import LearnJob, Proposal
+from schemas.predictions import BOPredictions, BOSlices, LatentEmbeddings, LatentPlan, PredictedTrajectory, Predictions
 from schemas.robots import ROBOTS
 
 log = logging.getLogger("gplab.monitor.learner")
@@ -66,38 +68,27 @@ _SOLVED_COLOR = (44, 160, 44)
 _LABELS = {MEAN: "predicted mean", UPPER: "predicted mean + 2σ", LOWER: "predicted mean − 2σ"}
 
 
-def predicted_trajectory(predictions: dict[str, Any], state_dim: int | None = None
+def predicted_trajectory(predictions: Predictions, state_dim: int | None = None
                          ) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(means, stds)``, both ``(H+1) x S``, from PILCO-style predictions, or ``None`` if absent.
+    """``(means, stds)``, both ``(H+1) x S``, of a predicted trajectory, or ``None`` for a variant without one.
 
     ``stds`` wins over ``covs`` (whose diagonal is used otherwise); negative variances are clipped.
 
     Raises:
-        ValueError: shapes that do not fit.
+        ValueError: ``means`` has not ``state_dim`` columns.
     """
-    if "means" not in predictions:
+    if not isinstance(predictions, PredictedTrajectory):
         return None
-    means = np.asarray(predictions["means"], dtype=np.float64)
-    if means.ndim != 2 or (state_dim is not None and means.shape[1] != state_dim):
-        raise ValueError(f"predictions['means'] has shape {means.shape}; expected (H+1, S)")
-    if "stds" in predictions:
-        stds = np.asarray(predictions["stds"], dtype=np.float64)
-    elif "covs" in predictions:
-        covs = np.asarray(predictions["covs"], dtype=np.float64)
-        if covs.shape != (*means.shape, means.shape[1]):
-            raise ValueError(f"predictions['covs'] has shape {covs.shape}; expected {(*means.shape, means.shape[1])}")
-        stds = np.sqrt(np.clip(np.diagonal(covs, axis1=1, axis2=2), 0.0, None))
-    else:
-        stds = np.zeros_like(means)
-    if stds.shape != means.shape:
-        raise ValueError(f"predictions['stds'] has shape {stds.shape}; expected {means.shape}")
-    return means, np.abs(stds)
+    means = np.asarray(predictions.means, dtype=np.float64)
+    if state_dim is not None and means.shape[1] != state_dim:
+        raise ValueError(f"the predicted means have shape {means.shape}; expected (H+1, {state_dim})")
+    return means, np.asarray(predictions.std_devs(), dtype=np.float64)
 
 
-def state_names_for(job: LearnJob, predictions: dict[str, Any], dims: int) -> list[str]:
+def state_names_for(job: LearnJob, predictions: PredictedTrajectory, dims: int) -> list[str]:
     """Names of the predicted dimensions: from the predictions, the robot, or ``s0 ..``."""
-    names = predictions.get("state_names") or (ROBOTS[r].state_names if (r := job.spec.robot.name) in ROBOTS else [])
-    names = [str(n) for n in names]
+    r = job.spec.robot.name
+    names = predictions.state_names or (list(ROBOTS[r].state_names) if r in ROBOTS else [])
     return names if len(names) == dims else [f"s{i}" for i in range(dims)]
 
 
@@ -118,28 +109,30 @@ def log_prediction(rec: rr.RecordingStream, trials: Sequence[int], names: Sequen
                 rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(scalars=values))
 
 
+def slice_values(values: Sequence[float | None]) -> np.ndarray:
+    """A slice's values as floats, ``NaN`` where the learner sent ``None`` (not finite)."""
+    return np.array([np.nan if v is None else v for v in values], dtype=np.float64)
+
+
 def _norm(values: np.ndarray, low: float, high: float) -> np.ndarray:
     return (values - low) / (high - low) if high > low else np.zeros_like(values)
 
 
-def log_slices(rec: rr.RecordingStream, slices: dict[str, Any]) -> None:
+def log_slices(rec: rr.RecordingStream, slices: BOSlices) -> None:
     """Draw BO slices as 2-D strips in a unit box per parameter (an op body; the caller sets the time).
 
     x is the parameter scaled to ``[0, 1]`` over its bounds; y is the cost scaled to ``[0, 1]`` over the
     band's range, drawn as ``-y`` so that higher cost is higher on screen (2-D views point y down).
     """
-    for dim in slices.get("dims", []):
-        x = np.array([np.nan if v is None else v for v in dim["x"]], dtype=np.float64)
-        mean = np.array([np.nan if v is None else v for v in dim["mean_cost"]], dtype=np.float64)
-        std = np.array([np.nan if v is None else v for v in dim["std_cost"]], dtype=np.float64)
-        acq = np.array([np.nan if v is None else v for v in dim["acquisition"]], dtype=np.float64)
+    for dim in slices.dims:
+        x, mean, std, acq = (slice_values(v) for v in (dim.x, dim.mean_cost, dim.std_cost, dim.acquisition))
         up, lo = mean + BAND * std, mean - BAND * std
         finite = np.isfinite(np.concatenate([up, lo]))
         if not finite.any():
             continue
         ylo, yhi = float(np.nanmin(lo)), float(np.nanmax(up))
-        xs = _norm(x, float(dim["low"]), float(dim["high"]))
-        base = slice_path(int(dim["index"]))
+        xs = _norm(x, dim.low, dim.high)
+        base = slice_path(dim.index)
         for name, ys, color in (("mean", mean, _MEAN_COLOR), ("upper", up, _BAND_COLOR), ("lower", lo, _BAND_COLOR)):
             strip = np.column_stack([xs, -_norm(ys, ylo, yhi)])
             rec.log(f"{base}/{name}", rr.LineStrips2D([strip], colors=[color], labels=[name]))
@@ -147,25 +140,22 @@ def log_slices(rec: rr.RecordingStream, slices: dict[str, Any]) -> None:
             a = np.nan_to_num(acq, nan=float(np.nanmin(acq)))
             strip = np.column_stack([xs, -_norm(a, float(a.min()), float(a.max()))])
             rec.log(f"{base}/acquisition", rr.LineStrips2D([strip], colors=[_ACQ_COLOR], labels=["acquisition"]))
-        inc = slices.get("incumbent") or []
-        inc_cost = slices.get("incumbent_mean_cost")
-        if len(inc) > int(dim["index"]) and isinstance(inc_cost, int | float) and math.isfinite(inc_cost):
-            xi = _norm(np.array([inc[int(dim["index"])]]), float(dim["low"]), float(dim["high"]))[0]
+        inc, inc_cost = slices.incumbent, slices.incumbent_mean_cost
+        if len(inc) > dim.index and inc_cost is not None:
+            xi = _norm(np.array([inc[dim.index]]), dim.low, dim.high)[0]
             yi = _norm(np.array([inc_cost]), ylo, yhi)[0]
             rec.log(f"{base}/incumbent", rr.Points2D([[xi, -yi]], colors=[_INCUMBENT_COLOR], radii=[0.02],
                                                      labels=[f"incumbent {inc_cost:.3g}"]))
         rec.log(f"{base}/range", rr.TextDocument(
-            f"p{dim['index']} in [{dim['low']:.3g}, {dim['high']:.3g}]; cost in [{ylo:.3g}, {yhi:.3g}]"))
+            f"p{dim.index} in [{dim.low:.3g}, {dim.high:.3g}]; cost in [{ylo:.3g}, {yhi:.3g}]"))
 
 
-def latent_embeddings(latents: dict[str, Any]) -> list[tuple[str, np.ndarray, np.ndarray, bool]]:
-    """``(label, mean (2,), 2σ ellipse (73, 2), solved)`` per configuration from ``predictions["latents"]``."""
-    means = np.asarray(latents["means"], dtype=np.float64)
-    var = np.asarray(latents["vars"], dtype=np.float64)
-    if means.ndim != 2 or means.shape != var.shape or not np.isfinite(means).all() or not np.isfinite(var).all():
-        raise ValueError(f"latents: expected finite means and vars of one shape (P, L), got {means.shape}, {var.shape}")
-    labels = [str(s) for s in latents.get("labels") or []]
-    solved = [bool(s) for s in latents.get("solved") or []]
+def latent_embeddings(latents: LatentEmbeddings) -> list[tuple[str, np.ndarray, np.ndarray, bool]]:
+    """``(label, mean (2,), 2σ ellipse (73, 2), solved)`` per configuration of a meta-RL proposal's latents."""
+    means, var = np.asarray(latents.means, dtype=np.float64), np.asarray(latents.vars, dtype=np.float64)
+    if means.ndim != 2:
+        raise ValueError(f"latents: expected means and vars of shape (P, L), got {means.shape}")
+    labels, solved = latents.labels, latents.solved
     if means.shape[1] == 1:
         means = np.column_stack([means[:, 0], np.arange(len(means), dtype=np.float64)])
         var = np.column_stack([var[:, 0], np.zeros(len(var))])
@@ -255,10 +245,11 @@ def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal, table: Dia
         diagnostics = {k: float(v) for k, v in proposal.diagnostics.items() if math.isfinite(float(v))}
         pred = proposal.predictions
         traj = predicted_trajectory(pred)
-        names = state_names_for(job, pred, traj[0].shape[1]) if traj is not None else []
-        dt = float(pred.get("dt") or job.spec.robot.dt)
-        slices = pred.get("slices") if isinstance(pred.get("slices"), dict) else None
-        latents = latent_embeddings(pred["latents"]) if isinstance(pred.get("latents"), dict) else None
+        names, dt = [], job.spec.robot.dt
+        if traj is not None and isinstance(pred, PredictedTrajectory):
+            names, dt = state_names_for(job, pred, traj[0].shape[1]), pred.dt
+        slices = pred.slices if isinstance(pred, BOPredictions) else None
+        latents = latent_embeddings(pred.latents) if isinstance(pred, LatentPlan) else None
         for key, value in (("expected_cost_before", proposal.expected_cost_before),
                            ("expected_cost_after", proposal.expected_cost_after)):
             if value is not None and math.isfinite(value):

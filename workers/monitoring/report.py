@@ -6,12 +6,12 @@ Where it sits: after (or during) the loop, as a client. ``gplab report`` execs
 (default ``report-<id>/``):
 
 * ``cost.png``: total cost per trial, successes marked;
-* ``prediction.png``: for the latest trial whose proposal carried a predicted trajectory
-  (``predictions["means"]`` with ``"stds"`` or ``"covs"``, e.g. PILCO), the actual states against the
+* ``prediction.png``: for the latest trial whose proposal carried a predicted trajectory (a
+  :class:`~schemas.predictions.PredictedTrajectory`, e.g. PILCO's), the actual states against the
   predicted mean with its ±2σ band, one panel per state dimension;
 * ``best_so_far.png``: the best cost so far against the number of evaluations (all algorithms);
 * ``bo_slices.png``: for BO, the latest posterior cost ±2σ and acquisition along each parameter;
-* ``latents.png``: for meta-RL (``predictions["latents"]``), the latest latent embeddings: the mean and
+* ``latents.png``: for meta-RL (a :class:`~schemas.predictions.LatentPlan`), the latest latent embeddings: the mean and
   2σ ellipse of each configuration's ``q(h_p)`` (first two latent dims), labelled with its parameters,
   solved ones in green; ``summary.md`` then lists each configuration's trials and first success;
 * ``summary.md`` linking them, and ``report.json`` with the plotted arrays, read back from the
@@ -34,8 +34,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from schemas.messages import ExperimentStatus, Proposal, TrialRecord
+from schemas.predictions import BOPredictions, BOSlices, LatentEmbeddings, LatentPlan, PredictedTrajectory
 from schemas.robots import ROBOTS
-from workers.monitoring.learner import BAND, predicted_trajectory
+from workers.monitoring.learner import BAND, predicted_trajectory, slice_values
 from workers.recording import read_trial_mcap
 
 
@@ -85,12 +86,12 @@ def cost_figure(trials: Sequence[TrialRecord]) -> Figure:
     return fig
 
 
-def latent_figure(latents: dict[str, Any]) -> Figure:
+def latent_figure(latents: LatentEmbeddings) -> Figure:
     """The latent embeddings: each configuration's ``q(h_p)`` mean with its 2σ ellipse (dims 0 and 1)."""
-    means = np.asarray(latents["means"], dtype=np.float64)
-    var = np.asarray(latents["vars"], dtype=np.float64)
-    labels = [str(s) for s in latents.get("labels") or [f"configuration {p}" for p in range(len(means))]]
-    solved = list(latents.get("solved") or [False] * len(means))
+    means = np.asarray(latents.means, dtype=np.float64)
+    var = np.asarray(latents.vars, dtype=np.float64)
+    labels = latents.labels or [f"configuration {p}" for p in range(len(means))]
+    solved = latents.solved or [False] * len(means)
     if means.ndim != 2 or means.shape != var.shape or means.shape[0] != len(labels):
         raise ValueError(f"latents: expected means and vars (P, L) with P labels, got {means.shape}, {var.shape}")
     if means.shape[1] == 1:  # one latent dim: draw it against the configuration's index
@@ -150,32 +151,28 @@ def prediction_figure(trial: int, times: np.ndarray, states: np.ndarray, means: 
     return fig
 
 
-def slices_figure(slices: dict[str, Any], names: Sequence[str] = (), acquisition: str = "acquisition") -> Figure:
+def slices_figure(slices: BOSlices, names: Sequence[str] = (), acquisition: str = "acquisition") -> Figure:
     """BO posterior cost mean ±2σ and the acquisition (right axis) along each parameter slice.
 
     Args:
-        slices: ``predictions["slices"]`` of a BO proposal.
+        slices: The slices of a BO proposal.
         names: A label per parameter (e.g. the state a gain multiplies); ``p<i>`` when absent.
         acquisition: Name of the acquisition function, for the right axis.
     """
-    dims = slices.get("dims", [])
+    dims = slices.dims
     fig = Figure(figsize=(4 * max(1, len(dims)), 3.4), dpi=110, layout="constrained")
     for k, d in enumerate(dims):
         ax = fig.add_subplot(1, max(1, len(dims)), k + 1)
-        x = np.array(d["x"], dtype=np.float64)
-        m = np.array([np.nan if v is None else v for v in d["mean_cost"]], dtype=np.float64)
-        sd = np.array([np.nan if v is None else v for v in d["std_cost"]], dtype=np.float64)
+        x, m, sd, acq = (slice_values(v) for v in (d.x, d.mean_cost, d.std_cost, d.acquisition))
         ax.fill_between(x, m - BAND * sd, m + BAND * sd, color="tab:blue", alpha=0.2, label="±2σ")
         ax.plot(x, m, color="tab:blue", label="posterior mean cost")
-        inc = slices.get("incumbent") or []
-        if len(inc) > d["index"]:
-            ax.axvline(inc[d["index"]], color="tab:red", linestyle=":", label="incumbent")
-        acq = np.array([np.nan if v is None else v for v in d["acquisition"]], dtype=np.float64)
+        if len(slices.incumbent) > d.index:
+            ax.axvline(slices.incumbent[d.index], color="tab:red", linestyle=":", label="incumbent")
         if np.isfinite(acq).any():
             twin = ax.twinx()
             twin.plot(x, acq, color="tab:green", linewidth=0.8, label=acquisition)
             twin.set_ylabel(acquisition, color="tab:green", fontsize=8)
-        i = int(d["index"])
+        i = d.index
         label = names[i] if i < len(names) else f"p{i}"
         ax.set(title=f"p{i}: {label}" if i < len(names) else label, xlabel="parameter value", ylabel="cost")
     if dims:
@@ -192,7 +189,7 @@ def latest_prediction(trials: Sequence[TrialRecord], proposals: Sequence[Proposa
                       ) -> tuple[Proposal, TrialRecord] | None:
     """The newest proposal with a predicted trajectory whose first trial is done, and that trial."""
     for p in sorted(proposals, key=lambda p: p.iteration, reverse=True):
-        if "means" not in p.predictions:
+        if not isinstance(p.predictions, PredictedTrajectory):
             continue
         ran = sorted((t for t in trials if t.spec.iteration == p.iteration and t.state == "done"),
                      key=lambda t: t.index)
@@ -212,28 +209,30 @@ def build_report(status: ExperimentStatus, trials: Sequence[TrialRecord], propos
         p, t = pair
         recorded = read_trial_mcap(fetch(t.index))
         td = recorded.trajectory
-        pred = predicted_trajectory(p.predictions)
+        predicted = p.predictions
+        assert isinstance(predicted, PredictedTrajectory)
+        pred = predicted_trajectory(predicted)
         assert pred is not None
         means, stds = pred
-        names = [str(n) for n in (p.predictions.get("state_names") or _state_names(status.robot))]
+        names = predicted.state_names or list(_state_names(status.robot))
         names = names if len(names) == means.shape[1] else [f"s{i}" for i in range(means.shape[1])]
-        dt = float(p.predictions.get("dt") or (td.dt or 1.0))
-        figures["prediction"] = prediction_figure(t.index, td.times, td.states, means, stds, dt, names)
+        figures["prediction"] = prediction_figure(t.index, td.times, td.states, means, stds, predicted.dt,
+                                                  names)
         rep.data["prediction_trial"] = t.index
-    with_slices = [p for p in proposals if isinstance(p.predictions.get("slices"), dict)
-                   and p.predictions["slices"].get("dims")]
+    with_slices = [(p.iteration, p.predictions) for p in proposals if isinstance(p.predictions, BOPredictions)
+                   and p.predictions.slices is not None and p.predictions.slices.dims]
     if with_slices:
-        latest = max(with_slices, key=lambda p: p.iteration).predictions
+        latest = max(with_slices, key=lambda pair: pair[0])[1]
+        assert latest.slices is not None
         state = _state_names(status.robot)
-        dims = len(latest["slices"]["dims"])
-        names = [f"gain on {n}" for n in state] if len(state) == dims else []
-        acq = {"qlognei": "log NEI", "ucb": "UCB"}.get(str(latest.get("acquisition")), "acquisition")
-        figures["bo_slices"] = slices_figure(latest["slices"], names, acq)
-    with_latents = [p for p in proposals if isinstance(p.predictions.get("latents"), dict)]
+        names = [f"gain on {n}" for n in state] if len(state) == len(latest.slices.dims) else []
+        acq = {"qlognei": "log NEI", "ucb": "UCB"}.get(str(latest.acquisition), "acquisition")
+        figures["bo_slices"] = slices_figure(latest.slices, names, acq)
+    with_latents = [(p.iteration, p.predictions.latents) for p in proposals if isinstance(p.predictions, LatentPlan)]
     if with_latents:
-        latest_l = max(with_latents, key=lambda p: p.iteration).predictions["latents"]
+        latest_l = max(with_latents, key=lambda pair: pair[0])[1]
         figures["latents"] = latent_figure(latest_l)
-        rep.data["latent_labels"] = list(latest_l.get("labels") or [])
+        rep.data["latent_labels"] = list(latest_l.labels)
     for name, fig in figures.items():
         path = out / f"{name}.png"
         rep.data[name] = lines_of(fig)

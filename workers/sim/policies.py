@@ -8,9 +8,10 @@ whose :meth:`Policy.act` the rollout calls once per control step. Built in:
   components of ``e`` wrapped to ``(-pi, pi]``) or zero (raw state). ``sat`` is ``clip`` to the bounds
   or PILCO's sine squash ``u_max (9 sin z + sin 3z) / 8`` (mapped onto ``[low, high]``).
 
-* ``pilco``: a PILCO policy (RBF network or linear, behind the sine squash) rebuilt from its JSON
-  form with :func:`workers.algorithms.policies.policy_from_dict` and evaluated with that very code,
-  so the sim runs exactly what the learner optimised (float64 torch; imported on first use).
+* ``pilco``: a PILCO policy (RBF network or linear, behind the sine squash) rebuilt from its typed
+  parameters (:mod:`schemas.policy_params`) with :func:`workers.algorithms.policies.policy_from_params`
+  and evaluated with that very code, so the sim runs exactly what the learner optimised (float64
+  torch; imported on first use).
 
 Further kinds plug in with :func:`register_policy`.
 """
@@ -297,11 +298,11 @@ class PilcoPolicy:
 def _pilco_factory(spec: PilcoPolicySpec, robot: Robot, rng: np.random.Generator, context: PolicyContext) -> Policy:
     import torch
 
-    from workers.algorithms.policies import policy_from_dict
+    from workers.algorithms.policies import policy_from_params
 
-    try:
-        policy = policy_from_dict(dict(spec.params))
-    except (ValueError, TypeError, RuntimeError, KeyError) as e:  # malformed lists, wrong shapes
+    try:  # the spec has checked the shapes and that every number is finite
+        policy = policy_from_params(spec.params)
+    except (ValueError, TypeError, RuntimeError, KeyError) as e:
         raise SpecError(f"pilco policy params are invalid: {e}") from None
     if policy.state_dim != robot.state_dim or policy.action_dim != robot.action_dim:
         raise SpecError(f"pilco policy is for {policy.state_dim} states and {policy.action_dim} actions; "
@@ -309,9 +310,6 @@ def _pilco_factory(spec: PilcoPolicySpec, robot: Robot, rng: np.random.Generator
     if tuple(policy.angle_idx) != tuple(robot.angle_indices):
         raise SpecError(f"pilco policy treats state dims {list(policy.angle_idx)} as angles; "
                         f"{robot.name}'s angles are {list(robot.angle_indices)}")
-    numbers = [v for v in policy.to_dict().values() if isinstance(v, list)]
-    if not all(np.all(np.isfinite(np.asarray(v, dtype=np.float64))) for v in numbers):
-        raise SpecError("pilco policy params must be finite")
     try:  # builds the RBF weights once, so a singular kernel matrix is refused here, not mid-trial
         probe = policy.act(torch.zeros(robot.state_dim, dtype=torch.float64))
     except RuntimeError as e:

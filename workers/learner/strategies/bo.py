@@ -66,12 +66,12 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from typing import Any
 
 import torch
 
 from schemas.algorithms import BOConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
+from schemas.predictions import BOPredictions, BOSlices
 from workers.algorithms.bo import DTYPE, BOSeeds, BOStep, acquire, box_tensor, posterior_slices, sobol_points
 from workers.learner.strategies.base import Strategy, TrialData
 from workers.learner.strategies.observations import (
@@ -124,13 +124,13 @@ def bo_seeds(spec_seed: int, iteration: int) -> BOSeeds:
     )
 
 
-def safe_slices(step: BOStep, box: torch.Tensor, incumbent: torch.Tensor) -> dict[str, Any]:
+def safe_slices(step: BOStep, box: torch.Tensor, incumbent: torch.Tensor) -> BOSlices:
     """:func:`~workers.algorithms.bo.posterior_slices`, or an error note when they cannot be computed
     (they are for monitoring only and never fail the learn job)."""
     try:
-        return posterior_slices(step, box, incumbent)
+        return BOSlices.model_validate(posterior_slices(step, box, incumbent))
     except Exception as e:
-        return {"error": f"{type(e).__name__}: {e}", "dims": []}
+        return BOSlices(error=f"{type(e).__name__}: {e}", dims=[])
 
 
 class BOStrategy(Strategy[BOConfig]):
@@ -157,7 +157,10 @@ class BOStrategy(Strategy[BOConfig]):
         sobol_seed = stream_seed(job.spec.seed, 0, "bo.sobol")  # one sequence per experiment
         skip = proposed_candidates(job.trials)  # Sobol points already used, one per candidate
         obs = collect_observations(job.trials, box.shape[1])
-        diagnostics, predictions = observation_summary(obs, k)
+        diagnostics, incumbent = observation_summary(obs, k)
+        predictions = BOPredictions(candidates=[])
+        if incumbent is not None:
+            predictions.incumbent = incumbent
         starts = f" x {per} starts" if per > 1 else ""
 
         if job.iteration == 0 or not job.trials:
@@ -174,7 +177,7 @@ class BOStrategy(Strategy[BOConfig]):
         else:
             q = candidate_count(min(config.batch_size, max(1, job.parallelism // k)), k, job.remaining_trials)
         if survivors:
-            predictions["confirm"] = confirm
+            predictions.confirm = confirm
         again = f" and {len(confirm)} more start(s) of surviving candidates" if confirm else ""
         if q == 0:
             X = torch.empty(0, box.shape[1], dtype=DTYPE)
@@ -191,25 +194,23 @@ class BOStrategy(Strategy[BOConfig]):
             step = self._acquire(job, config, obs, box, q, best.positions[0], confirm)
         diagnostics.update(step.diagnostics)
         diagnostics["warnings"] = float(len(caught))
-        predictions.update({
-            "acquisition": config.acquisition,
-            "candidates": step.candidates.tolist(),
-            "posterior_mean_cost": step.mean_cost.tolist(),
-            "posterior_std_cost": step.std_cost.tolist(),
-        })
+        predictions.acquisition = config.acquisition
+        predictions.posterior_mean_cost = mean_cost = step.mean_cost.tolist()
+        predictions.posterior_std_cost = step.std_cost.tolist()
         if step.mean_survival is not None:
-            predictions["posterior_mean_survival"] = step.mean_survival.tolist()
-        predictions["incumbent"]["posterior_mean_cost"] = step.incumbent_mean_cost
+            predictions.posterior_mean_survival = step.mean_survival.tolist()
+        assert predictions.incumbent is not None  # two candidates observed
+        predictions.incumbent.posterior_mean_cost = step.incumbent_mean_cost
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            predictions["slices"] = safe_slices(step, box, torch.tensor(best.params, dtype=DTYPE))
+            predictions.slices = safe_slices(step, box, torch.tensor(best.params, dtype=DTYPE))
         message = (
             f"bo: {q} candidate(s){starts} from {config.acquisition} on {len(obs)} observations{again}"
             + (f" ({obs.excluded} excluded)" if obs.excluded else "")
         )
         proposal = self._proposal(job, step.candidates, per, confirm, diagnostics, predictions, message)
         proposal.expected_cost_before = step.incumbent_mean_cost
-        proposal.expected_cost_after = min(predictions["posterior_mean_cost"])
+        proposal.expected_cost_after = min(mean_cost)
         return proposal
 
     def _acquire(self, job: LearnJob, config: BOConfig, obs: Observations, box: torch.Tensor, q: int,
@@ -242,14 +243,14 @@ class BOStrategy(Strategy[BOConfig]):
         starts: int,
         confirm: list[list[float]],
         diagnostics: dict[str, float],
-        predictions: dict[str, Any],
+        predictions: BOPredictions,
         message: str,
     ) -> Proposal:
         """Wrap ``n x d`` new candidate rows into the proposal for ``job``: first one more start of each
         ``confirm`` row, then ``starts`` trials per new row (each trial with its own seed), cut to the
         budget."""
         rows = X.tolist()
-        predictions.setdefault("candidates", rows)
+        predictions.candidates = rows
         trial_rows = (confirm + repeat_rows(rows, starts, job.remaining_trials))[: job.remaining_trials]
         return Proposal(
             iteration=job.iteration,

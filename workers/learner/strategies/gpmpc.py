@@ -32,6 +32,7 @@ import torch
 from robots.registry import make_robot
 from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec
 from schemas.messages import LearnJob, Proposal
+from schemas.predictions import FirstPlan
 from schemas.specs import TrialSpec
 from workers.algorithms.gp_dynamics import GPTrainConfig
 from workers.algorithms.gpmpc import MPCSolution, solve_mpc
@@ -149,12 +150,12 @@ def whole_trial_plan(job: LearnJob, config: GPMPCConfig, dyn: Any, angles: tuple
     return best
 
 
-def plan_report(plan: MPCSolution, dt: float, state_names: tuple[str, ...]) -> dict[str, Any]:
-    """The first plan as JSON: ``means`` ``(H+1) x S``, ``covs``, ``stds``, ``expected_costs`` ``H``, the
-    planned ``controls`` ``H x U``, whether it is ``feasible``, ``dt`` and the ``state_names``."""
+def plan_report(plan: MPCSolution, dt: float, state_names: tuple[str, ...]) -> FirstPlan:
+    """The first plan: ``means`` ``(H+1) x S``, ``covs``, ``stds``, ``expected_costs`` ``H``, the planned
+    ``controls`` ``H x U``, whether it is ``feasible``, ``dt`` and the ``state_names``."""
     pred = plan.prediction
     covs = 0.5 * (pred.covs + pred.covs.transpose(-1, -2))
     stds = torch.diagonal(covs, dim1=-2, dim2=-1).clamp_min(0.0).sqrt()
-    return {"kind": "gpmpc-first-plan", "means": pred.means.tolist(), "covs": covs.tolist(), "stds": stds.tolist(),
-            "expected_costs": pred.expected_costs.tolist(), "controls": plan.controls.tolist(),
-            "feasible": bool(plan.feasible), "dt": float(dt), "state_names": list(state_names)}
+    return FirstPlan(means=pred.means.tolist(), covs=covs.tolist(), stds=stds.tolist(),
+                     expected_costs=pred.expected_costs.tolist(), controls=plan.controls.tolist(),
+                     feasible=bool(plan.feasible), dt=float(dt), state_names=list(state_names))

@@ -20,8 +20,9 @@ Processes" (UAI 2018). The experiment's configurations are ``spec.robot_variants
    unsolved configuration, with its ``model_index`` and, for ``meta``, its belief ``q(h_p)``
    (:class:`~schemas.gpmpc.LatentPrior`), which the worker refines online during the trial.
 
-The proposal's ``predictions`` hold the latent embeddings (mean and variance of each ``q(h_p)`` with the
-configuration's parameters) and the first configuration's first plan; its diagnostics the per-configuration
+The proposal's ``predictions`` hold the first configuration's first plan and, in mode ``meta``, the latent
+embeddings (mean and variance of each ``q(h_p)`` with the configuration's parameters), a
+:class:`~schemas.predictions.LatentPlan`; its diagnostics the per-configuration
 success so far. Randomness comes only from generators seeded from ``(spec.seed, iteration)``.
 """
 
@@ -39,6 +40,7 @@ from robots.base import Robot
 from robots.registry import make_robot
 from schemas.gpmpc import GPMPCPolicySpec, LatentPrior, MetaGPMPCConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
+from schemas.predictions import FirstPlan, LatentEmbeddings, LatentPlan, NoPredictions, Predictions
 from schemas.specs import RandomPolicySpec, TrialSpec
 from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
 from workers.algorithms.gpmpc import lift_constraint, lift_cost, solve_mpc
@@ -192,11 +194,13 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
         diag.update({"fit_seconds": t_fit - t0, "plan_seconds": t_plan - t_fit, "learn_seconds": t_plan - t0,
                      "model_bytes": float(len(blob)), "n_points": float(sum(s[0].shape[0] for s in sets)),
                      "configurations_planned": float(len(todo))})
-        predictions: dict[str, Any] = {} if first is None else robot_state_only(
-            plan_report(first, robot0.dt, robot0.state_names), robot0.state_dim)
-        if latents is not None:
-            predictions["latents"] = {"means": latents[0].tolist(), "vars": latents[1].tolist(),
-                                      "labels": list(cfg.labels), "solved": list(cfg.solved)}
+        predictions: Predictions = NoPredictions()
+        if first is not None:
+            plan = robot_state_only(plan_report(first, robot0.dt, robot0.state_names), robot0.state_dim)
+            predictions = plan if latents is None else LatentPlan.model_validate({
+                **plan.model_dump(), "kind": "latent-plan", "latents": LatentEmbeddings(
+                    means=latents[0].tolist(), vars=latents[1].tolist(), labels=list(cfg.labels),
+                    solved=list(cfg.solved))})
         where = "the named model's shared GP" if base is not None and not config.retrain else "a fresh fit"
         return Proposal(
             iteration=job.iteration, trials=trials, diagnostics={k: v for k, v in diag.items() if v == v},
@@ -297,13 +301,13 @@ def population_prior(layout: LatentLayout) -> tuple[Tensor, Tensor]:
     return means.mean(dim=0), var.clamp(1e-8, 1e6)
 
 
-def robot_state_only(report: dict[str, Any], sdim: int) -> dict[str, Any]:
+def robot_state_only(report: FirstPlan, sdim: int) -> FirstPlan:
     """A plan report cut to the robot's ``sdim`` state dims (a meta-RL plan's state carries ``h`` after them)."""
-    out = dict(report)
-    out["means"] = [row[:sdim] for row in report["means"]]
-    out["stds"] = [row[:sdim] for row in report["stds"]]
-    out["covs"] = [[row[:sdim] for row in cov[:sdim]] for cov in report["covs"]]
-    return out
+    assert report.covs is not None and report.stds is not None  # plan_report sends both
+    return FirstPlan.model_validate({
+        **report.model_dump(), "means": [row[:sdim] for row in report.means],
+        "stds": [row[:sdim] for row in report.stds],
+        "covs": [[row[:sdim] for row in cov[:sdim]] for cov in report.covs]})
 
 
 def _success(cfg: Configs) -> dict[str, float]:

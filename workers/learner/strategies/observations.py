@@ -20,9 +20,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 from schemas.messages import TrialRecord
+from schemas.predictions import Incumbent
 from workers.learner.strategies.params import policy_to_params
 
 
@@ -149,8 +149,8 @@ def best_candidate(obs: Observations, starts: int) -> Candidate | None:
     return min((c for c in groups if c.starts >= need), key=lambda c: c.mean_cost)
 
 
-def observation_summary(obs: Observations, starts: int = 1) -> tuple[dict[str, float], dict[str, Any]]:
-    """Diagnostics (counts, best observed cost) and the incumbent prediction entry of ``obs``.
+def observation_summary(obs: Observations, starts: int = 1) -> tuple[dict[str, float], Incumbent | None]:
+    """Diagnostics (counts, best observed cost) and the incumbent of ``obs``.
 
     Args:
         obs: The job's observations.
@@ -159,27 +159,26 @@ def observation_summary(obs: Observations, starts: int = 1) -> tuple[dict[str, f
 
     Returns:
         ``diagnostics`` with ``n_observations``, ``n_excluded``, ``n_pending`` and, when there is an
-        observation, ``best_observed_cost``; ``predictions`` with ``incumbent`` (``trial_index``,
-        ``params``, ``cost``) when there is one, else empty. With ``starts > 1`` also
-        ``n_candidates`` in the diagnostics and ``trial_indices`` / ``starts`` in the incumbent
+        observation, ``best_observed_cost``; the :class:`~schemas.predictions.Incumbent`
+        (``trial_index``, ``params``, ``cost``) when there is one, else ``None``. With ``starts > 1``
+        also ``n_candidates`` in the diagnostics and ``trial_indices`` / ``starts`` in the incumbent
         (``trial_index`` is then its first start).
     """
     diagnostics = {"n_observations": float(len(obs)), "n_excluded": float(obs.excluded),
                    "n_pending": float(len(obs.pending))}
-    predictions: dict[str, Any] = {}
     if starts > 1:
         diagnostics["n_candidates"] = float(len(group_candidates(obs)))
         c = best_candidate(obs, starts)
-        if c is not None:
-            diagnostics["best_observed_cost"] = c.mean_cost
-            predictions["incumbent"] = {"trial_index": c.indices[0], "trial_indices": c.indices, "params": c.params,
-                                        "cost": c.mean_cost, "starts": c.starts}
-        return diagnostics, predictions
+        if c is None:
+            return diagnostics, None
+        diagnostics["best_observed_cost"] = c.mean_cost
+        return diagnostics, Incumbent(trial_index=c.indices[0], trial_indices=c.indices, params=c.params,
+                                      cost=c.mean_cost, starts=c.starts)
     b = obs.best()
-    if b is not None:
-        diagnostics["best_observed_cost"] = obs.costs[b]
-        predictions["incumbent"] = {"trial_index": obs.indices[b], "params": obs.X[b], "cost": obs.costs[b]}
-    return diagnostics, predictions
+    if b is None:
+        return diagnostics, None
+    diagnostics["best_observed_cost"] = obs.costs[b]
+    return diagnostics, Incumbent(trial_index=obs.indices[b], params=obs.X[b], cost=obs.costs[b])
 
 
 def survivors_to_confirm(trials: Sequence[TrialRecord], dim: int, starts: int, horizon: int,

@@ -15,7 +15,7 @@ Iteration 0 proposes ``initial_random_trials`` random-action rollouts. Every lat
    lowering the real cost, and this optimisation lowered the predicted ``J`` of the warm start by less than
    ``stall_rel_tol`` too) it optimises again with the warm start left out, re-initialising from the fresh
    policies, and proposes that;
-4. proposes one trial with the optimised policy, shipped as its ``to_dict()`` JSON form, and the
+4. proposes one trial with the optimised policy, shipped in its typed form (``to_params()``), and the
    predicted state trajectory (mean and covariance per step) so that the real rollout can be held
    against it.
 
@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from typing import Any
 
 import torch
 
@@ -38,10 +37,12 @@ from robots.base import Robot
 from robots.registry import make_robot
 from schemas.algorithms import PilcoConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
+from schemas.policy_params import PilcoParams
+from schemas.predictions import PolicyPrediction
 from schemas.specs import PilcoPolicySpec, TrialSpec
 from workers.algorithms.gp_dynamics import GPTrainConfig
 from workers.algorithms.pilco import PolicyOptResult, fresh_starts, optimise_policy
-from workers.algorithms.policies import LinearPolicy, Policy, RBFPolicy, policy_from_dict
+from workers.algorithms.policies import LinearPolicy, Policy, RBFPolicy, policy_from_params
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
 from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
 from workers.learner.strategies.observations import is_usable
@@ -58,11 +59,11 @@ WALL_PENALTY = 1.0
 # --------------------------------------------------------------------------------------- strategy
 
 
-def latest_pilco_params(trials: Sequence[TrialRecord]) -> dict[str, Any] | None:
+def latest_pilco_params(trials: Sequence[TrialRecord]) -> PilcoParams | None:
     """The policy params of the most recent PILCO trial (``None`` when there is none)."""
     for t in reversed(trials):
         if isinstance(t.spec.policy, PilcoPolicySpec):
-            return dict(t.spec.policy.params)
+            return t.spec.policy.params
     return None
 
 
@@ -152,7 +153,7 @@ class PilcoStrategy(Strategy[PilcoConfig]):
             result = optimise(False)
         t_opt = time.perf_counter()
 
-        spec = PilcoPolicySpec(params=result.policy.to_dict())
+        spec = PilcoPolicySpec(params=result.policy.to_params())
         trial = TrialSpec(policy=spec, seed=trial_seeds(seed, it, 1)[0], iteration=it)
         n = int(dyn.inputs.shape[0])
         diagnostics = fit_diagnostics(dyn, robot, n_trials)
@@ -183,7 +184,7 @@ class PilcoStrategy(Strategy[PilcoConfig]):
         params = latest_pilco_params(job.trials)
         if params is not None:
             try:
-                prev = policy_from_dict(params)
+                prev = policy_from_params(params)
             except (ValueError, TypeError, KeyError, RuntimeError):
                 prev = None
             if (prev is not None and prev.kind == config.policy and prev.state_dim == robot.state_dim
@@ -197,18 +198,12 @@ class PilcoStrategy(Strategy[PilcoConfig]):
         return LinearPolicy.initial(robot.state_dim, u_max, angle_idx=angles), False
 
 
-def prediction_report(result: PolicyOptResult, dt: float, state_names: Sequence[str]) -> dict[str, Any]:
-    """The predicted trajectory as JSON: ``means`` ``(H+1) x S``, ``covs`` ``(H+1) x S x S``, ``stds``
+def prediction_report(result: PolicyOptResult, dt: float, state_names: Sequence[str]) -> PolicyPrediction:
+    """The predicted trajectory: ``means`` ``(H+1) x S``, ``covs`` ``(H+1) x S x S``, ``stds``
     ``(H+1) x S`` (square roots of the diagonals), ``expected_costs`` ``H`` (``E[c(x_t)]``, ``t = 1..H``),
     the control period ``dt`` and the ``state_names``. Row ``t`` is the state at ``t * dt``."""
     pred = result.prediction
     covs = 0.5 * (pred.covs + pred.covs.transpose(-1, -2))
     stds = torch.diagonal(covs, dim1=-2, dim2=-1).clamp_min(0.0).sqrt()
-    return {
-        "means": pred.means.tolist(),
-        "covs": covs.tolist(),
-        "stds": stds.tolist(),
-        "expected_costs": pred.costs.tolist(),
-        "dt": float(dt),
-        "state_names": list(state_names),
-    }
+    return PolicyPrediction(means=pred.means.tolist(), covs=covs.tolist(), stds=stds.tolist(),
+                            expected_costs=pred.costs.tolist(), dt=float(dt), state_names=list(state_names))

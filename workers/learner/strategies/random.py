@@ -20,6 +20,7 @@ import torch
 
 from schemas.algorithms import RandomSearchConfig
 from schemas.messages import LearnJob, Proposal
+from schemas.predictions import SearchPredictions
 from workers.learner.strategies.base import Strategy, TrialData
 from workers.learner.strategies.observations import collect_observations, observation_summary, survivors_to_confirm
 from workers.learner.strategies.params import candidate_count, make_trials, repeat_rows
@@ -75,10 +76,12 @@ class RandomSearchStrategy(Strategy[RandomSearchConfig]):
         X = uniform_in_box(config.bounds, n, stream_seed(job.spec.seed, job.iteration, "random.uniform"))
         rows = X.tolist()
         obs = collect_observations(job.trials, len(config.bounds))
-        diagnostics, predictions = observation_summary(obs, k)
-        predictions["candidates"] = rows
+        diagnostics, incumbent = observation_summary(obs, k)
+        predictions = SearchPredictions(candidates=rows)
+        if incumbent is not None:
+            predictions.incumbent = incumbent
         if config.replicate == "survivors":
-            predictions["confirm"] = confirm
+            predictions.confirm = confirm
         starts = f" x {per} starts" if per > 1 else ""
         again = f" and {len(confirm)} more start(s) of surviving candidates" if confirm else ""
         trial_rows = (confirm + repeat_rows(rows, per, job.remaining_trials))[: job.remaining_trials]
