@@ -7,10 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from pydantic import ValidationError
 
 from orchestrator.client.blueprint import DIAGNOSTICS, LOWER, MEAN, UPPER, slice_path, state_path
 from orchestrator.client.monitor import Monitor, recording_files
 from schemas.messages import Proposal
+from schemas.predictions import BOPredictions, PolicyPrediction
 from tests.rrd import read_rows, scalars
 from tests.workers.learner.strategies.conftest import make_job, make_spec, run_loop
 from workers.algorithms.bo import SLICE_POINTS
@@ -20,17 +22,17 @@ from workers.monitoring.learner import log_proposal, predicted_trajectory
 NAMES = ["x", "x_dot", "theta", "theta_dot"]
 
 
-def pilco_like(h: int = 12, covs: bool = True, stds: bool = False) -> dict:
+def pilco_like(h: int = 12, covs: bool = True, stds: bool = False) -> PolicyPrediction:
     t = np.linspace(0, 1, h + 1)[:, None]
     means = np.hstack([np.sin(3 * t), np.cos(2 * t), np.pi * t, t**2])
     sd = 0.05 + 0.3 * t * np.array([1.0, 2.0, 0.5, 3.0])
-    out: dict = {"means": means.tolist(), "dt": 0.1, "state_names": NAMES}
+    out: dict = {"means": means.tolist(), "dt": 0.1, "state_names": NAMES, "expected_costs": [0.5] * h}
     if covs:
         a = np.random.default_rng(0).standard_normal((h + 1, 4, 4)) * 0.01
         out["covs"] = (a @ a.transpose(0, 2, 1) + np.einsum("ki,ij->kij", sd**2, np.eye(4))).tolist()
     if stds:
         out["stds"] = sd.tolist()
-    return out
+    return PolicyPrediction.model_validate(out)
 
 
 @pytest.mark.parametrize("form", ["covs", "stds"])
@@ -65,10 +67,19 @@ def test_band_lies_around_the_mean(tmp_path: Path, form: str) -> None:
 def test_bad_predictions_never_raise(tmp_path: Path) -> None:
     spec = make_spec("random")
     m = Monitor("learner", tmp_path)
-    log_proposal(m, make_job(spec, []), Proposal(iteration=0, trials=[], predictions={"means": [[1, 2], [3]]}))
+    with pytest.raises(ValidationError, match="means is ragged"):  # the contract refuses ragged rows
+        Proposal(iteration=0, trials=[], predictions={"means": [[1, 2], [3]], "stds": [[1, 2], [3]],
+                                                      "expected_costs": [], "dt": 0.1, "state_names": []})
+    ragged = PolicyPrediction.model_construct(means=[[1, 2], [3]], stds=[[1, 2], [3]], expected_costs=[], dt=0.1,
+                                              state_names=[])  # built past the contract: still never raises
+    log_proposal(m, make_job(spec, []), Proposal.model_construct(iteration=0, trials=[], predictions=ragged,
+                                                                 diagnostics={}))
     m.close()
     with pytest.raises(ValueError):
-        predicted_trajectory({"means": [[0.0, 1.0]], "stds": [[1.0]]})
+        predicted_trajectory(PolicyPrediction(means=[[0.0, 1.0]], stds=[[1.0]], expected_costs=[], dt=0.1,
+                                              state_names=[]))
+    with pytest.raises(ValueError, match=r"expected \(H\+1, 3\)"):
+        predicted_trajectory(pilco_like(), state_dim=3)
 
 
 @pytest.fixture
@@ -84,12 +95,13 @@ def test_bo_slices_through_the_incumbent(tmp_path: Path, one_thread: None) -> No
     trials, _ = run_loop(spec, 6)
     job = make_job(spec, trials, iteration=2, remaining=2)
     p = BOStrategy().propose(job)  # the strategy always sends the slices with an acquisition step
-    sl = p.predictions["slices"]
-    assert len(sl["dims"]) == 4 and sl["points"] == SLICE_POINTS
-    assert sl["incumbent"] == p.predictions["incumbent"]["params"]
-    for d in sl["dims"]:
-        assert d["x"][0] == pytest.approx(d["low"]) and d["x"][-1] == pytest.approx(d["high"])
-        assert all(s >= 0 for s in d["std_cost"]) and len(d["mean_cost"]) == SLICE_POINTS
+    assert isinstance(p.predictions, BOPredictions) and p.predictions.incumbent is not None
+    sl = p.predictions.slices
+    assert sl is not None and len(sl.dims) == 4 and sl.points == SLICE_POINTS
+    assert sl.incumbent == p.predictions.incumbent.params
+    for d in sl.dims:
+        assert d.x[0] == pytest.approx(d.low) and d.x[-1] == pytest.approx(d.high)
+        assert all(s is not None and s >= 0 for s in d.std_cost) and len(d.mean_cost) == SLICE_POINTS
     m = Monitor("learner", tmp_path)
     log_proposal(m, job, p)
     m.close()

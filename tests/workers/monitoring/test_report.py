@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.messages import ExperimentStatus, Proposal, RolloutJob, TrialRecord
+from schemas.predictions import BOPredictions, BOSlices, PolicyPrediction
 from schemas.robots import CartPoleConfig
 from schemas.specs import LinearPolicySpec, TaskConfig, TrialSpec
 from workers.monitoring.report import build_report, cost_figure, lines_of
@@ -36,24 +37,25 @@ def status(trials: list[TrialRecord]) -> ExperimentStatus:
                             iteration=2, best_cost=min(costs)[0], best_trial=min(costs)[1], created_at=0.0)
 
 
-def prediction(steps: int = 10) -> dict:
+def prediction(steps: int = 10) -> PolicyPrediction:
     t = np.arange(steps + 1)[:, None] * 0.1
-    return {"means": np.hstack([t, t, np.pi + t, t]).tolist(), "stds": (0.1 + t * np.ones(4)).tolist(),
-            "dt": 0.1, "state_names": ["x", "x_dot", "theta", "theta_dot"]}
+    return PolicyPrediction(means=np.hstack([t, t, np.pi + t, t]).tolist(), stds=(0.1 + t * np.ones(4)).tolist(),
+                            expected_costs=[0.5] * steps, dt=0.1, state_names=["x", "x_dot", "theta", "theta_dot"])
 
 
-def slices() -> dict:
+def slices() -> BOSlices:
     x = np.linspace(-1, 1, 5)
     dim = {"low": -1.0, "high": 1.0, "x": x.tolist(), "mean_cost": (x**2).tolist(), "std_cost": [0.1] * 5,
            "acquisition": (-(x**2)).tolist()}
-    return {"incumbent": [0.0, 0.0], "incumbent_mean_cost": 0.0, "points": 5,
-            "dims": [{"index": 0, **dim}, {"index": 1, **dim}]}
+    return BOSlices.model_validate({"incumbent": [0.0, 0.0], "incumbent_mean_cost": 0.0, "points": 5,
+                                    "dims": [{"index": 0, **dim}, {"index": 1, **dim}]})
 
 
 def test_report_matches_the_records(tmp_path: Path) -> None:
     trials, files = trials_and_files()
     proposals = [Proposal(iteration=0, trials=[]),
-                 Proposal(iteration=1, trials=[], predictions={**prediction(), "slices": slices()})]
+                 Proposal(iteration=1, trials=[], predictions=prediction()),
+                 Proposal(iteration=1, trials=[], predictions=BOPredictions(candidates=[], slices=slices()))]
     rep = build_report(status(trials), trials, proposals, files.__getitem__, tmp_path)
     for name in ("cost", "best_so_far", "prediction", "bo_slices"):
         png = tmp_path / f"{name}.png"
@@ -74,7 +76,7 @@ def test_report_matches_the_records(tmp_path: Path) -> None:
     for i in range(4):
         lines = {line["label"]: line for line in data["prediction"] if line["axes"] == i}
         np.testing.assert_allclose(lines["actual"]["y"], td.states[:, i])
-        np.testing.assert_allclose(lines["predicted mean"]["y"], np.array(pred["means"])[:, i])
+        np.testing.assert_allclose(lines["predicted mean"]["y"], np.array(pred.means)[:, i])
         assert all(u > m > lo for u, m, lo in zip(lines["mean + 2σ"]["y"], lines["predicted mean"]["y"],
                                                    lines["mean − 2σ"]["y"], strict=True))
     md = (tmp_path / "summary.md").read_text()

@@ -7,6 +7,9 @@ configurations with a latent-variable GP, and its baselines, on GP-MPC); the mod
 / MuJoCo / the numerics with them, load on first use. The
 learner service calls ``get_strategy(job.spec.algorithm.kind).propose(job, data)``.
 
+Each strategy's kind is written once, in its config model's ``kind`` field (:func:`config_kind`): the
+strategy class and the registry read it from the config type.
+
 Modules: ``base`` (the :class:`Strategy` template and errors), ``registry`` (kind -> strategy),
 ``seeding`` (seeds of every random stream and trial), ``params`` (parameter vectors <-> policy specs),
 ``observations`` (a job's usable data), ``dynamics`` (the GP dynamics model from trial files, shared by
@@ -17,7 +20,16 @@ from __future__ import annotations
 
 from typing import Any
 
-from workers.learner.strategies.base import Strategy, StrategyError, TrialData, UnknownStrategyError, stop_proposal
+from schemas.algorithms import BOConfig, PilcoConfig, RandomSearchConfig
+from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
+from workers.learner.strategies.base import (
+    Strategy,
+    StrategyError,
+    TrialData,
+    UnknownStrategyError,
+    config_kind,
+    stop_proposal,
+)
 from workers.learner.strategies.observations import (
     Observations,
     collect_observations,
@@ -66,11 +78,11 @@ def _meta_factory() -> Strategy[Any]:
     return MetaGPMPCStrategy()
 
 
-register_strategy(RandomSearchStrategy.kind, RandomSearchStrategy)
-register_strategy("bo", _bo_factory)
-register_strategy("pilco", _pilco_factory)
-register_strategy("gpmpc", _gpmpc_factory)
-register_strategy("gpmpc_meta", _meta_factory)
+register_strategy(RandomSearchConfig, RandomSearchStrategy)
+register_strategy(BOConfig, _bo_factory)
+register_strategy(PilcoConfig, _pilco_factory)
+register_strategy(GPMPCConfig, _gpmpc_factory)
+register_strategy(MetaGPMPCConfig, _meta_factory)
 
 __all__ = [
     "SEED_BOUND",
@@ -83,6 +95,7 @@ __all__ = [
     "TrialData",
     "UnknownStrategyError",
     "collect_observations",
+    "config_kind",
     "derive_seed",
     "get_strategy",
     "is_usable",

@@ -20,7 +20,7 @@ import abc
 import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 from schemas.base import Model
 from schemas.errors import GplabError
@@ -76,6 +76,23 @@ class TrialData:
         return data
 
 
+def config_kind(config_type: type[Model]) -> str:
+    """The ``algorithm.kind`` a config model stands for: the default of its ``kind`` field.
+
+    The kind is written once, in the config; the strategy class (:attr:`Strategy.kind`) and the registry
+    (:func:`~workers.learner.strategies.registry.register_strategy`) read it from there.
+
+    Raises:
+        StrategyError: ``config_type`` has no ``kind`` field with a non-empty string default.
+    """
+    field = config_type.model_fields.get("kind")
+    kind = None if field is None else field.default
+    if not isinstance(kind, str) or not kind:
+        raise StrategyError(f"{config_type.__name__} names no kind: an algorithm config needs a field "
+                            f"kind: Literal[...] with that string as its default")
+    return kind
+
+
 def stop_proposal(job: LearnJob, kind: str) -> Proposal:
     """The proposal for a job with no budget left: no trials, ``stop=True``."""
     return Proposal(iteration=job.iteration, trials=[], stop=True, message=f"{kind}: trial budget spent")
@@ -84,16 +101,25 @@ def stop_proposal(job: LearnJob, kind: str) -> Proposal:
 class Strategy(abc.ABC, Generic[ConfigT]):
     """A learner strategy: turns a learn job (all trials so far) into the next trials.
 
-    Subclasses set :attr:`kind` to the ``algorithm.kind`` they answer and :attr:`config_type` to its
-    config model, and implement :meth:`propose_for`.
+    Subclasses set :attr:`config_type` to the config model of ``spec.algorithm`` they answer and
+    implement :meth:`propose_for`; :attr:`kind` follows from the config (:func:`config_kind`), and a
+    subclass that writes it itself is refused.
 
     Attributes:
-        kind: The ``algorithm.kind`` this strategy answers.
+        kind: The ``algorithm.kind`` this strategy answers, ``config_kind(config_type)``.
         config_type: The config model of ``spec.algorithm`` for that kind.
     """
 
     kind: ClassVar[str]
     config_type: type[ConfigT]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "kind" in cls.__dict__:
+            raise TypeError(f"{cls.__name__} sets kind; a strategy's kind comes from its config_type's kind field")
+        config_type = cls.__dict__.get("config_type", getattr(cls, "config_type", None))
+        if config_type is not None:
+            cls.kind = config_kind(config_type)
 
     def propose(self, job: LearnJob, data: TrialData | None = None) -> Proposal:
         """Return the proposal for ``job``.

@@ -136,7 +136,6 @@ def safe_slices(step: BOStep, box: torch.Tensor, incumbent: torch.Tensor) -> BOS
 class BOStrategy(Strategy[BOConfig]):
     """Batch Bayesian optimisation with a GP surrogate of the trial cost."""
 
-    kind = "bo"
     config_type = BOConfig
 
     def propose_for(self, job: LearnJob, config: BOConfig, data: TrialData | None) -> Proposal:

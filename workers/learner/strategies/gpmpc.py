@@ -49,7 +49,6 @@ DTYPE = torch.float64
 class GPMPCStrategy(Strategy[GPMPCConfig]):
     """GP-MPC: random trials first, then after every trial a refitted GP shipped to a planning controller."""
 
-    kind = "gpmpc"
     config_type = GPMPCConfig
 
     def propose_for(self, job: LearnJob, config: GPMPCConfig, data: TrialData | None) -> Proposal:
@@ -64,7 +63,7 @@ class GPMPCStrategy(Strategy[GPMPCConfig]):
                                 f"known: {sorted(ROBOT_MODELS)}")
         usable = [t for t in job.trials if is_usable(t)]  # a trial that hit the wall is data too
         if job.iteration == 0 or not usable:
-            return random_first(job, config.initial_random_trials, usable, "gpmpc")
+            return random_first(job, config.initial_random_trials, usable, self.kind)
         if data is None:
             raise StrategyError("gpmpc needs the trial trajectories (a TrialData accessor)")
         return self._learn(job, config, usable, data)

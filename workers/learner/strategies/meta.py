@@ -102,7 +102,6 @@ def _data(job: LearnJob, trials: Sequence[TrialRecord], robot: Robot, data: Tria
 class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
     """Meta-RL with a latent-variable GP (or the independent/aggregated baselines) planning with GP-MPC."""
 
-    kind = "gpmpc_meta"
     config_type = MetaGPMPCConfig
 
     def propose_for(self, job: LearnJob, config: MetaGPMPCConfig, data: TrialData | None) -> Proposal:

@@ -87,7 +87,6 @@ def stalled(trials: Sequence[TrialRecord], k: int, rel_tol: float) -> bool:
 class PilcoStrategy(Strategy[PilcoConfig]):
     """PILCO: GP dynamics, moment-matched long-term prediction and gradient-based policy search."""
 
-    kind = "pilco"
     config_type = PilcoConfig
 
     def propose_for(self, job: LearnJob, config: PilcoConfig, data: TrialData | None) -> Proposal:
@@ -110,7 +109,7 @@ class PilcoStrategy(Strategy[PilcoConfig]):
                                 f"known: {sorted(ROBOT_MODELS)}")
         usable = [t for t in job.trials if is_usable(t)]
         if job.iteration == 0 or not usable:
-            return random_first(job, config.initial_random_trials, usable, "pilco")
+            return random_first(job, config.initial_random_trials, usable, self.kind)
         if data is None:
             raise StrategyError("pilco needs the trial trajectories (a TrialData accessor)")
         return self._learn(job, config, usable, data)

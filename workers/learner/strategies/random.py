@@ -47,7 +47,6 @@ def uniform_in_box(bounds: list[tuple[float, float]], n: int, seed: int) -> torc
 class RandomSearchStrategy(Strategy[RandomSearchConfig]):
     """Uniform random search over the policy parameters in ``algorithm.bounds``."""
 
-    kind = "random"
     config_type = RandomSearchConfig
 
     def propose_for(self, job: LearnJob, config: RandomSearchConfig, data: TrialData | None) -> Proposal:

@@ -11,6 +11,7 @@ import pytest
 import torch
 from botorch.exceptions.errors import ModelFittingError
 
+from schemas.predictions import BOPredictions
 from workers.algorithms import bo as bo_numerics
 from workers.learner.strategies import bo as bo_module
 from workers.learner.strategies import get_strategy, make_trials
@@ -57,8 +58,10 @@ def test_gp_batch_is_capped_by_batch_size_parallelism_and_budget(toy, batch_size
     rows = toy.params_of(proposal)
     assert len(rows) == expected
     assert in_bounds(rows, BOUNDS)
-    assert len(proposal.predictions["posterior_mean_cost"]) == expected
-    assert all(s >= 0 for s in proposal.predictions["posterior_std_cost"])
+    pred = proposal.predictions
+    assert isinstance(pred, BOPredictions) and pred.posterior_mean_cost and pred.posterior_std_cost
+    assert len(pred.posterior_mean_cost) == expected
+    assert all(s >= 0 for s in pred.posterior_std_cost)
 
 
 def test_gp_step_is_deterministic_and_leaves_the_global_rng_alone(toy):
@@ -125,32 +128,41 @@ def test_diagnostics_and_predictions(toy):
     assert d["fit_ok"] == 1.0
     assert all(d[f"lengthscale_{i}"] > 0 for i in range(4))
     p = proposal.predictions
-    assert p["acquisition"] == "qlognei"
-    assert p["candidates"] == toy.params_of(proposal)
-    assert p["incumbent"]["cost"] == d["best_observed_cost"]
-    assert proposal.expected_cost_after == min(p["posterior_mean_cost"])
+    assert isinstance(p, BOPredictions) and p.incumbent is not None and p.posterior_mean_cost is not None
+    assert p.acquisition == "qlognei"
+    assert p.candidates == toy.params_of(proposal)
+    assert p.incumbent.cost == d["best_observed_cost"]
+    assert proposal.expected_cost_after == min(p.posterior_mean_cost)
     text = proposal.model_dump_json()
-    assert json.loads(text)["predictions"]["posterior_std_cost"] == p["posterior_std_cost"]
-    json.dumps(p, allow_nan=False)
+    assert json.loads(text)["predictions"]["posterior_std_cost"] == p.posterior_std_cost
+    assert json.loads(text)["predictions"]["kind"] == "bo"
+    json.dumps(p.model_dump(), allow_nan=False)
 
 
 def test_slices_come_with_every_acquisition_step(toy, monkeypatch):
     spec = toy.make_spec("bo")
-    assert "slices" not in get_strategy("bo").propose(toy.make_job(spec, [])).predictions  # Sobol design
+    sobol = get_strategy("bo").propose(toy.make_job(spec, [])).predictions
+    assert isinstance(sobol, BOPredictions) and sobol.slices is None  # Sobol design
+    assert "slices" not in sobol.model_dump()
     job = toy.make_job(spec, observed(toy, 8), parallelism=2)
     proposal = get_strategy("bo").propose(job)
-    sl = proposal.predictions["slices"]
-    assert len(sl["dims"]) == 4 and sl["incumbent"] == proposal.predictions["incumbent"]["params"]
-    assert sl["incumbent_mean_cost"] == pytest.approx(proposal.predictions["incumbent"]["posterior_mean_cost"])
+    pred = proposal.predictions
+    assert isinstance(pred, BOPredictions) and pred.slices is not None and pred.incumbent is not None
+    sl = pred.slices
+    assert len(sl.dims) == 4 and sl.incumbent == pred.incumbent.params
+    assert sl.incumbent_mean_cost == pytest.approx(pred.incumbent.posterior_mean_cost)
 
     def broken(*args, **kwargs):
         raise RuntimeError("no slices (test)")
 
     monkeypatch.setattr(bo_module, "posterior_slices", broken)
     failed = get_strategy("bo").propose(job)  # a failure leaves a note and changes nothing else
-    assert failed.predictions.pop("slices") == {"error": "RuntimeError: no slices (test)", "dims": []}
-    proposal.predictions.pop("slices")
-    assert failed.model_dump() == proposal.model_dump()
+    assert isinstance(failed.predictions, BOPredictions) and failed.predictions.slices is not None
+    assert failed.predictions.slices.model_dump() == {"error": "RuntimeError: no slices (test)", "dims": []}
+    failed_dump, proposal_dump = failed.model_dump(), proposal.model_dump()
+    failed_dump["predictions"].pop("slices")
+    proposal_dump["predictions"].pop("slices")
+    assert failed_dump == proposal_dump
 
 
 @pytest.mark.parametrize("acquisition", ["ucb", "qlognei"])
@@ -160,7 +172,7 @@ def test_acquisitions_with_pending_points(toy, acquisition):
     spec = toy.make_spec("bo", acquisition=acquisition, ucb_beta=1.0, batch_size=3)
     proposal = get_strategy("bo").propose(toy.make_job(spec, [*trials, pending], parallelism=3))
     assert len(proposal.trials) == 3
-    assert proposal.predictions["acquisition"] == acquisition
+    assert isinstance(proposal.predictions, BOPredictions) and proposal.predictions.acquisition == acquisition
     assert proposal.diagnostics["n_pending"] == 1
     json.loads(proposal.model_dump_json())
 
@@ -267,7 +279,9 @@ def test_survival_constraint_keeps_candidates_where_trials_survive(toy):
     safe = [r[0] for r in toy.params_of(picks[True])]
     assert max(free) > 0.5  # the unconstrained optimum lies among the falls
     assert max(safe) < 0.3  # the constrained one stays (nearly) where trials survive
-    survival = picks[True].predictions["posterior_mean_survival"]
-    assert len(survival) == 1 and min(survival) > 0.7
+    constrained_pred, free_pred = picks[True].predictions, picks[False].predictions
+    assert isinstance(constrained_pred, BOPredictions) and isinstance(free_pred, BOPredictions)
+    survival = constrained_pred.posterior_mean_survival
+    assert survival is not None and len(survival) == 1 and min(survival) > 0.7
     assert picks[True].diagnostics["n_survived"] == sum(f == 1.0 for f in survived)
-    assert "survival_noise" in picks[True].diagnostics and "posterior_mean_survival" not in picks[False].predictions
+    assert "survival_noise" in picks[True].diagnostics and free_pred.posterior_mean_survival is None

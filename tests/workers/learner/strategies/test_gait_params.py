@@ -8,6 +8,7 @@ import pytest
 
 from robots.biped import GAIT_BOUNDS
 from schemas.algorithms import BOConfig
+from schemas.predictions import BOPredictions
 from schemas.specs import GAIT_PARAMS, ExperimentSpec, GaitPolicySpec, LinearPolicySpec, load_spec
 from workers.learner.strategies import (
     PolicyLayout,
@@ -86,7 +87,8 @@ def test_bo_fits_on_gait_trials(toy) -> None:
     nxt = get_strategy("bo").propose(toy.make_job(spec, trials, iteration=1, parallelism=2, remaining=36))
     assert len(nxt.trials) == 2 and all(isinstance(t.policy, GaitPolicySpec) for t in nxt.trials)
     assert nxt.diagnostics["n_observations"] == 4.0
-    assert nxt.predictions["incumbent"]["trial_index"] == 1
+    assert isinstance(nxt.predictions, BOPredictions) and nxt.predictions.incumbent is not None
+    assert nxt.predictions.incumbent.trial_index == 1
 
 
 def test_biped_example_uses_the_published_bounds() -> None:

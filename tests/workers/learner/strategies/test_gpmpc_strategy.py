@@ -13,6 +13,7 @@ import pytest
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.messages import LearnJob, Proposal, RolloutJob, TrialRecord
+from schemas.predictions import FirstPlan
 from schemas.robots import ArmConfig
 from schemas.specs import ExperimentSpec, RandomPolicySpec, TaskConfig
 from tests.workers.learner.strategies.test_pilco_strategy import FakeData
@@ -84,9 +85,9 @@ def test_first_a_random_trial_then_a_model_the_worker_plans_with() -> None:
     assert art.state_dim == 4 and art.angle_idx == (2,) and art.dynamics.inputs.shape == (STEPS, 6)
     # the first plan from the start distribution, for the report and the viewer
     pred = p1.predictions
-    assert pred["kind"] == "gpmpc-first-plan" and np.array(pred["means"]).shape == (6, 4)
-    assert np.array(pred["controls"]).shape == (5, 1) and np.all(np.abs(pred["controls"]) <= 10.0)
-    assert p1.expected_cost_after == pytest.approx(sum(pred["expected_costs"]))
+    assert isinstance(pred, FirstPlan) and pred.kind == "gpmpc-first-plan" and np.array(pred.means).shape == (6, 4)
+    assert np.array(pred.controls).shape == (5, 1) and np.all(np.abs(pred.controls) <= 10.0)
+    assert p1.expected_cost_after == pytest.approx(sum(pred.expected_costs))
     # the learner's plan of the whole trial guides the worker's warm starts; the first plan starts from it
     guide = np.array(spec.guide)
     assert guide.shape == (STEPS, 1) and np.all(np.abs(guide) <= 10.0)

@@ -12,6 +12,7 @@ from pydantic import ValidationError
 
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.messages import LearnJob, NamedModelRef, Proposal, RolloutJob, TrialRecord
+from schemas.predictions import LatentPlan
 from schemas.specs import ExperimentSpec, RandomPolicySpec
 from workers.algorithms.gp_dynamics import GPDynamics
 from workers.algorithms.sparse_gp import SparseGPDynamics
@@ -103,9 +104,10 @@ def test_meta_trains_one_latent_gp_over_the_configurations_and_each_trial_refine
         pol = t.policy
         assert isinstance(pol, GPMPCPolicySpec) and pol.model_index == 0 and pol.latent is not None
         torch.testing.assert_close(torch.tensor(pol.latent.mean, dtype=torch.float64), art.latent.train_mean[p])
-    lat = p1.predictions["latents"]
-    assert lat["labels"] == ["pole_length=0.6,pole_mass=0.4", "pole_length=0.6,pole_mass=0.8"]
-    assert len(lat["means"]) == 2 and lat["solved"] == [False, False]
+    assert isinstance(p1.predictions, LatentPlan)
+    lat = p1.predictions.latents
+    assert lat.labels == ["pole_length=0.6,pole_mass=0.4", "pole_length=0.6,pole_mass=0.8"]
+    assert len(lat.means) == 2 and lat.solved == [False, False]
     assert {"lvgp_seconds", "lvgp_elbo", "latent_mean_1_1", "configurations_solved"} <= set(p1.diagnostics)
     # on the worker the belief moved online: after the 4th and 8th transition q(h) was re-inferred
     infos = loop.step_infos[2]
@@ -185,5 +187,6 @@ def test_the_reported_first_plan_covers_the_robot_state_only() -> None:
     loop = Loop(make_spec())
     loop.step()
     pred = loop.step().predictions
-    assert len(pred["means"][0]) == 4 and len(pred["stds"][0]) == 4 and len(pred["covs"][0]) == 4
-    assert len(pred["covs"][0][0]) == 4 and pred["state_names"] == ["x", "x_dot", "theta", "theta_dot"]
+    assert isinstance(pred, LatentPlan) and pred.stds is not None and pred.covs is not None
+    assert len(pred.means[0]) == 4 and len(pred.stds[0]) == 4 and len(pred.covs[0]) == 4
+    assert len(pred.covs[0][0]) == 4 and pred.state_names == ["x", "x_dot", "theta", "theta_dot"]

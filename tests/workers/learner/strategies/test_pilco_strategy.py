@@ -11,7 +11,10 @@ import pytest
 import torch
 
 from schemas.messages import LearnJob, Proposal, RolloutJob, TrialRecord
+from schemas.policy_params import RBFPolicyParams
+from schemas.predictions import PolicyPrediction
 from schemas.specs import ExperimentSpec, PilcoPolicySpec, RandomPolicySpec, TrialSpec
+from workers.algorithms.policies import LinearPolicy
 from workers.learner.strategies import StrategyError, TrialData, get_strategy
 from workers.learner.strategies import dynamics as dynamics_module
 from workers.learner.strategies import pilco as pilco_module
@@ -101,10 +104,11 @@ def test_learn_job_proposes_one_optimised_policy_with_predictions() -> None:
     loop.step()
     p = loop.step()
     assert len(p.trials) == 1 and p.iteration == 1
-    assert isinstance(p.trials[0].policy, PilcoPolicySpec) and p.trials[0].policy.params["type"] == "rbf"
+    assert isinstance(p.trials[0].policy, PilcoPolicySpec) and p.trials[0].policy.params.type == "rbf"
     assert re.fullmatch(r"pilco: J \d+\.\d -> \d+\.\d \(iteration 1, n=10\)", p.message), p.message
     assert p.expected_cost_before is not None and p.expected_cost_after is not None
-    pred = p.predictions  # J after is what the shipped policy's predicted trajectory costs, step by step
+    assert isinstance(p.predictions, PolicyPrediction)
+    pred = p.predictions.model_dump()  # J after is what the shipped policy's predicted trajectory costs, per step
     assert sum(pred["expected_costs"]) == pytest.approx(p.expected_cost_after, rel=1e-9, abs=1e-12)
     assert len(pred["expected_costs"]) == STEPS and all(0.0 <= c <= 1.0 for c in pred["expected_costs"])
     means, covs, stds = (np.array(pred[k]) for k in ("means", "covs", "stds"))
@@ -140,7 +144,7 @@ def test_the_proposed_policy_runs_on_the_worker_and_is_warm_started_next(monkeyp
     monkeypatch.setattr(pilco_module, "optimise_policy", spy)
     p2 = loop.step()
     assert p2.diagnostics["warm_start"] == 1 and p2.diagnostics["n_points"] == 2 * STEPS
-    assert starts == [p1.trials[0].policy.params]  # type: ignore[union-attr]
+    assert starts == [p1.trials[0].policy.params.model_dump()]  # type: ignore[union-attr]
     assert p1.trials[0].policy != p2.trials[0].policy
     assert loop.data.fetches == [0, 1]  # each file fetched once, then served from the cache
 
@@ -180,7 +184,7 @@ def test_linear_policy_config() -> None:
     loop = Loop(make_spec(policy="linear"))
     loop.step()
     p = loop.step()
-    assert p.trials[0].policy.params["type"] == "linear"  # type: ignore[union-attr]
+    assert p.trials[0].policy.params.type == "linear"  # type: ignore[union-attr]
     assert loop.trials[-1].result is not None and loop.trials[-1].result.failure_reason is None
 
 
@@ -225,8 +229,10 @@ def test_arm_learn_job_predicts_with_the_hand_cost() -> None:
     steps = 15
     assert isinstance(p.trials[0].policy, PilcoPolicySpec)
     params = p.trials[0].policy.params
-    assert params["angle_idx"] == [0, 1] and params["u_max"] == [2.0, 2.0] and len(params["centres"][0]) == 6
-    pred = p.predictions
+    assert isinstance(params, RBFPolicyParams)
+    assert params.angle_idx == [0, 1] and params.u_max == [2.0, 2.0] and len(params.centres[0]) == 6
+    assert isinstance(p.predictions, PolicyPrediction)
+    pred = p.predictions.model_dump()
     assert pred["state_names"] == ["q1", "q2", "q1_dot", "q2_dot"] and pred["dt"] == pytest.approx(0.1)
     assert np.array(pred["means"]).shape == (steps + 1, 4) and np.array(pred["covs"]).shape == (steps + 1, 4, 4)
     np.testing.assert_allclose(np.array(pred["covs"])[0], 0.05**2 * np.eye(4))
@@ -251,7 +257,8 @@ def test_pilco_refuses_a_robot_it_has_no_model_of() -> None:
 
 def _record(index: int, cost: float, success: bool = False, learned: bool = True) -> TrialRecord:
     from schemas.messages import TrialResult
-    policy = (PilcoPolicySpec(params={"type": "rbf"}) if learned else RandomPolicySpec())
+    policy = (PilcoPolicySpec(params=LinearPolicy.initial(4, [10.0], angle_idx=[2]).to_params()) if learned
+              else RandomPolicySpec())
     return TrialRecord(index=index, state="done", spec=TrialSpec(policy=policy, seed=index, iteration=index),
                        result=TrialResult(total_cost=cost, success=success, steps=30, interaction_s=3.0))
 

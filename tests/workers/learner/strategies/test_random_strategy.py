@@ -64,7 +64,7 @@ def test_failed_trials_are_excluded_from_the_summary(toy):
     assert d["n_excluded"] == 3
     assert d["best_observed_cost"] >= best_ok
     assert d["best_observed_cost"] > -1e9
-    assert proposal.predictions["incumbent"]["cost"] == d["best_observed_cost"]
+    assert proposal.predictions.model_dump()["incumbent"]["cost"] == d["best_observed_cost"]
 
 
 def test_budget_spent_stops(toy):
@@ -78,5 +78,5 @@ def test_proposal_is_json_serialisable(toy):
     trials, _ = toy.run_loop(spec, 4)
     proposal = get_strategy("random").propose(toy.make_job(spec, trials))
     again = json.loads(proposal.model_dump_json())
-    assert again["predictions"]["incumbent"]["params"] == proposal.predictions["incumbent"]["params"]
-    json.dumps(proposal.predictions, allow_nan=False)
+    assert again["predictions"]["incumbent"]["params"] == proposal.predictions.model_dump()["incumbent"]["params"]
+    json.dumps(proposal.predictions.model_dump(), allow_nan=False)

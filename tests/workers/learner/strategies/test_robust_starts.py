@@ -75,13 +75,13 @@ def test_group_and_best_candidate_use_the_mean_over_starts():
 def test_observation_summary_reports_the_mean_incumbent_with_starts():
     rows = [[0.0], [0.0], [1.0], [1.0]]
     obs = obs_of(rows, [-10.0, 8.0, -3.0, -2.0])
-    diag1, pred1 = observation_summary(obs)
-    assert diag1["best_observed_cost"] == -10.0 and pred1["incumbent"]["trial_index"] == 0
-    assert "n_candidates" not in diag1 and "starts" not in pred1["incumbent"]
-    diag2, pred2 = observation_summary(obs, 2)
+    diag1, inc1 = observation_summary(obs)
+    assert inc1 is not None and diag1["best_observed_cost"] == -10.0 and inc1.trial_index == 0
+    assert "n_candidates" not in diag1 and inc1.starts is None and "starts" not in inc1.model_dump()
+    diag2, inc2 = observation_summary(obs, 2)
     assert diag2["best_observed_cost"] == pytest.approx(-2.5) and diag2["n_candidates"] == 2
-    assert pred2["incumbent"] == {"trial_index": 2, "trial_indices": [2, 3], "params": [1.0], "cost": -2.5,
-                                  "starts": 2}
+    assert inc2 is not None and inc2.model_dump() == {"trial_index": 2, "trial_indices": [2, 3], "params": [1.0],
+                                                      "cost": -2.5, "starts": 2}
 
 
 # ----------------------------------------------------------------------------------------------- schema
@@ -146,8 +146,9 @@ def test_gp_batch_holds_q_candidates_of_k_starts_and_the_sobol_sequence_continue
     rows, seeds = rows_and_seeds(proposal)
     assert len(rows) == 4 and len(assert_replicated(rows, seeds, 2)) == 2
     assert "2 candidate(s) x 2 starts" in proposal.message
-    assert proposal.predictions["incumbent"]["starts"] == 2 and len(proposal.predictions["candidates"]) == 2
-    assert len(proposal.predictions["posterior_mean_cost"]) == 2
+    pred = proposal.predictions.model_dump()
+    assert pred["kind"] == "bo" and pred["incumbent"]["starts"] == 2 and len(pred["candidates"]) == 2
+    assert len(pred["posterior_mean_cost"]) == 2
     assert proposed_candidates(trials) == 3
     # one usable candidate only: Sobol continues after the 3 candidates, not after the 6 trials
     one = [t if i < 2 else t.model_copy(update={"state": "failed", "result": None}) for i, t in enumerate(trials)]
@@ -170,10 +171,10 @@ def test_incumbent_is_the_best_mean_not_the_luckiest_start(toy):
              tuple(rows[3]): (2.0, 2.0)}
     trials = [toy.record(i, t, costs[tuple(policy_to_params(t.policy))][i % 2]) for i, t in enumerate(first.trials)]
     proposal = get_strategy("bo").propose(toy.make_job(spec, trials, parallelism=4, remaining=32))
-    inc = proposal.predictions["incumbent"]
+    inc = proposal.predictions.model_dump()["incumbent"]
     assert inc["params"] == rows[1] and inc["cost"] == pytest.approx(-2.25) and inc["trial_indices"] == [2, 3]
     assert proposal.diagnostics["best_observed_cost"] == pytest.approx(-2.25)
-    assert proposal.predictions["slices"]["incumbent"] == pytest.approx(rows[1])
+    assert proposal.predictions.model_dump()["slices"]["incumbent"] == pytest.approx(rows[1])
 
 
 def start_noise(seed: int) -> float:
@@ -294,7 +295,7 @@ def test_survivor_batches_rerun_the_best_standing_candidates_first(toy, kind):
     new_rows, new_seeds = rows_and_seeds(proposal)
     assert len(new_rows) == 4
     assert new_rows[:2] == [rows[2], rows[0]]  # the two best that stood, best first
-    assert proposal.predictions["confirm"] == [rows[2], rows[0]]
+    assert proposal.predictions.model_dump()["confirm"] == [rows[2], rows[0]]
     fresh = new_rows[2:]
     assert len({tuple(r) for r in fresh}) == 2 and not {tuple(r) for r in fresh} & {tuple(r) for r in rows}
     assert not set(new_seeds) & set(seeds)
@@ -302,6 +303,6 @@ def test_survivor_batches_rerun_the_best_standing_candidates_first(toy, kind):
     # the incumbent needs as many starts as any candidate has: rows[2] (-8, 2 starts) once confirmed
     trials += [run(toy, spec, 4, rows[2], -7.0), run(toy, spec, 5, rows[0], 2.0, survived=False)]
     later = strategy.propose(toy.make_job(spec, trials, iteration=2, parallelism=4, remaining=34))
-    assert later.predictions["incumbent"]["params"] == rows[2]
-    assert later.predictions["incumbent"]["cost"] == pytest.approx(-7.5)
-    assert later.predictions["confirm"] == [rows[2], rows[3]]  # rows[0] fell on its second start
+    assert later.predictions.model_dump()["incumbent"]["params"] == rows[2]
+    assert later.predictions.model_dump()["incumbent"]["cost"] == pytest.approx(-7.5)
+    assert later.predictions.model_dump()["confirm"] == [rows[2], rows[3]]  # rows[0] fell on its second start

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import Any, Literal, get_args
 
 import pytest
 
-from schemas.algorithms import RandomSearchConfig
+from schemas.algorithms import AlgorithmConfig, RandomSearchConfig
+from schemas.base import Model
 from schemas.errors import GplabError
 from schemas.messages import Proposal
 from schemas.specs import ExperimentSpec, LinearPolicySpec, RandomPolicySpec, TrialSpec
@@ -19,6 +21,7 @@ from workers.learner.strategies import (
     TrialData,
     UnknownStrategyError,
     collect_observations,
+    config_kind,
     derive_seed,
     get_strategy,
     params_to_policy,
@@ -32,9 +35,16 @@ from workers.learner.strategies import (
 )
 
 
-class _Echo(Strategy[RandomSearchConfig]):
-    kind = "echo-test"
-    config_type = RandomSearchConfig
+class _EchoConfig(Model):
+    kind: Literal["echo-test"] = "echo-test"
+
+
+class _NoKindConfig(Model):
+    name: str = "no kind"
+
+
+class _Echo(Strategy[Any]):
+    config_type = _EchoConfig
 
     def propose_for(self, job, config, data):
         return Proposal(iteration=job.iteration, trials=[], message="echo")
@@ -55,20 +65,34 @@ def test_unknown_kind_raises_a_clear_error():
 
 
 def test_register_replace_and_unregister():
-    register_strategy(_Echo.kind, _Echo)
+    assert _Echo.kind == "echo-test"  # from the config type
+    assert register_strategy(_EchoConfig, _Echo) == _Echo.kind
     try:
         assert _Echo.kind in strategy_kinds()
         assert isinstance(get_strategy(_Echo.kind), _Echo)
-        register_strategy(_Echo.kind, _Echo)  # same factory again: idempotent
+        register_strategy(_EchoConfig, _Echo)  # same factory again: idempotent
         with pytest.raises(StrategyError, match="already registered"):
-            register_strategy(_Echo.kind, RandomSearchStrategy)
-        register_strategy(_Echo.kind, RandomSearchStrategy, replace=True)
+            register_strategy(_EchoConfig, RandomSearchStrategy)
+        register_strategy(_EchoConfig, RandomSearchStrategy, replace=True)
         assert isinstance(get_strategy(_Echo.kind), RandomSearchStrategy)
     finally:
         unregister_strategy(_Echo.kind)
     assert _Echo.kind not in strategy_kinds()
-    with pytest.raises(StrategyError):
-        register_strategy("", _Echo)
+    with pytest.raises(StrategyError, match="_NoKindConfig names no kind"):
+        register_strategy(_NoKindConfig, _Echo)
+
+
+def test_a_strategy_kind_is_written_once_in_its_config():
+    for kind in strategy_kinds():
+        strategy = get_strategy(kind)
+        assert strategy.kind == kind == config_kind(strategy.config_type)
+    assert set(strategy_kinds()) == {config_kind(c) for c in get_args(get_args(AlgorithmConfig)[0])}
+    with pytest.raises(TypeError, match="Twice sets kind"):
+        class Twice(_Echo):
+            kind = "echo-test"
+    with pytest.raises(StrategyError, match="names no kind"):
+        class NoKind(_Echo):
+            config_type = _NoKindConfig
 
 
 def test_strategy_refuses_a_job_of_another_kind(toy):
@@ -106,15 +130,12 @@ def test_the_base_class_answers_a_wrong_kind_and_a_spent_budget(toy, kind):
 
 
 def test_the_base_class_narrows_the_config(toy):
-    class Mismatch(_Echo):
-        kind = "bo"  # answers "bo" but declares the random search config
-
-    with pytest.raises(StrategyError, match="expects a RandomSearchConfig"):
-        Mismatch().propose(toy.make_job(toy.make_spec("bo"), []))
-
     class EchoRandom(_Echo):
-        kind = "random"
+        config_type = RandomSearchConfig
 
+    assert EchoRandom.kind == "random"
+    with pytest.raises(StrategyError, match=r"'random' cannot answer .* 'bo' \(it expects a RandomSearchConfig\)"):
+        EchoRandom().propose(toy.make_job(toy.make_spec("bo"), []))
     assert EchoRandom().propose(toy.make_job(toy.make_spec("random"), [])).message == "echo"  # reaches propose_for
 
 
