@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 from harness import Platform  # noqa: E402
 
+from schemas.predictions import LatentPlan  # noqa: E402
 from schemas.specs import ExperimentSpec, spec_from_data  # noqa: E402
 from workers.recording import read_trial_mcap  # noqa: E402
 
@@ -96,7 +97,8 @@ def run_seed(lab: Any, method: str, seed: int, train_trials: int, unseen_trials:
     t_train = time.perf_counter() - t0
     train_rows, _ = per_config(train, len(TRAIN))
     props = train.proposals()
-    latents = next((p.predictions.get("latents") for p in reversed(props) if p.predictions.get("latents")), None)
+    latents = next((p.predictions.latents.model_dump() for p in reversed(props)
+                    if isinstance(p.predictions, LatentPlan)), None)
     use = {"meta": name} if method != "independent" else None
     unseen = lab.submit(spec_for(method, seed, UNSEEN, unseen_trials, use, "unseen"))
     ufinal = unseen.wait(timeout=timeout_s, poll_s=2.0)

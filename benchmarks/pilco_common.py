@@ -41,6 +41,7 @@ from harness import Platform  # noqa: E402
 from provenance import commit  # noqa: E402
 
 from schemas.messages import Proposal, RolloutJob, TrialRecord  # noqa: E402
+from schemas.predictions import PredictedTrajectory  # noqa: E402
 from schemas.specs import ExperimentSpec  # noqa: E402
 from workers.recording import read_trial_mcap  # noqa: E402
 from workers.sim.rollout import run_rollout  # noqa: E402
@@ -71,9 +72,9 @@ def calibration(proposal: Proposal, states: np.ndarray, noise_std: float = 0.0) 
 
 def _inside(proposal: Proposal, states: np.ndarray, noise_std: float) -> np.ndarray | None:
     pred = proposal.predictions
-    if "means" not in pred:
+    if not isinstance(pred, PredictedTrajectory):
         return None
-    mu, sd = np.asarray(pred["means"]), np.asarray(pred["stds"])
+    mu, sd = np.asarray(pred.means), np.asarray(pred.std_devs())
     k = min(len(mu), len(states))
     return np.abs(states[:k] - mu[:k]) <= 2.0 * np.sqrt(sd[:k] ** 2 + noise_std**2)
 

@@ -291,8 +291,10 @@ class Target:
             {"policy": {"kind": "random"}, "seed": 1, "iteration": iteration},
             {"policy": {"kind": "linear", "weights": [[0.1, -0.2, 3.0, 0.4]], "bias": [0.0],
                         "reference": "target", "saturation": "sin"}, "seed": 2},
-            {"policy": {"kind": "pilco", "params": {"type": "rbf", "centres": [[0.0, 0.0, 0.0, 0.0]],
-                                                    "weights": [[0.5]], "log_lengthscales": [0.0, 0.0, 0.0, 0.0]}},
+            {"policy": {"kind": "pilco", "params": {"type": "rbf", "version": 1, "state_dim": 4, "angle_idx": [2],
+                                                    "u_max": [10.0], "centres": [[0.0, 0.0, 0.0, 0.0, 0.0]],
+                                                    "targets": [[0.5]], "log_lengthscales": [[0.0]] * 5,
+                                                    "log_signal_std": [0.0], "log_noise_std": [-4.6]}},
              "seed": 3},
             {"policy": {"kind": "gpmpc", "model": ref, "horizon": 5, "mode": "chance", "delta": 0.05,
                         "constraints": [{"coeffs": [1.0, 0.0, 0.0, 0.0], "upper": 0.4}], "cost_width": 0.25},
@@ -301,7 +303,9 @@ class Target:
         return doc | {"proposal": {"iteration": iteration, "trials": trials, "stop": False, "message": "fuzz",
                                    "expected_cost_before": 10.0, "expected_cost_after": 8.0,
                                    "diagnostics": {"nll": 1.5, "fit_s": 0.2},
-                                   "predictions": {"mean": [[1.0, 2.0], [3.0, 4.0]], "note": "fuzz"},
+                                   "predictions": {"kind": "trajectory", "means": [[1.0, 2.0], [3.0, 4.0]],
+                                                   "stds": [[0.1, 0.1], [0.2, 0.2]], "expected_costs": [0.5],
+                                                   "dt": 0.1, "state_names": ["a", "b"]},
                                    "model_b64": _b64(MODEL)},
                       "next_lease": {"worker": _dump(FUZZ_LEARNER), "wait_s": 0}}
 

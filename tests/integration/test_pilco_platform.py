@@ -17,6 +17,7 @@ import pytest
 from orchestrator.client.blueprint import DIAGNOSTICS_TABLE, SIM_TIME, default_blueprint, state_path
 from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
+from schemas.predictions import PolicyPrediction
 from schemas.specs import PilcoPolicySpec, RandomPolicySpec, spec_from_data
 from tests.blueprint_check import empty_views
 from tests.procs import ProcGroup, wait_ready
@@ -65,9 +66,10 @@ def test_small_pilco_experiment(tmp_path: Path, endpoint: str, group: ProcGroup)
         for k, p in enumerate(props[1:], start=1):
             assert re.fullmatch(rf"pilco: J \d+\.\d -> \d+\.\d \(iteration {k}, n={k * STEPS}\)", p.message)
             assert p.expected_cost_after is not None and p.expected_cost_before is not None
-            means, covs = np.array(p.predictions["means"]), np.array(p.predictions["covs"])
+            assert isinstance(p.predictions, PolicyPrediction)
+            means, covs = np.array(p.predictions.means), np.array(p.predictions.covs)
             assert means.shape == (STEPS + 1, 4) and covs.shape == (STEPS + 1, 4, 4)
-            assert p.predictions["dt"] == pytest.approx(0.1)
+            assert p.predictions.dt == pytest.approx(0.1)
             assert p.diagnostics["n_points"] == k * STEPS and "learn_wall_s" in p.diagnostics
             # the prediction lines up step by step with the trial it proposed
             rec = read_trial_mcap(exp.trial_data(k)).trajectory
@@ -101,7 +103,8 @@ def test_arm_pilco_through_the_platform(tmp_path: Path, endpoint: str, group: Pr
         assert [type(t.spec.policy) for t in trials] == [RandomPolicySpec, PilcoPolicySpec]
         assert all(t.result is not None and t.result.failure_reason is None for t in trials)
         p = exp.proposals()[1]
-        assert p.predictions["state_names"] == ["q1", "q2", "q1_dot", "q2_dot"]
+        assert isinstance(p.predictions, PolicyPrediction)
+        assert p.predictions.state_names == ["q1", "q2", "q1_dot", "q2_dot"]
         rec = read_trial_mcap(exp.trial_data(1)).trajectory
-        assert rec.states.shape == np.array(p.predictions["means"]).shape == (STEPS + 1, 4)
+        assert rec.states.shape == np.array(p.predictions.means).shape == (STEPS + 1, 4)
         assert rec.actions.shape == (STEPS, 2) and np.all(np.abs(rec.actions) <= 2.0 + 1e-12)

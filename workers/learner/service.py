@@ -8,7 +8,8 @@ demand, and completes the lease with the strategy's proposal. A strategy that
 raises becomes a failed, retryable completion carrying the reason. Each proposal's predictions and
 diagnostics also go to the experiment's Rerun recording (:mod:`workers.monitoring.learner`; saved
 under ``--data-dir``, live to ``--rerun-url``), best effort; what is drawn is read from the proposal
-alone (for BO, ``predictions["slices"]``, the posterior slices through the incumbent).
+alone (for BO, the ``slices`` of its :class:`~schemas.predictions.BOPredictions`, the posterior slices
+through the incumbent).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from schemas.errors import SpecError
 from schemas.messages import RolloutJob
 from schemas.robots import CartPoleConfig
 from schemas.specs import PilcoPolicySpec, TaskConfig, TrialSpec
-from workers.algorithms.policies import LinearPolicy, RBFPolicy
+from workers.algorithms.policies import LinearPolicy, RBFPolicy, policy_from_params
 from workers.recording import read_trial_mcap, write_trial_mcap
 from workers.sim.policies import build_policy, policy_kinds
 from workers.sim.rollout import run_rollout
@@ -107,3 +107,14 @@ def test_singular_rbf_is_refused_before_the_trial(robot: CartPole) -> None:
     params = _rbf_params(centres=[[0.0] * 5] * 12, log_noise_std=[-400.0])
     with pytest.raises(SpecError, match="pilco policy"):
         build_policy(PilcoPolicySpec(params=params), robot, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("make", [rbf_policy, linear_policy])
+def test_the_typed_params_rebuild_the_same_policy(make) -> None:  # type: ignore[no-untyped-def]
+    policy = make()
+    params = policy.to_params()
+    assert params.model_dump() == policy.to_dict()  # the typed form's JSON is the dict form, key for key
+    back = policy_from_params(params)
+    x = torch.tensor([[0.1, -0.2, 3.0, 0.5], [0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    assert type(back) is type(policy) and torch.equal(back.act(x), policy.act(x))
+    assert torch.equal(back.to_flat(), policy.to_flat())
