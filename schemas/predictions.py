@@ -247,7 +247,7 @@ def legacy_kind(value: dict[str, Any]) -> str:
         return "bo"
     if "candidates" in value or "incumbent" in value:
         return "search"
-    raise ValueError(f"predictions without a kind of no known shape (keys {sorted(value)[:8]}); expected a "
+    raise ValueError(f"predictions without a kind of no known shape (keys {sorted(map(str, value))[:8]}); expected a "
                      f"kind of {sorted(KINDS)}")
 
 

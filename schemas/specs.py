@@ -122,7 +122,7 @@ class PilcoPolicySpec(Model):
     @classmethod
     def _params(cls, v: Any, handler: ValidatorFunctionWrapHandler) -> PilcoParams:
         kind = v.get("type") if isinstance(v, dict) else getattr(v, "type", None)
-        if kind not in REQUIRED_KEYS:
+        if not isinstance(kind, str) or kind not in REQUIRED_KEYS:
             raise ValueError(f"params.type must be 'rbf' or 'linear', got {kind!r}")
         missing = [k for k in REQUIRED_KEYS[kind] if k not in v] if isinstance(v, dict) else []
         if missing:

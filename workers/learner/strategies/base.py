@@ -117,7 +117,7 @@ class Strategy(abc.ABC, Generic[ConfigT]):
         super().__init_subclass__(**kwargs)
         if "kind" in cls.__dict__:
             raise TypeError(f"{cls.__name__} sets kind; a strategy's kind comes from its config_type's kind field")
-        config_type = cls.__dict__.get("config_type", getattr(cls, "config_type", None))
+        config_type = getattr(cls, "config_type", None)  # set here or inherited; the abstract bases have none
         if config_type is not None:
             cls.kind = config_kind(config_type)
 
