@@ -9,15 +9,15 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from orchestrator.client.blueprint import DIAGNOSTICS, LOWER, MEAN, UPPER, slice_path, state_path
-from orchestrator.client.monitor import Monitor, recording_files
+from orchestrator.telemetry.blueprint import DIAGNOSTICS, LOWER, MEAN, UPPER, slice_path, state_path
+from orchestrator.telemetry.learner import log_proposal, predicted_trajectory
+from orchestrator.telemetry.monitor import Monitor, recording_files
 from schemas.messages import Proposal
 from schemas.predictions import BOPredictions, PolicyPrediction
-from tests.rrd import read_rows, scalars
-from tests.workers.learner.strategies.conftest import make_job, make_spec, run_loop
+from tests.helpers.rrd import read_rows, scalars
+from tests.helpers.toy_loop import make_job, make_spec, run_loop
 from workers.algorithms.bo import SLICE_POINTS
 from workers.learner.strategies.bo import BOStrategy
-from workers.monitoring.learner import log_proposal, predicted_trajectory
 
 NAMES = ["x", "x_dot", "theta", "theta_dot"]
 
@@ -117,7 +117,7 @@ def test_bo_slices_through_the_incumbent(tmp_path: Path, one_thread: None) -> No
 
 
 def test_diagnostics_table_keeps_the_latest_iterations_headline_first() -> None:
-    from workers.monitoring.learner import DiagnosticsTable
+    from orchestrator.telemetry.learner import DiagnosticsTable
 
     table = DiagnosticsTable(iterations=3, experiments=2)
     for it in range(5):
