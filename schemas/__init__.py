@@ -1,6 +1,19 @@
 """The contract of gplab: pydantic models for specs, messages and records, Zenoh keys, errors.
 
-This package imports nothing else of gplab; every other package depends on it.
+This package imports nothing else of gplab; every other package depends on it. Modules:
+
+* ``base``: the strict base model and the bounded field types;
+* ``specs``: the experiment spec a user submits (step 1 of the loop) and the trial spec each trial runs;
+* ``algorithms``: the algorithm configs (``random``, ``bo``, ``pilco``) and their union on ``kind``;
+* ``gpmpc``: GP-MPC's and meta-RL's algorithm configs and the controller spec a trial runs;
+* ``policy_params``: a PILCO policy's parameters (RBF network or linear), shapes and values checked;
+* ``robots``: each robot's config model and facts (state and action names, angle dimensions, tasks);
+* ``messages``: what crosses the bus (leases, jobs, completions, proposals, status);
+* ``predictions``: what a proposal predicted, a union on ``kind`` (trajectories, plans, latents, searches);
+* ``endpoints``: the typed endpoint table (queryable -> request model, reply model);
+* ``keys``: the whole Zenoh key space (``gplab/<lab>/...``);
+* ``records``: what a trial's MCAP file holds;
+* ``errors``: the error hierarchy shared by the SDK, CLI, daemon and workers.
 """
 
 from schemas.base import SCHEMA_VERSION, Model
