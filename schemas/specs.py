@@ -34,10 +34,9 @@ from schemas.algorithms import (
     BOConfig,
     RandomSearchConfig,
 )
-from schemas.base import Model
+from schemas.base import Model, check_name
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec, MetaGPMPCConfig
-from schemas.keys import check_name
 from schemas.policy_params import REQUIRED_KEYS, PilcoParams
 from schemas.robots import RobotConfig, robot_info
 
