@@ -50,16 +50,17 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from workers.algorithms.costs import cartpole_cost  # noqa: E402
-from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics  # noqa: E402
-from workers.algorithms.gpmpc import (  # noqa: E402
+from workers.algorithms.gp.dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics  # noqa: E402
+from workers.algorithms.mpc import (  # noqa: E402
     LinearConstraint,
     MPCController,
+    MPCOptions,
     chance_z,
     constraint_margins,
     predict_controls,
 )
-from workers.algorithms.mpc_gp import gp_arrays  # noqa: E402
-from workers.algorithms.mpc_numpy import rollout, saturating_arrays  # noqa: E402
+from workers.algorithms.mpc.moment_matching_np import gp_arrays  # noqa: E402
+from workers.algorithms.mpc.prediction_np import rollout, saturating_arrays  # noqa: E402
 
 DT = torch.float64
 STEP_S, POLE, U_MAX = 0.1, 0.6, 10.0
@@ -170,9 +171,10 @@ def run_setting(dyn: GPDynamics, horizon: int, steps: int, max_iters: int, tol: 
                 warm: bool, scale: float, variant: str) -> dict[str, Any]:
     backend, solver, curvature = VARIANTS[variant]
     cost = cartpole_cost(pole_length=POLE, width=0.25)
-    ctl = MPCController(dyn, [2], cost, horizon, torch.tensor([-U_MAX]), torch.tensor([U_MAX]), WALL, "chance",
-                        0.05, max_iters=max_iters, tol=tol, active_band=band, warm_start=warm,
-                        objective_scale=scale, backend=backend, solver=solver, curvature=curvature)
+    options = MPCOptions(mode="chance", delta=0.05, max_iters=max_iters, tol=tol, active_band=band,
+                         objective_scale=scale, backend=backend, solver=solver, curvature=curvature)
+    ctl = MPCController(dyn, [2], cost, horizon, torch.tensor([-U_MAX]), torch.tensor([U_MAX]), WALL, options,
+                        warm_start=warm)
     x, s0 = start()
     obs_var = s0.diagonal().clone()
     times, iters, evals, jacs, feas, xs, js, costs = [], [], [], [], [], [], [], []

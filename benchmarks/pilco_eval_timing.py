@@ -42,9 +42,9 @@ sys.path.insert(0, sys.argv[1])
 import torch
 torch.set_num_threads(1)
 from workers.algorithms.costs import cartpole_cost
-from workers.algorithms.gp_dynamics import GPDynamics
-from workers.algorithms.pilco import rollout_prediction
-from workers.algorithms.policies import RBFPolicy
+from workers.algorithms.gp.dynamics import GPDynamics
+from workers.algorithms.pilco.policy_search import rollout_prediction
+from workers.algorithms.pilco.policies import RBFPolicy
 DT = torch.float64
 n, repeats = int(sys.argv[2]), int(sys.argv[3])
 g = torch.Generator().manual_seed(n)

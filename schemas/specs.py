@@ -108,7 +108,7 @@ class LinearPolicySpec(Model):
 class PilcoPolicySpec(Model):
     """A PILCO policy (RBF network or linear, through the sine squash) as shipped by the learner.
 
-    ``params`` is the JSON form of :mod:`workers.algorithms.policies` (``to_dict()``): nested float
+    ``params`` is the JSON form of :mod:`workers.algorithms.pilco.policies` (``to_dict()``): nested float
     lists only. The worker rebuilds the policy with the same code the learner optimised.
     """
 

@@ -21,8 +21,8 @@ import torch
 
 from schemas.errors import SpecError
 from schemas.gpmpc import MAX_MODEL_BYTES, ModelRef
-from workers.algorithms.gp_dynamics import GPDynamics
-from workers.algorithms.sparse_gp import SparseGPDynamics
+from workers.algorithms.gp.dynamics import GPDynamics
+from workers.algorithms.gp.sparse_dynamics import SparseGPDynamics
 
 #: Versions of the tensor layout, stored in the artifact (``meta_version``): 1 holds one exact or FITC model;
 #: 2 a bundle of models (``m<k>.<tensor>``, GP-MPC per robot configuration, or meta-RL's latent-variable GP).

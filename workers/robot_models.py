@@ -20,7 +20,7 @@ from schemas.errors import SpecError
 from schemas.gpmpc import StateConstraint
 from schemas.specs import TaskConfig
 from workers.algorithms.costs import ConstraintPenalty, ExpectedCost, SaturatingCost, arm_reach_cost, cartpole_cost
-from workers.algorithms.gpmpc import LinearConstraint
+from workers.algorithms.mpc import LinearConstraint
 
 DTYPE = torch.float64
 Tensor = torch.Tensor

@@ -9,8 +9,8 @@ import safetensors.torch
 import torch
 
 from schemas.errors import SpecError
-from workers.algorithms.gp_dynamics import GPDynamics
-from workers.algorithms.sparse_gp import SparseGPDynamics
+from workers.algorithms.gp.dynamics import GPDynamics
+from workers.algorithms.gp.sparse_dynamics import SparseGPDynamics
 from workers.model_artifacts import (
     MAX_POINTS,
     LatentLayout,

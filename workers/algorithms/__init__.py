@@ -1,14 +1,20 @@
-"""Pure numerics of the learners, PILCO and BO (float64 torch; randomness only from generators or seeds passed in).
+"""Pure numerics of the learners and the planners, grouped by method (float64 torch and NumPy; randomness only
+from generators or seeds passed in; no bus, no files, no platform: an import-linter contract says so).
 
-Modules, innermost first:
+Subpackages and modules, bottom layer first (contracts in ``pyproject.toml`` keep the layering):
 
-* ``moment_match`` - closed-form Gaussian moments: GP moment matching (gp0/gp1/gp2),
-  trig features (gTrig), sine squash (gSin), saturating cost (lossSat).
-* ``features`` - the raw-state → ``[x, sin/cos angles]`` layout shared by everything.
-* ``gp_dynamics`` - training data from trajectories, GP hyperparameter fitting, FITC variant.
-* ``policies`` - RBF-network and linear policies with the squash; dict/flat (de)serialisation.
-* ``costs`` - saturating cost on a linear map of the augmented state; cart-pole cost.
-* ``pilco`` - one-step propagation, long-term prediction and L-BFGS policy search.
-* ``bo`` - Bayesian optimisation: Sobol design, BoTorch GP fits, the (survival-constrained)
-  acquisition step and posterior slices through the incumbent.
+* ``gp`` - the GP dynamics model every model-based method shares: Gaussian moments, the trig features,
+  GP moment matching and its pair sums, FITC, the one predictor of the exact/FITC ``GPDynamics`` and the
+  exported sparse ``SparseGPDynamics``. Imports no other subpackage.
+* ``costs`` (a module) - the saturating cost on a linear map of the augmented state, its expectation under
+  a Gaussian state, the robots' costs and constraint penalties. Both PILCO and GP-MPC minimise it, so it
+  belongs to neither: it sits between ``gp`` and the methods.
+* ``pilco`` - PILCO (Deisenroth & Rasmussen 2011): policies, long-term prediction, batched policy search.
+* ``mpc`` - GP-MPC (Kamthe & Deisenroth 2018): the planner's options, the torch reference prediction and
+  its NumPy twins, the problem, the SQP, the solve and the receding-horizon controller.
+* ``meta`` - meta-RL's latent-variable sparse GP (Saemundsson et al. 2018), exported to ``gp``'s form.
+* ``bo`` - Bayesian optimisation on BoTorch (independent of the rest).
+
+The method packages (``pilco``, ``mpc``, ``meta``, ``bo``) are independent of each other; a later method
+(e.g. quality diversity, ``qd``) gets its own subpackage beside them.
 """

@@ -24,8 +24,8 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
-from workers.algorithms.features import check_gaussian, joint_with_trig, normalise_angle_idx, trig_augment
-from workers.algorithms.gaussian_moments import expected_saturating_cost
+from workers.algorithms.gp.features import check_gaussian, joint_with_trig, normalise_angle_idx, trig_augment
+from workers.algorithms.gp.gaussian_moments import expected_saturating_cost
 
 Tensor = torch.Tensor
 DTYPE = torch.float64

@@ -16,7 +16,7 @@ learner's :class:`~orchestrator.client.monitor.Monitor`. Logged (paths in :mod:`
 * for BO, ``predictions["slices"]`` as 2-D line strips: the posterior cost mean and ±2σ along each
   parameter through the incumbent, the acquisition scaled into the same box, and the incumbent.
 
-The slices are computed by the BO strategy (:func:`workers.algorithms.bo.posterior_slices`) and
+The slices are computed by the BO strategy (:func:`workers.algorithms.bo.bayes_opt.posterior_slices`) and
 travel in the proposal, so this module only reads ``predictions["slices"]`` (and ``gplab report`` can
 plot them too): for parameter ``i`` a slice varies ``x_i`` over its bounds and keeps the others at the
 incumbent, with the posterior cost mean and std and the acquisition at each point (``None`` where

@@ -7,14 +7,15 @@ sha256); the worker fetches its bytes before the trial (``workers.sim.service.Mo
 over in the
 :class:`~workers.sim.policies.PolicyContext`. The factory checks them against the reference and the
 robot (:func:`workers.model_artifacts.model_from_bytes`; a bad artifact is a :class:`SpecError`, which
-fails the trial with the reason) and builds a :class:`~workers.algorithms.gpmpc.MPCController` on the
+fails the trial with the reason) and builds a :class:`~workers.algorithms.mpc.controller.MPCController` on the
 robot's saturating cost (:mod:`workers.robot_models`, the same cost the learner uses) under the
-spec's state constraints (the wall).
+spec's state constraints (the wall), with the spec's planner options (:func:`planner_options`: the
+``Literal`` mode passed intact, as one :class:`~workers.algorithms.mpc.options.MPCOptions`, to every solve).
 
 Each :meth:`GPMPCPolicy.act` first conditions the GP on the transition the previous action caused
 (no refit of the hyperparameters; a meta-RL model instead refines its belief ``q(h)`` about the
 configuration's latent every ``latent.update_every`` steps from the trial's transitions so far, with the
-shared GP fixed: :func:`workers.algorithms.lvgp.infer_latent`), then plans from the measured state (the
+shared GP fixed: :func:`workers.algorithms.meta.lvgp.infer_latent`), then plans from the measured state (the
 measurement noise as the initial covariance) warm-started from the shifted previous plan, and reports the step
 (:meth:`GPMPCPolicy.step_info`: planning time, expected cost, feasibility, the planned tube), which the
 rollout records in the trial file and the monitoring draws.
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -32,9 +34,10 @@ import torch
 from robots.base import Robot
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCPolicySpec
-from workers.algorithms.features import feature_index, trig_augment
-from workers.algorithms.gpmpc import MPCController
-from workers.algorithms.lvgp import SparseGPDynamics, infer_latent
+from workers.algorithms.gp.features import feature_index, trig_augment
+from workers.algorithms.gp.sparse_dynamics import SparseGPDynamics
+from workers.algorithms.meta.lvgp import infer_latent
+from workers.algorithms.mpc import CONTROLLER_OPTIONS, MPCController, MPCOptions
 from workers.model_artifacts import LatentLayout, model_from_bytes
 from workers.robot_models import planning_constraint, robot_model
 from workers.sim.policies import PolicyContext, StepInfo
@@ -136,6 +139,12 @@ class OnlineLatent:
         return out
 
 
+def planner_options(spec: GPMPCPolicySpec) -> MPCOptions:
+    """The planner's options of a trial: the spec's ``mode``, ``delta`` and ``max_iters`` on the controller's
+    defaults (:data:`~workers.algorithms.mpc.controller.CONTROLLER_OPTIONS`: the ``"sqp"`` solver)."""
+    return replace(CONTROLLER_OPTIONS, mode=spec.mode, delta=spec.delta, max_iters=spec.max_iters)
+
+
 def build_gpmpc_policy(spec: Any, robot: Robot, rng: np.random.Generator, context: PolicyContext) -> GPMPCPolicy:
     """The factory of policy kind ``gpmpc``.
 
@@ -179,8 +188,8 @@ def build_gpmpc_policy(spec: Any, robot: Robot, rng: np.random.Generator, contex
                               gen)
     controller = MPCController(
         dynamics, robot.angle_indices, cost, spec.horizon, torch.as_tensor(robot.action_low, dtype=DTYPE),
-        torch.as_tensor(robot.action_high, dtype=DTYPE), rows, spec.mode,
-        spec.delta, spec.max_iters, condition_every=spec.condition_every, latent=prior)
+        torch.as_tensor(robot.action_high, dtype=DTYPE), rows, planner_options(spec),
+        condition_every=spec.condition_every, latent=prior)
     if spec.guide is not None:
         guide = torch.tensor(spec.guide, dtype=DTYPE)
         if guide.shape[1] != robot.action_dim:

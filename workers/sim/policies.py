@@ -9,7 +9,7 @@ whose :meth:`Policy.act` the rollout calls once per control step. Built in:
   or PILCO's sine squash ``u_max (9 sin z + sin 3z) / 8`` (mapped onto ``[low, high]``).
 
 * ``pilco``: a PILCO policy (RBF network or linear, behind the sine squash) rebuilt from its JSON
-  form with :func:`workers.algorithms.policies.policy_from_dict` and evaluated with that very code,
+  form with :func:`workers.algorithms.pilco.policies.policy_from_dict` and evaluated with that very code,
   so the sim runs exactly what the learner optimised (float64 torch; imported on first use).
 
 Further kinds plug in with :func:`register_policy`.
@@ -274,7 +274,7 @@ def _linear_factory(spec: LinearPolicySpec, robot: Robot, rng: np.random.Generat
 
 
 class PilcoPolicy:
-    """A :mod:`workers.algorithms.policies` policy driven through numpy states.
+    """A :mod:`workers.algorithms.pilco.policies` policy driven through numpy states.
 
     Args:
         policy: The rebuilt algorithms policy (``act`` on a float64 torch state).
@@ -297,7 +297,7 @@ class PilcoPolicy:
 def _pilco_factory(spec: PilcoPolicySpec, robot: Robot, rng: np.random.Generator, context: PolicyContext) -> Policy:
     import torch
 
-    from workers.algorithms.policies import policy_from_dict
+    from workers.algorithms.pilco.policies import policy_from_dict
 
     try:
         policy = policy_from_dict(dict(spec.params))

@@ -13,7 +13,7 @@ from orchestrator.client.monitor import Monitor, recording_files
 from schemas.messages import Proposal
 from tests.rrd import read_rows, scalars
 from tests.workers.learner.strategies.conftest import make_job, make_spec, run_loop
-from workers.algorithms.bo import SLICE_POINTS
+from workers.algorithms.bo.bayes_opt import SLICE_POINTS
 from workers.learner.strategies.bo import BOStrategy
 from workers.monitoring.learner import log_proposal, predicted_trajectory
 

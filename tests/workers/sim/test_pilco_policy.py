@@ -13,7 +13,7 @@ from schemas.errors import SpecError
 from schemas.messages import RolloutJob
 from schemas.robots import CartPoleConfig
 from schemas.specs import PilcoPolicySpec, TaskConfig, TrialSpec
-from workers.algorithms.policies import LinearPolicy, RBFPolicy
+from workers.algorithms.pilco.policies import LinearPolicy, RBFPolicy
 from workers.recording import read_trial_mcap, write_trial_mcap
 from workers.sim.policies import build_policy, policy_kinds
 from workers.sim.rollout import run_rollout

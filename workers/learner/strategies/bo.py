@@ -1,8 +1,8 @@
 """Bayesian optimisation of policy parameters (``algorithm.kind == "bo"``, step 5 of the loop).
 
-A thin mapping from a learn job onto :mod:`workers.algorithms.bo`:
+A thin mapping from a learn job onto :mod:`workers.algorithms.bo.bayes_opt`:
 job -> :class:`~workers.learner.strategies.observations.Observations` -> tensors ->
-:func:`~workers.algorithms.bo.acquire` -> :class:`~schemas.messages.Proposal`.
+:func:`~workers.algorithms.bo.bayes_opt.acquire` -> :class:`~schemas.messages.Proposal`.
 
 Iteration 0 (or a job without trials) gets ``initial_trials`` scrambled Sobol points in the box.
 Later jobs fit a GP to the negated total costs of the successful trials and optimise
@@ -19,7 +19,7 @@ BO knows which gaits fall and how early, instead of seeing falls only through th
 
 The proposal's predictions: ``incumbent`` (with its ``posterior_mean_cost``), ``candidates``,
 ``acquisition``, ``posterior_mean_cost`` / ``posterior_std_cost`` (and ``posterior_mean_survival``)
-at the candidates and ``slices`` (:func:`~workers.algorithms.bo.posterior_slices`, which the
+at the candidates and ``slices`` (:func:`~workers.algorithms.bo.bayes_opt.posterior_slices`, which the
 monitoring draws; a failure leaves ``{"error": ..., "dims": []}`` instead of failing the job).
 
 Robustness to the start (``starts_per_evaluation = k > 1``). A gait tuned on one perturbed start
@@ -72,7 +72,7 @@ import torch
 
 from schemas.algorithms import BOConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
-from workers.algorithms.bo import DTYPE, BOSeeds, BOStep, acquire, box_tensor, posterior_slices, sobol_points
+from workers.algorithms.bo.bayes_opt import DTYPE, BOSeeds, BOStep, acquire, box_tensor, posterior_slices, sobol_points
 from workers.learner.strategies.base import Strategy, TrialData
 from workers.learner.strategies.observations import (
     Observations,
@@ -125,7 +125,7 @@ def bo_seeds(spec_seed: int, iteration: int) -> BOSeeds:
 
 
 def safe_slices(step: BOStep, box: torch.Tensor, incumbent: torch.Tensor) -> dict[str, Any]:
-    """:func:`~workers.algorithms.bo.posterior_slices`, or an error note when they cannot be computed
+    """:func:`~workers.algorithms.bo.bayes_opt.posterior_slices`, or an error note when they cannot be computed
     (they are for monitoring only and never fail the learn job)."""
     try:
         return posterior_slices(step, box, incumbent)
@@ -215,7 +215,7 @@ class BOStrategy(Strategy[BOConfig]):
     def _acquire(self, job: LearnJob, config: BOConfig, obs: Observations, box: torch.Tensor, q: int,
                  incumbent: int, confirm: list[list[float]]) -> BOStep:
         """The job's observations as tensors (one row per finished start), handed to
-        :func:`~workers.algorithms.bo.acquire`; ``incumbent`` is a row of the best candidate, and the
+        :func:`~workers.algorithms.bo.bayes_opt.acquire`; ``incumbent`` is a row of the best candidate, and the
         ``confirm`` rows about to run again count as pending."""
         X = torch.tensor(obs.X, dtype=DTYPE)
         Y = -torch.tensor(obs.costs, dtype=DTYPE).unsqueeze(-1)

@@ -4,7 +4,7 @@ Where it sits: step 5 of the loop. A model-based strategy fetches every usable t
 :class:`~workers.learner.strategies.base.TrialData` (parsed trajectories are cached per process by
 ``(experiment_id, index)``, so each file crosses the bus once), builds the training set
 ``[phi(x_t), u_t] -> x_{t+1} - x_t`` and fits one SE-ARD GP per state dimension
-(:func:`workers.algorithms.gp_dynamics.train_dynamics`, a FITC sparse GP past ``sparse_threshold``
+(:func:`workers.algorithms.gp.dynamics.train_dynamics`, a FITC sparse GP past ``sparse_threshold``
 points); the fit's hyperparameters and per-output marginal likelihoods go into the proposal's
 diagnostics.
 """
@@ -20,8 +20,8 @@ import torch
 
 from robots.base import Robot
 from schemas.messages import LearnJob, TrialRecord
-from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
-from workers.algorithms.moment_matching import se_kernel
+from workers.algorithms.gp.dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
+from workers.algorithms.gp.moment_matching import se_kernel
 from workers.learner.strategies.base import StrategyError, TrialData
 from workers.learner.strategies.seeding import stream_seed
 from workers.recording import read_trial_mcap

@@ -33,8 +33,8 @@ from robots.registry import make_robot
 from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec
 from schemas.messages import LearnJob, Proposal
 from schemas.specs import TrialSpec
-from workers.algorithms.gp_dynamics import GPTrainConfig
-from workers.algorithms.gpmpc import MPCSolution, solve_mpc
+from workers.algorithms.gp.dynamics import GPTrainConfig
+from workers.algorithms.mpc import MPCOptions, MPCSolution, solve_mpc
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
 from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
 from workers.learner.strategies.observations import is_usable
@@ -93,8 +93,9 @@ class GPMPCStrategy(Strategy[GPMPCConfig]):
                                max_iters=config.max_iters, condition_every=config.condition_every,
                                guide=None if guide is None else guide.controls.tolist())
         warm = None if guide is None else guide.controls[: config.horizon]
-        plan = solve_mpc(m0, s0, dyn, robot.angle_indices, cost, config.horizon, low, high,
-                         rows, config.constraint_mode, config.delta, warm_start=warm, max_iters=config.max_iters)
+        options = MPCOptions(mode=config.constraint_mode, delta=config.delta, max_iters=config.max_iters)
+        plan = solve_mpc(m0, s0, dyn, robot.angle_indices, cost, config.horizon, low, high, rows, options,
+                         warm_start=warm)
         t_plan = time.perf_counter()
         diagnostics = fit_diagnostics(dyn, robot, n_trials)
         diagnostics.update({"gp_seconds": t_gp - t0, "first_plan_seconds": t_plan - t_gp,
@@ -139,9 +140,9 @@ def whole_trial_plan(job: LearnJob, config: GPMPCConfig, dyn: Any, angles: tuple
     while len(starts) < config.guide_restarts:
         starts.append(low + (high - low) * torch.rand(steps, low.shape[0], generator=gen, dtype=DTYPE))
     best: MPCSolution | None = None
+    options = MPCOptions(mode=config.constraint_mode, delta=config.delta, max_iters=config.guide_iters)
     for warm in starts[: config.guide_restarts]:
-        sol = solve_mpc(m0, s0, dyn, angles, cost, steps, low, high, rows, config.constraint_mode, config.delta,
-                        warm_start=warm, max_iters=config.guide_iters)
+        sol = solve_mpc(m0, s0, dyn, angles, cost, steps, low, high, rows, options, warm_start=warm)
         if best is None or (sol.feasible, -sol.max_violation, -sol.expected_cost) > (
                 best.feasible, -best.max_violation, -best.expected_cost):
             best = sol

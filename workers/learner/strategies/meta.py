@@ -12,9 +12,9 @@ Processes" (UAI 2018). The experiment's configurations are ``spec.robot_variants
    ``aggregated`` experiment with a named model plans at once too, on that model's training data pooled
    with its own);
 3. fits the model of its ``mode`` — ``meta``: one latent-variable sparse variational GP
-   (:func:`workers.algorithms.lvgp.train_lvgp`) over every configuration's data, or with a named base model
+   (:func:`workers.algorithms.meta.lvgp.train_lvgp`) over every configuration's data, or with a named base model
    the shared GP fixed and only each configuration's ``q(h)`` inferred
-   (:func:`workers.algorithms.lvgp.infer_latent`); ``independent``: one GP per configuration;
+   (:func:`workers.algorithms.meta.lvgp.infer_latent`); ``independent``: one GP per configuration;
    ``aggregated``: one GP on all data, no latent;
 4. ships one bundle artifact (:func:`workers.model_artifacts.bundle_to_bytes`) and one GP-MPC trial per
    unsolved configuration, with its ``model_index`` and, for ``meta``, its belief ``q(h_p)``
@@ -40,9 +40,10 @@ from robots.registry import make_robot
 from schemas.gpmpc import GPMPCPolicySpec, LatentPrior, MetaGPMPCConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
 from schemas.specs import RandomPolicySpec, TrialSpec
-from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
-from workers.algorithms.gpmpc import lift_constraint, lift_cost, solve_mpc
-from workers.algorithms.lvgp import LatentGP, LVGPConfig, SparseGPDynamics, infer_latent, train_lvgp
+from workers.algorithms.gp.dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
+from workers.algorithms.gp.sparse_dynamics import SparseGPDynamics
+from workers.algorithms.meta.lvgp import LatentGP, LVGPConfig, infer_latent, train_lvgp
+from workers.algorithms.mpc import MPCOptions, lift_constraint, lift_cost, solve_mpc
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
 from workers.learner.strategies.dynamics import trajectories
 from workers.learner.strategies.gpmpc import plan_report, whole_trial_plan
@@ -276,8 +277,9 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
             guide = whole_trial_plan(job, config, dyn, robot.angle_indices, cost,  # type: ignore[arg-type]
                                      robot.steps, low, high, rows, m0, s0)
         warm = None if guide is None else guide.controls[: config.horizon]
-        plan = solve_mpc(m0, s0, dyn, robot.angle_indices, cost, config.horizon, low, high, rows,
-                         config.constraint_mode, config.delta, warm_start=warm, max_iters=config.max_iters)
+        options = MPCOptions(mode=config.constraint_mode, delta=config.delta, max_iters=config.max_iters)
+        plan = solve_mpc(m0, s0, dyn, robot.angle_indices, cost, config.horizon, low, high, rows, options,
+                         warm_start=warm)
         return guide, plan
 
 

@@ -9,7 +9,7 @@ Iteration 0 proposes ``initial_random_trials`` random-action rollouts. Every lat
    is made to respect the wall in the GP-MPC paper's comparison;
 3. starts from the policy of the latest PILCO trial (or a fresh :meth:`RBFPolicy.initial` /
    :meth:`LinearPolicy.initial`) and minimises the predicted cost ``J`` over the horizon with L-BFGS
-   (:func:`workers.algorithms.pilco.optimise_policy`); with ``fresh_starts`` it first screens that warm
+   (:func:`workers.algorithms.pilco.policy_search.optimise_policy`); with ``fresh_starts`` it first screens that warm
    start beside fresh initial policies in one batched L-BFGS and continues the best predicted ``J``; when
    the learning has stalled (:func:`stalled`: the last ``stall_trials`` learned trials failed without
    lowering the real cost, and this optimisation lowered the predicted ``J`` of the warm start by less than
@@ -39,9 +39,9 @@ from robots.registry import make_robot
 from schemas.algorithms import PilcoConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
 from schemas.specs import PilcoPolicySpec, TrialSpec
-from workers.algorithms.gp_dynamics import GPTrainConfig
-from workers.algorithms.pilco import PolicyOptResult, fresh_starts, optimise_policy
-from workers.algorithms.policies import LinearPolicy, Policy, RBFPolicy, policy_from_dict
+from workers.algorithms.gp.dynamics import GPTrainConfig
+from workers.algorithms.pilco.policies import LinearPolicy, Policy, RBFPolicy, policy_from_dict
+from workers.algorithms.pilco.policy_search import PolicyOptResult, fresh_starts, optimise_policy
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
 from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
 from workers.learner.strategies.observations import is_usable

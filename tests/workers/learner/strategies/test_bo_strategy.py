@@ -11,7 +11,7 @@ import pytest
 import torch
 from botorch.exceptions.errors import ModelFittingError
 
-from workers.algorithms import bo as bo_numerics
+from workers.algorithms.bo import bayes_opt as bo_numerics
 from workers.learner.strategies import bo as bo_module
 from workers.learner.strategies import get_strategy, make_trials
 

@@ -13,8 +13,8 @@ from pydantic import ValidationError
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.messages import LearnJob, NamedModelRef, Proposal, RolloutJob, TrialRecord
 from schemas.specs import ExperimentSpec, RandomPolicySpec
-from workers.algorithms.gp_dynamics import GPDynamics
-from workers.algorithms.sparse_gp import SparseGPDynamics
+from workers.algorithms.gp.dynamics import GPDynamics
+from workers.algorithms.gp.sparse_dynamics import SparseGPDynamics
 from workers.learner.strategies import TrialData, get_strategy
 from workers.learner.strategies import dynamics as dynamics_module
 from workers.model_artifacts import model_from_bytes
