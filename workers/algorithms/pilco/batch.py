@@ -7,7 +7,7 @@ policy moments and squash, dynamics GP, ``x' = x + delta``) and the same closed-
 per-operation overhead, which dominates one policy's evaluation, is paid once for all ``B``.
 
 The formulas are those of ``moment_matching`` (gp0.m/gp2.m) and ``gaussian_moments`` (gTrig.m, gSin.m,
-lossSat.m) written over a batch dimension; ``tests/workers/algorithms/test_batch.py`` holds them
+lossSat.m) written over a batch dimension; ``tests/workers/algorithms/pilco/test_pilco_batch.py`` holds them
 equal to the per-policy ``rollout_prediction``. A dynamics model without the cached GP solves
 (``support``, ``beta``, ``iK``, ``log_hyp``) or a cost this module does not know is evaluated per policy
 and stacked: still exact, only not faster.
