@@ -90,7 +90,9 @@ class GPMPCPolicySpec(Model):
     """The controller one GP-MPC trial runs on the sim worker (built by the learner).
 
     ``constraints`` already include the task's wall (``task.wall_x``); ``cost_width`` is the width of
-    the task's saturating cost the planner minimises in expectation.
+    the task's saturating cost the planner minimises in expectation. ``mode``, ``delta`` and ``max_iters``
+    are the planner's options: the worker reads them once into the controller's ``MPCOptions``
+    (``workers.sim.gpmpc.planner_options``), whose ``Mode`` is the same ``Literal`` as ``ConstraintMode``.
     """
 
     kind: Literal["gpmpc"] = "gpmpc"
