@@ -12,8 +12,8 @@ from orchestrator.telemetry.blueprint import DIAGNOSTICS, LOWER, MEAN, UPPER, sl
 from orchestrator.telemetry.learner import log_proposal, predicted_trajectory
 from orchestrator.telemetry.monitor import Monitor, recording_files
 from schemas.messages import Proposal
-from tests.rrd import read_rows, scalars
-from tests.workers.learner.strategies.conftest import make_job, make_spec, run_loop
+from tests.helpers.rrd import read_rows, scalars
+from tests.helpers.toy_loop import make_job, make_spec, run_loop
 from workers.algorithms.bo.bayes_opt import SLICE_POINTS
 from workers.learner.strategies.bo import BOStrategy
 

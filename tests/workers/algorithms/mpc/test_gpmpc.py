@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 
 import workers.algorithms.mpc.controller as controller_module
-from tests.workers.algorithms.mc import N_MC, assert_cov, assert_mean, sample
+from tests.helpers.mc import N_MC, assert_cov, assert_mean, sample
 from workers.algorithms.costs import cartpole_cost, quadratic_target_cost
 from workers.algorithms.gp.dynamics import GPDynamics
 from workers.algorithms.gp.features import state_features
