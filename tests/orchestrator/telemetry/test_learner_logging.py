@@ -16,7 +16,7 @@ from schemas.messages import Proposal
 from schemas.predictions import BOPredictions, PolicyPrediction
 from tests.helpers.rrd import read_rows, scalars
 from tests.helpers.toy_loop import make_job, make_spec, run_loop
-from workers.algorithms.bo import SLICE_POINTS
+from workers.algorithms.bo.bayes_opt import SLICE_POINTS
 from workers.learner.strategies.bo import BOStrategy
 
 NAMES = ["x", "x_dot", "theta", "theta_dot"]

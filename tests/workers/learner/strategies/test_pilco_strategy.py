@@ -15,7 +15,7 @@ from schemas.policy_params import RBFPolicyParams
 from schemas.predictions import PolicyPrediction
 from schemas.specs import ExperimentSpec, PilcoPolicySpec, RandomPolicySpec, TrialSpec
 from tests.helpers.pilco_loop import Loop
-from workers.algorithms.policies import LinearPolicy
+from workers.algorithms.pilco.policies import LinearPolicy
 from workers.learner.strategies import StrategyError, get_strategy
 from workers.learner.strategies import dynamics as dynamics_module
 from workers.learner.strategies import pilco as pilco_module
