@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from orchestrator.client.bus import is_loopback
+from robots.cards import robot_names
 from schemas import keys
 
 if TYPE_CHECKING:
@@ -79,7 +80,9 @@ def parse_robots(text: str) -> list[tuple[str, int]]:
             raise SystemExit(f"gplab: --robots: {part!r} is not robot=count") from None
         if n < 0:
             raise SystemExit(f"gplab: --robots: negative count in {part!r}")
-        out.append((keys.check_name(name, "robot"), n))
+        if keys.check_name(name, "robot") not in robot_names():  # the robots with a card
+            raise SystemExit(f"gplab: --robots: unknown robot {name!r}; expected one of {', '.join(robot_names())}")
+        out.append((name, n))
     return out
 
 
@@ -251,8 +254,8 @@ def run_launcher(args: argparse.Namespace) -> int:
 
     spec: ExperimentSpec | None = None
     if args.cmd == "demo":  # a bad spec is refused before anything starts
+        from robots.cards import load_spec
         from schemas.errors import SpecError
-        from schemas.specs import load_spec
 
         args.spec = args.spec or Path(DEFAULT_DEMO_SPEC)
         try:

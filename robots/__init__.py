@@ -1,15 +1,34 @@
-"""Robots: MuJoCo models and task logic, one folder per robot (the physics side of a rollout).
+"""Robots: one folder per robot (its card, MJCF model, task and simulation), the card registry, Gymnasium envs.
 
-A sim worker builds a robot with :func:`robots.registry.make_robot` from the ``robot`` and ``task``
-configs of a rollout job, then drives it with ``reset`` / ``step``. Importing this package registers
-the built-in robots (``cartpole``, ``arm``, ``biped``; :mod:`robots.registry`) and their Gymnasium
-environments ``gplab/CartPole-v0``, ``gplab/Arm-v0``, ``gplab/Biped-v0`` (:mod:`robots.envs`). This
-package imports only :mod:`schemas` (plus MuJoCo, NumPy and Gymnasium).
+Modules: :mod:`robots.cards` (the robot cards by name and the robot checks of a spec: import-light, what the
+orchestrator and the learner read), :mod:`robots.base` (the :class:`~robots.base.Robot` and task interfaces a
+sim worker drives), :mod:`robots.registry` (robot classes by name: :func:`~robots.registry.make_robot`),
+:mod:`robots.envs` (Gymnasium environments ``gplab/CartPole-v0``, ``gplab/Arm-v0``, ``gplab/Biped-v0``);
+packages :mod:`robots.cartpole`, :mod:`robots.arm`, :mod:`robots.biped`, each with ``card``, ``model``,
+``task`` and ``robot`` modules (and the biped's ``gait``).
+
+Importing this package imports nothing heavy (no MuJoCo, torch or Gymnasium). It registers the Gymnasium
+environments when Gymnasium is already imported (``import gymnasium, robots``); :mod:`robots.envs` registers
+them when it is imported, and :func:`register_envs` does so at any time.
 """
 
-from robots.envs import ENV_IDS, RobotEnv, register_envs
-from robots.registry import get_robot, make_robot, register_robot, robot_names
+import sys
 
-register_envs()
+#: Gymnasium environment id per robot name (the entry point is :class:`robots.envs.RobotEnv`).
+ENV_IDS: dict[str, str] = {"cartpole": "gplab/CartPole-v0", "arm": "gplab/Arm-v0", "biped": "gplab/Biped-v0"}
 
-__all__ = ["ENV_IDS", "RobotEnv", "get_robot", "make_robot", "register_envs", "register_robot", "robot_names"]
+
+def register_envs() -> None:
+    """Register ``gplab/CartPole-v0``, ``gplab/Arm-v0`` and ``gplab/Biped-v0`` with Gymnasium (idempotent), by
+    entry-point string: MuJoCo is imported when an environment is made, not here."""
+    import gymnasium
+
+    for robot, env_id in ENV_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point="robots.envs:RobotEnv", kwargs={"robot": robot})
+
+
+if "gymnasium" in sys.modules:
+    register_envs()
+
+__all__ = ["ENV_IDS", "register_envs"]

@@ -29,7 +29,7 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
-from schemas.robots import RobotInfo
+from schemas.robots import RobotCard
 from schemas.specs import TaskConfig
 
 _BAD_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
@@ -169,29 +169,25 @@ class Robot(abc.ABC):
         data: The ``mujoco.MjData`` (current physical state; for geometry streaming).
     """
 
-    #: The robot's facts (name, config model, tasks, state and action names, angle dimensions), from
-    #: :data:`schemas.robots.ROBOTS`: the one place they are written down.
-    info: ClassVar[RobotInfo]
-    #: Registry name, equal to the config's ``name`` (from :attr:`info`).
+    #: Registry name, equal to the config's ``name``.
     name: ClassVar[str]
-    #: The pydantic config model of this robot (from :attr:`info`).
+    #: The pydantic config model of this robot.
     config_type: ClassVar[type[Any]]
-    #: Task names this robot supports (from :attr:`info`).
+    #: Task names this robot supports (from the card of the default config).
     tasks: ClassVar[tuple[str, ...]]
-    #: One name per state dimension (from :attr:`info`).
+    #: One name per state dimension (from the card).
     state_names: ClassVar[tuple[str, ...]]
-    #: One name per action dimension (from :attr:`info`).
+    #: One name per action dimension (from the card).
     action_names: ClassVar[tuple[str, ...]]
-    #: State dimensions that are angles (errors on them wrap to ``(-pi, pi]``; from :attr:`info`).
+    #: State dimensions that are angles (errors on them wrap to ``(-pi, pi]``; from the card).
     angle_indices: ClassVar[tuple[int, ...]]
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        info = cls.__dict__.get("info")
-        if info is not None:
-            cls.name, cls.config_type, cls.tasks = info.name, info.config_type, info.tasks
-            cls.state_names, cls.action_names, cls.angle_indices = (info.state_names, info.action_names,
-                                                                    info.angle_indices)
+        if not getattr(cls.make_card, "__isabstractmethod__", False):
+            facts = cls.make_card(cls.config_type())
+            cls.tasks, cls.state_names, cls.action_names, cls.angle_indices = (
+                facts.task_names, facts.state_names, facts.action_names, facts.angle_indices)
 
     def __init__(self, config: Any, task_config: TaskConfig) -> None:
         if task_config.name not in self.tasks:
@@ -199,6 +195,8 @@ class Robot(abc.ABC):
                              f"expected one of {self.tasks}")
         self.config = config
         self.task_config = task_config
+        #: The card of this robot's config (its facts as data: layout, bounds, tasks, costs, walls).
+        self.card: RobotCard = self.make_card(config)
         self.model = self._build_model()
         self.data = mujoco.MjData(self.model)
         self.task = self._make_task(task_config)
@@ -216,6 +214,11 @@ class Robot(abc.ABC):
         self.violated = False
 
     # ------------------------------------------------------------------------------ to implement
+
+    @staticmethod
+    @abc.abstractmethod
+    def make_card(config: Any) -> RobotCard:
+        """The card of ``config`` (the robot's ``card.py``): the one place its facts are written down."""
 
     @abc.abstractmethod
     def _build_model(self) -> mujoco.MjModel:

@@ -1,6 +1,7 @@
 """Gymnasium environments around the robots, for users who want them outside the platform.
 
-Importing :mod:`robots` registers one environment per robot with Gymnasium (:func:`register_envs`)::
+Importing :mod:`robots` after Gymnasium (or this module, or calling :func:`robots.register_envs`) registers one
+environment per robot with Gymnasium, by entry-point string (MuJoCo loads when an environment is made)::
 
     import gymnasium, robots
     env = gymnasium.make("gplab/Biped-v0")                    # or gplab/CartPole-v0, gplab/Arm-v0
@@ -25,12 +26,13 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from robots import ENV_IDS, register_envs
 from robots.base import Robot
-from robots.registry import get_robot, make_robot
+from robots.cards import default_card, entry
+from robots.registry import make_robot
 from schemas.specs import TaskConfig
 
-#: Environment id per robot name, and the task each environment runs by default.
-ENV_IDS: dict[str, str] = {"cartpole": "gplab/CartPole-v0", "arm": "gplab/Arm-v0", "biped": "gplab/Biped-v0"}
+#: The task each environment runs by default.
 DEFAULT_TASKS: dict[str, dict[str, Any]] = {
     "cartpole": {"name": "swingup", "duration_s": 3.0},
     "arm": {"name": "reach", "duration_s": 3.0},
@@ -57,13 +59,12 @@ class RobotEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - Gymnasium's own declaration
 
     def __init__(self, robot: str = "cartpole", robot_config: Any = None, task: Any = None) -> None:
-        cls = get_robot(robot)
         if robot_config is None or isinstance(robot_config, dict):
-            config = cls.config_type(**(robot_config or {}))
+            config = entry(robot).config_type(**(robot_config or {}))
         else:
             config = robot_config
         if task is None or isinstance(task, dict):
-            task_config = TaskConfig(**(task or DEFAULT_TASKS.get(robot, {"name": cls.tasks[0]})))
+            task_config = TaskConfig(**(task or DEFAULT_TASKS.get(robot, {"name": default_card(robot).task_names[0]})))
         else:
             task_config = task
         self.robot: Robot = make_robot(config, task_config)
@@ -106,8 +107,6 @@ class RobotEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         return obs.copy(), -float(cost), terminated, truncated, info
 
 
-def register_envs() -> None:
-    """Register ``gplab/CartPole-v0``, ``gplab/Arm-v0`` and ``gplab/Biped-v0`` (once; idempotent)."""
-    for robot, env_id in ENV_IDS.items():
-        if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point="robots.envs:RobotEnv", kwargs={"robot": robot})
+__all__ = ["DEFAULT_TASKS", "ENV_IDS", "RobotEnv", "register_envs"]
+
+register_envs()

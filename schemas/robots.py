@@ -1,21 +1,25 @@
-"""The robots of the lab as the contract knows them: each robot's config and its facts, in one place.
+"""The robots of the lab as the contract knows them: their configs and the type of a robot card.
 
-Every other place that needs a robot's state layout, actions or tasks reads it from here: the spec
-validator (:mod:`schemas.specs`), the robot classes (``robots/<name>/robot.py`` take their names and
-dimensions from :data:`ROBOTS`), the trial files (:mod:`schemas.records`), the Rerun layout and the
-learner's strategies. A robot joins the lab with a config model and a :class:`RobotInfo` here plus its
-folder under ``robots/``.
+A robot's *config* (:class:`CartPoleConfig`, :class:`ArmConfig`, :class:`BipedConfig`, or for a lab's own
+robot :class:`CustomRobotConfig`) is what a spec sets and a rollout job carries. A robot's *card*
+(:class:`RobotCard`) is its facts as data, built from a config by the robot's own ``robots/<name>/card.py``
+and looked up through :mod:`robots.cards`: the named state and action layout (which dimensions are
+angles, the action bounds), the control period, per task the start distribution, the success test and
+the cost as data (PILCO's ``lossSat``: target, weights and the linear maps before and after the trig
+features), the linear state constraints a task may set (the cart-pole's wall), the policy layouts the
+robot supports and display hints. Everything here is plain data, so a card can be written in YAML and
+shipped on the wire; the spec validator, the strategies, the cost builders, the wall guard, the
+blueprint and the launcher all read it instead of building a simulator.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import ConfigDict, Discriminator, Field, Tag, model_validator
 
-from schemas.base import Model
+from schemas.base import Model, finite_json
 
 
 class CartPoleConfig(Model):
@@ -85,60 +89,294 @@ class BipedConfig(Model):
     start_perturbation: float = Field(0.05, ge=0, le=1.0, description="std of the random start (rad, m/s)")
 
 
-RobotConfig = Annotated[CartPoleConfig | ArmConfig | BipedConfig, Field(discriminator="name")]
+
+#: The robots whose configs the contract knows by name; any other name is a :class:`CustomRobotConfig`.
+BUILTIN_ROBOTS = ("cartpole", "arm", "biped")
 
 
-@dataclass(frozen=True)
-class RobotInfo:
-    """What the lab knows about a robot without simulating it.
+class CustomRobotConfig(Model):
+    """A robot the contract does not know by name (a lab's own robot, a test's toy): its name, the three
+    parameters every robot has, and its own parameters as extra fields (finite numbers or lists of them).
+    The robot's card (:mod:`robots.cards`) validates the parameters with the robot's own config model."""
 
-    Attributes:
-        name: Registry name, equal to the config's ``name``.
-        config_type: The pydantic config model (its defaults give a valid robot).
-        tasks: Task names the robot supports.
-        state_names: One name per state dimension, in state order.
-        action_names: One name per action (actuator), in action order.
-        angle_indices: State dimensions that are angles (errors wrap to ``(-pi, pi]``, trig features).
+    model_config = ConfigDict(extra="allow", validate_assignment=True, protected_namespaces=(), allow_inf_nan=False)
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[a-z][a-z0-9_]*$")
+    dt: float = Field(0.1, gt=0.001, le=1.0, description="control period, s")
+    substeps: int = Field(10, ge=1, le=1000, description="physics steps per control step")
+    noise_std: float = Field(0.0, ge=0, le=1.0, description="measurement noise std per state dim")
+
+    @model_validator(mode="after")
+    def _numbers(self) -> CustomRobotConfig:
+        if self.name in BUILTIN_ROBOTS:
+            raise ValueError(f"{self.name} is a built-in robot; its config has fixed fields")
+        for key, value in (self.model_extra or {}).items():
+            items = value if isinstance(value, list) else [value]
+            if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in items):
+                raise ValueError(f"parameter {key!r} must be a number or a list of numbers, got {value!r}")
+            finite_json(value, key)
+        return self
+
+
+def _robot_tag(value: Any) -> str:
+    name = value.get("name") if isinstance(value, dict) else getattr(value, "name", None)
+    return name if name in BUILTIN_ROBOTS else "custom"
+
+
+#: A robot config in a spec or a job: one of the built-in robots by ``name``, else a custom robot.
+RobotConfig = Annotated[
+    Annotated[CartPoleConfig, Tag("cartpole")] | Annotated[ArmConfig, Tag("arm")]
+    | Annotated[BipedConfig, Tag("biped")] | Annotated[CustomRobotConfig, Tag("custom")],
+    Discriminator(_robot_tag),
+]
+
+
+# ----------------------------------------------------------------------------------------- the card
+
+Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")]
+Matrix = list[list[float]]
+
+
+class StateDim(Model):
+    """One state dimension: its name and whether it is an angle (errors wrap to ``(-pi, pi]``, trig features)."""
+
+    name: Name
+    angle: bool = False
+
+
+class ActionDim(Model):
+    """One action (actuator): its name and bounds."""
+
+    name: Name
+    low: float
+    high: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ActionDim:
+        if not self.low < self.high:
+            raise ValueError(f"action {self.name}: low {self.low} must be below high {self.high}")
+        return self
+
+
+class StartDistribution(Model):
+    """A diagonal Gaussian start ``N(mean, diag(std^2))``, by state name (a name left out: 0)."""
+
+    mean: dict[str, float] = Field(default_factory=dict)
+    std: dict[str, float] = Field(default_factory=dict)
+
+
+class SaturatingCostCard(Model):
+    """PILCO's saturating cost as data (pilco-matlab's ``lossSat`` after its maps)::
+
+        r = T x                       # state_map (R x S), the identity when None
+        z = [r, sin r_a, cos r_a]     # for each a in angles (indices into r), sin then cos, appended
+        y = A z                       # task_map (K x (R + 2 len(angles)))
+        c = 1 - exp(-(y - target)^T W (y - target) / (2 width^2))
+
+    ``W`` is ``weights`` (the identity when None); ``width`` is the spec's ``task.cost_width``.
     """
 
-    name: str
-    config_type: type[Model]
-    tasks: tuple[str, ...]
-    state_names: tuple[str, ...]
-    action_names: tuple[str, ...]
-    angle_indices: tuple[int, ...]
+    state_map: Matrix | None = None
+    angles: list[int] = Field(default_factory=list)
+    task_map: Matrix
+    target: list[float]
+    weights: Matrix | None = None
+
+
+class DistanceSuccess(Model):
+    """Success when the task-space distance ``|y - target|`` stays within ``radius`` at each of the last
+    ``steps`` control steps."""
+
+    kind: Literal["distance"] = "distance"
+    radius: float = Field(gt=0)
+    steps: int = Field(ge=1)
+
+
+class ProgressSuccess(Model):
+    """Success when the trial did not end early (a fall) and ``state`` grew by at least ``distance``."""
+
+    kind: Literal["progress"] = "progress"
+    state: Name
+    distance: float = Field(gt=0)
+
+
+SuccessTest = Annotated[DistanceSuccess | ProgressSuccess, Field(discriminator="kind")]
+
+
+class TaskCard(Model):
+    """One task of a robot: its start, its success test and its cost (``None``: the model-based methods
+    cannot plan it, the task scores trials itself)."""
+
+    name: Name
+    description: str = ""
+    start: StartDistribution | None = None
+    success: SuccessTest
+    cost: SaturatingCostCard | None = None
+
+
+class WallCard(Model):
+    """A wall a task may set on the track (the cart-pole's ``task.wall_x``): the position state it bounds, the
+    rate towards it, and what a backup controller may assume to keep off it (``decel`` m/s^2, ``force``)."""
+
+    task_field: Literal["wall_x"] = "wall_x"
+    state: Name
+    rate: Name
+    decel: float = Field(gt=0)
+    force: float = Field(gt=0)
+
+
+class PolicyCard(Model):
+    """A parameter-vector policy the robot supports: ``linear`` (an ``U x S`` gain matrix, row-major) or a named
+    controller (``gait``) with its parameter names and search box."""
+
+    kind: Literal["linear", "gait"]
+    params: list[Name] = Field(default_factory=list, description="named controller: one name per parameter")
+    bounds: list[tuple[float, float]] = Field(default_factory=list, description="named controller: search box")
+
+
+class DisplayHints(Model):
+    """How the robot is shown: the state dimensions plotted (all when empty), their y ranges, the body the 3-D
+    camera follows (``None``: a fixed camera), the eye position relative to the look target and that target."""
+
+    plotted: list[Name] = Field(default_factory=list)
+    ranges: dict[str, tuple[float, float]] = Field(default_factory=dict)
+    track: str | None = None
+    eye: tuple[float, float, float] = (0.0, -3.0, 1.0)
+    target: tuple[float, float, float] = (0.0, 0.0, 0.3)
+
+
+class RobotCard(Model):
+    """What the lab knows about a robot (of one config) without simulating it; see the module docstring."""
+
+    name: Name
+    states: list[StateDim] = Field(min_length=1)
+    actions: list[ActionDim] = Field(min_length=1)
+    dt: float = Field(gt=0, description="control period, s")
+    noise_std: float = Field(0.0, ge=0, description="measurement noise std per state dim")
+    tasks: list[TaskCard] = Field(min_length=1)
+    walls: list[WallCard] = Field(default_factory=list)
+    policies: list[PolicyCard] = Field(default_factory=lambda: [PolicyCard(kind="linear")])
+    display: DisplayHints = Field(default_factory=DisplayHints)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RobotCard:
+        names = self.state_names
+        for what, seen in (("state", names), ("action", self.action_names),
+                           ("task", tuple(t.name for t in self.tasks))):
+            if len(set(seen)) != len(seen):
+                raise ValueError(f"{what} names must be unique, got {list(seen)}")
+        known = set(names)
+        for t in self.tasks:
+            if t.start is not None and not set(t.start.mean) | set(t.start.std) <= known:
+                raise ValueError(f"task {t.name}: the start names unknown states "
+                                 f"{sorted(set(t.start.mean) | set(t.start.std) - known)}")
+            if t.cost is not None:
+                _check_cost(t.name, t.cost, len(names))
+            if isinstance(t.success, ProgressSuccess) and t.success.state not in known:
+                raise ValueError(f"task {t.name}: success names unknown state {t.success.state!r}")
+        for w in self.walls:
+            if not {w.state, w.rate} <= known:
+                raise ValueError(f"wall {w.task_field}: unknown states {sorted({w.state, w.rate} - known)}")
+        for p in self.policies:
+            if len(p.params) != len(p.bounds) or (p.kind == "gait") != bool(p.params):
+                raise ValueError(f"policy {p.kind}: a named controller needs one bound per parameter name, "
+                                 "a linear one neither")
+        if not set(self.display.plotted) | set(self.display.ranges) <= known:
+            raise ValueError("display: plotted and ranges must name states")
+        return self
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """One name per state dimension, in state order."""
+        return tuple(s.name for s in self.states)
+
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        """One name per action, in action order."""
+        return tuple(a.name for a in self.actions)
+
+    @property
+    def angle_indices(self) -> tuple[int, ...]:
+        """State dimensions that are angles."""
+        return tuple(i for i, s in enumerate(self.states) if s.angle)
 
     @property
     def state_dim(self) -> int:
         """Number of state dimensions ``S``."""
-        return len(self.state_names)
+        return len(self.states)
 
     @property
     def action_dim(self) -> int:
         """Number of actions ``U``."""
-        return len(self.action_names)
+        return len(self.actions)
+
+    @property
+    def action_low(self) -> tuple[float, ...]:
+        """``(U,)`` lower action bounds."""
+        return tuple(a.low for a in self.actions)
+
+    @property
+    def action_high(self) -> tuple[float, ...]:
+        """``(U,)`` upper action bounds."""
+        return tuple(a.high for a in self.actions)
+
+    @property
+    def task_names(self) -> tuple[str, ...]:
+        """The tasks the robot supports, in card order."""
+        return tuple(t.name for t in self.tasks)
+
+    def index(self, state: str) -> int:
+        """Position of the state dimension named ``state`` (dm_control's named indexing).
+
+        Raises:
+            KeyError: naming the robot's states.
+        """
+        try:
+            return self.state_names.index(state)
+        except ValueError:
+            raise KeyError(f"{self.name} has no state {state!r}; its states are {self.state_names}") from None
+
+    def task(self, name: str) -> TaskCard:
+        """The card of task ``name``.
+
+        Raises:
+            KeyError: naming the robot's tasks.
+        """
+        for t in self.tasks:
+            if t.name == name:
+                return t
+        raise KeyError(f"task {name!r} is not available on {self.name}; expected one of {self.task_names}")
+
+    def policy(self, kind: str) -> PolicyCard | None:
+        """The robot's policy layout of ``kind``, or ``None`` when it supports none."""
+        return next((p for p in self.policies if p.kind == kind), None)
+
+    def wall(self, field: str = "wall_x") -> WallCard | None:
+        """The wall the task field ``field`` sets, or ``None`` when the robot has no such wall."""
+        return next((w for w in self.walls if w.task_field == field), None)
+
+    def start_vectors(self, task: str) -> tuple[list[float], list[float]] | None:
+        """``(mean, std)`` of task ``task``'s start as state-ordered lists, or ``None`` when it has no Gaussian one."""
+        start = self.task(task).start
+        if start is None:
+            return None
+        return ([start.mean.get(n, 0.0) for n in self.state_names], [start.std.get(n, 0.0) for n in self.state_names])
 
 
-CARTPOLE = RobotInfo("cartpole", CartPoleConfig, ("swingup", "balance"), ("x", "x_dot", "theta", "theta_dot"),
-                     ("force",), (2,))
-ARM = RobotInfo("arm", ArmConfig, ("reach",), ("q1", "q2", "q1_dot", "q2_dot"), ("shoulder", "elbow"), (0, 1))
-BIPED = RobotInfo(
-    "biped", BipedConfig, ("walk",),
-    ("x", "z", "pitch", "hip_left", "knee_left", "hip_right", "knee_right",
-     "x_dot", "z_dot", "pitch_dot", "hip_left_dot", "knee_left_dot", "hip_right_dot", "knee_right_dot"),
-    ("hip_left", "knee_left", "hip_right", "knee_right"), (2, 3, 4, 5, 6))
-
-#: Every robot of the lab by name.
-ROBOTS: dict[str, RobotInfo] = {r.name: r for r in (CARTPOLE, ARM, BIPED)}
-
-
-def robot_info(name: str) -> RobotInfo:
-    """The facts of robot ``name``.
-
-    Raises:
-        KeyError: with the known names, if there is no such robot.
-    """
-    try:
-        return ROBOTS[name]
-    except KeyError:
-        raise KeyError(f"unknown robot {name!r}; expected one of {tuple(sorted(ROBOTS))}") from None
+def _check_cost(task: str, cost: SaturatingCostCard, state_dim: int) -> None:
+    """Refuse a cost whose maps, target and weights do not fit together and the state."""
+    rows = state_dim
+    if cost.state_map is not None:
+        if not cost.state_map or any(len(r) != state_dim for r in cost.state_map):
+            raise ValueError(f"task {task}: cost.state_map must be R x {state_dim}")
+        rows = len(cost.state_map)
+    if any(not 0 <= a < rows for a in cost.angles) or len(set(cost.angles)) != len(cost.angles):
+        raise ValueError(f"task {task}: cost.angles must be distinct indices below {rows}")
+    width = rows + 2 * len(cost.angles)
+    k = len(cost.target)
+    if len(cost.task_map) != k or any(len(r) != width for r in cost.task_map):
+        raise ValueError(f"task {task}: cost.task_map must be {k} x {width} (one row per target entry)")
+    if cost.weights is not None and (len(cost.weights) != k or any(len(r) != k for r in cost.weights)):
+        raise ValueError(f"task {task}: cost.weights must be {k} x {k}")
+    if not all(math.isfinite(v) for r in cost.task_map for v in r):
+        raise ValueError(f"task {task}: cost.task_map must be finite")

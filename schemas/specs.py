@@ -35,9 +35,9 @@ from schemas.algorithms import (
 )
 from schemas.base import Model, finite_json
 from schemas.errors import SpecError
-from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec, MetaGPMPCConfig
+from schemas.gpmpc import GPMPCPolicySpec, MetaGPMPCConfig
 from schemas.keys import check_name
-from schemas.robots import RobotConfig, robot_info
+from schemas.robots import RobotConfig
 
 #: Parameters of the biped's finite-state-machine gait controller (see robots/biped).
 GAIT_PARAMS = 8
@@ -249,24 +249,10 @@ class ExperimentSpec(Model):
 
     @model_validator(mode="after")
     def _consistent(self) -> ExperimentSpec:
-        info = robot_info(self.robot.name)
-        tasks = info.tasks
-        if self.task.name not in tasks:
-            raise ValueError(
-                f"task {self.task.name!r} is not available on {self.robot.name}; expected one of {tasks}"
-            )
-        if self.task.wall_x is not None and self.robot.name != "cartpole":
-            raise ValueError(f"task.wall_x is a cart-pole track constraint; {self.robot.name} has no track")
-        s, u = info.state_dim, info.action_dim
+        # What depends on the robot (its tasks, its track, its policy layouts and state length) is checked
+        # against its card: robots.cards.check_spec, wherever a spec is accepted.
         alg = self.algorithm
         if isinstance(alg, RandomSearchConfig | BOConfig):
-            if alg.policy == "gait" and self.robot.name != "biped":
-                raise ValueError(f"algorithm.policy 'gait' needs the biped, not {self.robot.name}")
-            want = GAIT_PARAMS if alg.policy == "gait" else s * u
-            if len(alg.bounds) != want:
-                robot = self.robot.name
-                what = "the gait controller has" if alg.policy == "gait" else f"a linear policy on {robot} has"
-                raise ValueError(f"algorithm.bounds has {len(alg.bounds)} entries; {what} {want} parameters")
             if alg.replicate == "survivors" and alg.starts_per_evaluation < 2:
                 raise ValueError("algorithm.replicate 'survivors' re-runs candidates up to starts_per_evaluation "
                                  f"starts; it needs starts_per_evaluation >= 2, got {alg.starts_per_evaluation}")
@@ -278,11 +264,6 @@ class ExperimentSpec(Model):
         if isinstance(alg, MetaGPMPCConfig) and from_model and alg.mode == "independent":
             raise ValueError("model.meta: the independent baseline learns each configuration from scratch; start from "
                              "a named model with mode meta (or aggregated)")
-        if isinstance(alg, GPMPCConfig | MetaGPMPCConfig):
-            for i, c in enumerate(alg.constraints):
-                if len(c.coeffs) != s:
-                    raise ValueError(f"algorithm.constraints[{i}].coeffs has {len(c.coeffs)} entries; the state of "
-                                     f"{self.robot.name} has {s} ({', '.join(info.state_names)})")
         for i, overrides in enumerate(self.robot_variants or ()):
             _check_variant(self.robot, i, overrides)
         return self

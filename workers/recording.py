@@ -23,6 +23,7 @@ import numpy as np
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
+from robots.cards import card_for
 from schemas.messages import RolloutJob, TrialResult
 from schemas.records import (
     MCAP_PROFILE,
@@ -34,7 +35,6 @@ from schemas.records import (
     TrialSummaryRecord,
     json_schema,
 )
-from schemas.robots import robot_info
 
 LIBRARY = "gplab"
 
@@ -79,7 +79,7 @@ def to_ns(seconds: float) -> int:
 
 def metadata_for_job(job: RolloutJob) -> TrialMetadata:
     """The ``gplab`` metadata record describing a rollout job."""
-    robot = robot_info(job.robot.name)
+    robot = card_for(job.robot)
     return TrialMetadata(
         experiment_id=job.experiment_id,
         trial_index=job.trial_index,

@@ -1,97 +1,100 @@
-"""What the model-based methods know about each robot: its start distribution and its cost in closed form.
+"""What the model-based methods know about each robot: its start distribution and its cost, built from its card.
 
 Where it sits: shared by the learner's PILCO and GP-MPC strategies (step 5 of the loop), which predict
 with them, and by the sim worker's GP-MPC controller (step 4), which plans with the same cost at
-every control step. A robot joins these methods with one entry in :data:`ROBOT_MODELS`. The cart-pole's
-wall (``task.wall_x``) is a linear state constraint (:func:`wall_constraints`): GP-MPC plans under it,
-PILCO pays a penalty on the probability of breaking it (:func:`task_cost`).
+every control step. Everything comes from the robot's card (:mod:`robots.cards`): a task with a Gaussian
+start and a saturating cost (PILCO's ``lossSat`` as data) is one these methods can plan; the cost's linear
+maps become the torch :class:`~workers.algorithms.costs.SaturatingCost`. A task's wall (``task.wall_x`` on a
+card with a wall) is a linear state constraint (:func:`wall_constraints`): GP-MPC plans under it, PILCO pays
+a penalty on the probability of breaking it (:func:`task_cost`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Sequence
 
 import torch
 
-from robots.base import Robot
+from robots import cards
 from schemas.errors import SpecError
 from schemas.gpmpc import StateConstraint
+from schemas.robots import RobotCard
 from schemas.specs import TaskConfig
-from workers.algorithms.costs import ConstraintPenalty, ExpectedCost, SaturatingCost, arm_reach_cost, cartpole_cost
+from workers.algorithms.costs import ConstraintPenalty, ExpectedCost, SaturatingCost
 from workers.algorithms.gpmpc import LinearConstraint
 
 DTYPE = torch.float64
 Tensor = torch.Tensor
 
 
-@dataclass(frozen=True)
-class RobotModel:
-    """What the model-based methods need to know about a robot beyond its state layout and action bounds.
-
-    Attributes:
-        initial: ``initial(robot) -> (m0 (S,), s0 (S, S))``, the initial state distribution.
-        cost: ``cost(robot, width) -> SaturatingCost``, the task cost in closed form.
-    """
-
-    initial: Callable[[Robot], tuple[Tensor, Tensor]]
-    cost: Callable[[Robot, float], SaturatingCost]
+def plannable(card: RobotCard, task: str) -> bool:
+    """Whether the model-based methods can plan task ``task`` of ``card``: it has a Gaussian start and a cost."""
+    t = card.task(task)
+    return t.start is not None and t.cost is not None
 
 
-def _task_initial(robot: Robot) -> tuple[Tensor, Tensor]:
-    """The task's diagonal Gaussian start, ``N(task.initial_mean, diag(task.initial_std^2))``."""
-    task: Any = robot.task
-    m0 = torch.as_tensor(task.initial_mean, dtype=DTYPE)
-    s0 = torch.diag(torch.as_tensor(task.initial_std, dtype=DTYPE) ** 2)
-    return m0, s0
+def model_robots() -> list[str]:
+    """The robots with a task the model-based methods can plan (with their default configs), sorted."""
+    return sorted(n for n in cards.robot_names()
+                  if any(plannable(c, t) for c in (cards.default_card(n),) for t in c.task_names))
 
 
-def _cartpole_cost(robot: Robot, width: float) -> SaturatingCost:
-    return cartpole_cost(float(robot.config.pole_length), width, state_dim=robot.state_dim, x_index=0,
-                         theta_index=robot.angle_indices[0])
+def model_problem(card: RobotCard, task: str, method: str) -> str | None:
+    """Why ``method`` (``pilco``, ``gpmpc``) cannot plan task ``task`` of ``card``, or ``None`` when it can."""
+    if task in card.task_names and plannable(card, task):
+        return None
+    return f"{method} knows no model of robot {card.name!r}; known: {model_robots()}"
 
 
-def _arm_cost(robot: Robot, width: float) -> SaturatingCost:
-    c: Any = robot.config
-    return arm_reach_cost(tuple(c.link_lengths), tuple(c.target), width, state_dim=robot.state_dim,
-                          q1_index=robot.angle_indices[0], q2_index=robot.angle_indices[1])
-
-
-#: Per robot name: initial state distribution and cost builder.
-ROBOT_MODELS: dict[str, RobotModel] = {
-    "cartpole": RobotModel(_task_initial, _cartpole_cost),
-    "arm": RobotModel(_task_initial, _arm_cost),
-}
-
-
-def robot_model(name: str, method: str) -> RobotModel:
-    """The entry of robot ``name``.
+def initial(card: RobotCard, task: str) -> tuple[Tensor, Tensor]:
+    """The task's diagonal Gaussian start ``(m0 (S,), s0 (S, S))`` from the card.
 
     Raises:
-        KeyError: with the known robots, naming the method that asked (``pilco``, ``gpmpc``).
+        KeyError: the task has no Gaussian start.
     """
-    try:
-        return ROBOT_MODELS[name]
-    except KeyError:
-        raise KeyError(f"{method} knows no model of robot {name!r}; known: {sorted(ROBOT_MODELS)}") from None
+    vectors = card.start_vectors(task)
+    if vectors is None:
+        raise KeyError(f"task {task!r} of {card.name} has no Gaussian start")
+    mean, std = vectors
+    return torch.tensor(mean, dtype=DTYPE), torch.diag(torch.tensor(std, dtype=DTYPE) ** 2)
 
 
-def wall_constraints(task: TaskConfig) -> list[StateConstraint]:
-    """The cart-pole's wall as a state constraint on ``x`` (state index 0): ``x >= wall_x`` for a wall left
-    of the origin, ``x <= wall_x`` for one on the right; none without a wall."""
-    if task.wall_x is None:
+def saturating_cost(card: RobotCard, task: str, width: float) -> SaturatingCost:
+    """The task's saturating cost in torch, from the card's ``lossSat`` data, with width ``width``.
+
+    Raises:
+        KeyError: the task has no saturating cost.
+    """
+    c = card.task(task).cost
+    if c is None:
+        raise KeyError(f"task {task!r} of {card.name} has no saturating cost")
+    k = len(c.target)
+    weights = torch.eye(k, dtype=DTYPE) if c.weights is None else torch.tensor(c.weights, dtype=DTYPE)
+    state_map = None if c.state_map is None else torch.tensor(c.state_map, dtype=DTYPE)
+    return SaturatingCost(torch.tensor(c.target, dtype=DTYPE), weights, width, card.state_dim, tuple(c.angles),
+                          torch.tensor(c.task_map, dtype=DTYPE), state_map)
+
+
+def wall_constraints(card: RobotCard, task: TaskConfig) -> list[StateConstraint]:
+    """The task's wall as a state constraint on the card's wall state (the cart-pole's ``x``): ``x >= wall_x``
+    for a wall left of the origin, ``x <= wall_x`` for one on the right; none without a wall."""
+    wall = card.wall("wall_x")
+    if task.wall_x is None or wall is None:
         return []
+    coeffs = [0.0] * card.state_dim
+    i = card.index(wall.state)
     if task.wall_x < 0:
-        return [StateConstraint(coeffs=[-1.0, 0.0, 0.0, 0.0], upper=-task.wall_x)]
-    return [StateConstraint(coeffs=[1.0, 0.0, 0.0, 0.0], upper=task.wall_x)]
+        coeffs[i] = -1.0
+        return [StateConstraint(coeffs=coeffs, upper=-task.wall_x)]
+    coeffs[i] = 1.0
+    return [StateConstraint(coeffs=coeffs, upper=task.wall_x)]
 
 
-def task_cost(robot: Robot, width: float, wall_penalty: float = 0.0) -> ExpectedCost:
-    """The robot's saturating cost; with ``wall_penalty > 0`` and a wall, plus ``wall_penalty`` times the
+def task_cost(card: RobotCard, task: TaskConfig, width: float, wall_penalty: float = 0.0) -> ExpectedCost:
+    """The task's saturating cost; with ``wall_penalty > 0`` and a wall, plus ``wall_penalty`` times the
     probability of being beyond it (PILCO's way to respect the wall, as its comparison in the GP-MPC paper)."""
-    base = robot_model(robot.name, "the cost").cost(robot, width)
-    walls = wall_constraints(robot.task_config)
+    base = saturating_cost(card, task.name, width)
+    walls = wall_constraints(card, task)
     if wall_penalty <= 0 or not walls:
         return base
     (c,) = walls

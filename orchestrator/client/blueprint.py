@@ -36,16 +36,15 @@ entity                              from        what
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
 from typing import Literal
 
 import rerun.blueprint as rrb
 import rerun.blueprint.encodings as rrbe
 
+from robots.cards import card_for, default_card, robot_names
 from schemas.algorithms import BOConfig
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
-from schemas.robots import robot_info
+from schemas.robots import DisplayHints
 from schemas.specs import ExperimentSpec
 
 TRIAL = "trial"
@@ -142,41 +141,13 @@ def trial_color(trial: int, series: str = ACTUAL) -> tuple[int, int, int]:
 # ----------------------------------------------------------------------------------------- layout
 
 
-@dataclass(frozen=True)
-class RobotDisplay:
-    """How a robot is shown: the state dimensions plotted, their y ranges, the body the 3-D view follows.
-
-    Attributes:
-        plotted: State dimensions that get a plot (all when empty).
-        ranges: ``{state name: (low, high)}``: the y range a plot opens on (the data may leave it: zoom out).
-        track: Entity (under ``world/robot``) the 3-D camera follows, or ``None`` for a fixed camera.
-        eye: Camera position relative to what it looks at (m); target: the look target.
-    """
-
-    plotted: tuple[str, ...] = ()
-    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
-    track: str | None = None
-    eye: tuple[float, float, float] = (0.0, -3.0, 1.0)
-    target: tuple[float, float, float] = (0.0, 0.0, 0.3)
-
-
-_PI = math.pi
-DISPLAYS: dict[str, RobotDisplay] = {
-    "cartpole": RobotDisplay(ranges={"x": (-2.0, 2.0), "x_dot": (-5.0, 5.0), "theta": (-2 * _PI, 2 * _PI),
-                                     "theta_dot": (-15.0, 15.0)},
-                             track="cart", eye=(0.0, -2.6, 0.6), target=(0.0, 0.0, 0.0)),
-    "arm": RobotDisplay(ranges={"q1": (-_PI, _PI), "q2": (-_PI, _PI), "q1_dot": (-10.0, 10.0),
-                                "q2_dot": (-10.0, 10.0)}, eye=(0.0, -1.2, 1.6), target=(0.0, 0.0, 0.0)),
-    "biped": RobotDisplay(plotted=("x", "z", "pitch", "x_dot"),
-                          ranges={"z": (0.0, 1.5), "pitch": (-1.6, 1.6), "x_dot": (-1.0, 2.5)},
-                          track="torso", eye=(0.5, -3.0, 1.0), target=(0.0, 0.0, 0.6)),
-}
 #: More trials than this and the per-step legends are hidden (each trial is a line).
 MAX_LEGEND_TRIALS = 15
 
 
-def display_for(robot: str) -> RobotDisplay:
-    return DISPLAYS.get(robot, RobotDisplay())
+def display_for(robot: str) -> DisplayHints:
+    """How robot ``robot`` is shown: its card's display hints (plotted states, y ranges, camera), or the defaults."""
+    return default_card(robot).display if robot in robot_names() else DisplayHints()
 
 
 def _legend(visible: bool, corner: str = "RightTop") -> rrb.PlotLegend:
@@ -185,7 +156,8 @@ def _legend(visible: bool, corner: str = "RightTop") -> rrb.PlotLegend:
 
 def _steps_tab(spec: ExperimentSpec) -> rrb.Container:
     """Per step, on ``sim_time``: the robot, cost and action per step, actual vs predicted states."""
-    info, show = robot_info(spec.robot.name), display_for(spec.robot.name)
+    info = card_for(spec.robot)
+    show = info.display
     names = [n for n in info.state_names if not show.plotted or n in show.plotted][:MAX_STATE_PLOTS]
     few = spec.budget.max_trials <= MAX_LEGEND_TRIALS
     x, y, z = show.target
@@ -236,7 +208,7 @@ _EVENT_COLUMNS = rrb.TextLogColumns(
 
 def _method_tab(spec: ExperimentSpec) -> rrb.Container | None:
     """The method's own views: BO's posterior slices, GP-MPC's planned tubes, meta-RL's latent embeddings."""
-    names = robot_info(spec.robot.name).state_names
+    names = card_for(spec.robot).state_names
     alg = spec.algorithm
     if isinstance(alg, BOConfig):
         slices = [rrb.Spatial2DView(origin=f"/{slice_path(i)}", name=f"p{i}: posterior cost ±2σ, acquisition")

@@ -3,7 +3,7 @@
 Example::
 
     from orchestrator.client.sdk import Lab
-    from schemas import load_spec
+    from robots.cards import load_spec  # the spec loader with the robot-card checks
 
     with Lab.connect("tcp/127.0.0.1:7447") as lab:
         exp = lab.submit(load_spec("examples/cartpole-bo-balance.yaml"))
@@ -24,6 +24,7 @@ from types import TracebackType
 import zenoh
 
 from orchestrator.client.bus import Client
+from robots.cards import check_spec, load_spec
 from schemas import keys
 from schemas.endpoints import CANCEL, MODELS, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS, parse
 from schemas.errors import GplabError
@@ -44,7 +45,7 @@ from schemas.messages import (
     WorkersRequest,
     WorkerStatus,
 )
-from schemas.specs import ExperimentSpec, load_spec
+from schemas.specs import ExperimentSpec
 
 
 class Lab:
@@ -95,8 +96,7 @@ class Lab:
             SpecError: the spec was refused (the message names each offending field).
             UnavailableError: still no answer after ``retries`` more tries.
         """
-        if not isinstance(spec, ExperimentSpec):
-            spec = load_spec(spec)
+        spec = load_spec(spec) if not isinstance(spec, ExperimentSpec) else check_spec(spec)  # refused before sending
         req = SubmitRequest(spec=spec, request_id=f"submit-{uuid.uuid4().hex}")
         for attempt in range(retries + 1):
             try:

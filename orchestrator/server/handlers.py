@@ -23,6 +23,7 @@ from orchestrator.server.index import capability
 from orchestrator.server.limits import Limits
 from orchestrator.server.receiver import send_reply as _send
 from orchestrator.server.store import Store
+from robots.cards import check_spec
 from schemas.endpoints import CANCEL, COMPLETE, LEASE, RENEW, SUBMIT
 from schemas.errors import BusyError
 from schemas.messages import (
@@ -64,7 +65,7 @@ class Handlers:
     parked: list[Parked]
 
     def _submit(self, req: SubmitRequest, q: zenoh.Query) -> SubmitReply:
-        spec = req.spec
+        spec = check_spec(req.spec)  # what depends on the robot: against its card
         if req.request_id is not None and (known := self.engine.submitted_before(req.request_id)) is not None:
             return SubmitReply(experiment_id=known, existing=True)  # a retried submit: its reply was lost
         exp_id = self.engine.submit(spec, req.request_id, self.callers.identity(SUBMIT.name, q))

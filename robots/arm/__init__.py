@@ -1,5 +1,2 @@
-"""The planar two-link arm: MJCF model (:mod:`.model`), ``reach`` task (:mod:`.task`), robot (:mod:`.robot`)."""
-
-from robots.arm.robot import Arm
-
-__all__ = ["Arm"]
+"""The planar two-link arm: card (:mod:`.card`, import-light), MJCF model (:mod:`.model`), ``reach`` task
+(:mod:`.task`), robot (:mod:`.robot`, the MuJoCo simulation)."""

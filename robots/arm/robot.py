@@ -9,15 +9,16 @@ Built by :func:`robots.registry.make_robot` for rollout jobs whose robot is ``ar
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any
 
 import mujoco
 import numpy as np
 
+from robots.arm.card import card
 from robots.arm.model import arm_mjcf
 from robots.arm.task import ReachTask
 from robots.base import Robot, Task
-from schemas.robots import ARM, ArmConfig, RobotInfo
+from schemas.robots import ArmConfig, RobotCard
 from schemas.specs import TaskConfig
 
 
@@ -29,7 +30,13 @@ class Arm(Robot):
         task_config: ``reach``.
     """
 
-    info: ClassVar[RobotInfo] = ARM
+    name = "arm"
+    config_type = ArmConfig
+
+    @staticmethod
+    def make_card(config: Any) -> RobotCard:
+        """The robot's card (:func:`robots.arm.card.card`)."""
+        return card(config)
 
     config: ArmConfig
     task: ReachTask

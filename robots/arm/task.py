@@ -10,10 +10,11 @@ in the shoulder frame, and the cost is PILCO's saturating cost on its distance `
 
     cost(s) = 1 - exp(-d^2 / (2 w^2)),   d = |hand(s) - target|,   w = task.cost_width
 
-Success: the hand stays within :data:`SUCCESS_RADIUS` of the target over the last
-:data:`SUCCESS_TIME` seconds of the trial (every control step in that window). The start is near the
-stretched arm at rest, ``s0 ~ N(0, diag(INITIAL_STD^2))``, with the elbow kept inside its limit. The
-target *state* is the arm at rest with the hand on the target (elbow-positive inverse kinematics).
+Success: the hand stays within :data:`~robots.arm.card.SUCCESS_RADIUS` of the target over the last
+:data:`~robots.arm.card.SUCCESS_TIME` seconds of the trial (every control step in that window; the card's
+numbers). The start is near the stretched arm at rest, ``s0 ~ N(0, diag(INITIAL_STD^2))``, with the elbow
+kept inside its limit. The target *state* is the arm at rest with the hand on the target (elbow-positive
+inverse kinematics).
 """
 
 from __future__ import annotations
@@ -22,15 +23,12 @@ import math
 
 import numpy as np
 
+from robots.arm.card import START_STD, SUCCESS_RADIUS, SUCCESS_TIME
 from robots.base import DistanceTask
 from schemas.specs import TaskConfig
 
-#: Success radius around the target (m).
-SUCCESS_RADIUS = 0.02
-#: Final stretch of the trial over which the hand must stay within the radius (s).
-SUCCESS_TIME = 0.5
-#: Per-dimension std of the initial state ``[q1, q2, q1_dot, q2_dot]`` (rad, rad/s).
-INITIAL_STD = np.array([0.05, 0.05, 0.05, 0.05])
+#: Per-dimension std of the initial state ``[q1, q2, q1_dot, q2_dot]`` (rad, rad/s; the card's).
+INITIAL_STD = np.full(4, START_STD)
 
 
 def hand_position(states: np.ndarray, link_lengths: tuple[float, float]) -> np.ndarray:

@@ -48,23 +48,11 @@ from typing import Any
 
 import numpy as np
 
+from robots.biped.card import GAIT_BOUNDS, GAIT_PARAM_NAMES
 from robots.biped.model import FOOT_RADIUS, TORSO_LENGTH
 from robots.biped.task import IDX, leg_points
 from schemas.specs import GAIT_PARAMS
 
-#: Parameter names, in vector order.
-GAIT_PARAM_NAMES = ("swing_time", "swing_hip", "swing_knee", "stance_knee", "torso_lean", "c_d", "c_v", "gain")
-#: Search box of the parameters, one ``(low, high)`` per entry of :data:`GAIT_PARAM_NAMES`.
-GAIT_BOUNDS: tuple[tuple[float, float], ...] = (
-    (0.10, 0.50),
-    (-0.20, 0.80),
-    (0.00, 1.50),
-    (0.00, 0.60),
-    (-0.30, 0.30),
-    (-1.0, 2.0),
-    (-0.5, 1.0),
-    (0.2, 2.0),
-)
 #: A gait inside :data:`GAIT_BOUNDS` that walks: found by a (1+12) evolution strategy on the mean
 #: total cost over 6 perturbed starts of 10 s (default :class:`~schemas.specs.BipedConfig`); it walks
 #: about 2.6 m/s and did not fall on 18 of 20 new perturbed starts. Tests and docs use it as the

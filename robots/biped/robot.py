@@ -2,7 +2,7 @@
 
 Built by :func:`robots.registry.make_robot` for rollout jobs whose robot is ``biped``. The state is
 MuJoCo's ``qpos`` followed by its ``qvel`` over the seven joints in the order of
-:data:`robots.biped.task.STATE_NAMES` (``rootx, rootz, pitch, hip_left, knee_left, hip_right,
+:data:`robots.biped.card.JOINTS` (``rootx, rootz, pitch, hip_left, knee_left, hip_right,
 knee_right``), so ``S = 14``; the actions are the four joint torques ``[hip_left, knee_left,
 hip_right, knee_right]`` (N m), each within ``[-max_torque, max_torque]``. A fall is terminal (see
 :meth:`robots.base.Task.terminal`): after it the robot holds still and further steps cost nothing.
@@ -10,19 +10,17 @@ hip_right, knee_right]`` (N m), each within ``[-max_torque, max_torque]``. A fal
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from robots.base import Robot, Task
+from robots.biped.card import JOINTS, STATE_NAMES, card
 from robots.biped.model import biped_mjcf
-from robots.biped.task import STATE_NAMES, WalkTask, leg_points
-from schemas.robots import BIPED, BipedConfig, RobotInfo
+from robots.biped.task import WalkTask, leg_points
+from schemas.robots import BipedConfig, RobotCard
 from schemas.specs import TaskConfig
-
-#: Joint names in state order (positions first, then the same order for velocities).
-JOINTS = ("rootx", "rootz", "pitch", "hip_left", "knee_left", "hip_right", "knee_right")
 
 
 class Biped(Robot):
@@ -33,7 +31,13 @@ class Biped(Robot):
         task_config: ``walk``.
     """
 
-    info: ClassVar[RobotInfo] = BIPED
+    name = "biped"
+    config_type = BipedConfig
+
+    @staticmethod
+    def make_card(config: Any) -> RobotCard:
+        """The robot's card (:func:`robots.biped.card.card`)."""
+        return card(config)
 
     config: BipedConfig
     task: WalkTask

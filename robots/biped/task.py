@@ -1,7 +1,7 @@
 """The biped's ``walk`` task: kinematics, fall test, start distribution, distance cost and success.
 
 This is the task half of the biped robot (the physics half is :mod:`robots.biped.model`); it is
-pure NumPy over the 14-dimensional state (7 ``qpos`` then 7 ``qvel``, see :data:`STATE_NAMES`)::
+pure NumPy over the 14-dimensional state (7 ``qpos`` then 7 ``qvel``, see :data:`robots.biped.card.STATE_NAMES`)::
 
     s = [x, z, pitch, hip_l, knee_l, hip_r, knee_r,  x_dot, z_dot, pitch_dot, hip_l_dot, ...]
 
@@ -38,12 +38,10 @@ from __future__ import annotations
 import numpy as np
 
 from robots.base import Task
+from robots.biped.card import STATE_NAMES, SUCCESS_DISTANCE
 from robots.biped.model import FOOT_RADIUS, HIP_RANGE, KNEE_MAX
-from schemas.robots import BIPED
 from schemas.specs import TaskConfig
 
-#: Names of the state dimensions: 7 positions then 7 velocities (:data:`schemas.robots.BIPED`).
-STATE_NAMES = BIPED.state_names
 #: Index of each state dimension by name.
 IDX = {name: i for i, name in enumerate(STATE_NAMES)}
 #: Fall threshold on the hip height, as a fraction of the leg length ``thigh + shank``.
@@ -54,8 +52,6 @@ FALL_PITCH = 0.8
 FALL_PENALTY = 10.0
 #: Reward per second the robot stays up (m of walking per s): grades falls by the time survived.
 SURVIVAL_REWARD = 1.0
-#: Distance (m) a successful trial must walk without falling.
-SUCCESS_DISTANCE = 1.0
 #: Hip angles of the nominal start: the left leg this far forward, the right leg as far back (rad).
 STANCE_SPLIT = 0.15
 #: Knee bend of the nominal start (rad).

@@ -1,5 +1,2 @@
-"""The PILCO cart-pole: MJCF model (:mod:`.model`), tasks (:mod:`.task`), robot (:mod:`.robot`)."""
-
-from robots.cartpole.robot import CartPole
-
-__all__ = ["CartPole"]
+"""The PILCO cart-pole: card (:mod:`.card`, import-light), MJCF model (:mod:`.model`), tasks (:mod:`.task`),
+robot (:mod:`.robot`, the MuJoCo simulation)."""

@@ -9,15 +9,16 @@ it is the hinge angle, so a full turn shows as ``2 pi``.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from robots.base import Robot, Task
+from robots.cartpole.card import card
 from robots.cartpole.model import cartpole_mjcf
 from robots.cartpole.task import CartPoleTask
-from schemas.robots import CARTPOLE, CartPoleConfig, RobotInfo
+from schemas.robots import CartPoleConfig, RobotCard
 from schemas.specs import TaskConfig
 
 
@@ -29,17 +30,26 @@ class CartPole(Robot):
         task_config: ``swingup`` or ``balance``.
     """
 
-    info: ClassVar[RobotInfo] = CARTPOLE
+    name = "cartpole"
+    config_type = CartPoleConfig
+
+    @staticmethod
+    def make_card(config: Any) -> RobotCard:
+        """The robot's card (:func:`robots.cartpole.card.card`)."""
+        return card(config)
 
     config: CartPoleConfig
     task: CartPoleTask
 
     def __init__(self, config: CartPoleConfig, task_config: TaskConfig) -> None:
         super().__init__(config, task_config)
-        self._slider = self.model.joint("slider")
-        self._hinge = self.model.joint("hinge")
-        self._q = np.array([self._slider.qposadr[0], self._hinge.qposadr[0]])
-        self._v = np.array([self._slider.dofadr[0], self._hinge.dofadr[0]])
+        # The state by name (the card's layout): positions and rates of the slider and the hinge.
+        joints = {"x": self.model.joint("slider"), "theta": self.model.joint("hinge")}
+        index = self.card.index
+        self._pos = np.array([index(n) for n in joints])  # state slots of x, theta
+        self._vel = np.array([index(f"{n}_dot") for n in joints])  # and of their rates
+        self._q = np.array([int(j.qposadr[0]) for j in joints.values()])
+        self._v = np.array([int(j.dofadr[0]) for j in joints.values()])
 
     @property
     def pole_length(self) -> float:
@@ -53,15 +63,16 @@ class CartPole(Robot):
         return CartPoleTask(task_config, self.config.pole_length, self.config.dt)
 
     def _read_state(self) -> np.ndarray:
-        q, v = self.data.qpos, self.data.qvel
-        return np.array([q[self._q[0]], v[self._v[0]], q[self._q[1]], v[self._v[1]]], dtype=np.float64)
+        s = np.empty(4, dtype=np.float64)
+        s[self._pos], s[self._vel] = self.data.qpos[self._q], self.data.qvel[self._v]
+        return s
 
     def _write_state(self, state: np.ndarray) -> None:
         s = np.asarray(state, dtype=np.float64).reshape(-1)
         if s.shape != (4,):
             raise ValueError(f"a cart-pole state has 4 entries, got shape {s.shape}")
-        self.data.qpos[self._q] = s[[0, 2]]
-        self.data.qvel[self._v] = s[[1, 3]]
+        self.data.qpos[self._q] = s[self._pos]
+        self.data.qvel[self._v] = s[self._vel]
 
     def tip_position(self) -> np.ndarray:
         """``(2,)`` current tip position ``(x, z)`` from MuJoCo's kinematics (relative to the track

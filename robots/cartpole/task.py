@@ -9,10 +9,11 @@ pole tip and the upright tip position::
     target    = (0, l)                                  # pole upright above the origin
     cost(s)   = 1 - exp(-d^2 / (2 w^2)),  d = |tip(s) - target|,  w = task.cost_width
 
-and one success test: the tip is within :data:`SUCCESS_RADIUS` of the target at each of the last
-:data:`SUCCESS_STEPS` control steps. With ``task.wall_x`` set (the safe-exploration experiment of
-GP-MPC: a wall at ``x = -0.7``) a cart that reaches the wall breaks the task's hard constraint: the
-trial ends there and its remaining steps are charged at the maximum step cost (1).
+and one success test: the tip is within :data:`~robots.cartpole.card.SUCCESS_RADIUS` of the target at each
+of the last :data:`~robots.cartpole.card.SUCCESS_STEPS` control steps (the card's numbers, and its starts).
+With ``task.wall_x`` set (the safe-exploration experiment of GP-MPC: a wall at ``x = -0.7``) a cart that
+reaches the wall breaks the task's hard constraint: the trial ends there and its remaining steps are
+charged at the maximum step cost (1).
 
 Initial states:
 
@@ -28,18 +29,18 @@ import math
 import numpy as np
 
 from robots.base import DistanceTask
+from robots.cartpole.card import STARTS, SUCCESS_RADIUS, SUCCESS_STEPS
 from schemas.specs import TaskConfig
 
-#: Success radius around the upright tip position (m).
-SUCCESS_RADIUS = 0.08
-#: Number of final control steps over which the tip must stay within the success radius.
-SUCCESS_STEPS = 10
 #: Target state of both tasks: cart at the origin at rest, pole upright at rest.
 UPRIGHT = np.array([0.0, 0.0, math.pi, 0.0])
+#: State order of the card (:func:`robots.cartpole.card.card`).
+_NAMES = ("x", "x_dot", "theta", "theta_dot")
 
+#: The start of each task (the card's), as ``(mean, std)`` arrays in state order.
 _INITIAL: dict[str, tuple[np.ndarray, np.ndarray]] = {
-    "swingup": (np.zeros(4), np.full(4, 0.1)),
-    "balance": (UPRIGHT.copy(), np.array([0.05, 0.05, 0.1, 0.1])),
+    task: (np.array([start.mean.get(n, 0.0) for n in _NAMES]), np.array([start.std.get(n, 0.0) for n in _NAMES]))
+    for task, start in STARTS.items()
 }
 
 

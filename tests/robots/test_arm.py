@@ -9,8 +9,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from robots.arm import Arm
 from robots.arm.model import arm_mjcf
+from robots.arm.robot import Arm
 from robots.arm.task import INITIAL_STD, SUCCESS_RADIUS, hand_position, inverse_kinematics
 from schemas.algorithms import PilcoConfig
 from schemas.robots import ArmConfig

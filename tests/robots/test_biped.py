@@ -8,10 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from robots.biped import Biped
 from robots.biped.gait import SWING_TARGET_RANGE, GaitController, center_of_mass_x
 from robots.biped.model import FOOT_RADIUS, HIP_RANGE, KNEE_MAX, TORSO_LENGTH, biped_mjcf
-from robots.biped.robot import JOINTS
+from robots.biped.robot import JOINTS, Biped
 from robots.biped.task import FALL_PENALTY, IDX, STATE_NAMES, SUCCESS_DISTANCE, SURVIVAL_REWARD, fallen
 from schemas.robots import BipedConfig
 from schemas.specs import TaskConfig

@@ -18,8 +18,8 @@ import math
 import numpy as np
 import pytest
 
-from robots.cartpole import CartPole
 from robots.cartpole.model import GRAVITY
+from robots.cartpole.robot import CartPole
 from schemas.robots import CartPoleConfig
 from schemas.specs import TaskConfig
 

@@ -8,8 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from robots.cartpole import CartPole
 from robots.cartpole.model import GRAVITY, cartpole_mjcf
+from robots.cartpole.robot import CartPole
 from robots.cartpole.task import SUCCESS_RADIUS, SUCCESS_STEPS, UPRIGHT, CartPoleTask, tip_distance
 from schemas.robots import CartPoleConfig
 from schemas.specs import TaskConfig

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from robots.base import Robot
+from robots.cards import card_for, default_card
 from robots.registry import get_robot, make_robot, register_robot, robot_names
 from schemas.messages import RolloutJob
-from schemas.robots import ROBOTS
 from schemas.specs import RandomPolicySpec, TaskConfig, TrialSpec
 from workers.recording import read_trial_mcap, write_trial_mcap
 from workers.sim.rollout import run_rollout, trial_generators
@@ -53,10 +53,13 @@ def test_registry() -> None:
 def test_dimensions_and_bounds(name: str, task: str) -> None:
     robot = build(name, task)
     assert robot.config_type().name == name
-    info = ROBOTS[name]
-    assert robot.info is info and (robot.state_dim, robot.action_dim) == (info.state_dim, info.action_dim)
+    info = default_card(name)  # the card: the one place the robot's facts are written down
+    assert robot.card == card_for(robot.config) == info and (robot.state_dim, robot.action_dim) == (
+        info.state_dim, info.action_dim)
     assert (robot.state_names, robot.action_names, robot.angle_indices) == (
         info.state_names, info.action_names, info.angle_indices)
+    assert (tuple(robot.action_low), tuple(robot.action_high), robot.dt) == (info.action_low, info.action_high, info.dt)
+    assert task in info.task_names
     assert len(robot.state_names) == robot.state_dim and len(robot.action_names) == robot.action_dim
     assert all(0 <= i < robot.state_dim for i in robot.angle_indices)
     assert robot.action_low.shape == robot.action_high.shape == (robot.action_dim,)

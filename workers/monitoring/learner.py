@@ -52,8 +52,8 @@ from orchestrator.client.blueprint import (
     trial_color,
 )
 from orchestrator.client.monitor import Monitor
+from robots.cards import card_for, robot_names
 from schemas.messages import LearnJob, Proposal
-from schemas.robots import ROBOTS
 
 log = logging.getLogger("gplab.monitor.learner")
 
@@ -96,7 +96,8 @@ def predicted_trajectory(predictions: dict[str, Any], state_dim: int | None = No
 
 def state_names_for(job: LearnJob, predictions: dict[str, Any], dims: int) -> list[str]:
     """Names of the predicted dimensions: from the predictions, the robot, or ``s0 ..``."""
-    names = predictions.get("state_names") or (ROBOTS[r].state_names if (r := job.spec.robot.name) in ROBOTS else [])
+    known = job.spec.robot.name in robot_names()
+    names = predictions.get("state_names") or (card_for(job.spec.robot).state_names if known else [])
     names = [str(n) for n in names]
     return names if len(names) == dims else [f"s{i}" for i in range(dims)]
 

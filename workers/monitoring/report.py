@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from robots.cards import default_card, robot_names
 from schemas.messages import ExperimentStatus, Proposal, TrialRecord
-from schemas.robots import ROBOTS
 from workers.monitoring.learner import BAND, predicted_trajectory
 from workers.recording import read_trial_mcap
 
@@ -185,7 +185,7 @@ def slices_figure(slices: dict[str, Any], names: Sequence[str] = (), acquisition
 
 
 def _state_names(robot: str) -> tuple[str, ...]:
-    return ROBOTS[robot].state_names if robot in ROBOTS else ()
+    return default_card(robot).state_names if robot in robot_names() else ()
 
 
 def latest_prediction(trials: Sequence[TrialRecord], proposals: Sequence[Proposal]

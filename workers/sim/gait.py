@@ -18,8 +18,9 @@ import numpy as np
 from pydantic import ValidationError
 
 from robots.base import Robot
-from robots.biped import Biped
-from robots.biped.gait import GAIT_BOUNDS, GAIT_PARAM_NAMES, GaitController
+from robots.biped.card import GAIT_BOUNDS, GAIT_PARAM_NAMES
+from robots.biped.gait import GaitController
+from robots.biped.robot import Biped
 from schemas.errors import SpecError
 from schemas.specs import GaitPolicySpec
 from workers.sim.policies import Policy, PolicyContext, register_policy

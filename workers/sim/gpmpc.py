@@ -8,7 +8,7 @@ over in the
 :class:`~workers.sim.policies.PolicyContext`. The factory checks them against the reference and the
 robot (:func:`workers.model_artifacts.model_from_bytes`; a bad artifact is a :class:`SpecError`, which
 fails the trial with the reason) and builds a :class:`~workers.algorithms.gpmpc.MPCController` on the
-robot's saturating cost (:mod:`workers.robot_models`, the same cost the learner uses) under the
+robot's saturating cost (from its card by :mod:`workers.robot_models`, the same cost the learner uses) under the
 spec's state constraints (the wall).
 
 Each :meth:`GPMPCPolicy.act` first conditions the GP on the transition the previous action caused
@@ -36,7 +36,7 @@ from workers.algorithms.features import feature_index, trig_augment
 from workers.algorithms.gpmpc import MPCController
 from workers.algorithms.lvgp import SparseGPDynamics, infer_latent
 from workers.model_artifacts import LatentLayout, model_from_bytes
-from workers.robot_models import planning_constraint, robot_model
+from workers.robot_models import model_problem, planning_constraint, saturating_cost
 from workers.sim.policies import PolicyContext, StepInfo
 
 DTYPE = torch.float64
@@ -161,11 +161,9 @@ def build_gpmpc_policy(spec: Any, robot: Robot, rng: np.random.Generator, contex
     want = robot.state_dim + extra + len(robot.angle_indices) + robot.action_dim
     if dynamics.input_dim != want:
         raise SpecError(f"the model takes {dynamics.input_dim} inputs; {robot.name} needs {want}")
-    try:
-        model = robot_model(robot.name, "gpmpc")
-    except KeyError as e:
-        raise SpecError(str(e.args[0])) from None
-    cost = model.cost(robot, spec.cost_width)
+    if (problem := model_problem(robot.card, robot.task_config.name, "gpmpc")) is not None:
+        raise SpecError(problem)
+    cost = saturating_cost(robot.card, robot.task_config.name, spec.cost_width)
     rows = planning_constraint(spec.constraints if spec.mode != "none" else [], robot.state_dim)
     latent, prior = None, None
     if spec.latent is not None and art.latent is not None:

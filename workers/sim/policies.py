@@ -214,12 +214,11 @@ class LinearPolicy:
 
 def _random_factory(spec: RandomPolicySpec, robot: Robot, rng: np.random.Generator, context: PolicyContext) -> Policy:
     policy: Policy = RandomPolicy(robot.action_low, robot.action_high, rng)
-    wall = getattr(robot.task, "wall_x", None)
-    if spec.wall_guard and wall is not None:
-        cfg = robot.config
-        # half the deceleration the force alone would give: a swinging pole pushes the cart as hard as the motor
-        policy = WallGuard(policy, float(wall), 0.5 * float(cfg.max_force) / float(cfg.cart_mass + cfg.pole_mass),
-                           float(cfg.max_force), robot.dt)
+    wall, at = robot.card.wall("wall_x"), robot.task_config.wall_x
+    if spec.wall_guard and wall is not None and at is not None:
+        card = robot.card
+        policy = WallGuard(policy, float(at), wall.decel, wall.force, card.dt, position=card.index(wall.state),
+                           rate=card.index(wall.rate))
     return policy
 
 
@@ -230,10 +229,12 @@ class WallGuard:
     Args:
         policy: The exploring policy.
         wall_x: Wall position (m); the cart lives on the origin's side of it.
-        decel: Braking deceleration assumed (m/s^2).
+        decel: Braking deceleration assumed (m/s^2; the card's wall gives it).
         force: Full force (N).
         dt: Control period (s): the guard acts once per step, so the cart may travel a step before it brakes.
         margin: Extra distance (m).
+        position: State index of the position the wall bounds (the card's wall state, the cart-pole's ``x``).
+        rate: State index of its rate (``x_dot``).
 
     A pole swinging hard can still push the cart into the wall: with the cart-pole's defaults (half the
     deceleration of the force alone, 0.15 m), 1 of 200 uniform random swing-up trials reached it, against
@@ -241,16 +242,17 @@ class WallGuard:
     """
 
     def __init__(self, policy: Policy, wall_x: float, decel: float, force: float, dt: float,
-                 margin: float = 0.15) -> None:
+                 margin: float = 0.15, position: int = 0, rate: int = 1) -> None:
         self.policy, self.wall_x, self.decel, self.force, self.dt, self.margin = (
             policy, wall_x, decel, force, dt, margin)
+        self.position, self.rate = position, rate
         self.side = -1.0 if wall_x < 0 else 1.0  # the wall's side of the origin
         self.engaged = 0  # steps the guard overrode the policy
 
     def act(self, state: np.ndarray, t: int) -> np.ndarray:
         u = self.policy.act(state, t)
-        gap = self.side * (self.wall_x - float(state[0]))  # distance left to the wall
-        toward = max(0.0, self.side * float(state[1]))  # speed towards it
+        gap = self.side * (self.wall_x - float(state[self.position]))  # distance left to the wall
+        toward = max(0.0, self.side * float(state[self.rate]))  # speed towards it
         if gap <= toward**2 / (2.0 * self.decel) + toward * self.dt + self.margin:
             self.engaged += 1
             return np.full_like(np.asarray(u, dtype=np.float64), -self.side * self.force)

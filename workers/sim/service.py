@@ -28,10 +28,10 @@ import workers.sim.gait  # noqa: F401  (registers the "gait" policy kind)
 from orchestrator.client.bus import Client
 from orchestrator.client.monitor import Monitor, normalize_url, safe_name
 from robots.base import Robot
+from robots.cards import card_for
 from schemas.errors import NotFoundError, SpecError
 from schemas.gpmpc import GPMPCPolicySpec, ModelRef
 from schemas.messages import Completion, Lease, RolloutJob, WorkerDescriptor
-from schemas.robots import robot_info
 from workers.monitoring.sim import TrialStream
 from workers.recording import write_trial_mcap
 from workers.runtime import (
@@ -147,7 +147,7 @@ def rollout_handler(worker_id: str, realtime: float = 0.0, monitor: Monitor | No
                 return failed(lease, f"model artifact: {e}", False)
         stream = TrialStream(monitor, job.experiment_id, job.trial_index) if monitor is not None else None
         if stream is not None and isinstance(job.trial.policy, GPMPCPolicySpec):
-            stream.set_limits(constraint_lines(job.trial.policy, robot_info(job.robot.name).state_names))
+            stream.set_limits(constraint_lines(job.trial.policy, card_for(job.robot).state_names))
         # the pacer goes last: the stream's arrays are copied before the worker sleeps
         hooks = chain(stream.on_step if stream is not None else None, pacer(realtime))
         try:

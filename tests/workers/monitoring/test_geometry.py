@@ -11,9 +11,10 @@ import rerun as rr
 
 from orchestrator.client.blueprint import ROBOT
 from orchestrator.client.monitor import Monitor, recording_files
-from robots.cartpole import CartPole
+from robots.cards import default_card
+from robots.cartpole.robot import CartPole
 from robots.registry import get_robot, robot_names
-from schemas.robots import ROBOTS, CartPoleConfig
+from schemas.robots import CartPoleConfig
 from schemas.specs import TaskConfig
 from tests.rrd import read_rows
 from workers.monitoring.geometry import GeomScene
@@ -119,4 +120,4 @@ def test_every_registered_robot_has_drawable_geometry(name: str) -> None:
     robot = cls(cls.config_type(), TaskConfig(name=cls.tasks[0]))
     scene = GeomScene(robot.model)
     assert scene.geoms and scene.dynamic
-    assert ROBOTS[name].state_names == tuple(robot.state_names)  # one list of facts, read by the layout
+    assert default_card(name).state_names == tuple(robot.state_names)  # one list of facts, read by the layout

@@ -9,7 +9,7 @@ import pytest
 
 from orchestrator.client.blueprint import LABEL, ROBOT, action_path, state_path, step_cost_path, trial_color
 from orchestrator.client.monitor import Monitor, recording_files
-from robots.cartpole import CartPole
+from robots.cartpole.robot import CartPole
 from schemas.messages import RolloutJob
 from schemas.robots import CartPoleConfig
 from schemas.specs import RandomPolicySpec, TaskConfig, TrialSpec

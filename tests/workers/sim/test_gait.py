@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 import workers.sim.gait as sim_gait
-from robots.biped import GAIT_BOUNDS, GAIT_PARAM_NAMES, REFERENCE_GAIT, Biped, GaitController
+from robots.biped.card import GAIT_BOUNDS, GAIT_PARAM_NAMES
+from robots.biped.gait import REFERENCE_GAIT, GaitController
+from robots.biped.robot import Biped
 from robots.biped.task import FALL_PENALTY, SURVIVAL_REWARD
-from robots.cartpole import CartPole
+from robots.cartpole.robot import CartPole
 from schemas.errors import SpecError
 from schemas.messages import RolloutJob
 from schemas.robots import BipedConfig, CartPoleConfig

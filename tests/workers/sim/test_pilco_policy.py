@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from robots.cartpole import CartPole
+from robots.cartpole.robot import CartPole
 from schemas.errors import SpecError
 from schemas.messages import RolloutJob
 from schemas.robots import CartPoleConfig

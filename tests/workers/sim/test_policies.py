@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from robots.cartpole import CartPole
+from robots.cartpole.robot import CartPole
 from schemas.errors import SpecError
 from schemas.robots import CartPoleConfig
 from schemas.specs import LinearPolicySpec, RandomPolicySpec, TaskConfig

@@ -18,8 +18,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from robots.base import Robot
 from schemas.messages import LearnJob, TrialRecord
+from schemas.robots import RobotCard
 from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
 from workers.algorithms.moment_matching import se_kernel
 from workers.learner.strategies.base import StrategyError, TrialData
@@ -107,7 +107,7 @@ def trajectories(job: LearnJob, trials: Sequence[TrialRecord], data: TrialData) 
     return xs, us
 
 
-def fit_dynamics(job: LearnJob, robot: Robot, usable: Sequence[TrialRecord], data: TrialData, config: GPTrainConfig,
+def fit_dynamics(job: LearnJob, robot: RobotCard, usable: Sequence[TrialRecord], data: TrialData, config: GPTrainConfig,
                  stream: str) -> tuple[GPDynamics, int]:
     """Fit the GP dynamics model on every usable trial of ``job``.
 
@@ -133,7 +133,7 @@ def fit_dynamics(job: LearnJob, robot: Robot, usable: Sequence[TrialRecord], dat
     return train_dynamics(inputs, targets, gen, config), len(xs)
 
 
-def input_names(robot: Robot) -> list[str]:
+def input_names(robot: RobotCard) -> list[str]:
     """Names of the GP inputs ``[non-angle states, sin/cos of each angle, actions]``."""
     angles = tuple(robot.angle_indices)
     names = [robot.state_names[j] for j in range(robot.state_dim) if j not in angles]
@@ -142,7 +142,7 @@ def input_names(robot: Robot) -> list[str]:
     return names + list(robot.action_names)
 
 
-def fit_diagnostics(dyn: GPDynamics, robot: Robot, n_trials: int) -> dict[str, float]:
+def fit_diagnostics(dyn: GPDynamics, robot: RobotCard, n_trials: int) -> dict[str, float]:
     """The fit's diagnostics for a proposal: hyperparameters, likelihoods, data size (finite values only)."""
     out = gp_diagnostics(dyn, input_names(robot), robot.state_names)
     out.update({"n_points": float(dyn.inputs.shape[0]), "n_trials_used": float(n_trials),

@@ -29,7 +29,7 @@ from typing import Any
 
 import torch
 
-from robots.registry import make_robot
+from robots.cards import card_for
 from schemas.gpmpc import GPMPCConfig, GPMPCPolicySpec
 from schemas.messages import LearnJob, Proposal
 from schemas.specs import TrialSpec
@@ -40,7 +40,7 @@ from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
 from workers.learner.strategies.observations import is_usable
 from workers.learner.strategies.seeding import random_first, stream_seed, trial_seeds
 from workers.model_artifacts import model_ref, model_to_bytes
-from workers.robot_models import ROBOT_MODELS, planning_constraint, robot_model, wall_constraints
+from workers.robot_models import initial, model_problem, planning_constraint, saturating_cost, wall_constraints
 
 DTYPE = torch.float64
 
@@ -55,12 +55,11 @@ class GPMPCStrategy(Strategy[GPMPCConfig]):
         """Random-action trials first, then one GP-MPC trial per learn job.
 
         Raises:
-            StrategyError: the robot has no entry in ``ROBOT_MODELS``, or trials have finished and
+            StrategyError: the robot's task has no start and cost on its card, or trials have finished and
                 ``data`` is ``None``.
         """
-        if job.spec.robot.name not in ROBOT_MODELS:
-            raise StrategyError(f"gpmpc knows no model of robot {job.spec.robot.name!r}; "
-                                f"known: {sorted(ROBOT_MODELS)}")
+        if (problem := model_problem(card_for(job.spec.robot), job.spec.task.name, "gpmpc")) is not None:
+            raise StrategyError(problem)
         usable = [t for t in job.trials if is_usable(t)]  # a trial that hit the wall is data too
         if job.iteration == 0 or not usable:
             return random_first(job, config.initial_random_trials, usable, "gpmpc")
@@ -71,23 +70,23 @@ class GPMPCStrategy(Strategy[GPMPCConfig]):
     def _learn(self, job: LearnJob, config: GPMPCConfig, usable: list[Any], data: TrialData) -> Proposal:
         t0 = time.perf_counter()
         it = job.iteration
-        robot = make_robot(job.spec.robot, job.spec.task)
+        robot = card_for(job.spec.robot)
         gp_config = GPTrainConfig(iterations=config.gp_iters, restarts=config.gp_restarts,
                                   sparse_threshold=config.sparse_points, n_inducing=config.sparse_points)
         dyn, n_trials = fit_dynamics(job, robot, usable, data, gp_config, "gpmpc.gp")
         t_gp = time.perf_counter()
         blob = model_to_bytes(dyn, robot.state_dim, robot.angle_indices)
         width = config.cost_width if config.cost_width is not None else job.spec.task.cost_width
-        constraints = [*config.constraints, *wall_constraints(job.spec.task)]
-        model = robot_model(robot.name, "gpmpc")
-        m0, s0 = model.initial(robot)
-        cost = model.cost(robot, width)
+        constraints = [*config.constraints, *wall_constraints(robot, job.spec.task)]
+        m0, s0 = initial(robot, job.spec.task.name)
+        cost = saturating_cost(robot, job.spec.task.name, width)
         low = torch.as_tensor(robot.action_low, dtype=DTYPE)
         high = torch.as_tensor(robot.action_high, dtype=DTYPE)
         rows = planning_constraint(constraints if config.constraint_mode != "none" else [], robot.state_dim)
         guide = None
         if config.guide_iters > 0:
-            guide = whole_trial_plan(job, config, dyn, robot.angle_indices, cost, robot.steps, low, high, rows, m0, s0)
+            steps = job.spec.task.steps(robot.dt)
+            guide = whole_trial_plan(job, config, dyn, robot.angle_indices, cost, steps, low, high, rows, m0, s0)
         spec = GPMPCPolicySpec(model=model_ref(blob, it), horizon=config.horizon, mode=config.constraint_mode,
                                delta=config.delta, constraints=constraints, cost_width=width,
                                max_iters=config.max_iters, condition_every=config.condition_every,

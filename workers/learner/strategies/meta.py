@@ -35,10 +35,10 @@ from typing import Any
 
 import torch
 
-from robots.base import Robot
-from robots.registry import make_robot
+from robots.cards import card_for
 from schemas.gpmpc import GPMPCPolicySpec, LatentPrior, MetaGPMPCConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
+from schemas.robots import RobotCard
 from schemas.specs import RandomPolicySpec, TrialSpec
 from workers.algorithms.gp_dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
 from workers.algorithms.gpmpc import lift_constraint, lift_cost, solve_mpc
@@ -49,7 +49,7 @@ from workers.learner.strategies.gpmpc import plan_report, whole_trial_plan
 from workers.learner.strategies.observations import is_usable
 from workers.learner.strategies.seeding import stream_seed, trial_seeds
 from workers.model_artifacts import LatentLayout, bundle_to_bytes, model_from_bytes, model_ref
-from workers.robot_models import ROBOT_MODELS, planning_constraint, robot_model, wall_constraints
+from workers.robot_models import initial, model_problem, planning_constraint, saturating_cost, wall_constraints
 
 DTYPE = torch.float64
 Tensor = torch.Tensor
@@ -73,7 +73,7 @@ def variant_label(spec: Any, p: int) -> str:
 class Configs:
     """The experiment's configurations: robots, usable trials and whether each is solved."""
 
-    robots: tuple[Robot, ...]
+    robots: tuple[RobotCard, ...]
     trials: tuple[tuple[TrialRecord, ...], ...]
     solved: tuple[bool, ...]
     labels: tuple[str, ...]
@@ -82,14 +82,14 @@ class Configs:
     def of(cls, job: LearnJob) -> Configs:
         spec = job.spec
         n = len(spec.robot_variants) if spec.robot_variants else 1
-        robots = tuple(make_robot(spec.robot_for(p if spec.robot_variants else None), spec.task) for p in range(n))
+        robots = tuple(card_for(spec.robot_for(p if spec.robot_variants else None)) for p in range(n))
         usable = [t for t in job.trials if is_usable(t)]
         trials = tuple(tuple(t for t in usable if variant_of(t) == p) for p in range(n))
         solved = tuple(any(t.result is not None and t.result.success for t in ts) for ts in trials)
         return cls(robots, trials, solved, tuple(variant_label(spec, p) for p in range(n)))
 
 
-def _data(job: LearnJob, trials: Sequence[TrialRecord], robot: Robot, data: TrialData) -> tuple[Tensor, Tensor]:
+def _data(job: LearnJob, trials: Sequence[TrialRecord], robot: RobotCard, data: TrialData) -> tuple[Tensor, Tensor]:
     xs, us = trajectories(job, trials, data)
     if not xs:
         d = robot.state_dim + len(robot.angle_indices) + robot.action_dim
@@ -109,9 +109,8 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
         Raises:
             StrategyError: the robot has no model entry, or there is data to learn from and no accessor.
         """
-        if job.spec.robot.name not in ROBOT_MODELS:
-            raise StrategyError(f"gpmpc_meta knows no model of robot {job.spec.robot.name!r}; "
-                                f"known: {sorted(ROBOT_MODELS)}")
+        if (problem := model_problem(card_for(job.spec.robot), job.spec.task.name, "gpmpc_meta")) is not None:
+            raise StrategyError(problem)
         cfg = Configs.of(job)
         todo = [p for p, done in enumerate(cfg.solved) if not (config.stop_when_solved and done)]
         if not todo or job.remaining_trials == 0:
@@ -173,7 +172,7 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
         blob = bundle_to_bytes(models, robot0.state_dim, robot0.angle_indices, layout)
         ref = model_ref(blob, job.iteration)
         width = config.cost_width if config.cost_width is not None else job.spec.task.cost_width
-        constraints = [*config.constraints, *wall_constraints(job.spec.task)]
+        constraints = [*config.constraints, *wall_constraints(robot0, job.spec.task)]
         seeds = trial_seeds(job.spec.seed, job.iteration, len(todo))
         trials, first = [], None
         for p, seed in zip(todo, seeds, strict=True):
@@ -217,7 +216,7 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
     def _meta_model(self, job: LearnJob, config: MetaGPMPCConfig, sets: list[tuple[Tensor, Tensor]],
                     data: TrialData, base: Any, todo: list[int]
                     ) -> tuple[SparseGPDynamics, tuple[Tensor, Tensor], LatentLayout, dict[str, float]]:
-        robot = make_robot(job.spec.robot, job.spec.task)
+        robot = card_for(job.spec.robot)
         insert_at = robot.state_dim - len(robot.angle_indices)
         gen = torch.Generator().manual_seed(stream_seed(job.spec.seed, job.iteration, "meta.lvgp"))
         extra: dict[str, float] = {}
@@ -256,12 +255,11 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
         return fit.dynamics, (fit.latent_mean, fit.latent_var), LatentLayout(
             config.latent_dim, insert_at, fit.latent_mean, fit.latent_var), extra
 
-    def _plan(self, job: LearnJob, config: MetaGPMPCConfig, robot: Robot, dyn: Any, prior: LatentPrior | None,
+    def _plan(self, job: LearnJob, config: MetaGPMPCConfig, robot: RobotCard, dyn: Any, prior: LatentPrior | None,
               width: float, constraints: list[Any]) -> tuple[Any, Any]:
         """The guide (whole-trial plan) and the first receding-horizon plan of one configuration."""
-        model = robot_model(robot.name, "gpmpc")
-        m0, s0 = model.initial(robot)
-        cost = model.cost(robot, width)
+        m0, s0 = initial(robot, job.spec.task.name)
+        cost = saturating_cost(robot, job.spec.task.name, width)
         rows = planning_constraint(constraints if config.constraint_mode != "none" else [], robot.state_dim)
         if prior is not None:
             lm, lv = torch.tensor(prior.mean, dtype=DTYPE), torch.tensor(prior.var, dtype=DTYPE)
@@ -274,7 +272,7 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
         guide = None
         if config.guide_iters > 0:
             guide = whole_trial_plan(job, config, dyn, robot.angle_indices, cost,  # type: ignore[arg-type]
-                                     robot.steps, low, high, rows, m0, s0)
+                                     job.spec.task.steps(robot.dt), low, high, rows, m0, s0)
         warm = None if guide is None else guide.controls[: config.horizon]
         plan = solve_mpc(m0, s0, dyn, robot.angle_indices, cost, config.horizon, low, high, rows,
                          config.constraint_mode, config.delta, warm_start=warm, max_iters=config.max_iters)

@@ -20,8 +20,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from robots.cards import card_for
 from schemas.messages import TrialRecord
-from schemas.robots import robot_info
 from schemas.specs import GAIT_PARAMS, ExperimentSpec, GaitPolicySpec, LinearPolicySpec, TrialSpec
 from workers.learner.strategies.base import StrategyError
 from workers.learner.strategies.seeding import trial_seeds
@@ -50,8 +50,8 @@ class PolicyLayout:
 
 def policy_layout(spec: ExperimentSpec) -> PolicyLayout:
     """The layout of the spec's policy: ``spec.algorithm.policy`` (default ``"linear"``) on the spec's
-    robot (dimensions from :func:`schemas.robots.robot_info`)."""
-    info = robot_info(spec.robot.name)
+    robot (dimensions from its card, :func:`robots.cards.card_for`)."""
+    info = card_for(spec.robot)
     kind: Literal["linear", "gait"] = "gait" if getattr(spec.algorithm, "policy", "linear") == "gait" else "linear"
     return PolicyLayout(kind, info.action_dim, info.state_dim)
 

@@ -19,8 +19,8 @@ Iteration 0 proposes ``initial_random_trials`` random-action rollouts. Every lat
    predicted state trajectory (mean and covariance per step) so that the real rollout can be held
    against it.
 
-The robot-specific pieces (initial state distribution, cost) sit in
-:data:`workers.robot_models.ROBOT_MODELS`, one entry per robot name. Randomness comes only from
+The robot-specific pieces (initial state distribution, cost) come from the robot's card through
+:mod:`workers.robot_models`. Randomness comes only from
 generators seeded from ``(spec.seed, iteration)``: the same job always gets the same proposal (on the
 same thread count).
 """
@@ -34,10 +34,10 @@ from typing import Any
 
 import torch
 
-from robots.base import Robot
-from robots.registry import make_robot
+from robots.cards import card_for
 from schemas.algorithms import PilcoConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
+from schemas.robots import RobotCard
 from schemas.specs import PilcoPolicySpec, TrialSpec
 from workers.algorithms.gp_dynamics import GPTrainConfig
 from workers.algorithms.pilco import PolicyOptResult, fresh_starts, optimise_policy
@@ -46,7 +46,7 @@ from workers.learner.strategies.base import Strategy, StrategyError, TrialData
 from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
 from workers.learner.strategies.observations import is_usable
 from workers.learner.strategies.seeding import random_first, stream_seed, trial_seeds
-from workers.robot_models import ROBOT_MODELS, robot_model, task_cost
+from workers.robot_models import initial, model_problem, task_cost
 
 DTYPE = torch.float64
 Tensor = torch.Tensor
@@ -101,12 +101,11 @@ class PilcoStrategy(Strategy[PilcoConfig]):
             The proposal: random-action trials, or one trial with the optimised policy.
 
         Raises:
-            StrategyError: The robot has no entry in :data:`ROBOT_MODELS`, or trials have finished and
+            StrategyError: The robot's task has no start and cost on its card, or trials have finished and
                 ``data`` is ``None``.
         """
-        if job.spec.robot.name not in ROBOT_MODELS:
-            raise StrategyError(f"pilco knows no model of robot {job.spec.robot.name!r}; "
-                                f"known: {sorted(ROBOT_MODELS)}")
+        if (problem := model_problem(card_for(job.spec.robot), job.spec.task.name, "pilco")) is not None:
+            raise StrategyError(problem)
         usable = [t for t in job.trials if is_usable(t)]
         if job.iteration == 0 or not usable:
             return random_first(job, config.initial_random_trials, usable, "pilco")
@@ -117,16 +116,16 @@ class PilcoStrategy(Strategy[PilcoConfig]):
     def _learn(self, job: LearnJob, config: PilcoConfig, usable: list[TrialRecord], data: TrialData) -> Proposal:
         t0 = time.perf_counter()
         seed, it = job.spec.seed, job.iteration
-        robot = make_robot(job.spec.robot, job.spec.task)
+        robot = card_for(job.spec.robot)
         gp_config = GPTrainConfig(iterations=config.gp_iters, restarts=config.gp_restarts,
                                   optimizer=config.gp_optimizer, sparse_threshold=config.sparse_threshold,
                                   inducing_iters=config.inducing_iters)
         dyn, n_trials = fit_dynamics(job, robot, usable, data, gp_config, "pilco.gp")
         t_gp = time.perf_counter()
 
-        m0, s0 = robot_model(robot.name, "pilco").initial(robot)
+        m0, s0 = initial(robot, job.spec.task.name)
         width = config.cost_width if config.cost_width is not None else job.spec.task.cost_width
-        cost = task_cost(robot, width, wall_penalty=WALL_PENALTY)
+        cost = task_cost(robot, job.spec.task, width, wall_penalty=WALL_PENALTY)
         dt = robot.dt
         horizon = max(1, round((config.horizon_s if config.horizon_s is not None else job.spec.task.duration_s) / dt))
         policy, warm = self._initial_policy(job, config, robot, m0, s0)
@@ -175,7 +174,7 @@ class PilcoStrategy(Strategy[PilcoConfig]):
             predictions=prediction_report(result, dt, robot.state_names),
         )
 
-    def _initial_policy(self, job: LearnJob, config: PilcoConfig, robot: Robot, m0: Tensor,
+    def _initial_policy(self, job: LearnJob, config: PilcoConfig, robot: RobotCard, m0: Tensor,
                         s0: Tensor) -> tuple[Policy, bool]:
         """The previous PILCO policy when it fits the config and robot, else a fresh one (and which)."""
         u_max = torch.as_tensor(robot.action_high, dtype=DTYPE)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from robots.biped import GAIT_BOUNDS
+from robots.biped.card import GAIT_BOUNDS
 from schemas.algorithms import BOConfig
 from schemas.specs import GAIT_PARAMS, ExperimentSpec, GaitPolicySpec, LinearPolicySpec, load_spec
 from workers.learner.strategies import (

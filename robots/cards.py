@@ -1,0 +1,184 @@
+"""The robot cards by name: which robots the lab has, their facts, and the robot checks of a spec.
+
+Where it sits: below everything that needs a robot's facts without simulating it (the orchestrator's submit
+path, the SDK and CLI before they send a spec, the launcher, the learner's strategies, the blueprint) and
+above :mod:`schemas`. Each robot is a :class:`RobotEntry`: its name, its config model, the function that
+builds its :class:`~schemas.robots.RobotCard` from a config (``robots/<name>/card.py``) and where its
+simulation class lives (a ``module:Class`` string, imported only by :mod:`robots.registry`). This module and
+the card modules import no MuJoCo, torch or Gymnasium.
+
+:func:`check_spec` refuses a spec that does not fit its robot's card, one line per bad field: an unknown
+robot, a task the robot lacks, a wall on a robot without a track, search bounds that do not match the
+policy layout (``S * U`` gains, or the gait's 8 parameters), constraint rows of the wrong length.
+:func:`spec_from_data`, :func:`parse_spec` and :func:`load_spec` are :mod:`schemas.specs`' loaders followed
+by that check: what the examples, the tests and the clients load specs with.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from robots.arm.card import card as arm_card
+from robots.biped.card import card as biped_card
+from robots.cartpole.card import card as cartpole_card
+from schemas import specs
+from schemas.algorithms import BOConfig, RandomSearchConfig
+from schemas.base import Model
+from schemas.errors import SpecError
+from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
+from schemas.robots import ArmConfig, BipedConfig, CartPoleConfig, RobotCard
+from schemas.specs import ExperimentSpec
+
+
+@dataclass(frozen=True)
+class RobotEntry:
+    """One robot of the lab.
+
+    Attributes:
+        name: The robot's name, equal to its config's ``name``.
+        config_type: Its pydantic config model (the defaults give a valid robot).
+        card: ``card(config) -> RobotCard``.
+        robot: Where its simulation class lives, ``"package.module:Class"`` (a :class:`robots.base.Robot`).
+    """
+
+    name: str
+    config_type: type[Model]
+    card: Callable[[Any], RobotCard]
+    robot: str
+
+
+_ENTRIES: dict[str, RobotEntry] = {e.name: e for e in (
+    RobotEntry("cartpole", CartPoleConfig, cartpole_card, "robots.cartpole.robot:CartPole"),
+    RobotEntry("arm", ArmConfig, arm_card, "robots.arm.robot:Arm"),
+    RobotEntry("biped", BipedConfig, biped_card, "robots.biped.robot:Biped"),
+)}
+
+
+def register_card(entry: RobotEntry, *, replace: bool = False) -> RobotEntry:
+    """Add a robot (a lab's own, a test's toy) under ``entry.name``.
+
+    Raises:
+        ValueError: the name is taken and ``replace`` is false.
+    """
+    if entry.name in _ENTRIES and not replace and _ENTRIES[entry.name] != entry:
+        raise ValueError(f"a robot named {entry.name!r} is already registered")
+    _ENTRIES[entry.name] = entry
+    return entry
+
+
+def unregister_card(name: str) -> None:
+    """Remove robot ``name`` (a test's toy, a plug-in being unloaded); no error when there is none."""
+    _ENTRIES.pop(name, None)
+
+
+def robot_names() -> tuple[str, ...]:
+    """Names of every robot with a card, sorted."""
+    return tuple(sorted(_ENTRIES))
+
+
+def entry(name: str) -> RobotEntry:
+    """The entry of robot ``name``.
+
+    Raises:
+        KeyError: with the known names, if there is no such robot.
+    """
+    try:
+        return _ENTRIES[name]
+    except KeyError:
+        raise KeyError(f"unknown robot {name!r}; expected one of {robot_names()}") from None
+
+
+def robot_config(config: Any) -> Any:
+    """``config`` as its robot's own config model (a :class:`~schemas.robots.CustomRobotConfig` of a lab's robot
+    is validated into that robot's model; a built-in config is returned as it is).
+
+    Raises:
+        KeyError: unknown robot. ValidationError: the parameters are not a valid config of the robot.
+    """
+    e = entry(config.name)
+    return config if isinstance(config, e.config_type) else e.config_type.model_validate(config.model_dump())
+
+
+def card_for(config: Any) -> RobotCard:
+    """The card of the robot ``config`` configures (its ``name`` picks the robot)."""
+    return entry(config.name).card(robot_config(config))
+
+
+def default_card(name: str) -> RobotCard:
+    """The card of robot ``name`` with its config's defaults (the facts no parameter changes: names, tasks)."""
+    e = entry(name)
+    return e.card(e.config_type())
+
+
+# ---------------------------------------------------------------------------------------- spec checks
+
+
+def spec_problems(spec: ExperimentSpec) -> list[str]:
+    """What in ``spec`` does not fit its robot's card, one ``field: message`` line per problem (none: it fits)."""
+    name = spec.robot.name
+    if name not in _ENTRIES:
+        return [f"robot.name: unknown robot {name!r}; expected one of {robot_names()}"]
+    try:
+        card = card_for(spec.robot)
+    except ValidationError as e:
+        return [f"robot.{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" for err in e.errors()]
+    out: list[str] = []
+    if spec.task.name not in card.task_names:
+        out.append(f"task.name: task {spec.task.name!r} is not available on {name}; expected one of {card.task_names}")
+    if spec.task.wall_x is not None and card.wall("wall_x") is None:
+        tracks = [n for n in robot_names() if default_card(n).wall("wall_x") is not None]
+        out.append(f"task.wall_x: a wall on a track (robots with one: {', '.join(tracks)}); {name} has no track")
+    alg = spec.algorithm
+    if isinstance(alg, RandomSearchConfig | BOConfig):
+        layout = card.policy(alg.policy)
+        if layout is None:
+            having = [n for n in robot_names() if default_card(n).policy(alg.policy) is not None]
+            out.append(f"algorithm.policy: {alg.policy!r} needs the {' or the '.join(having)}, not {name}")
+        else:
+            want = len(layout.params) if layout.params else card.state_dim * card.action_dim
+            if len(alg.bounds) != want:
+                what = f"the {layout.kind} controller has" if layout.params else f"a linear policy on {name} has"
+                out.append(f"algorithm.bounds: algorithm.bounds has {len(alg.bounds)} entries; {what} {want} "
+                           "parameters")
+    if isinstance(alg, GPMPCConfig | MetaGPMPCConfig):
+        for i, c in enumerate(alg.constraints):
+            if len(c.coeffs) != card.state_dim:
+                out.append(f"algorithm.constraints[{i}].coeffs: algorithm.constraints[{i}].coeffs has "
+                           f"{len(c.coeffs)} entries; the state of {name} has {card.state_dim} "
+                           f"({', '.join(card.state_names)})")
+    return out
+
+
+def check_spec(spec: ExperimentSpec) -> ExperimentSpec:
+    """Refuse ``spec`` unless it fits its robot's card (see :func:`spec_problems`).
+
+    Returns:
+        ``spec``, unchanged.
+
+    Raises:
+        SpecError: ``invalid experiment spec:`` and one line per problem.
+    """
+    problems = spec_problems(spec)
+    if problems:
+        raise SpecError("invalid experiment spec:\n" + "\n".join(problems))
+    return spec
+
+
+def spec_from_data(data: Any) -> ExperimentSpec:
+    """:func:`schemas.specs.spec_from_data`, then :func:`check_spec`."""
+    return check_spec(specs.spec_from_data(data))
+
+
+def parse_spec(text: str | bytes) -> ExperimentSpec:
+    """:func:`schemas.specs.parse_spec` (YAML or JSON text), then :func:`check_spec`."""
+    return check_spec(specs.parse_spec(text))
+
+
+def load_spec(path: str | Path) -> ExperimentSpec:
+    """:func:`schemas.specs.load_spec` (a YAML or JSON file), then :func:`check_spec`."""
+    return check_spec(specs.load_spec(path))
