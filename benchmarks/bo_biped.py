@@ -67,8 +67,9 @@ from harness import Platform  # noqa: E402
 
 from orchestrator.client.sdk import Experiment  # noqa: E402
 from robots.biped.task import SUCCESS_DISTANCE, fallen  # noqa: E402
+from robots.cards import load_spec, spec_from_data  # noqa: E402
 from schemas.messages import RolloutJob, TrialRecord  # noqa: E402
-from schemas.specs import GAIT_PARAMS, ExperimentSpec, GaitPolicySpec, TrialSpec, load_spec, spec_from_data  # noqa: E402
+from schemas.specs import GAIT_PARAMS, ExperimentSpec, GaitPolicySpec, TrialSpec  # noqa: E402
 from workers.learner.strategies.observations import best_candidate, collect_observations  # noqa: E402
 from workers.recording import read_trial_mcap  # noqa: E402
 

@@ -49,10 +49,10 @@ from harness import free_port  # noqa: E402
 
 from orchestrator.client.bus import Client  # noqa: E402
 from orchestrator.client.sdk import Lab  # noqa: E402
+from robots.cards import spec_from_data  # noqa: E402
 from schemas import keys  # noqa: E402
 from schemas.endpoints import parse  # noqa: E402
 from schemas.messages import ProgressEvent  # noqa: E402
-from schemas.specs import spec_from_data  # noqa: E402
 
 FAULTS = {"kill_worker": 3, "kill_learner": 1, "kill_orchestrator": 1, "stop_worker": 3, "disk_full": 1}
 

@@ -39,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 from harness import connect, free_port  # noqa: E402
 
 from orchestrator.client.bus import call, open_client  # noqa: E402
+from robots.cards import spec_from_data  # noqa: E402
 from schemas import keys  # noqa: E402
 from schemas.endpoints import COMPLETE, LEASE  # noqa: E402
 from schemas.messages import (  # noqa: E402
@@ -51,7 +52,7 @@ from schemas.messages import (  # noqa: E402
     TrialResult,
     WorkerDescriptor,
 )
-from schemas.specs import RandomPolicySpec, TrialSpec, spec_from_data  # noqa: E402
+from schemas.specs import RandomPolicySpec, TrialSpec  # noqa: E402
 
 LAB = keys.DEFAULT_LAB
 

@@ -40,7 +40,8 @@ sys.path.insert(0, str(ROOT))
 
 from harness import Platform  # noqa: E402
 
-from schemas.specs import ExperimentSpec, spec_from_data  # noqa: E402
+from robots.cards import spec_from_data  # noqa: E402
+from schemas.specs import ExperimentSpec  # noqa: E402
 from workers.recording import read_trial_mcap  # noqa: E402
 
 TRAIN = [(m, l) for m in (0.4, 0.6, 0.8) for l in (0.6, 0.8)]

@@ -40,7 +40,8 @@ sys.path.insert(0, str(ROOT))
 
 from pilco_common import add_arguments, overrides, run_seeds, write_results  # noqa: E402
 
-from schemas.specs import ExperimentSpec, load_spec  # noqa: E402
+from robots.cards import load_spec  # noqa: E402
+from schemas.specs import ExperimentSpec  # noqa: E402
 
 SPEC_FILE = ROOT / "examples" / "arm-pilco-reach.yaml"
 TRIAL_LIMIT = 8

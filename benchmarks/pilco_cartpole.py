@@ -37,7 +37,8 @@ sys.path.insert(0, str(ROOT))
 
 from pilco_common import EVAL_NEEDED, EVAL_STARTS, add_arguments, overrides, run_seeds, write_results  # noqa: E402
 
-from schemas.specs import ExperimentSpec, spec_from_data  # noqa: E402
+from robots.cards import spec_from_data  # noqa: E402
+from schemas.specs import ExperimentSpec  # noqa: E402
 
 INTERACTION_LIMIT_S = 30.0
 TARGETS = {"seeds_solved_within_30s": "all (100 %)", "median_interaction_to_solved_s": 15.0,

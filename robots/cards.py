@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import yaml
 from pydantic import ValidationError
 
 from robots.arm.card import card as arm_card
@@ -169,16 +170,40 @@ def check_spec(spec: ExperimentSpec) -> ExperimentSpec:
     return spec
 
 
+def _unknown_robot(read: Callable[[], Any]) -> str | None:
+    """The unknown-robot line of a spec the schemas refused (its robot name is not one with a card), if any."""
+    try:
+        data = read()
+    except Exception:  # noqa: BLE001 - the schemas' refusal already says what is wrong with the text
+        return None
+    robot = data.get("robot") if isinstance(data, dict) else None
+    name = robot.get("name") if isinstance(robot, dict) else None
+    if isinstance(name, str) and name not in _ENTRIES:
+        return f"robot.name: unknown robot {name!r}; expected one of {robot_names()}"
+    return None
+
+
+def _checked(load: Callable[[], ExperimentSpec], read: Callable[[], Any]) -> ExperimentSpec:
+    try:
+        spec = load()
+    except SpecError as e:
+        line = _unknown_robot(read)
+        if line is None:
+            raise
+        raise SpecError(f"{e}\n{line}") from None
+    return check_spec(spec)
+
+
 def spec_from_data(data: Any) -> ExperimentSpec:
-    """:func:`schemas.specs.spec_from_data`, then :func:`check_spec`."""
-    return check_spec(specs.spec_from_data(data))
+    """:func:`schemas.specs.spec_from_data`, then :func:`check_spec` (an unknown robot is named either way)."""
+    return _checked(lambda: specs.spec_from_data(data), lambda: data)
 
 
 def parse_spec(text: str | bytes) -> ExperimentSpec:
     """:func:`schemas.specs.parse_spec` (YAML or JSON text), then :func:`check_spec`."""
-    return check_spec(specs.parse_spec(text))
+    return _checked(lambda: specs.parse_spec(text), lambda: yaml.safe_load(text))
 
 
 def load_spec(path: str | Path) -> ExperimentSpec:
     """:func:`schemas.specs.load_spec` (a YAML or JSON file), then :func:`check_spec`."""
-    return check_spec(specs.load_spec(path))
+    return _checked(lambda: specs.load_spec(path), lambda: yaml.safe_load(Path(path).read_text(encoding="utf-8")))

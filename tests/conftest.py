@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from schemas.specs import ExperimentSpec, spec_from_data
+from robots.cards import spec_from_data
+from schemas.specs import ExperimentSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -15,6 +15,7 @@ import zenoh
 from hypothesis import strategies as st
 
 from orchestrator.client.bus import call, query
+from robots.cards import spec_from_data
 from schemas import keys
 from schemas.endpoints import COMPLETE, ENDPOINTS, LEASE, STATUS, SUBMIT
 from schemas.errors import GplabError, SpecError, UnavailableError
@@ -29,7 +30,7 @@ from schemas.messages import (
     TrialResult,
     WorkerDescriptor,
 )
-from schemas.specs import RandomPolicySpec, TrialSpec, spec_from_data
+from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.fuzzing.payloads import Payload, mutated, spec_docs
 
 #: The refusal codes a bad request may get: anything else is a failure of the promise.

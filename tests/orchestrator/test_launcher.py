@@ -8,7 +8,7 @@ import pytest
 
 from orchestrator.cli import main
 from orchestrator.launcher import Processes, demo_robots, parse_robots
-from schemas.specs import load_spec
+from robots.cards import load_spec
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 

@@ -12,9 +12,10 @@ import pytest
 from robots.arm.model import arm_mjcf
 from robots.arm.robot import Arm
 from robots.arm.task import INITIAL_STD, SUCCESS_RADIUS, hand_position, inverse_kinematics
+from robots.cards import load_spec
 from schemas.algorithms import PilcoConfig
 from schemas.robots import ArmConfig
-from schemas.specs import TaskConfig, load_spec
+from schemas.specs import TaskConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 

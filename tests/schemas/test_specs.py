@@ -7,10 +7,11 @@ from pathlib import Path
 
 import pytest
 
+from robots.cards import load_spec, parse_spec  # the spec loaders with the robot-card checks
 from schemas import keys
 from schemas.errors import SpecError, StaleLeaseError, error_from_code
 from schemas.messages import Completion, Lease, LeaseReply, RolloutJob
-from schemas.specs import ExperimentSpec, LinearPolicySpec, TrialSpec, dump_spec, load_spec, parse_spec
+from schemas.specs import ExperimentSpec, LinearPolicySpec, TrialSpec, dump_spec
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = sorted((ROOT / "examples").glob("*.yaml"))

@@ -25,10 +25,11 @@ from hypothesis import strategies as st
 from orchestrator.client.bus import Client, wait_ready
 from orchestrator.server.daemon import Orchestrator
 from orchestrator.server.limits import Limits
+from robots.cards import parse_spec, spec_from_data
 from schemas.endpoints import ENDPOINTS, SUBMIT
 from schemas.errors import SpecError
 from schemas.messages import SubmitRequest, TrialResult
-from schemas.specs import ExperimentSpec, parse_spec, spec_from_data
+from schemas.specs import ExperimentSpec
 from tests.conftest import free_port
 from tests.fuzzing import (
     Answer,

@@ -177,7 +177,7 @@ def test_a_wall_on_the_right_and_no_wall() -> None:
 
 
 def test_the_wall_is_refused_off_the_cartpole_and_at_the_origin() -> None:
-    from schemas.specs import spec_from_data
+    from robots.cards import spec_from_data
     from tests.conftest import make_spec
 
     with pytest.raises(SpecError, match=r"at least 0\.05 m"):

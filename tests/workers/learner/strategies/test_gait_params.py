@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 
 from robots.biped.card import GAIT_BOUNDS
+from robots.cards import load_spec
 from schemas.algorithms import BOConfig
-from schemas.specs import GAIT_PARAMS, ExperimentSpec, GaitPolicySpec, LinearPolicySpec, load_spec
+from schemas.specs import GAIT_PARAMS, ExperimentSpec, GaitPolicySpec, LinearPolicySpec
 from workers.learner.strategies import (
     PolicyLayout,
     collect_observations,
