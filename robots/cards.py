@@ -174,7 +174,7 @@ def _unknown_robot(read: Callable[[], Any]) -> str | None:
     """The unknown-robot line of a spec the schemas refused (its robot name is not one with a card), if any."""
     try:
         data = read()
-    except Exception:  # noqa: BLE001 - the schemas' refusal already says what is wrong with the text
+    except Exception:
         return None
     robot = data.get("robot") if isinstance(data, dict) else None
     name = robot.get("name") if isinstance(robot, dict) else None

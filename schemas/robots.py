@@ -95,16 +95,13 @@ BUILTIN_ROBOTS = ("cartpole", "arm", "biped")
 
 
 class CustomRobotConfig(Model):
-    """A robot the contract does not know by name (a lab's own robot, a test's toy): its name, the three
-    parameters every robot has, and its own parameters as extra fields (finite numbers or lists of them).
-    The robot's card (:mod:`robots.cards`) validates the parameters with the robot's own config model."""
+    """A robot the contract does not know by name (a lab's own robot, a test's toy): its name and its parameters
+    as extra fields (finite numbers or lists of them), none filled in here. The robot's card (:mod:`robots.cards`)
+    validates them with the robot's own config model, which has the defaults (and the control period)."""
 
     model_config = ConfigDict(extra="allow", validate_assignment=True, protected_namespaces=(), allow_inf_nan=False)
 
     name: str = Field(min_length=1, max_length=64, pattern=r"^[a-z][a-z0-9_]*$")
-    dt: float = Field(0.1, gt=0.001, le=1.0, description="control period, s")
-    substeps: int = Field(10, ge=1, le=1000, description="physics steps per control step")
-    noise_std: float = Field(0.0, ge=0, le=1.0, description="measurement noise std per state dim")
 
     @model_validator(mode="after")
     def _numbers(self) -> CustomRobotConfig:

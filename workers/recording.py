@@ -86,8 +86,8 @@ def metadata_for_job(job: RolloutJob) -> TrialMetadata:
         robot=job.robot,
         task=job.task,
         trial=job.trial,
-        dt=job.robot.dt,
-        steps=job.task.steps(job.robot.dt),
+        dt=robot.dt,
+        steps=job.task.steps(robot.dt),
         state_names=list(robot.state_names),
         action_names=list(robot.action_names),
     )

@@ -257,7 +257,7 @@ def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal, table: Dia
         pred = proposal.predictions
         traj = predicted_trajectory(pred)
         names = state_names_for(job, pred, traj[0].shape[1]) if traj is not None else []
-        dt = float(pred.get("dt") or job.spec.robot.dt)
+        dt = float(pred.get("dt") or card_for(job.spec.robot).dt)
         slices = pred.get("slices") if isinstance(pred.get("slices"), dict) else None
         latents = latent_embeddings(pred["latents"]) if isinstance(pred.get("latents"), dict) else None
         for key, value in (("expected_cost_before", proposal.expected_cost_before),

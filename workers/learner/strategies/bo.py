@@ -70,6 +70,7 @@ from typing import Any
 
 import torch
 
+from robots.cards import card_for
 from schemas.algorithms import BOConfig
 from schemas.messages import LearnJob, Proposal, TrialRecord
 from workers.algorithms.bo import DTYPE, BOSeeds, BOStep, acquire, box_tensor, posterior_slices, sobol_points
@@ -168,7 +169,7 @@ class BOStrategy(Strategy[BOConfig]):
         confirm: list[list[float]] = []
         if survivors:
             slots = min(config.batch_size, job.parallelism, job.remaining_trials)
-            horizon = job.spec.task.steps(job.spec.robot.dt)
+            horizon = job.spec.task.steps(card_for(job.spec.robot).dt)
             confirm = survivors_to_confirm(job.trials, box.shape[1], k, horizon, min(config.replicate_slots, slots))
             q = slots - len(confirm)
         else:
@@ -221,7 +222,7 @@ class BOStrategy(Strategy[BOConfig]):
         Y = -torch.tensor(obs.costs, dtype=DTYPE).unsqueeze(-1)
         survival = None
         if config.survival_constraint:
-            horizon = job.spec.task.steps(job.spec.robot.dt)
+            horizon = job.spec.task.steps(card_for(job.spec.robot).dt)
             survival = torch.tensor(survival_fractions(job.trials, obs.indices, horizon), dtype=DTYPE).unsqueeze(-1)
         return acquire(
             X, Y, box, q,

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import torch
 
+from robots.cards import card_for
 from schemas.algorithms import RandomSearchConfig
 from schemas.messages import LearnJob, Proposal
 from workers.learner.strategies.base import Strategy, TrialData
@@ -65,7 +66,7 @@ class RandomSearchStrategy(Strategy[RandomSearchConfig]):
         confirm: list[list[float]] = []
         if config.replicate == "survivors":
             per, slots = 1, min(config.batch_size, job.remaining_trials)
-            horizon = job.spec.task.steps(job.spec.robot.dt)
+            horizon = job.spec.task.steps(card_for(job.spec.robot).dt)
             confirm = survivors_to_confirm(job.trials, len(config.bounds), k, horizon,
                                            min(config.replicate_slots, slots))
             n = slots - len(confirm)
