@@ -5,6 +5,8 @@ calls :meth:`Robot.reset` with the trial's generator, then :meth:`Robot.step` on
 period (which returns the reached observation, the step's cost and whether the trial is over), and
 scores the whole trial with :meth:`Robot.success`. Following dm_control, the pieces stay apart:
 
+* the *card* is the robot's facts as data (``robots/<name>/card.py``, :attr:`Robot.card`): names, bounds,
+  tasks, costs; everything that does not simulate reads it instead of a robot;
 * the *physics* is an MJCF model generated from the robot config (``robots/<name>/model.py``);
 * the *task* (:class:`Task`) is pure NumPy over states: initial distribution, target, cost, success
   (``robots/<name>/task.py``);
@@ -154,8 +156,9 @@ class DistanceTask(Task):
 class Robot(abc.ABC):
     """A simulated robot executing one task, stepped at its control period.
 
-    Subclasses set the class attributes and implement :meth:`_build_model`, :meth:`_make_task`,
-    :meth:`_read_state` and :meth:`_write_state`; everything else is shared.
+    Subclasses set :attr:`name` and :attr:`config_type` and implement :meth:`make_card`, :meth:`_build_model`,
+    :meth:`_make_task`, :meth:`_read_state` and :meth:`_write_state`; everything else is shared (the names,
+    tasks and angles come from the card).
 
     Args:
         config: The robot's config model (e.g. :class:`schemas.specs.CartPoleConfig`); it must

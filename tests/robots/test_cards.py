@@ -37,8 +37,13 @@ def test_cards_follow_the_config() -> None:
         default_card("cartpole").index("y")
 
 
-def test_the_cards_import_nothing_heavy() -> None:
-    code = ("import sys, robots.cards as c\n[c.default_card(n) for n in c.robot_names()]\n"
+ORCHESTRATOR = ("orchestrator.cli, orchestrator.client.sdk, orchestrator.launcher, orchestrator.client.blueprint, "
+                "orchestrator.server.daemon")
+
+
+@pytest.mark.parametrize("modules", ["robots.cards", ORCHESTRATOR])
+def test_the_cards_import_nothing_heavy(modules: str) -> None:
+    code = (f"import sys, {modules}, robots.cards as c\n[c.default_card(n) for n in c.robot_names()]\n"
             "print(sorted({'mujoco', 'torch', 'gymnasium'} & set(sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
