@@ -9,11 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.client.blueprint import SIM_TIME, default_blueprint, plan_path, plan_time_path
-from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
+from orchestrator.telemetry.blueprint import SIM_TIME, default_blueprint, plan_path, plan_time_path
+from orchestrator.telemetry.monitor import recording_files
+from robots.cards import spec_from_data
 from schemas.gpmpc import GPMPCPolicySpec
-from schemas.specs import RandomPolicySpec, spec_from_data
+from schemas.specs import RandomPolicySpec
 from tests.blueprint_check import empty_views
 from tests.procs import ProcGroup, wait_ready
 from tests.rrd import read_rows

@@ -16,11 +16,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from orchestrator.client.blueprint import LATENTS, SIM_TIME, default_blueprint
-from orchestrator.client.monitor import recording_files
 from orchestrator.client.sdk import Lab
+from orchestrator.telemetry.blueprint import LATENTS, SIM_TIME, default_blueprint
+from orchestrator.telemetry.monitor import recording_files
+from robots.cards import spec_from_data
 from schemas.gpmpc import GPMPCPolicySpec
-from schemas.specs import RandomPolicySpec, spec_from_data
+from schemas.specs import RandomPolicySpec
 from tests.blueprint_check import empty_views
 from tests.integration.test_cli import gplab
 from tests.procs import ProcGroup, wait_ready
