@@ -37,7 +37,7 @@ def test_cards_follow_the_config() -> None:
         default_card("cartpole").index("y")
 
 
-ORCHESTRATOR = ("orchestrator.cli, orchestrator.client.sdk, orchestrator.launcher, orchestrator.client.blueprint, "
+ORCHESTRATOR = ("orchestrator.cli, orchestrator.client.sdk, orchestrator.launcher, orchestrator.telemetry.blueprint, "
                 "orchestrator.server.daemon")
 
 
