@@ -26,7 +26,6 @@ from enum import IntEnum
 from pathlib import Path
 from typing import Literal
 
-from orchestrator.client.bus import default_endpoint
 from schemas import keys
 
 ENV_CONNECT = "GPLAB_CONNECT"
@@ -118,6 +117,8 @@ class Settings:
 
     def endpoint(self) -> str:
         """The endpoint to connect to: ``--connect``, else ``GPLAB_CONNECT``, else the local default."""
+        from orchestrator.client.bus import default_endpoint  # Zenoh loads only where a process connects
+
         return self.connect or default_endpoint()
 
     def live_url(self) -> str | None:
@@ -140,12 +141,14 @@ class StopSignals:
 
     Args:
         on_stop: Called (from the signal handler or the watcher thread) when a stop is requested.
+        launched: Whether this process may have been started by a launcher (``False`` for the launcher
+            itself: only the signals count).
     """
 
-    def __init__(self, on_stop: Callable[[], None] | None = None) -> None:
+    def __init__(self, on_stop: Callable[[], None] | None = None, launched: bool = True) -> None:
         self._on_stop = on_stop
         self._flag = False
-        parent = os.environ.get(ENV_PARENT)
+        parent = os.environ.get(ENV_PARENT) if launched else None
         #: The launcher's pid (``GPLAB_PARENT_PID``), or ``None`` when no launcher started this process.
         self.parent = int(parent) if parent else None
 

@@ -22,10 +22,9 @@ from orchestrator.telemetry.monitor import recording_files
 from robots.cards import spec_from_data
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.specs import RandomPolicySpec
-from tests.blueprint_check import empty_views
-from tests.integration.test_cli import gplab
-from tests.procs import ProcGroup, wait_ready
-from tests.rrd import read_rows
+from tests.helpers.blueprint_check import empty_views
+from tests.helpers.procs import ProcGroup, gplab, wait_ready
+from tests.helpers.rrd import read_rows
 from workers.model_artifacts import model_from_bytes
 from workers.recording import read_trial_mcap
 

@@ -8,15 +8,15 @@ from orchestrator.server.engine import Engine
 from orchestrator.server.index import Census, Index, LiveLease, Presence, capability
 from orchestrator.telemetry.lab import lab_status
 from schemas.messages import Completion, Lease, LeaseRequest, RenewRequest, WorkerDescriptor
-from tests.conftest import make_spec
-from tests.orchestrator.server.test_engine import LEARN, SIM, SIM2, Clock, open_engine, propose, result, tx
+from tests.helpers.engine import LEARN, SIM, SIM2, Clock, open_engine, propose, result, tx
+from tests.helpers.specs import make_spec
 
 SIM3 = WorkerDescriptor(worker_id="sim-3", role="sim", robot="cartpole")
 
 
 def assert_mirrors_the_database(e: Engine) -> None:
     """The incrementally maintained index equals one rebuilt from SQLite, part by part."""
-    live, fresh = e.index.snapshot(), e.rebuilt_index().snapshot()
+    live, fresh = e.index.snapshot(), e.ledger.rebuilt_index().snapshot()
     for part in live:
         assert live[part] == fresh[part], part
 
