@@ -1,6 +1,6 @@
 """The parameters of a PILCO policy as a trial spec ships them (step 5 of the loop to step 6).
 
-The learner optimises an RBF network or a linear controller (``workers/algorithms/policies.py``) and
+The learner optimises an RBF network or a linear controller (``workers/algorithms/pilco/policies.py``) and
 sends it in a :class:`~schemas.specs.PilcoPolicySpec` as one of these models; the sim worker rebuilds the
 very same policy from it. :data:`PilcoParams` is the union of :class:`RBFPolicyParams` and
 :class:`LinearPolicyParams`, discriminated on ``type``. Every number is finite (the base model refuses

@@ -110,7 +110,7 @@ class PilcoPolicySpec(Model):
     """A PILCO policy (RBF network or linear, through the sine squash) as shipped by the learner.
 
     ``params`` is one of :data:`schemas.policy_params.PilcoParams` (the JSON form of
-    ``workers/algorithms/policies.py``, ``to_dict()``), its shapes and finite values checked here. The
+    ``workers/algorithms/pilco/policies.py``, ``to_dict()``), its shapes and finite values checked here. The
     worker rebuilds the policy with the same code the learner optimised.
     """
 

@@ -21,7 +21,7 @@ from schemas.gpmpc import StateConstraint
 from schemas.robots import RobotCard
 from schemas.specs import TaskConfig
 from workers.algorithms.costs import ConstraintPenalty, ExpectedCost, SaturatingCost
-from workers.algorithms.gpmpc import LinearConstraint
+from workers.algorithms.mpc import LinearConstraint
 
 DTYPE = torch.float64
 Tensor = torch.Tensor
