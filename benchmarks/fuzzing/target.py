@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from benchmarks.fuzzing.payloads import Payload, mutated, spec_docs
 from orchestrator.client.bus import call, query
+from robots.cards import spec_from_data
 from schemas import keys
 from schemas.endpoints import COMPLETE, ENDPOINTS, LEASE, STATUS, SUBMIT
 from schemas.errors import GplabError, SpecError, UnavailableError
@@ -30,7 +31,7 @@ from schemas.messages import (
     TrialResult,
     WorkerDescriptor,
 )
-from schemas.specs import RandomPolicySpec, TrialSpec, spec_from_data
+from schemas.specs import RandomPolicySpec, TrialSpec
 
 #: The refusal codes a bad request may get: anything else is a failure of the promise.
 REFUSAL_CODES = frozenset({"invalid", "not_found", "stale_lease", "conflict", "too_large", "busy", "unreadable",

@@ -22,6 +22,7 @@ from pydantic import BaseModel
 from orchestrator.server.artifacts import Incoming
 from orchestrator.server.callers import LongPolls
 from orchestrator.server.engine import Engine
+from robots.cards import check_spec
 from schemas.endpoints import (
     CANCEL,
     COMPLETE,
@@ -79,7 +80,7 @@ class Call:
 
 
 def submit(engine: Engine, call: Call, req: SubmitRequest) -> SubmitReply:
-    spec = req.spec
+    spec = check_spec(req.spec)  # what depends on the robot: against its card
     if req.request_id is not None and (known := engine.submitted_before(req.request_id)) is not None:
         return SubmitReply(experiment_id=known, existing=True)  # a retried submit: its reply was lost
     exp_id = engine.submit(spec, req.request_id, call.identity)

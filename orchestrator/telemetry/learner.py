@@ -53,9 +53,9 @@ from orchestrator.telemetry.blueprint import (
     trial_color,
 )
 from orchestrator.telemetry.monitor import Monitor
+from robots.cards import card_for, robot_names
 from schemas.messages import LearnJob, Proposal
 from schemas.predictions import BOPredictions, BOSlices, LatentEmbeddings, LatentPlan, PredictedTrajectory, Predictions
-from schemas.robots import ROBOTS
 
 log = logging.getLogger("gplab.monitor.learner")
 
@@ -87,8 +87,8 @@ def predicted_trajectory(predictions: Predictions, state_dim: int | None = None
 
 def state_names_for(job: LearnJob, predictions: PredictedTrajectory, dims: int) -> list[str]:
     """Names of the predicted dimensions: from the predictions, the robot, or ``s0 ..``."""
-    r = job.spec.robot.name
-    names = predictions.state_names or (list(ROBOTS[r].state_names) if r in ROBOTS else [])
+    known = job.spec.robot.name in robot_names()
+    names = predictions.state_names or (list(card_for(job.spec.robot).state_names) if known else [])
     return names if len(names) == dims else [f"s{i}" for i in range(dims)]
 
 
@@ -245,7 +245,7 @@ def log_proposal(monitor: Monitor, job: LearnJob, proposal: Proposal, table: Dia
         diagnostics = {k: float(v) for k, v in proposal.diagnostics.items() if math.isfinite(float(v))}
         pred = proposal.predictions
         traj = predicted_trajectory(pred)
-        names, dt = [], job.spec.robot.dt
+        names, dt = [], card_for(job.spec.robot).dt
         if traj is not None and isinstance(pred, PredictedTrajectory):
             names, dt = state_names_for(job, pred, traj[0].shape[1]), pred.dt
         slices = pred.slices if isinstance(pred, BOPredictions) else None

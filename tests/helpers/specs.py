@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from schemas.specs import ExperimentSpec, spec_from_data
+from robots.cards import spec_from_data
+from schemas.specs import ExperimentSpec
 
 
 def make_spec(**over: object) -> ExperimentSpec:

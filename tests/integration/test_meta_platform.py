@@ -19,8 +19,9 @@ import torch
 from orchestrator.client.sdk import Lab
 from orchestrator.telemetry.blueprint import LATENTS, SIM_TIME, default_blueprint
 from orchestrator.telemetry.monitor import recording_files
+from robots.cards import spec_from_data
 from schemas.gpmpc import GPMPCPolicySpec
-from schemas.specs import RandomPolicySpec, spec_from_data
+from schemas.specs import RandomPolicySpec
 from tests.helpers.blueprint_check import empty_views
 from tests.helpers.procs import ProcGroup, gplab, wait_ready
 from tests.helpers.rrd import read_rows

@@ -19,7 +19,7 @@ from orchestrator.client.sdk import Lab
 from orchestrator.launcher import start_hub, stop_group
 from orchestrator.telemetry.blueprint import SIM_TIME, TRIAL, default_blueprint
 from orchestrator.telemetry.monitor import recording_files
-from schemas.specs import spec_from_data
+from robots.cards import spec_from_data
 from tests.helpers.blueprint_check import empty_views, view_count
 from tests.helpers.ports import free_port
 from tests.helpers.procs import ROOT, ProcGroup, wait_ready

@@ -17,8 +17,9 @@ import pytest
 from orchestrator.client.sdk import Lab
 from orchestrator.telemetry.blueprint import DIAGNOSTICS_TABLE, SIM_TIME, default_blueprint, state_path
 from orchestrator.telemetry.monitor import recording_files
+from robots.cards import spec_from_data
 from schemas.predictions import PolicyPrediction
-from schemas.specs import PilcoPolicySpec, RandomPolicySpec, spec_from_data
+from schemas.specs import PilcoPolicySpec, RandomPolicySpec
 from tests.helpers.blueprint_check import empty_views
 from tests.helpers.procs import ProcGroup, wait_ready
 from tests.helpers.rrd import read_rows

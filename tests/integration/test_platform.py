@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from orchestrator.client.sdk import Experiment, Lab
-from schemas.specs import spec_from_data
+from robots.cards import spec_from_data
 from tests.helpers.procs import ProcGroup, wait_ready
 from workers.recording import read_trial_mcap
 

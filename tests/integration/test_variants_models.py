@@ -22,10 +22,11 @@ import pytest
 
 from orchestrator.client.bus import Client
 from orchestrator.client.sdk import Lab
+from robots.cards import spec_from_data
 from schemas.endpoints import COMPLETE, LEASE
 from schemas.errors import ConflictError, NotFoundError, SpecError
 from schemas.messages import Completion, LearnJob, Lease, LeaseRequest, Proposal, WorkerDescriptor
-from schemas.specs import RandomPolicySpec, TrialSpec, spec_from_data
+from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.helpers.procs import ProcGroup, gplab, wait_ready
 from workers.learner.service import model_fetcher, trial_fetcher
 from workers.learner.strategies import StrategyError, TrialData

@@ -9,12 +9,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from robots.arm import Arm
 from robots.arm.model import arm_mjcf
+from robots.arm.robot import Arm
 from robots.arm.task import INITIAL_STD, SUCCESS_RADIUS, hand_position, inverse_kinematics
+from robots.cards import load_spec
 from schemas.algorithms import PilcoConfig
 from schemas.robots import ArmConfig
-from schemas.specs import TaskConfig, load_spec
+from schemas.specs import TaskConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -32,9 +32,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from orchestrator.telemetry.learner import BAND, predicted_trajectory, slice_values
+from robots.cards import default_card, robot_names
 from schemas.messages import ExperimentStatus, Proposal, TrialRecord
 from schemas.predictions import BOPredictions, BOSlices, LatentEmbeddings, LatentPlan, PredictedTrajectory
-from schemas.robots import ROBOTS
 from workers.recording import read_trial_mcap
 
 
@@ -180,7 +180,7 @@ def slices_figure(slices: BOSlices, names: Sequence[str] = (), acquisition: str 
 
 
 def _state_names(robot: str) -> tuple[str, ...]:
-    return ROBOTS[robot].state_names if robot in ROBOTS else ()
+    return default_card(robot).state_names if robot in robot_names() else ()
 
 
 def latest_prediction(trials: Sequence[TrialRecord], proposals: Sequence[Proposal]

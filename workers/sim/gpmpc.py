@@ -8,8 +8,8 @@ over in the
 :class:`~workers.sim.policies.PolicyContext`. The factory checks them against the reference and the
 robot (:func:`workers.model_artifacts.model_from_bytes`; a bad artifact is a :class:`SpecError`, which
 fails the trial with the reason) and builds a :class:`~workers.algorithms.mpc.controller.MPCController` on the
-robot's saturating cost (:mod:`workers.robot_models`, the same cost the learner uses) under the
-spec's state constraints (the wall), with the spec's planner options (:func:`planner_options`: the
+robot's saturating cost (from its card by :mod:`workers.robot_models`, the same cost the learner uses) under
+the spec's state constraints (the wall), with the spec's planner options (:func:`planner_options`: the
 ``Literal`` mode passed intact, as one :class:`~workers.algorithms.mpc.options.MPCOptions`, to every solve).
 
 Each :meth:`GPMPCPolicy.act` first conditions the GP on the transition the previous action caused
@@ -39,7 +39,7 @@ from workers.algorithms.gp.sparse_dynamics import SparseGPDynamics
 from workers.algorithms.meta.lvgp import infer_latent
 from workers.algorithms.mpc import CONTROLLER_OPTIONS, MPCController, MPCOptions
 from workers.model_artifacts import LatentLayout, model_from_bytes
-from workers.robot_models import planning_constraint, robot_model
+from workers.robot_models import model_problem, planning_constraint, saturating_cost
 from workers.sim.policies import PolicyContext, StepInfo
 
 DTYPE = torch.float64
@@ -170,11 +170,9 @@ def build_gpmpc_policy(spec: Any, robot: Robot, rng: np.random.Generator, contex
     want = robot.state_dim + extra + len(robot.angle_indices) + robot.action_dim
     if dynamics.input_dim != want:
         raise SpecError(f"the model takes {dynamics.input_dim} inputs; {robot.name} needs {want}")
-    try:
-        model = robot_model(robot.name, "gpmpc")
-    except KeyError as e:
-        raise SpecError(str(e.args[0])) from None
-    cost = model.cost(robot, spec.cost_width)
+    if (problem := model_problem(robot.card, robot.task_config.name, "gpmpc")) is not None:
+        raise SpecError(problem)
+    cost = saturating_cost(robot.card, robot.task_config.name, spec.cost_width)
     rows = planning_constraint(spec.constraints if spec.mode != "none" else [], robot.state_dim)
     latent, prior = None, None
     if spec.latent is not None and art.latent is not None:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from robots.cartpole import CartPole
+from robots.cartpole.robot import CartPole
 from schemas.errors import SpecError
 from schemas.messages import RolloutJob
 from schemas.robots import CartPoleConfig
@@ -177,7 +177,7 @@ def test_a_wall_on_the_right_and_no_wall() -> None:
 
 
 def test_the_wall_is_refused_off_the_cartpole_and_at_the_origin() -> None:
-    from schemas.specs import spec_from_data
+    from robots.cards import spec_from_data
     from tests.helpers.specs import make_spec
 
     with pytest.raises(SpecError, match=r"at least 0\.05 m"):
