@@ -1,7 +1,8 @@
 """The worker runtime: the lease loop shared by sim workers and learners (steps 3-5 of the loop).
 
 A worker declares a liveliness token (its presence), long-polls the orchestrator for a lease,
-renews the lease from a background thread while a handler runs the job, and completes it. Any
+renews the lease from a background thread while a handler runs the job and until its completion is
+acknowledged (retries of a refused completion keep the lease), and completes it. Any
 exception in the handler becomes a ``failed`` completion with the reason (this is the process's one
 error boundary). A completion is retried until the orchestrator answers: it is idempotent on the
 lease id, so a retry after a lost reply is never counted twice, and a stale lease is refused.
@@ -186,25 +187,32 @@ class LeaseLoop:
                         self.identity, e)
 
     def _work(self, lease: Lease) -> None:
+        """Run one job and deliver its completion. The renewer keeps the lease from the job's start until the
+        completion is acknowledged or given up (a finished result waiting out a full disk keeps its lease)."""
         ctx = JobContext(lease)
-        renewer = threading.Thread(target=self._renew_loop, args=(lease, ctx), daemon=True)
+        delivered = threading.Event()
+        renewer = threading.Thread(target=self._renew_loop, args=(lease, ctx, delivered), daemon=True)
         renewer.start()
         try:
-            completion = self.handler(lease, ctx)
-        except Exception as e:
-            log.exception("job %s failed", lease.job_id)
-            completion = Completion(lease_id=lease.lease_id, worker_id=self.descriptor.worker_id, outcome="failed",
-                                    failure_reason=f"{type(e).__name__}: {e}", retryable=True)
+            try:
+                completion = self.handler(lease, ctx)
+            except Exception as e:
+                log.exception("job %s failed", lease.job_id)
+                completion = Completion(lease_id=lease.lease_id, worker_id=self.descriptor.worker_id,
+                                        outcome="failed", failure_reason=f"{type(e).__name__}: {e}", retryable=True)
+            finally:
+                lost = ctx.lost
+                ctx.cancelled.set()  # the handler is done with the job
+            if lost:
+                log.info("job %s was cancelled by the orchestrator", lease.job_id)
+            self._complete(completion)
         finally:
-            lost = ctx.lost
-            ctx.cancelled.set()  # also stops the renewer
-        if lost:
-            log.info("job %s was cancelled by the orchestrator", lease.job_id)
-        self._complete(completion)
+            delivered.set()  # stops the renewer
 
-    def _renew_loop(self, lease: Lease, ctx: JobContext) -> None:
+    def _renew_loop(self, lease: Lease, ctx: JobContext, delivered: threading.Event) -> None:
+        """Renew ``lease`` every third of its TTL until ``delivered`` (or until the lease is lost or cancelled)."""
         period = max(0.05, lease.ttl_s / 3)
-        while not ctx.cancelled.wait(period):
+        while not delivered.wait(period):
             try:
                 reply = self.client.call(RENEW, RenewRequest(lease_id=lease.lease_id,
                                                              worker_id=self.descriptor.worker_id),
@@ -212,7 +220,8 @@ class LeaseLoop:
             except UnavailableError:
                 continue  # keep working; the orchestrator may be restarting
             except StaleLeaseError:
-                log.warning("lease %s is no longer ours; abandoning job %s", lease.lease_id, lease.job_id)
+                if not delivered.is_set():  # (a renewal that crossed the acknowledged completion is no news)
+                    log.warning("lease %s is no longer ours; abandoning job %s", lease.lease_id, lease.job_id)
                 ctx.cancelled.set()
                 ctx.lost = True
                 return
@@ -231,7 +240,9 @@ class LeaseLoop:
         :attr:`GplabError.retryable`) is retried with the same lease id and back-off (0.1 s doubling to
         2 s): the orchestrator counts a lease's completion once, so a retry after a lost reply is safe,
         and a finished trial is thrown away only when its lease was really lost (a stale-lease or
-        conflict refusal). After :meth:`stop` the retries go on for :attr:`stop_grace_s` more seconds.
+        conflict refusal). After :meth:`stop` the retries go on for :attr:`stop_grace_s` more seconds. The
+        lease is renewed all the while (:meth:`_work`), so a refusal that says "retry" (a full disk for
+        minutes) never costs the lease, and so an attempt.
         """
         more = not self._stop.is_set() and (self.max_jobs is None or self.jobs_done + 1 < self.max_jobs)
         if more:

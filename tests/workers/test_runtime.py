@@ -253,3 +253,38 @@ def test_a_stopping_worker_still_delivers_within_its_grace() -> None:
     t0 = time.monotonic()
     loop2.run()
     assert time.monotonic() - t0 < 3.0  # gives up after its grace
+
+
+def test_a_completion_refused_for_a_full_disk_keeps_its_lease_renewed_and_lands_once() -> None:
+    """A refusal that says "retry" (storage full) lasting several lease TTLs: the renewals go on, so the lease
+    is still live when space returns, and the finished result is counted once (issue 25, item 3)."""
+    ttl, full_for = 0.5, 2.0  # the disk is full for four TTLs
+    t0 = time.monotonic()
+    deadline = [t0 + ttl]  # the fake orchestrator's lease deadline, renewals extend it
+    accepted: list[str] = []
+    renew_times: list[float] = []
+
+    def renew(req: RenewRequest) -> Any:
+        now = time.monotonic()
+        if now > deadline[0] or accepted:
+            return StaleLeaseError(f"lease {req.lease_id} is no longer current")
+        renew_times.append(now)
+        deadline[0] = now + ttl
+        return RenewReply(ttl_s=ttl)
+
+    def complete(c: Completion) -> Any:
+        now = time.monotonic()
+        if now > deadline[0]:
+            return StaleLeaseError(f"lease {c.lease_id} expired")  # the attempt would be spent
+        if now < t0 + full_for:
+            return StorageFullError("the orchestrator's disk is full: nothing was stored; retry when space returns")
+        accepted.append(c.lease_id)
+        return CompletionReply(accepted=True)
+
+    link = FakeLink(lease=[LeaseReply(lease=lease(0, ttl=ttl))], renew=renew, complete=complete)
+    LeaseLoop(DESC, done, link, max_jobs=1).run()
+    assert accepted == ["lease-0"]
+    assert len(link.sent("complete")) > 2  # retried while the disk was full
+    assert sum(1 for t in renew_times if t > t0 + ttl) >= 3  # renewed past the first TTL, during the retries
+    time.sleep(2 * ttl)
+    assert not [t for t in renew_times if t > time.monotonic() - ttl]  # and no more once acknowledged
