@@ -130,6 +130,9 @@ class Ledger:
         return job, lease_id
 
     def renew_lease(self, live: LiveLease) -> None:
+        """Extend a live lease: the index's deadline first, which alone decides expiry, so a renewal whose
+        commit fails (a full disk) still holds (a rebuilt index keeps known deadlines); the database's
+        wall-clock deadline is for people to read, and a restart gives every live lease its grace anyway."""
         live.deadline = self.monotonic() + self.lease_ttl_s
         self.store.renew_job(live.job_id, self.clock() + self.lease_ttl_s)
 

@@ -1,11 +1,13 @@
 """A full data disk is a state, not a crash: on a real small tmpfs, completions are refused "storage full"
-(retryably), nothing is leased, status says so, no temporary file is left, and it all resumes by itself."""
+(retryably), nothing is leased, status says so, no temporary file is left, and it all resumes by itself; a
+worker holding a finished result keeps its lease through it, so the result lands once (issue 25, item 3)."""
 
 from __future__ import annotations
 
 import base64
 import os
 import subprocess
+import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -15,12 +17,22 @@ import pytest
 
 from orchestrator.client.bus import Client, wait_ready
 from orchestrator.server.daemon import Orchestrator
-from schemas.endpoints import COMPLETE, LEASE, STATUS, SUBMIT
+from schemas.endpoints import COMPLETE, LEASE, STATUS, SUBMIT, TRIALS
 from schemas.errors import StorageFullError
-from schemas.messages import Completion, LeaseRequest, Proposal, StatusRequest, SubmitRequest, TrialResult
+from schemas.messages import (
+    Completion,
+    Lease,
+    LeaseRequest,
+    Proposal,
+    StatusRequest,
+    SubmitRequest,
+    TrialResult,
+    TrialsRequest,
+)
 from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.helpers.engine import LEARN, SIM, SIM2
 from tests.helpers.specs import make_spec
+from workers.runtime import JobContext, LeaseLoop
 
 pytestmark = pytest.mark.integration
 
@@ -107,5 +119,60 @@ def test_sqlite_itself_out_of_space_is_the_same_state(small_disk: Path, endpoint
         exp = c.call(SUBMIT, SubmitRequest(spec=make_spec(name="after"))).experiment_id
         assert c.call(STATUS, StatusRequest(experiment_id=exp)).experiments[0].state == "running"
     finally:
+        c.close()
+        orch.close()
+
+
+@pytest.mark.parametrize("leave", [200_000, 0], ids=["files-full", "sqlite-full-too"])
+def test_a_finished_result_outlives_a_full_disk_longer_than_the_lease(small_disk: Path, endpoint: str,
+                                                                      leave: int) -> None:
+    """The disk is full for over three lease TTLs (for the trial file, or for SQLite's pages too) while a real
+    worker loop holds a finished trial of an experiment with ``max_attempts: 1``: its renewals keep the lease
+    (a renewal whose commit fails still extends the deadline the engine holds in memory), and once space
+    returns the trial is done, counted once, with its file; no attempt was spent."""
+    data = small_disk / "data"
+    ttl = 1.0
+    orch = Orchestrator(data, listen=[endpoint], lease_ttl_s=ttl, monitor=False).start()
+    c = Client.connect(endpoint, timeout=10.0)
+    w = Client.connect(endpoint, timeout=10.0)
+    fillers: list[Path] = []
+    loop: LeaseLoop | None = None
+    try:
+        wait_ready(c.session, c.lab)
+        exp = c.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 1}, max_attempts=1))).experiment_id
+        learn = c.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease
+        assert learn is not None
+        c.call(COMPLETE, Completion(lease_id=learn.lease_id, worker_id=LEARN.worker_id, outcome="done",
+                                    proposal=Proposal(iteration=0, trials=[TrialSpec(policy=RandomPolicySpec(), seed=0)])))
+
+        def finish_on_a_full_disk(lease: Lease, ctx: JobContext) -> Completion:
+            fillers.append(fill(small_disk, leave=leave))  # the disk fills while the trial runs
+            return Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done",
+                              result=TrialResult(total_cost=1.0, success=False, steps=10, interaction_s=1.0),
+                              mcap_b64=base64.b64encode(os.urandom(600_000)).decode())
+
+        loop = LeaseLoop(SIM, finish_on_a_full_disk, w, wait_s=0.5, max_jobs=1)
+        worker = threading.Thread(target=loop.run, daemon=True)
+        worker.start()
+        deadline = time.monotonic() + 10
+        while not c.call(STATUS, StatusRequest()).storage_full and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert c.call(STATUS, StatusRequest()).storage_full  # the completion was refused "storage full"
+        time.sleep(3.5 * ttl)  # full for longer than the lease lives without renewal
+        assert worker.is_alive()  # still holding its finished result
+        (trial,) = c.call(TRIALS, TrialsRequest(experiment_id=exp)).trials
+        assert trial.state == "running" and trial.attempts == 1  # its lease is still live
+        fillers[0].unlink()  # space returns
+        worker.join(20)
+        assert not worker.is_alive() and orch.crashed is None
+        (trial,) = c.call(TRIALS, TrialsRequest(experiment_id=exp)).trials
+        assert trial.state == "done" and trial.attempts == 1 and trial.failure_reason is None
+        st = c.call(STATUS, StatusRequest(experiment_id=exp)).experiments[0]
+        assert st.trials_done == 1 and st.trials_failed == 0 and st.state != "failed"
+        assert (data / "experiments" / exp / "trials" / "00000.mcap").stat().st_size == 600_000
+    finally:
+        if loop is not None:
+            loop.close()
+        w.close()
         c.close()
         orch.close()
