@@ -142,8 +142,9 @@ def test_a_finished_result_outlives_a_full_disk_longer_than_the_lease(small_disk
         exp = c.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 1}, max_attempts=1))).experiment_id
         learn = c.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease
         assert learn is not None
+        one = [TrialSpec(policy=RandomPolicySpec(), seed=0)]
         c.call(COMPLETE, Completion(lease_id=learn.lease_id, worker_id=LEARN.worker_id, outcome="done",
-                                    proposal=Proposal(iteration=0, trials=[TrialSpec(policy=RandomPolicySpec(), seed=0)])))
+                                    proposal=Proposal(iteration=0, trials=one)))
 
         def finish_on_a_full_disk(lease: Lease, ctx: JobContext) -> Completion:
             fillers.append(fill(small_disk, leave=leave))  # the disk fills while the trial runs
