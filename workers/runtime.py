@@ -9,7 +9,7 @@ lease id, so a retry after a lost reply is never counted twice, and a stale leas
 
 The loop talks to the orchestrator only through a :class:`~orchestrator.client.bus.Client` (typed
 calls of ``lease``, ``renew`` and ``complete``, and the presence token), so its logic is unit-tested
-against a fake client; :meth:`LeaseLoop.connect` opens the real one. The client's bus identity (its
+against a fake client; :func:`workers.shell.run_service` opens the real one. The client's bus identity (its
 certificate's CN, its ``usrpwd`` user, or ``anonymous``) ends the key of each of those three calls,
 ``orch/lease/<identity>``: the orchestrator binds a lease to the identity that took it, and refuses a
 renewal or completion from any other (as for a stale lease, the loop then abandons the job). The
@@ -27,7 +27,6 @@ import uuid
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from orchestrator.client.bus import Client
 from schemas import keys
 from schemas.endpoints import COMPLETE, LEASE, MODEL_DATA, RENEW, Endpoint
 from schemas.errors import ConflictError, ForbiddenError, GplabError, StaleLeaseError, UnavailableError
@@ -112,12 +111,6 @@ class LeaseLoop:
         self.quiet_warn_s = 30.0
         self._quiet_since: float | None = None
         self._quiet_warned = False
-
-    @classmethod
-    def connect(cls, descriptor: WorkerDescriptor, handler: Handler, connect: str | list[str] | None = None,
-                lab: str = keys.DEFAULT_LAB, **kw: Any) -> LeaseLoop:
-        """A loop on a new client session that waits for the router forever (and rejoins after a restart)."""
-        return cls(descriptor, handler, Client.connect(connect, lab, wait_forever=True), own_client=True, **kw)
 
     @property
     def stopped(self) -> bool:

@@ -78,8 +78,8 @@ def _warn_once(msg: str, *args: object) -> None:
 class TrialStream:
     """Buffers the steps of one trial and hands them to the monitor in batches.
 
-    :meth:`bind` (reading a robot on the first :meth:`on_step`) belongs to the simulator's side; a
-    caller that has the arrays already calls :meth:`bind_scene` itself.
+    :meth:`bind` reads a robot on the first :meth:`on_step` (here its names only; the simulator's side
+    adds its geometry); a caller that has the arrays already calls :meth:`bind_scene` itself.
 
     Args:
         monitor: The process's sinks.
@@ -123,8 +123,9 @@ class TrialStream:
 
     # ------------------------------------------------------------------ feeding
     def bind(self, robot: Any) -> None:
-        """Read a robot's geometry and names and :meth:`bind_scene` them (the simulator's side does)."""
-        raise NotImplementedError("a trial stream bound to a simulator implements bind()")
+        """Take a robot's names (``state_names``, ``action_names``, ``name``) and draw no geometry; the
+        simulator's side (:class:`workers.monitoring.sim.TrialStream`) also reads its MuJoCo geoms."""
+        self.bind_scene(None, {}, robot.state_names, robot.action_names, str(getattr(robot, "name", "")))
 
     def bind_scene(self, scene: ShapeScene | None, static_poses: Mapping[str, Pose], state_names: Sequence[str],
                    action_names: Sequence[str], robot_name: str, read_poses: PoseReader | None = None) -> None:

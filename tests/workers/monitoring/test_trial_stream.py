@@ -137,3 +137,21 @@ def test_a_planner_s_tube_limit_and_time_are_logged(tmp_path: Path) -> None:
                      .values["LineStrips2D:strips"][0])
     assert np.allclose(limit[:, 1], 0.7)
     assert f"/{plan_path('theta', 'limit')}" not in rows  # only constrained dimensions get a line
+
+
+def test_the_telemetry_stream_alone_logs_the_named_states_without_geometry(tmp_path: Path) -> None:
+    from orchestrator.telemetry.trial import TrialStream as PlainStream
+
+    j = job(index=2)
+    m = Monitor("worker", tmp_path)
+    stream = PlainStream(m, j.experiment_id, j.trial_index)
+    traj = run_rollout(j, on_step=stream.on_step)
+    stream.finish(initial_state=traj.states[0])
+    m.close()
+    assert not stream.failed and stream.scene is None
+    assert stream.state_names == NAMES and stream.action_names == ("force",)
+    rows = read_rows(*recording_files(tmp_path, j.experiment_id))
+    for i, name in enumerate(NAMES):
+        np.testing.assert_allclose([v for _, v in scalars(rows[f"/{state_path(name, 2, 'actual')}"], "sim_time")],
+                                   traj.states[:, i])
+    assert not any(path.startswith(f"/{ROBOT}/") for path in rows)  # no MuJoCo geoms: nothing drawn in 3-D
