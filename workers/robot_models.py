@@ -35,8 +35,11 @@ def plannable(card: RobotCard, task: str) -> bool:
 
 def model_robots() -> list[str]:
     """The robots with a task the model-based methods can plan (with their default configs), sorted."""
-    return sorted(n for n in cards.robot_names()
-                  if any(plannable(c, t) for c in (cards.default_card(n),) for t in c.task_names))
+    def any_plannable(name: str) -> bool:
+        card = cards.default_card(name)
+        return any(plannable(card, t) for t in card.task_names)
+
+    return sorted(filter(any_plannable, cards.robot_names()))
 
 
 def model_problem(card: RobotCard, task: str, method: str) -> str | None:
@@ -81,13 +84,10 @@ def wall_constraints(card: RobotCard, task: TaskConfig) -> list[StateConstraint]
     wall = card.wall("wall_x")
     if task.wall_x is None or wall is None:
         return []
+    side = -1.0 if task.wall_x < 0 else 1.0  # the row side * x <= side * wall_x keeps the cart off the wall
     coeffs = [0.0] * card.state_dim
-    i = card.index(wall.state)
-    if task.wall_x < 0:
-        coeffs[i] = -1.0
-        return [StateConstraint(coeffs=coeffs, upper=-task.wall_x)]
-    coeffs[i] = 1.0
-    return [StateConstraint(coeffs=coeffs, upper=task.wall_x)]
+    coeffs[card.index(wall.state)] = side
+    return [StateConstraint(coeffs=coeffs, upper=side * task.wall_x)]
 
 
 def task_cost(card: RobotCard, task: TaskConfig, width: float, wall_penalty: float = 0.0) -> ExpectedCost:
