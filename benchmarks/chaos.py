@@ -17,7 +17,14 @@ orchestrator and checks:
   monotonic) and its disk not full (a requeue is a commit too). The figure over all stops is beside it;
 * all ``--faults`` faults were injected before the experiments ended.
 
-    python benchmarks/chaos.py [--faults 100] [--trials 200] [--seed 0] [--ttl 2.0]
+Faults include **oversize messages**: a burst of requests at once, one just over the message bound
+and two large malformed ones under it (18 MB, the size that once held the engine for seconds), each of
+which must be refused with a clear code while the lab goes on (their answers are counted by code).
+A second phase then runs a **strict experiment** (``max_attempts: 1``, ``--strict-trials`` trials) under
+full disks and oversize messages only: a finished result must survive every "retry" refusal, so every
+trial of it must end ``done`` -- one attempt spent on a full disk or a stalled engine fails it for good.
+
+    python benchmarks/chaos.py [--faults 100] [--trials 200] [--seed 0] [--ttl 2.0] [--strict-trials 40]
 
 Prints JSON and writes ``benchmarks/results/chaos.json`` (``--results``). ``tests/integration`` runs a
 short version (20 faults).
@@ -47,14 +54,22 @@ sys.path.insert(0, str(ROOT))
 
 from harness import free_port  # noqa: E402
 
-from orchestrator.client.bus import Client  # noqa: E402
+from orchestrator.client.bus import Client, query  # noqa: E402
 from orchestrator.client.sdk import Lab  # noqa: E402
 from robots.cards import spec_from_data  # noqa: E402
 from schemas import keys  # noqa: E402
-from schemas.endpoints import parse  # noqa: E402
-from schemas.messages import ProgressEvent  # noqa: E402
+from schemas.endpoints import COMPLETE, SUBMIT, parse  # noqa: E402
+from schemas.errors import GplabError, UnavailableError  # noqa: E402
+from schemas.messages import MAX_MESSAGE_BYTES, ProgressEvent  # noqa: E402
 
-FAULTS = {"kill_worker": 3, "kill_learner": 1, "kill_orchestrator": 1, "stop_worker": 3, "disk_full": 1}
+FAULTS = {"kill_worker": 3, "kill_learner": 1, "kill_orchestrator": 1, "stop_worker": 3, "disk_full": 1,
+          "oversize": 1}
+#: The faults of the strict phase (``max_attempts: 1``): none of them may cost a trial its one attempt.
+STRICT_FAULTS = {"disk_full": 1, "oversize": 1}
+#: The size of the large malformed requests of an oversize burst (under the message bound).
+BIG_BYTES = 18 * 1024 * 1024
+#: Answers an oversize request may get: a refusal with one of these codes (or a timeout, counted apart).
+OVERSIZE_CODES = frozenset({"invalid", "too_large", "busy", "unavailable", "storage_full"})
 
 
 class Lab3:
@@ -136,6 +151,24 @@ def specs(trials: int, seed: int) -> list[Any]:
     return out
 
 
+def strict_spec(trials: int, seed: int) -> Any:
+    """The strict phase's experiment: one attempt per trial, so a lost finished result shows as a failed trial."""
+    return spec_from_data({
+        "name": "chaos-strict", "robot": {"name": "cartpole"}, "task": {"name": "balance", "duration_s": 1.0},
+        "algorithm": {"kind": "random", "bounds": [[-20, 20]] * 4, "batch_size": 4},
+        "budget": {"max_trials": trials}, "seed": seed + 100, "max_attempts": 1})
+
+
+def oversize_payloads() -> list[tuple[str, str, bytes]]:
+    """(label, endpoint, payload) of one oversize burst: one just over the message bound, two large malformed
+    ones under it (a submit whose spec is one long string, a completion of a forged lease)."""
+    pad = b"x" * BIG_BYTES
+    return [("submit over the bound", SUBMIT.name, b'{"spec": "' + b"x" * (MAX_MESSAGE_BYTES + 1) + b'"}'),
+            ("submit 18 MB malformed", SUBMIT.name, b'{"spec": "' + pad + b'"}'),
+            ("completion 18 MB forged", COMPLETE.name,
+             b'{"lease_id": "forged", "worker_id": "chaos-forger", "mcap_b64": "' + pad + b'"}')]
+
+
 def busy_workers(lab: Lab | None) -> list[str]:
     if lab is None:
         return []
@@ -151,17 +184,20 @@ class Injector:
 
     def __init__(self, rng: random.Random, procs: Lab3, lab: Lab, mnt: Path | None) -> None:
         self.rng, self.procs, self.lab, self.mnt = rng, procs, lab, mnt
+        self.faults = dict(FAULTS)  # the kinds drawn now, by weight (the strict phase narrows them)
         self.log: list[dict[str, Any]] = []
+        self.oversize: list[dict[str, Any]] = []  # each oversize request: label, answer code, seconds
         self.stops: list[tuple[float, float, str]] = []  # (SIGSTOP, SIGCONT, worker id)
         self.blocked: list[tuple[float, float]] = []  # orchestrator killed .. restarted, disk filled .. freed
         self.busy: set[str] = set()
         self.lock = threading.Lock()
         self.threads: list[threading.Thread] = []
 
-    def inject(self) -> bool:
-        """Start one fault (``False`` when the drawn kind has no free target; the draw counts as nothing)."""
-        kinds = [k for k in FAULTS if self.mnt is not None or k != "disk_full"]
-        kind = self.rng.choices(kinds, weights=[FAULTS[k] for k in kinds])[0]
+    def inject(self, kind: str | None = None) -> bool:
+        """Start one fault, of ``kind`` or drawn (``False`` when it has no free target; the draw counts as
+        nothing)."""
+        kinds = [k for k in self.faults if self.mnt is not None or k != "disk_full"]
+        kind = kind or self.rng.choices(kinds, weights=[self.faults[k] for k in kinds])[0]
         with self.lock:
             if kind in ("kill_worker", "stop_worker", "kill_learner"):
                 prefix = "learner" if kind == "kill_learner" else "worker"
@@ -171,14 +207,15 @@ class Injector:
                     free = [n for n in held if n not in self.busy] or free
                 target = self.rng.choice(free) if free else None
             else:
-                target = "orchestrator" if kind == "kill_orchestrator" else "disk"
+                target = {"kill_orchestrator": "orchestrator", "oversize": "bus"}.get(kind, "disk")
                 target = None if target in self.busy else target
             if target is None:
                 return False
             self.busy.add(target)
             # the durations are drawn here, in the one thread, so a seed gives one sequence of faults
             pause = {"kill_worker": (0.2, 1.0), "kill_learner": (0.2, 1.0), "kill_orchestrator": (0.3, 1.5),
-                     "stop_worker": (self.procs.ttl + 0.6, self.procs.ttl + 1.5), "disk_full": (1.5, 3.0)}[kind]
+                     "stop_worker": (self.procs.ttl + 0.6, self.procs.ttl + 1.5), "disk_full": (1.5, 3.0),
+                     "oversize": (0.0, 0.0)}[kind]
             hold = self.rng.uniform(*pause)
         th = threading.Thread(target=self._run, args=(kind, target, hold), daemon=True)
         th.start()
@@ -208,6 +245,8 @@ class Injector:
                     with self.lock:
                         self.stops.append((t, time.time(), f"chaos-{target}"))
                 entry["held_a_lease"] = held
+            elif kind == "oversize":
+                entry["answers"] = self._oversize()
             else:
                 assert self.mnt is not None
                 st = os.statvfs(self.mnt)
@@ -226,9 +265,35 @@ class Injector:
                 self.busy.discard(target)
                 self.log.append(entry)
 
+    def _oversize(self) -> dict[str, str]:
+        """Send one oversize burst at once (a thread per request) and record each answer's code."""
+        got: dict[str, str] = {}
+
+        def send(label: str, endpoint: str, payload: bytes) -> None:
+            t0 = time.monotonic()
+            try:
+                query(self.lab.client.session, keys.orch(self.lab.client.lab, endpoint), payload, timeout=15.0)
+                code = "accepted"
+            except UnavailableError as e:  # no answer in time: the stall this fault looks for
+                code = "no_answer" if "within" in str(e) else e.code
+            except GplabError as e:
+                code = e.code
+            except Exception as e:  # the session itself failed: as bad as no answer
+                code = f"error: {type(e).__name__}"
+            got[label] = code
+            with self.lock:
+                self.oversize.append({"label": label, "code": code, "s": round(time.monotonic() - t0, 3)})
+
+        senders = [threading.Thread(target=send, args=p, daemon=True) for p in oversize_payloads()]
+        for th in senders:
+            th.start()
+        for th in senders:
+            th.join(60)
+        return got
+
     def join(self) -> None:
         for th in self.threads:
-            th.join(30)
+            th.join(60)
 
 
 def requeue_latencies(stops: list[tuple[float, float, str]], requeued: list[tuple[float, str]],
@@ -264,6 +329,44 @@ def percentiles(xs: list[float], target: float) -> dict[str, Any]:
     return {"n": len(xs), "p50": round(xs[len(xs) // 2], 3) if xs else None,
             "p99": round(p99, 3) if p99 is not None else None, "max": round(xs[-1], 3) if xs else None,
             "target_p99": target, "met": p99 is None or p99 <= target}
+
+
+def submit(lab: Lab, spec: Any) -> None:
+    """Submit, retrying while the orchestrator is still starting (a retried submit makes one experiment)."""
+    while True:
+        try:
+            lab.submit(spec)
+            return
+        except Exception:
+            time.sleep(0.5)
+
+
+def run_until_ended(lab: Lab, chaos: Injector, rng: random.Random, faults: int, gap: float, deadline: float) -> None:
+    """Inject faults (up to ``faults`` in all, one every ``gap`` s on average) until no experiment runs."""
+    while time.monotonic() < deadline:
+        try:
+            states = [e.state for e in lab.experiments()]
+        except Exception:
+            states = ["running"]
+        if states and all(s != "running" for s in states):
+            return
+        if len(chaos.threads) < faults:
+            time.sleep(rng.expovariate(1.0 / gap))
+            chaos.inject()
+        else:
+            time.sleep(0.5)
+
+
+def oversize_figures(answers: list[dict[str, Any]]) -> dict[str, Any]:
+    """The oversize requests' answers by label and code; ``all_refused``: each got a clear refusal in time."""
+    by: dict[str, dict[str, int]] = {}
+    for a in answers:
+        by.setdefault(a["label"], {}).setdefault(a["code"], 0)
+        by[a["label"]][a["code"]] += 1
+    secs = sorted(a["s"] for a in answers)
+    return {"requests": len(answers), "answers": by,
+            "answer_s": {"p50": secs[len(secs) // 2], "max": secs[-1]} if secs else None,
+            "all_refused": all(a["code"] in OVERSIZE_CODES for a in answers)}
 
 
 def verify(data: Path, budgets: dict[str, int]) -> dict[str, Any]:
@@ -308,6 +411,9 @@ def main() -> int:
     ap.add_argument("--ttl", type=float, default=2.0, help="the orchestrator's lease TTL (s)")
     ap.add_argument("--timeout", type=float, default=1800.0)
     ap.add_argument("--gap", type=float, default=0.4, help="mean seconds between fault starts (faults overlap)")
+    ap.add_argument("--strict-trials", type=int, default=40,
+                    help="trials of the strict phase (max_attempts 1, full disks and oversize messages); 0: none")
+    ap.add_argument("--strict-gap", type=float, default=1.5, help="mean seconds between the strict phase's faults")
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "chaos.json")
     args = ap.parse_args()
     rng = random.Random(args.seed)
@@ -325,43 +431,48 @@ def main() -> int:
     try:
         todo = specs(args.trials, args.seed)
         budgets = {s.name: s.budget.max_trials for s in todo}
-        while todo:  # the orchestrator may still be starting
-            try:
-                lab.submit(todo[0])
-                todo.pop(0)
-            except Exception:
-                time.sleep(0.5)
-        deadline = time.monotonic() + args.timeout
-        while time.monotonic() < deadline:
-            try:
-                states = [e.state for e in lab.experiments()]
-            except Exception:
-                states = ["running"]
-            if states and all(s != "running" for s in states):
-                break
-            if len(chaos.threads) < args.faults:
-                time.sleep(rng.expovariate(1.0 / args.gap))
-                chaos.inject()
-            else:
-                time.sleep(0.5)
+        for spec in todo:
+            submit(lab, spec)
+        run_until_ended(lab, chaos, rng, args.faults, args.gap, time.monotonic() + args.timeout)
         wall = time.monotonic() - t0
         chaos.join()
         time.sleep(args.ttl + 1.0)  # late requeue events of the last stops
         with events.lock:
             lat, not_requeued = requeue_latencies(chaos.stops, events.requeued, chaos.blocked)
+        first = list(chaos.log)  # the first phase's faults
+        strict: dict[str, Any] = {}
+        if args.strict_trials > 0:
+            t1, before, sent = time.monotonic(), len(chaos.log), len(chaos.oversize)
+            chaos.faults = dict(STRICT_FAULTS)
+            spec = strict_spec(args.strict_trials, args.seed)
+            budgets[spec.name] = args.strict_trials
+            submit(lab, spec)
+            if mnt is not None:  # the disk fills at least once while the strict experiment runs
+                chaos.inject("disk_full")
+            n = len(chaos.threads) + 10 ** 6  # faults until the experiment ends
+            run_until_ended(lab, chaos, rng, n, args.strict_gap, time.monotonic() + args.timeout)
+            chaos.join()
+            kinds_strict: dict[str, int] = {}
+            for f in chaos.log[before:]:
+                kinds_strict[f["kind"]] = kinds_strict.get(f["kind"], 0) + 1
+            strict = {"trials": args.strict_trials, "max_attempts": 1, "wall_s": round(time.monotonic() - t1, 1),
+                      "faults_by_kind": kinds_strict, "oversize_requests": len(chaos.oversize) - sent}
     finally:
         with contextlib.suppress(Exception):
             events.sub.undeclare()
         client.close()
         procs.close()
     checks = verify(data, budgets)
-    faults = sorted(chaos.log, key=lambda f: f["t"])
+    faults = sorted(first, key=lambda f: f["t"])
+    if strict:
+        strict["checks"] = checks["experiments"].get("chaos-strict")
+        strict["faults"] = sorted(chaos.log[len(first):], key=lambda f: f["t"])
     requeue = percentiles([x for x, _ in lat], args.ttl + 0.5)
     requeue_up = percentiles([x for x, blocked in lat if not blocked], args.ttl + 0.5)
     kinds: dict[str, int] = {}
     for f in faults:
         kinds[f["kind"]] = kinds.get(f["kind"], 0) + 1
-    res = {
+    res: dict[str, Any] = {
         "benchmark": "chaos",
         "settings": {"faults": args.faults, "trials": args.trials, "seed": args.seed, "workers": args.workers,
                      "learners": args.learners, "lease_ttl_s": args.ttl, "data_dir_on_tmpfs": mnt is not None},
@@ -373,6 +484,8 @@ def main() -> int:
         # the stops during which neither happened are reported beside
         "requeue_after_sigstop_orchestrator_able_s": requeue_up,
         "stops_without_a_requeue": not_requeued,
+        "oversize": oversize_figures(chaos.oversize),
+        "strict_phase": strict,
         "most_faults_at_once": most_at_once(faults),
         "faults": faults,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
@@ -380,7 +493,7 @@ def main() -> int:
     }
     res["passed"] = bool(checks["all_done"] and checks["trials_lost"] == 0 and checks["trials_counted_twice"] == 0
                          and checks["files_check_exit_code"] == 0 and requeue_up["met"]
-                         and len(faults) == args.faults)
+                         and len(faults) == args.faults and res["oversize"]["all_refused"])
     if mnt is not None:
         subprocess.run(["umount", "-l", str(mnt)], check=False)
     print(json.dumps(res, indent=2))
