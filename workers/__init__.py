@@ -8,6 +8,6 @@ strategies, step 5), ``algorithms`` (the pure numerics) and ``monitoring`` (Reru
 * ``runtime``: the lease loop (lease, renew, complete, retry) over a client;
 * ``cache``: the fetch-once cache of trial records, parsed trajectories and model artifacts;
 * ``recording``: the one :class:`~workers.recording.Trajectory` and its MCAP trial file;
-* ``model_artifacts``: a GP dynamics model as safetensors bytes (GP-MPC's model artifact);
+* ``model_artifacts``: a GP dynamics model or a MAP-Elites archive as safetensors bytes (the model artifacts);
 * ``robot_models``: what the model-based methods know about each robot (start distribution, closed-form cost).
 """

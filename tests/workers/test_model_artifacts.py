@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import hashlib
+import math
 
+import numpy as np
 import pytest
 import safetensors.torch
 import torch
@@ -11,9 +13,12 @@ import torch
 from schemas.errors import SpecError
 from workers.algorithms.gp.dynamics import GPDynamics
 from workers.algorithms.gp.sparse_dynamics import SparseGPDynamics
+from workers.algorithms.qd.archive import Archive
 from workers.model_artifacts import (
     MAX_POINTS,
     LatentLayout,
+    archive_from_bytes,
+    archive_to_bytes,
     bundle_to_bytes,
     model_from_bytes,
     model_ref,
@@ -138,3 +143,71 @@ def test_bundle_refusals_say_why() -> None:
         model_from_bytes(safetensors.torch.save(t))
     with pytest.raises(ValueError, match="1 to 64 models"):
         bundle_to_bytes([], 4, (2,))
+
+
+# ------------------------------------------------------------------------------ MAP-Elites archives
+
+def archive(filled: int = 30) -> Archive:
+    rng = np.random.default_rng(0)
+    a = Archive([0.0, 0.0], [1.0, 2.0], [5, 8], [-1.0] * 3, [1.0] * 3)
+    a.insert(rng.uniform(-1.0, 1.0, (filled, 3)), rng.uniform(0.0, 1.0, (filled, 2)) * [1.0, 2.0],
+             rng.normal(size=filled))
+    return a
+
+
+def test_an_archive_round_trips() -> None:
+    a = archive()
+    blob = archive_to_bytes(a)
+    b = archive_from_bytes(blob, model_ref(blob, 4))
+    assert b.cells == a.cells and b.niches == 40 and len(b) == len(a) > 10
+    for x, y in ((b.lo, a.lo), (b.hi, a.hi), (b.param_lo, a.param_lo), (b.param_hi, a.param_hi)):
+        np.testing.assert_array_equal(x, y)
+    for x, y in zip(b.elites(), a.elites(), strict=True):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(b.grid(), a.grid())
+    assert b.qd_score(-5.0) == a.qd_score(-5.0)
+    empty = archive_from_bytes(archive_to_bytes(Archive([0.0], [1.0], 4, [0.0], [1.0])))
+    assert len(empty) == 0 and empty.niches == 4
+    with pytest.raises(SpecError, match="archive_from_bytes"):  # the GP loader names the archive's reader
+        model_from_bytes(blob)
+    with pytest.raises(SpecError, match="lacks tensors"):  # and the archive loader refuses a GP model
+        archive_from_bytes(model_to_bytes(model(), 4, (2,)))
+
+
+def test_archive_refusals_say_why() -> None:
+    blob = archive_to_bytes(archive())
+    with pytest.raises(SpecError, match="exceeds the bound"):
+        archive_from_bytes(blob, max_bytes=len(blob) - 1)
+    with pytest.raises(SpecError, match="not the one the trial names"):
+        archive_from_bytes(blob, model_ref(blob[:-1] + b"\x00", 0))
+    with pytest.raises(SpecError, match="not a valid safetensors"):
+        archive_from_bytes(b"\x00" * 64)
+
+    def refused(match: str, **change: torch.Tensor) -> None:
+        t = tensors_of(blob)
+        t.update({k: v.contiguous() for k, v in change.items()})
+        with pytest.raises(SpecError, match=match):
+            archive_from_bytes(safetensors.torch.save(t))
+
+    t = tensors_of(blob)
+    perf, params, desc = t["archive_performance"], t["archive_params"], t["archive_descriptors"]
+    refused("non-finite", archive_performance=torch.where(torch.arange(len(perf)) == 2, math.nan, perf))
+    refused("non-finite", archive_params=params.clone().fill_(math.inf))
+    refused("wrong dtype", archive_params=params.to(torch.float32))
+    refused(r"params \(m, 3\)", archive_params=params[:-1])
+    refused(r"descriptors \(m, 2\)", archive_descriptors=desc[:, :1])
+    refused("format", meta_version=torch.tensor([1], dtype=torch.int64))
+    refused("unknown tensors", pickle=torch.zeros(1, dtype=DT))
+    refused("1..8 cell counts", archive_cells=torch.ones(9, dtype=torch.int64),
+            archive_box=torch.zeros(2, 9, dtype=DT))
+    refused("at most 100000", archive_cells=torch.tensor([1000, 1000], dtype=torch.int64))
+    refused("lo < hi", archive_box=torch.tensor([[0.0, 0.0], [1.0, 0.0]], dtype=DT))
+    refused("does not fall in the niche", archive_descriptors=desc.flip(0))
+    refused("outside the parameter box", archive_params=params * 3.0)
+    index = t["archive_index"].clone()
+    index[1] = index[0]
+    refused("distinct integer niche indices", archive_index=index)
+    t = tensors_of(blob)
+    del t["archive_index"]
+    with pytest.raises(SpecError, match=r"lacks tensors \['archive_index'\]"):
+        archive_from_bytes(safetensors.torch.save(t))

@@ -14,7 +14,10 @@ Subpackages and modules, bottom layer first (contracts in ``pyproject.toml`` kee
   its NumPy twins, the problem, the SQP, the solve and the receding-horizon controller.
 * ``meta`` - meta-RL's latent-variable sparse GP (Saemundsson et al. 2018), exported to ``gp``'s form.
 * ``bo`` - Bayesian optimisation on BoTorch (independent of the rest).
+* ``qd`` - quality diversity for damage recovery: the MAP-Elites archive and its variation (Mouret & Clune
+  2015; Vassiliades & Mouret 2018) and Intelligent Trial and Error's M-BOA (Cully et al. 2015), on NumPy and
+  BoTorch (independent of the rest).
 
-The method packages (``pilco``, ``mpc``, ``meta``, ``bo``) are independent of each other; a later method
-(e.g. quality diversity, ``qd``) gets its own subpackage beside them.
+The method packages (``pilco``, ``mpc``, ``meta``, ``bo``, ``qd``) are independent of each other; a later
+method gets its own subpackage beside them.
 """

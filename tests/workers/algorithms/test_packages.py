@@ -13,7 +13,7 @@ import workers.algorithms
 from schemas.gpmpc import ConstraintMode
 from workers.algorithms.mpc.options import Mode
 
-SUBPACKAGES = ["gp", "pilco", "mpc", "meta", "bo"]
+SUBPACKAGES = ["gp", "pilco", "mpc", "meta", "bo", "qd"]
 
 
 def _modules(package: ModuleType) -> list[ModuleType]:
