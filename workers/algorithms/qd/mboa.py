@@ -41,7 +41,8 @@ DTYPE = torch.float64
 #: Cully et al. (2015) / resibots/ITE settings (see the module docstring).
 ITE_LENGTHSCALE, ITE_SIGNAL_VARIANCE, ITE_NOISE = 0.4, 1.0, 0.001
 ITE_KAPPA, ITE_ALPHA, ITE_BUDGET = 0.05, 0.9, 20
-#: Niches evaluated per posterior call (bounds the test-train kernel block in memory).
+#: Niches per posterior call, each a batch of one point (a joint posterior over 4096 niches formed their
+#: 4096 x 4096 covariance only to read its diagonal: 25 times slower).
 POSTERIOR_CHUNK = 4096
 #: Largest map and most trials one :class:`MBOA` takes.
 MAX_PRIOR_NICHES, MAX_TRIALS = 100_000, 10_000
@@ -142,7 +143,8 @@ class MBOA:
             else:
                 means, variances = [], []
                 with torch.no_grad():
-                    for chunk in torch.split(self._X, POSTERIOR_CHUNK):
+                    # each niche as its own batch of one point: gpytorch then forms no chunk x chunk covariance
+                    for chunk in torch.split(self._X.unsqueeze(-2), POSTERIOR_CHUNK):
                         post = gp.posterior(chunk)
                         means.append(post.mean.reshape(-1))
                         variances.append(post.variance.reshape(-1))
