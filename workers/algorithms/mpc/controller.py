@@ -109,7 +109,8 @@ class MPCController:
         carry_hessian: ``"sqp"`` with BFGS curvature: start each solve from the last step's matrix, shifted
             like the plan (``sqp.shift_hessian``), instead of ``objective_scale * I``.
         latent: meta-RL's latent prior ``(mean (L,), cov (L, L))`` of ``h`` (or ``None``; see :meth:`set_latent`).
-        horizon_mode: :data:`HorizonMode`; ``"to_end"`` and ``"terminal"`` need ``steps`` (without it they
+        horizon_mode: :data:`HorizonMode`, ``"fixed"`` by default as in the schemas (chosen on the benchmark's
+            tuning seeds, ``docs/gpmpc.md``); ``"to_end"`` and ``"terminal"`` need ``steps`` (without it they
             plan ``horizon`` steps; ``"terminal"`` without a :attr:`guide` has no tail).
         steps: ``T``, the trial's control steps (the rollout's step count), or ``None``.
 
@@ -124,7 +125,7 @@ class MPCController:
                  u_low: Tensor, u_high: Tensor, constraint: LinearConstraint | None = None,
                  options: MPCOptions = CONTROLLER_OPTIONS, condition_every: int = 1, fill: Fill = "last",
                  jitter: float = 1e-10, warm_start: bool = True, carry_hessian: bool = True,
-                 latent: tuple[Tensor, Tensor] | None = None, horizon_mode: HorizonMode = "to_end",
+                 latent: tuple[Tensor, Tensor] | None = None, horizon_mode: HorizonMode = "fixed",
                  steps: int | None = None) -> None:
         if horizon < 1 or condition_every < 1:
             raise ValueError(f"horizon and condition_every must be >= 1, got {horizon} and {condition_every}")

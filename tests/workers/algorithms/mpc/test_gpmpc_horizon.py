@@ -153,8 +153,8 @@ def test_the_horizon_shrinks_to_the_end_and_warm_starts_follow_the_guide_and_the
         monkeypatch: pytest.MonkeyPatch) -> None:
     steps, floor = 6, 3
     ctl = MPCController(LIN, (), Upward(), floor, LOW, HIGH, WALL, replace(CONTROLLER_OPTIONS, max_iters=2,
-                                                                             curvature="bfgs"), steps=steps)
-    assert ctl.horizon_mode == "to_end"
+                                                                             curvature="bfgs"), steps=steps,
+                        horizon_mode="to_end")
     assert [ctl.horizon_at(t) for t in range(steps)] == [6, 5, 4, 3, 3, 3] and ctl.horizon_at(None) == floor
     guide = 0.1 * torch.arange(1, 8, dtype=DT).reshape(-1, 1)  # one step longer than the trial
     ctl.guide = guide
@@ -185,7 +185,7 @@ def test_the_horizon_shrinks_to_the_end_and_warm_starts_follow_the_guide_and_the
         np.testing.assert_array_equal(seen[t]["hess"], shift_hessian(hessians[t - 1], 1))
     # without a guide the entering step repeats the last control
     ctl2 = MPCController(LIN, (), Upward(), floor, LOW, HIGH, WALL, replace(CONTROLLER_OPTIONS, max_iters=1),
-                         steps=steps)
+                         steps=steps, horizon_mode="to_end")
     seen.clear()
     for t in range(5):
         ctl2.act(torch.tensor([-0.5], dtype=DT), step=t)
@@ -194,6 +194,7 @@ def test_the_horizon_shrinks_to_the_end_and_warm_starts_follow_the_guide_and_the
     assert seen[0]["h"] == 6 and seen[0]["warm"] is None  # no guide, no plan: the solver's own start
     with pytest.raises(ValueError, match="horizon_mode"):
         MPCController(LIN, (), Upward(), 3, LOW, HIGH, horizon_mode="rolling")  # type: ignore[arg-type]
+    assert MPCController(LIN, (), Upward(), 3, LOW, HIGH, steps=8).horizon_mode == "fixed"  # as the schemas
     with pytest.raises(ValueError, match="steps"):
         MPCController(LIN, (), Upward(), 3, LOW, HIGH, steps=0)
 

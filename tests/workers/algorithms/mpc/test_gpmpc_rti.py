@@ -31,6 +31,8 @@ WALL = LinearConstraint(torch.tensor([[-1.0, 0.0, 0.0, 0.0]], dtype=DT), torch.t
 
 
 def _controller(iters: int = 3, steps: int = 8, **kw: object) -> MPCController:
+    """A controller planning to the end of its ``steps`` (the shrinking horizon these tests follow)."""
+    kw.setdefault("horizon_mode", "to_end")
     dyn = random_model("exact", 4, 1, 1, seed=11)
     return MPCController(dyn, (2,), cartpole_cost(pole_length=0.6), 3, LOW, HIGH, WALL,
                          replace(CONTROLLER_OPTIONS, max_iters=iters), steps=steps, **kw)  # type: ignore[arg-type]
@@ -124,15 +126,21 @@ def _double_integrator_gp() -> GPDynamics:
     return GPDynamics.from_data(x, y, log_hyp)
 
 
-def test_rti_over_a_trial_tracks_the_full_solve_on_a_known_model() -> None:
+@pytest.mark.parametrize(("mode", "share", "near"), [("to_end", 0.01, 0.1), ("fixed", 0.05, 0.2)])
+def test_rti_over_a_trial_tracks_the_full_solve_on_a_known_model(mode: str, share: float, near: float) -> None:
     """The plant is the planner's own GP (its mean step), a smooth problem: RTI's controls follow the full
-    solve's closely, and every step's control comes from the feedback QP."""
+    solve's closely, and every step's control comes from the feedback QP. Planning to the end, the problem
+    changes little from step to step (0.25 % of the control range seen); a fixed 5-step window moves its end
+    each step, so the prepared solution is one iteration behind a moving target (3 % seen), and both it and
+    the full solve end short of the target after 15 steps (0.38 of 0.5 seen)."""
     steps, obs = 15, torch.full((2,), 1e-4, dtype=DT)
     dyn = _double_integrator_gp()
     cost = quadratic_target_cost([0.5, 0.0], [1.0, 0.2], width=1.0)
     wall = LinearConstraint(torch.tensor([[1.0, 0.0]], dtype=DT), torch.tensor([0.55], dtype=DT))
     opts = replace(CONTROLLER_OPTIONS, max_iters=3)
-    full, fast = (MPCController(dyn, (), cost, 5, LOW, HIGH, wall, opts, steps=steps) for _ in range(2))
+    full, fast = (MPCController(dyn, (), cost, 5, LOW, HIGH, wall, opts, steps=steps,
+                                horizon_mode=mode)  # type: ignore[arg-type]
+                  for _ in range(2))
 
     def plant(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         mean, _ = dyn.predict(torch.cat([x, u])[None])
@@ -152,5 +160,5 @@ def test_rti_over_a_trial_tracks_the_full_solve_on_a_known_model() -> None:
         x_a, x_b = plant(x_a, u_a), plant(x_b, u_b)
     assert paths == ["feedback"] * steps and fast.prepared is None  # nothing to prepare after the last step
     gap = np.abs(np.array(us_a) - np.array(us_b))
-    assert gap.max() < 0.01 * 4.0  # within 1 % of the control range (0.25 % seen)
-    assert torch.allclose(x_a, x_b, atol=0.02) and abs(float(x_b[0]) - 0.5) < 0.1  # both reach the target
+    assert gap.max() < share * 4.0  # a share of the control range
+    assert torch.allclose(x_a, x_b, atol=0.02) and abs(float(x_b[0]) - 0.5) < near  # the target
