@@ -19,7 +19,9 @@ distance walked): :meth:`Task.step_cost` charges a control step from where it st
 ended (default: the state cost of the reached state), and :meth:`Task.terminal` ends a trial early
 (default: never). Once a step reaches a terminal state, :attr:`Robot.terminated` is true and further
 steps hold that state without simulating and cost nothing, so a rollout that keeps stepping and one
-that stops at :attr:`Robot.terminated` report the same total cost.
+that stops at :attr:`Robot.terminated` report the same total cost. A robot whose card has a behaviour
+descriptor logs what it needs after each simulated step (:meth:`Robot._after_step`) and computes it for the
+trial at the end (:meth:`Robot.descriptor`), which the rollout puts into the trial's result.
 """
 
 from __future__ import annotations
@@ -365,6 +367,7 @@ class Robot(abc.ABC):
         after = [int(self.data.warning[w].number) for w in _BAD_WARNINGS]
         if after != before:
             raise SimulationDiverged(f"MuJoCo reported an unstable simulation at t = {self.data.time:.3f} s")
+        self._after_step()
         state = self._read_state()
         if not np.all(np.isfinite(state)):
             raise SimulationDiverged(f"non-finite state {state.tolist()} at t = {self.data.time:.3f} s")
@@ -375,6 +378,15 @@ class Robot(abc.ABC):
         self.terminated = self.violated or self.task.terminal(obs)
         self._last_obs = obs
         return obs, cost, self.terminated
+
+    def _after_step(self) -> None:
+        """Called after each simulated control step, with :attr:`data` at the reached state: a robot that
+        reports a behaviour descriptor logs what it needs here (the biped: its foot contacts). Default: nothing."""
+
+    def descriptor(self) -> list[float] | None:
+        """The behaviour descriptor of the trial since :meth:`reset` (names and box: the card's ``descriptor``),
+        or ``None``: the robot has none (the default) or nothing was simulated yet."""
+        return None
 
     def _observe(self, state: np.ndarray | None = None) -> np.ndarray:
         s = self._read_state() if state is None else state

@@ -17,7 +17,7 @@ from pydantic import Field, StringConstraints, field_validator
 from schemas.base import SCHEMA_VERSION, Ident, Model, Text, check_name, finite_json
 from schemas.gpmpc import MAX_MODEL_BYTES
 from schemas.predictions import NoPredictions, Predictions
-from schemas.robots import RobotConfig
+from schemas.robots import MAX_DESCRIPTOR_DIMS, RobotConfig
 from schemas.specs import ExperimentSpec, TaskConfig, TrialSpec
 
 #: Upper bound of one MCAP artifact sent with a completion (bytes).
@@ -29,6 +29,8 @@ MAX_MESSAGE_BYTES = MAX_ARTIFACT_BYTES * 4 // 3 + 1024 * 1024
 ExperimentState = Literal["running", "done", "failed", "cancelled", "quarantined"]
 TrialState = Literal["queued", "running", "done", "failed", "cancelled"]
 JobKind = Literal["rollout", "learn"]
+#: One entry of a behaviour descriptor: finite and bounded (a robot card's descriptor box lies within).
+DescriptorValue = Annotated[float, Field(ge=-1e6, le=1e6)]
 
 
 class ErrorReply(Model):
@@ -50,6 +52,10 @@ class TrialResult(Model):
     failure_reason: Text | None = None
     violated: bool = Field(False, description="the trial hit a state constraint of the task (the wall) and ended")
     violation_step: int | None = Field(None, ge=1, description="the control step that reached the violation")
+    descriptor: list[DescriptorValue] | None = Field(
+        None, max_length=MAX_DESCRIPTOR_DIMS,
+        description="the trial's behaviour descriptor, computed by the worker (names and box: the robot card's "
+                    "descriptor); None for a robot without one and in results stored before it existed")
 
 
 class TrialRecord(Model):

@@ -71,9 +71,21 @@ class ArmConfig(Model):
         return self
 
 
+#: The biped's actuated joints, in action order (the damage fields name them: ``strength_<joint>``, ``lock_<joint>``).
+BIPED_JOINTS = ("hip_left", "knee_left", "hip_right", "knee_right")
+#: The biped's sides (``thigh_length_<side>``, ``shank_length_<side>``).
+BIPED_SIDES = ("left", "right")
+#: Largest motor strength scale (a motor a little stronger than nominal).
+MAX_STRENGTH = 1.5
+#: Angles (rad) a hip / knee may be locked at: the joint's range in the MJCF model (robots/biped/model.py).
+HIP_LOCK_RANGE = (-1.2, 1.6)
+KNEE_LOCK_RANGE = (0.0, 2.4)
+
+
 class BipedConfig(Model):
     """Planar biped held in its plane as by a boom: torso, two legs of thigh and shank, ground contact.
-    Four actuators: left/right hip and knee."""
+    Four actuators: left/right hip and knee. The damage fields (per-motor strength, per-side lengths, locked
+    joints, a torso load) change the physical robot; their defaults are the undamaged one."""
 
     name: Literal["biped"] = "biped"
     torso_mass: float = Field(4.0, gt=0, le=100)
@@ -87,6 +99,52 @@ class BipedConfig(Model):
     substeps: int = Field(10, ge=1, le=1000)
     noise_std: float = Field(0.0, ge=0, le=1.0)
     start_perturbation: float = Field(0.05, ge=0, le=1.0, description="std of the random start (rad, m/s)")
+    # Damage (docs/damage.md): the physical robot only; the defaults are the undamaged robot. The gait controller
+    # is not told: it models the robot from the symmetric fields above.
+    strength_hip_left: float = Field(1.0, ge=0, le=MAX_STRENGTH, description="motor strength scale (0: dead)")
+    strength_knee_left: float = Field(1.0, ge=0, le=MAX_STRENGTH, description="motor strength scale (0: dead)")
+    strength_hip_right: float = Field(1.0, ge=0, le=MAX_STRENGTH, description="motor strength scale (0: dead)")
+    strength_knee_right: float = Field(1.0, ge=0, le=MAX_STRENGTH, description="motor strength scale (0: dead)")
+    thigh_length_left: float | None = Field(None, gt=0.05, le=2, description="m; None: thigh_length")
+    thigh_length_right: float | None = Field(None, gt=0.05, le=2, description="m; None: thigh_length")
+    shank_length_left: float | None = Field(None, gt=0.05, le=2, description="m; None: shank_length")
+    shank_length_right: float | None = Field(None, gt=0.05, le=2, description="m; None: shank_length")
+    lock_hip_left: float | None = Field(None, ge=HIP_LOCK_RANGE[0], le=HIP_LOCK_RANGE[1],
+                                        description="rad: the joint is locked at this angle; None: free")
+    lock_knee_left: float | None = Field(None, ge=KNEE_LOCK_RANGE[0], le=KNEE_LOCK_RANGE[1],
+                                         description="rad: the joint is locked at this angle; None: free")
+    lock_hip_right: float | None = Field(None, ge=HIP_LOCK_RANGE[0], le=HIP_LOCK_RANGE[1],
+                                         description="rad: the joint is locked at this angle; None: free")
+    lock_knee_right: float | None = Field(None, ge=KNEE_LOCK_RANGE[0], le=KNEE_LOCK_RANGE[1],
+                                          description="rad: the joint is locked at this angle; None: free")
+    extra_torso_mass: float = Field(0.0, ge=0, le=100, description="kg of load at the torso's centre of mass")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _damage_names(cls, data: Any) -> Any:
+        if isinstance(data, dict):  # a damage field of a joint or side the biped does not have: say which exist
+            for key in data:
+                for prefix, names in (("strength_", BIPED_JOINTS), ("lock_", BIPED_JOINTS),
+                                      ("thigh_length_", BIPED_SIDES), ("shank_length_", BIPED_SIDES)):
+                    part = key.removeprefix(prefix) if isinstance(key, str) else ""
+                    if part != key and part not in names:
+                        raise ValueError(f"{key}: the biped has no {'joint' if names is BIPED_JOINTS else 'side'} "
+                                         f"{part!r}; expected {prefix}<{'|'.join(names)}>")
+        return data
+
+    def leg(self, side: str) -> tuple[float, float]:
+        """``(thigh, shank)`` lengths (m) of the ``side`` leg as built (its override, else the symmetric length)."""
+        thigh, shank = getattr(self, f"thigh_length_{side}"), getattr(self, f"shank_length_{side}")
+        return (float(self.thigh_length if thigh is None else thigh),
+                float(self.shank_length if shank is None else shank))
+
+    def strength(self, joint: str) -> float:
+        """Strength scale of the motor of ``joint`` (one of :data:`BIPED_JOINTS`)."""
+        return float(getattr(self, f"strength_{joint}"))
+
+    def locks(self) -> dict[str, float]:
+        """The locked joints and their angles (rad), in :data:`BIPED_JOINTS` order."""
+        return {j: float(v) for j in BIPED_JOINTS if (v := getattr(self, f"lock_{j}")) is not None}
 
 
 
@@ -242,6 +300,31 @@ class DisplayHints(Model):
     target: tuple[float, float, float] = (0.0, 0.0, 0.3)
 
 
+#: Most dimensions of a behaviour descriptor (:class:`DescriptorCard`, ``TrialResult.descriptor``).
+MAX_DESCRIPTOR_DIMS = 16
+
+
+class DescriptorCard(Model):
+    """A robot's behaviour descriptor (quality diversity, damage recovery): what the sim worker computes from each
+    trial (``TrialResult.descriptor``), one value per name in this order, each within ``[low, high]``: the box the
+    behaviour map tiles."""
+
+    names: list[Name] = Field(min_length=1, max_length=MAX_DESCRIPTOR_DIMS)
+    low: list[float] = Field(min_length=1, max_length=MAX_DESCRIPTOR_DIMS)
+    high: list[float] = Field(min_length=1, max_length=MAX_DESCRIPTOR_DIMS)
+
+    @model_validator(mode="after")
+    def _box(self) -> DescriptorCard:
+        if not len(self.names) == len(self.low) == len(self.high):
+            raise ValueError(f"descriptor: one low and one high bound per name, got {len(self.names)} names, "
+                             f"{len(self.low)} lows and {len(self.high)} highs")
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"descriptor names must be unique, got {self.names}")
+        if not all(lo < hi for lo, hi in zip(self.low, self.high, strict=True)):
+            raise ValueError(f"descriptor: each low must be below its high, got {self.low} and {self.high}")
+        return self
+
+
 class RobotCard(Model):
     """What the lab knows about a robot (of one config) without simulating it; see the module docstring."""
 
@@ -254,6 +337,7 @@ class RobotCard(Model):
     walls: list[WallCard] = Field(default_factory=list)
     policies: list[PolicyCard] = Field(default_factory=lambda: [PolicyCard(kind="linear")])
     display: DisplayHints = Field(default_factory=DisplayHints)
+    descriptor: DescriptorCard | None = Field(None, description="the behaviour descriptor its trials report, if any")
 
     @model_validator(mode="after")
     def _consistent(self) -> RobotCard:

@@ -8,7 +8,10 @@ knee_right`` (named ``x, z, pitch, ...`` and ``..._dot``; the pitch and the four
 four torques. The ``walk`` task scores trials itself (distance walked, survival, falls: see
 :mod:`robots.biped.task`), so it carries no Gaussian start and no saturating cost: the model-based methods do
 not plan it. Success: no fall and at least :data:`SUCCESS_DISTANCE` walked. Policies: the linear one and the
-8-parameter gait controller (:mod:`robots.biped.gait`) with its search box :data:`GAIT_BOUNDS`.
+8-parameter gait controller (:mod:`robots.biped.gait`) with its search box :data:`GAIT_BOUNDS`. Behaviour
+descriptor (quality diversity, damage recovery): :data:`DESCRIPTOR_NAMES` in the box
+:data:`DESCRIPTOR_LOW`/:data:`DESCRIPTOR_HIGH`, also on the card as ``card.descriptor``. A damaged config
+(docs/damage.md) has the same card: damage changes the physics, not the layout.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 from schemas.robots import (
     ActionDim,
     BipedConfig,
+    DescriptorCard,
     DisplayHints,
     PolicyCard,
     ProgressSuccess,
@@ -48,6 +52,14 @@ GAIT_BOUNDS: tuple[tuple[float, float], ...] = (
     (-0.5, 1.0),
     (0.2, 2.0),
 )
+#: The behaviour descriptor every biped trial reports (``TrialResult.descriptor``, computed by the sim worker in
+#: :mod:`robots.biped.descriptor`): the duty factor of each foot, the fraction of the trial's control steps in
+#: which it touched the ground, in this order.
+DESCRIPTOR_NAMES = ("duty_left", "duty_right")
+#: The descriptor's box (known a priori: fractions): lower bounds, one per :data:`DESCRIPTOR_NAMES` entry.
+DESCRIPTOR_LOW = (0.0, 0.0)
+#: Upper bounds of the descriptor's box.
+DESCRIPTOR_HIGH = (1.0, 1.0)
 
 
 def card(config: BipedConfig) -> RobotCard:
@@ -64,4 +76,5 @@ def card(config: BipedConfig) -> RobotCard:
         states=[StateDim(name=n, angle=n in ANGLES) for n in STATE_NAMES],
         actions=[ActionDim(name=n, low=-tau, high=tau) for n in ACTIONS],
         dt=config.dt, noise_std=config.noise_std, tasks=[walk],
-        policies=[PolicyCard(kind="linear"), gait], display=display)
+        policies=[PolicyCard(kind="linear"), gait], display=display,
+        descriptor=DescriptorCard(names=list(DESCRIPTOR_NAMES), low=list(DESCRIPTOR_LOW), high=list(DESCRIPTOR_HIGH)))

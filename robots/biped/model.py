@@ -19,11 +19,21 @@ The legs sit at ``y = +-LEG_OFFSET`` for drawing only; robot geoms collide with 
 never with each other. Four torque motors (``hip_left``, ``knee_left``, ``hip_right``, ``knee_right``)
 have ``ctrlrange = [-max_torque, max_torque]``. Joints have a little damping and armature (reflected
 motor inertia), the integrator is ``implicitfast`` with timestep ``dt / substeps``.
+
+Damage (:class:`~schemas.robots.BipedConfig`'s damage fields, docs/damage.md) changes only this model:
+
+* ``strength_<joint>`` is the motor's ``gear``: the joint gets ``strength * command`` (0: a dead motor), while the
+  command range stays ``[-max_torque, max_torque]``;
+* ``thigh_length_<side>`` / ``shank_length_<side>`` replace that leg's lengths (its rods, masses unchanged);
+* ``lock_<joint>`` adds a joint equality holding the joint at that angle (MuJoCo's soft constraint, made as
+  stiff as it integrates stably: :data:`LOCK_STEPS`; within about a milliradian under the biped's loads);
+* ``extra_torso_mass`` is a load at the torso's centre of mass: the torso's mass grows, its rotational
+  inertia does not (a point mass at the centre).
 """
 
 from __future__ import annotations
 
-from schemas.robots import BipedConfig
+from schemas.robots import BIPED_JOINTS, HIP_LOCK_RANGE, KNEE_LOCK_RANGE, BipedConfig
 
 #: Gravitational acceleration (m/s^2).
 GRAVITY = 9.81
@@ -35,14 +45,18 @@ FOOT_RADIUS = 0.04
 LIMB_RADIUS = 0.03
 #: Lateral offset of each leg from the plane of motion, for drawing only (m).
 LEG_OFFSET = 0.06
-#: Hip range ``[low, high]`` (rad, positive = thigh forward).
-HIP_RANGE = (-1.2, 1.6)
-#: Upper knee limit (rad); the lower limit is 0 (straight leg).
-KNEE_MAX = 2.4
+#: Hip range ``[low, high]`` (rad, positive = thigh forward); a hip may be locked anywhere in it.
+HIP_RANGE = HIP_LOCK_RANGE
+#: Upper knee limit (rad); the lower limit is 0 (straight leg); a knee may be locked anywhere in between.
+KNEE_MAX = KNEE_LOCK_RANGE[1]
 #: Damping of the actuated joints (N m s/rad).
 JOINT_DAMPING = 0.5
 #: Armature of the actuated joints (kg m^2).
 JOINT_ARMATURE = 0.05
+#: Time constant of a lock (its equality's ``solref``), in physics timesteps: 2, the stiffest MuJoCo integrates
+#: stably. At MuJoCo's default (0.02 s) a knee held at 0.3 rad strayed 0.016 rad under the gait and 40 N m pulls;
+#: at 2 steps (0.004 s) 0.0009 rad.
+LOCK_STEPS = 2
 
 _LEG = """\
       <body name="thigh_{side}" pos="0 {y!r} 0">
@@ -60,6 +74,14 @@ _LEG = """\
           <site name="foot_{side}" pos="0 0 {shank_end!r}" size="0.01"/>
         </body>
       </body>
+"""
+
+_MOTOR = """\
+    <motor name="{joint}" joint="{joint}" gear="{gear}" ctrlrange="{neg_tau!r} {tau!r}"/>
+"""
+
+_LOCK = """\
+    <joint name="lock_{joint}" joint1="{joint}" polycoef="{angle!r} 0 0 0 0" solref="{timeconst!r} 1"/>
 """
 
 _TEMPLATE = """\
@@ -86,12 +108,8 @@ _TEMPLATE = """\
 {legs}    </body>
   </worldbody>
   <actuator>
-    <motor name="hip_left" joint="hip_left" gear="1" ctrlrange="{neg_tau!r} {tau!r}"/>
-    <motor name="knee_left" joint="knee_left" gear="1" ctrlrange="{neg_tau!r} {tau!r}"/>
-    <motor name="hip_right" joint="hip_right" gear="1" ctrlrange="{neg_tau!r} {tau!r}"/>
-    <motor name="knee_right" joint="knee_right" gear="1" ctrlrange="{neg_tau!r} {tau!r}"/>
-  </actuator>
-</mujoco>
+{motors}  </actuator>
+{equality}</mujoco>
 """
 
 
@@ -100,17 +118,22 @@ def rod_inertia(mass: float, length: float) -> float:
     return mass * length**2 / 12.0
 
 
+def _gear(strength: float) -> str:
+    """The motor's ``gear`` attribute: its strength scale (``"1"`` undamaged, as the model always had)."""
+    return "1" if strength == 1.0 else repr(float(strength))
+
+
 def biped_mjcf(config: BipedConfig) -> str:
     """Generate the MJCF XML of a biped.
 
     Args:
         config: Physical parameters (masses, limb lengths, torque bound, ground friction, control
-            period and physics sub-steps).
+            period and physics sub-steps) and damage (see the module docstring); an undamaged config gives the
+            model the biped always had, byte for byte.
 
     Returns:
         The MJCF document as a string, ready for ``mujoco.MjModel.from_xml_string``.
     """
-    thigh, shank = float(config.thigh_length), float(config.shank_length)
     friction = float(config.friction)
     legs = "".join(
         _LEG.format(
@@ -136,18 +159,26 @@ def biped_mjcf(config: BipedConfig) -> str:
             rgba=rgba,
         )
         for side, y, rgba in (("left", LEG_OFFSET, "0.9 0.5 0.1 1"), ("right", -LEG_OFFSET, "0.1 0.7 0.3 1"))
+        for thigh, shank in (config.leg(side),)
     )
+    tau = float(config.max_torque)
+    timestep = float(config.dt) / int(config.substeps)
+    motors = "".join(_MOTOR.format(joint=j, gear=_gear(config.strength(j)), neg_tau=-tau, tau=tau)
+                     for j in BIPED_JOINTS)
+    locks = config.locks()
+    lock_lines = "".join(_LOCK.format(joint=j, angle=a, timeconst=LOCK_STEPS * timestep) for j, a in locks.items())
+    equality = f"  <equality>\n{lock_lines}  </equality>\n" if locks else ""
     return _TEMPLATE.format(
-        timestep=float(config.dt) / int(config.substeps),
+        timestep=timestep,
         gravity=-GRAVITY,
         friction=friction,
         torso_com=TORSO_LENGTH / 2.0,
-        torso_mass=float(config.torso_mass),
+        torso_mass=float(config.torso_mass) + float(config.extra_torso_mass),
         torso_i=rod_inertia(float(config.torso_mass), TORSO_LENGTH),
         thin_i=1e-4,
         limb=LIMB_RADIUS,
         torso_len=TORSO_LENGTH,
         legs=legs,
-        neg_tau=-float(config.max_torque),
-        tau=float(config.max_torque),
+        motors=motors,
+        equality=equality,
     )

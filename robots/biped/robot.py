@@ -17,8 +17,9 @@ import numpy as np
 
 from robots.base import Robot, Task
 from robots.biped.card import JOINTS, STATE_NAMES, card
+from robots.biped.descriptor import descriptor
 from robots.biped.model import biped_mjcf
-from robots.biped.task import WalkTask, leg_points
+from robots.biped.task import SIDES, WalkTask, leg_points
 from schemas.robots import BipedConfig, RobotCard
 from schemas.specs import TaskConfig
 
@@ -50,18 +51,46 @@ class Biped(Robot):
         actuated = [self.model.actuator(n).trnid[0] for n in self.action_names]
         if [self.model.joint(int(j)).name for j in actuated] != list(self.action_names):
             raise AssertionError("actuator order does not match the action names")
+        self._floor = int(self.model.geom("floor").id)
+        self._feet = [int(self.model.geom(f"foot_{side}").id) for side in SIDES]
+        self._contacts: list[tuple[bool, bool]] = []
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        """Start a trial (see :meth:`robots.base.Robot.reset`) and forget the contact log."""
+        self._contacts = []
+        return super().reset(rng)
+
+    def foot_contacts(self) -> tuple[bool, bool]:
+        """Whether the left and the right foot sphere touch the floor now (a MuJoCo contact between them)."""
+        n = int(self.data.ncon)
+        pairs = {(int(a), int(b)) for a, b in self.data.contact.geom[:n]} if n else set()
+        touching = [(self._floor, f) in pairs or (f, self._floor) in pairs for f in self._feet]
+        return touching[0], touching[1]
+
+    def _after_step(self) -> None:
+        self._contacts.append(self.foot_contacts())
+
+    @property
+    def contact_log(self) -> np.ndarray:
+        """``(T, 2)`` foot contacts (left, right) after each simulated control step since the last reset."""
+        return np.array(self._contacts, dtype=bool).reshape(-1, 2)
+
+    def descriptor(self) -> list[float] | None:
+        """The trial's duty factors ``[duty_left, duty_right]`` (:func:`robots.biped.descriptor.descriptor`)."""
+        return descriptor(self.contact_log)
 
     @property
     def leg_length(self) -> float:
-        """``thigh_length + shank_length`` (m)."""
-        return float(self.config.thigh_length + self.config.shank_length)
+        """The mean leg length ``thigh + shank`` over the two sides as built (m): the fall test's scale."""
+        return float(self.task.leg_length)
 
     def _build_model(self) -> mujoco.MjModel:
         return mujoco.MjModel.from_xml_string(biped_mjcf(self.config))
 
     def _make_task(self, task_config: TaskConfig) -> Task:
         c = self.config
-        return WalkTask(task_config, c.thigh_length, c.shank_length, c.dt, c.start_perturbation)
+        return WalkTask(task_config, c.thigh_length, c.shank_length, c.dt, c.start_perturbation,
+                        legs={side: c.leg(side) for side in SIDES}, locks=c.locks())
 
     def _read_state(self) -> np.ndarray:
         return np.concatenate([self.data.qpos[self._q], self.data.qvel[self._v]]).astype(np.float64)
@@ -78,6 +107,5 @@ class Biped(Robot):
         return {side: self.data.site(f"foot_{side}").xpos[[0, 2]].copy() for side in ("left", "right")}
 
     def kinematic_feet(self, state: np.ndarray) -> dict[str, np.ndarray]:
-        """``(2,)`` foot-centre positions per side computed from a state by planar kinematics."""
-        c = self.config
-        return {side: leg_points(state, c.thigh_length, c.shank_length, side)[1] for side in ("left", "right")}
+        """``(2,)`` foot-centre positions per side computed from a state by planar kinematics (legs as built)."""
+        return {side: leg_points(state, *self.config.leg(side), side)[1] for side in SIDES}

@@ -30,12 +30,16 @@ fall and the hip ended at least :data:`SUCCESS_DISTANCE` ahead of the start (``x
 
 Start state: standing on both feet, legs split by :data:`STANCE_SPLIT`, knees slightly bent, with
 every angle, angular velocity and the forward velocity perturbed by ``N(0, start_perturbation^2)``;
-``x = 0``, and ``z`` puts the lower foot exactly on the ground (``z_dot = 0``).
+``x = 0``, and ``z`` puts the lower foot exactly on the ground (``z_dot = 0``). A damaged robot (docs/damage.md)
+starts the same way on its own legs (their lengths per side), a locked joint at its angle and at rest (the same
+random numbers are drawn, so its starts pair with the undamaged robot's); its fall test scales with the mean leg.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from collections.abc import Mapping
 
 from robots.base import Task
 from robots.biped.card import STATE_NAMES, SUCCESS_DISTANCE
@@ -56,6 +60,8 @@ SURVIVAL_REWARD = 1.0
 STANCE_SPLIT = 0.15
 #: Knee bend of the nominal start (rad).
 STANCE_KNEE = 0.1
+#: The legs.
+SIDES = ("left", "right")
 
 
 def leg_points(states: np.ndarray, thigh: float, shank: float, side: str) -> tuple[np.ndarray, np.ndarray]:
@@ -105,14 +111,27 @@ class WalkTask(Task):
         shank: Shank length (m).
         dt: Control period (s).
         perturbation: Std of the start perturbation (rad, rad/s, m/s).
+        legs: ``(thigh, shank)`` per side of a robot whose legs differ (damage); ``None``: both are
+            ``(thigh, shank)``.
+        locks: Locked joints and their angles (rad): the start holds them there, at rest.
+
+    Attributes:
+        leg_length: The mean of the two legs' ``thigh + shank`` (m): the fall test's scale.
     """
 
-    def __init__(self, config: TaskConfig, thigh: float, shank: float, dt: float, perturbation: float) -> None:
+    def __init__(self, config: TaskConfig, thigh: float, shank: float, dt: float, perturbation: float, *,
+                 legs: Mapping[str, tuple[float, float]] | None = None, locks: Mapping[str, float] | None = None
+                 ) -> None:
         if config.name != "walk":
             raise ValueError(f"unknown biped task {config.name!r}; expected 'walk'")
         super().__init__(config, dt)
         self.thigh, self.shank = float(thigh), float(shank)
-        self.leg_length = self.thigh + self.shank
+        given = dict(legs or {})
+        if not set(given) <= set(SIDES):
+            raise ValueError(f"legs: unknown sides {sorted(set(given) - set(SIDES))}; expected {SIDES}")
+        self.legs = {side: tuple(float(v) for v in given.get(side, (self.thigh, self.shank))) for side in SIDES}
+        self.leg_length = sum(sum(self.legs[side]) for side in SIDES) / 2.0
+        self.locks = {IDX[j]: float(a) for j, a in (locks or {}).items()}
         self.perturbation = float(perturbation)
         self.dt = float(dt)
 
@@ -120,15 +139,17 @@ class WalkTask(Task):
         """Hip height at which the lower foot of ``state``'s pose touches the ground (m)."""
         s = np.array(state, dtype=np.float64)
         s[IDX["z"]] = 0.0
-        lowest = min(leg_points(s, self.thigh, self.shank, side)[1][1] for side in ("left", "right"))
+        lowest = min(leg_points(s, *self.legs[side], side)[1][1] for side in SIDES)
         return float(FOOT_RADIUS - lowest)
 
     def nominal_state(self, x: float = 0.0) -> np.ndarray:
-        """``(14,)`` nominal standing pose at rest with the hip at ``x``."""
+        """``(14,)`` nominal standing pose at rest with the hip at ``x`` (a locked joint at its angle)."""
         s = np.zeros(len(STATE_NAMES))
         s[IDX["x"]] = x
         s[IDX["hip_left"]], s[IDX["hip_right"]] = STANCE_SPLIT, -STANCE_SPLIT
         s[IDX["knee_left"]] = s[IDX["knee_right"]] = STANCE_KNEE
+        for i, angle in self.locks.items():
+            s[i] = angle
         s[IDX["z"]] = self.standing_height(s)
         return s
 
@@ -155,6 +176,8 @@ class WalkTask(Task):
         for side in ("left", "right"):
             s[IDX[f"hip_{side}"]] = np.clip(s[IDX[f"hip_{side}"]], *HIP_RANGE)
             s[IDX[f"knee_{side}"]] = np.clip(s[IDX[f"knee_{side}"]], 0.0, KNEE_MAX)
+        for i, angle in self.locks.items():  # a locked joint starts where it is held, at rest
+            s[i], s[i + len(STATE_NAMES) // 2] = angle, 0.0
         s[IDX["z"]] = self.standing_height(s)
         return s
 

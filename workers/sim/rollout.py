@@ -13,7 +13,9 @@ draws — the same initial state and noise sequence (common random numbers acros
 Timing and indexing. ``states[k]`` is the observation at ``t_k = k dt`` (``k = 0..T``), ``actions[k]``
 the (clipped) action held over ``[t_k, t_{k+1})`` and ``costs[k] = cost(states[k + 1])``, the cost of
 the state that action reached; ``total_cost = sum(costs)``. Like on a real robot, costs and success
-are computed from the observed states (equal to the physical ones when ``noise_std = 0``).
+are computed from the observed states (equal to the physical ones when ``noise_std = 0``). The result's
+behaviour descriptor (``result.descriptor``, the biped's duty factors; ``None`` for a robot without one) is the
+robot's own, over the steps it simulated (:meth:`robots.base.Robot.descriptor`).
 
 Pacing. With ``realtime > 0`` (the worker's ``--realtime``) each control step takes ``dt / realtime`` of
 wall time: the policy acts on the state, the simulator steps at once, and the rest of the period goes to
@@ -154,6 +156,7 @@ def run_rollout(job: RolloutJob, should_stop: Callable[[], bool] | None = None, 
         failure_reason=failure,
         violated=violation_step is not None,
         violation_step=violation_step,
+        descriptor=robot.descriptor(),
     )
     return Trajectory(
         states=states,
