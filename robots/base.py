@@ -382,6 +382,7 @@ class Robot(abc.ABC):
     def _after_step(self) -> None:
         """Called after each simulated control step, with :attr:`data` at the reached state: a robot that
         reports a behaviour descriptor logs what it needs here (the biped: its foot contacts). Default: nothing."""
+        return None
 
     def descriptor(self) -> list[float] | None:
         """The behaviour descriptor of the trial since :meth:`reset` (names and box: the card's ``descriptor``),

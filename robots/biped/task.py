@@ -37,9 +37,9 @@ random numbers are drawn, so its starts pair with the undamaged robot's); its fa
 
 from __future__ import annotations
 
-import numpy as np
-
 from collections.abc import Mapping
+
+import numpy as np
 
 from robots.base import Task
 from robots.biped.card import STATE_NAMES, SUCCESS_DISTANCE
@@ -129,7 +129,10 @@ class WalkTask(Task):
         given = dict(legs or {})
         if not set(given) <= set(SIDES):
             raise ValueError(f"legs: unknown sides {sorted(set(given) - set(SIDES))}; expected {SIDES}")
-        self.legs = {side: tuple(float(v) for v in given.get(side, (self.thigh, self.shank))) for side in SIDES}
+        self.legs: dict[str, tuple[float, float]] = {}
+        for side in SIDES:
+            thigh_side, shank_side = given.get(side, (self.thigh, self.shank))
+            self.legs[side] = (float(thigh_side), float(shank_side))
         self.leg_length = sum(sum(self.legs[side]) for side in SIDES) / 2.0
         self.locks = {IDX[j]: float(a) for j, a in (locks or {}).items()}
         self.perturbation = float(perturbation)

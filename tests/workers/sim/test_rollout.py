@@ -59,6 +59,7 @@ def test_shapes_and_result() -> None:
     np.testing.assert_allclose(traj.costs, [robot.cost(s) for s in traj.states[1:]])
     assert np.all(np.abs(traj.actions) <= 10.0)
     assert not res.success  # random forces do not swing up and hold
+    assert res.descriptor is None  # the cart-pole reports no behaviour descriptor
 
 
 def test_same_seed_same_trajectory_different_seed_differs() -> None:
