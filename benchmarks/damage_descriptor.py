@@ -14,9 +14,15 @@ one per second survived, less the fall penalty; higher is better) and the descri
 gait within 10 % of that configuration's best performance, and how the best gaits of the other configurations
 do on it (a cross table: a gait that is best on one robot and poor on another is what a behaviour map's
 diversity is for). The best gait of each configuration is re-run from ``--robust-starts`` new starts (seeds
-``1000 + i``) for its mean performance, falls and descriptor spread. Load (``os.getloadavg``) before and after.
+``1000 + i``) for its mean performance, falls and descriptor spread.
 
-    python benchmarks/damage_descriptor.py [--gaits 160] [--duration 6] [--bins 20] [--seed 0]
+The best known gait per configuration: its best sampled gait refined on that robot by a (1 + ``--es-offspring``)
+evolution strategy for ``--es-generations`` generations on the mean performance over ``--es-starts`` starts
+(seeds ``100 + i``). Every refined gait then runs on every configuration from the ``--robust-starts`` new
+starts: mean performance, falls and mean descriptor (``best_known``; its cell is that of the mean descriptor on
+its own robot). Load (``os.getloadavg``) before and after.
+
+    python benchmarks/damage_descriptor.py [--gaits 128] [--duration 6] [--bins 20] [--seed 0] [--es-generations 8]
 
 Prints a summary and writes ``benchmarks/results/damage_descriptor.json``.
 """
@@ -69,6 +75,35 @@ def evaluate(gait: np.ndarray, damage: dict[str, float], duration: float, seed: 
     return -r.total_cost / duration, list(r.descriptor), r.steps < round(duration / 0.02)
 
 
+def mean_over_starts(gait: np.ndarray, damage: dict[str, float], duration: float,
+                     seeds: list[int]) -> tuple[float, list[float], int]:
+    """``(mean performance, mean descriptor, falls)`` of ``gait`` from the starts of ``seeds``."""
+    runs = [evaluate(gait, damage, duration, s) for s in seeds]
+    return (float(np.mean([p for p, _, _ in runs])), [float(v) for v in np.mean([d for _, d, _ in runs], axis=0)],
+            int(sum(f for _, _, f in runs)))
+
+
+def refine(start: np.ndarray, damage: dict[str, float], duration: float, generations: int, offspring: int,
+           seeds: list[int], rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """A (1 + ``offspring``) evolution strategy from ``start`` on the mean performance over ``seeds``' starts.
+
+    Gaussian steps of 0.1 of the gait box per parameter, halved after a generation without improvement and
+    clipped to the box; returns the best gait and its mean performance.
+    """
+    lo, hi = np.array(GAIT_BOUNDS).T
+    best, best_perf = start.copy(), mean_over_starts(start, damage, duration, seeds)[0]
+    sigma = 0.1
+    for _ in range(generations):
+        kids = np.clip(best + sigma * (hi - lo) * rng.standard_normal((offspring, len(lo))), lo, hi)
+        perfs = [mean_over_starts(k, damage, duration, seeds)[0] for k in kids]
+        i = int(np.argmax(perfs))
+        if perfs[i] > best_perf:
+            best, best_perf = kids[i], perfs[i]
+        else:
+            sigma /= 2.0
+    return best, best_perf
+
+
 def cell(d: list[float], bins: int) -> tuple[int, int]:
     """The grid cell of a descriptor in ``[0, 1]^2``."""
     return (min(int(d[0] * bins), bins - 1), min(int(d[1] * bins), bins - 1))
@@ -76,11 +111,14 @@ def cell(d: list[float], bins: int) -> tuple[int, int]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--gaits", type=int, default=160)
+    ap.add_argument("--gaits", type=int, default=128)
     ap.add_argument("--duration", type=float, default=6.0)
     ap.add_argument("--bins", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--robust-starts", type=int, default=5)
+    ap.add_argument("--es-generations", type=int, default=8)
+    ap.add_argument("--es-offspring", type=int, default=8)
+    ap.add_argument("--es-starts", type=int, default=3)
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "damage_descriptor.json")
     args = ap.parse_args()
     load_before = os.getloadavg()
@@ -122,6 +160,28 @@ def main() -> int:
                 "descriptors": [[round(float(v), 4) for v in d] for _, d, _ in robust]},
             "best_gaits_of_the_others_here": {other: round(float(perf[name][best[other]]), 4) for other in DAMAGES},
         }
+    # Refine each configuration's best sampled gait on its own robot (the best known gait per damage), then
+    # run every refined gait on every configuration from new starts: the cross table of the best known gaits.
+    rng = np.random.default_rng(args.seed)
+    es_seeds = [100 + k for k in range(args.es_starts)]
+    new_seeds = [1000 + k for k in range(args.robust_starts)]
+    refined = {name: refine(gaits[best[name]], damage, args.duration, args.es_generations, args.es_offspring,
+                            es_seeds, rng)[0] for name, damage in DAMAGES.items()}
+    known: dict[str, Any] = {}
+    for name, damage in DAMAGES.items():
+        cross = {other: mean_over_starts(refined[other], damage, args.duration, new_seeds) for other in DAMAGES}
+        perf_here, desc_here, falls_here = cross[name]
+        known[name] = {
+            "gait": [round(float(v), 4) for v in refined[name]],
+            "new_starts_mean_performance": round(perf_here, 4),
+            "new_starts_falls": falls_here,
+            "new_starts_mean_descriptor": [round(v, 4) for v in desc_here],
+            "cell": list(cell(desc_here, args.bins)),
+            "gaits_of_each_config_here": {o: {"mean_performance": round(p, 4), "falls": f,
+                                              "mean_descriptor": [round(v, 4) for v in d]}
+                                          for o, (p, d, f) in cross.items()},
+        }
+        print(f"{name}: refined {perf_here:.3f} ({falls_here} falls), descriptor {desc_here}", file=sys.stderr)
     shift = {name: round(float(np.mean(np.abs(desc[name] - desc["intact"]).sum(axis=1))), 4)
              for name in DAMAGES if name != "intact"}
     res = {
@@ -131,6 +191,8 @@ def main() -> int:
                      "robust_starts": args.robust_starts, "descriptor": list(DESCRIPTOR_NAMES)},
         "configs": configs,
         "distinct_best_cells": len({tuple(c["best_cell"]) for c in configs.values()}),
+        "best_known": known,
+        "distinct_best_known_cells": len({tuple(k["cell"]) for k in known.values()}),
         "mean_l1_descriptor_shift_from_intact": shift,
         "wall_s": round(time.perf_counter() - started, 1),
         "loadavg_before": [round(v, 2) for v in load_before],
@@ -139,7 +201,10 @@ def main() -> int:
     }
     summary = {n: {k: c[k] for k in ("best_performance", "best_descriptor", "best_cell", "trials_not_fallen")}
                for n, c in configs.items()}
-    print(json.dumps({"summary": summary, "distinct_best_cells": res["distinct_best_cells"],
+    summary_known = {n: {k: c[k] for k in ("new_starts_mean_performance", "new_starts_falls",
+                                           "new_starts_mean_descriptor", "cell")} for n, c in known.items()}
+    print(json.dumps({"summary": summary, "best_known": summary_known,
+                      "distinct_best_cells": res["distinct_best_cells"],
                       "shift": shift, "wall_s": res["wall_s"]}, indent=2))
     args.results.parent.mkdir(parents=True, exist_ok=True)
     args.results.write_text(json.dumps(res, indent=2) + "\n")
