@@ -9,7 +9,10 @@ the card modules import no MuJoCo, torch or Gymnasium.
 
 :func:`check_spec` refuses a spec that does not fit its robot's card, one line per bad field: an unknown
 robot, a task the robot lacks, a wall on a robot without a track, search bounds that do not match the
-policy layout (``S * U`` gains, or the gait's 8 parameters), constraint rows of the wrong length.
+policy layout (``S * U`` gains, or the gait's 8 parameters), constraint rows of the wrong length, and a
+quality-diversity spec (``map_elites``, ``ite``) on a robot without a behaviour descriptor or the gait policy, on
+a task the learner cannot score (one with a cost model instead of its own score), with a grid of too many niches,
+or an ``ite`` spec that names no map (``model.meta``).
 :func:`spec_from_data`, :func:`parse_spec` and :func:`load_spec` are :mod:`schemas.specs`' loaders followed
 by that check: what the examples, the tests and the clients load specs with.
 """
@@ -32,6 +35,7 @@ from schemas.algorithms import BOConfig, RandomSearchConfig
 from schemas.base import Model
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
+from schemas.qd import IteConfig, MapElitesConfig
 from schemas.robots import ArmConfig, BipedConfig, CartPoleConfig, RobotCard
 from schemas.specs import ExperimentSpec
 
@@ -152,6 +156,41 @@ def spec_problems(spec: ExperimentSpec) -> list[str]:
                 out.append(f"algorithm.constraints[{i}].coeffs: algorithm.constraints[{i}].coeffs has "
                            f"{len(c.coeffs)} entries; the state of {name} has {card.state_dim} "
                            f"({', '.join(card.state_names)})")
+    if isinstance(alg, MapElitesConfig | IteConfig):
+        out.extend(_qd_problems(spec, alg, card))
+    return out
+
+
+#: Most niches of a map_elites grid (``workers.algorithms.qd.MAX_NICHES``).
+MAX_QD_NICHES = 100_000
+
+
+def _qd_problems(spec: ExperimentSpec, alg: MapElitesConfig | IteConfig, card: RobotCard) -> list[str]:
+    """What keeps a ``map_elites`` / ``ite`` spec off its robot and task, one line each."""
+    name, kind = spec.robot.name, alg.kind
+    having = [n for n in robot_names() if default_card(n).descriptor is not None
+              and default_card(n).policy("gait") is not None]
+    if card.descriptor is None or card.policy("gait") is None:
+        return [f"algorithm.kind: {kind} maps gaits over a behaviour descriptor; {name} has "
+                f"{'no behaviour descriptor' if card.descriptor is None else 'no gait policy'} "
+                f"(robots with both: {', '.join(having) or 'none'})"]
+    out: list[str] = []
+    if spec.task.name in card.task_names and card.task(spec.task.name).cost is not None:
+        scoring = [t.name for t in card.tasks if t.cost is None]
+        out.append(f"task.name: {kind} scores each trial by its task's own score; {spec.task.name!r} on {name} has "
+                   f"a cost model instead (tasks that score trials: {', '.join(scoring) or 'none'})")
+    if isinstance(alg, MapElitesConfig):
+        gait = card.policy("gait")
+        assert gait is not None
+        if alg.bounds is not None and len(alg.bounds) != len(gait.params):
+            out.append(f"algorithm.bounds: algorithm.bounds has {len(alg.bounds)} entries; the gait controller has "
+                       f"{len(gait.params)} parameters")
+        d = len(card.descriptor.names)
+        if alg.cells**d > MAX_QD_NICHES:
+            out.append(f"algorithm.cells: {alg.cells} cells on each of the {d} descriptor dimensions make "
+                       f"{alg.cells**d} niches; at most {MAX_QD_NICHES}")
+    elif spec.model is None or spec.model.meta is None:
+        out.append("model.meta: ite adapts from a behaviour map: name a map_elites model (model: {meta: NAME})")
     return out
 
 

@@ -6,6 +6,7 @@ This package imports nothing else of gplab; every other package depends on it. M
 * ``specs``: the experiment spec a user submits (step 1 of the loop) and the trial spec each trial runs;
 * ``algorithms``: the algorithm configs (``random``, ``bo``, ``pilco``) and their union on ``kind``;
 * ``gpmpc``: GP-MPC's and meta-RL's algorithm configs and the controller spec a trial runs;
+* ``qd``: quality diversity's algorithm configs (``map_elites``, the behaviour map; ``ite``, damage recovery);
 * ``policy_params``: a PILCO policy's parameters (RBF network or linear), shapes and values checked;
 * ``robots``: each robot's config model and facts (state and action names, angle dimensions, tasks);
 * ``messages``: what crosses the bus (leases, jobs, completions, proposals, status);

@@ -1,7 +1,8 @@
 """Algorithm configs: what a spec's ``algorithm`` holds, a union discriminated on ``kind``.
 
 ``random`` (:class:`RandomSearchConfig`, the baseline), ``bo`` (:class:`BOConfig`), ``pilco``
-(:class:`PilcoConfig`), and GP-MPC's ``gpmpc`` and ``gpmpc_meta`` (:mod:`schemas.gpmpc`). Each field
+(:class:`PilcoConfig`), GP-MPC's ``gpmpc`` and ``gpmpc_meta`` (:mod:`schemas.gpmpc`), and quality
+diversity's ``map_elites`` and ``ite`` (:mod:`schemas.qd`). Each field
 says its bounds and what it does; the learner's strategy of the same ``kind`` reads it
 (``workers/learner/strategies/``). :class:`schemas.specs.ExperimentSpec` holds one as ``algorithm``.
 """
@@ -15,6 +16,7 @@ from pydantic import Field, field_validator, model_validator
 
 from schemas.base import Model
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
+from schemas.qd import IteConfig, MapElitesConfig
 
 Bounds = list[tuple[float, float]]
 #: Upper bound of ``starts_per_evaluation`` (random search and BO).
@@ -136,5 +138,5 @@ class PilcoConfig(Model):
         return self
 
 
-AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig | PilcoConfig | GPMPCConfig | MetaGPMPCConfig,
-                            Field(discriminator="kind")]
+AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig | PilcoConfig | GPMPCConfig | MetaGPMPCConfig
+                            | MapElitesConfig | IteConfig, Field(discriminator="kind")]

@@ -3,9 +3,10 @@
 Importing this package registers the built-in strategies: ``random`` (uniform search, the baseline),
 ``bo`` (BoTorch Bayesian optimisation), ``pilco`` (GP dynamics + policy search) and ``gpmpc`` (GP
 dynamics + model-predictive control planned on the worker) and ``gpmpc_meta`` (meta-RL across robot
-configurations with a latent-variable GP, and its baselines, on GP-MPC); the modules of the last four, and BoTorch
-/ MuJoCo / the numerics with them, load on first use. The
-learner service calls ``get_strategy(job.spec.algorithm.kind).propose(job, data)``.
+configurations with a latent-variable GP, and its baselines, on GP-MPC), and quality diversity's
+``map_elites`` (the behaviour map) and ``ite`` (Intelligent Trial and Error from a map); the modules of all
+but ``random``, and BoTorch / MuJoCo / the numerics with them, load on first use.
+The learner service calls ``get_strategy(job.spec.algorithm.kind).propose(job, data)``.
 
 Each strategy's kind is written once, in its config model's ``kind`` field (:func:`config_kind`): the
 strategy class and the registry read it from the config type.
@@ -13,7 +14,8 @@ strategy class and the registry read it from the config type.
 Modules: ``base`` (the :class:`Strategy` template and errors), ``registry`` (kind -> strategy),
 ``seeding`` (seeds of every random stream and trial), ``params`` (parameter vectors <-> policy specs),
 ``observations`` (a job's usable data), ``dynamics`` (the GP dynamics model from trial files, shared by
-PILCO and GP-MPC), and one module per strategy (``random``, ``bo``, ``pilco``, ``gpmpc``, ``meta``).
+PILCO and GP-MPC), and one module per strategy (``random``, ``bo``, ``pilco``, ``gpmpc``, ``meta``,
+``map_elites``, ``ite``).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from typing import Any
 
 from schemas.algorithms import BOConfig, PilcoConfig, RandomSearchConfig
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
+from schemas.qd import IteConfig, MapElitesConfig
 from workers.learner.strategies.base import (
     Strategy,
     StrategyError,
@@ -78,11 +81,25 @@ def _meta_factory() -> Strategy[Any]:
     return MetaGPMPCStrategy()
 
 
+def _map_elites_factory() -> Strategy[Any]:
+    from workers.learner.strategies.map_elites import MapElitesStrategy
+
+    return MapElitesStrategy()
+
+
+def _ite_factory() -> Strategy[Any]:
+    from workers.learner.strategies.ite import IteStrategy
+
+    return IteStrategy()
+
+
 register_strategy(RandomSearchConfig, RandomSearchStrategy)
 register_strategy(BOConfig, _bo_factory)
 register_strategy(PilcoConfig, _pilco_factory)
 register_strategy(GPMPCConfig, _gpmpc_factory)
 register_strategy(MetaGPMPCConfig, _meta_factory)
+register_strategy(MapElitesConfig, _map_elites_factory)
+register_strategy(IteConfig, _ite_factory)
 
 __all__ = [
     "SEED_BOUND",

@@ -103,7 +103,7 @@ def test_strategy_refuses_a_job_of_another_kind(toy):
 
 #: A minimal ``algorithm`` block per registered kind (a new strategy adds its entry here).
 MINIMAL_ALGORITHMS = {"random": {"bounds": [[-1.0, 1.0]] * 4}, "bo": {"bounds": [[-1.0, 1.0]] * 4}, "pilco": {},
-                      "gpmpc": {}, "gpmpc_meta": {}}
+                      "gpmpc": {}, "gpmpc_meta": {}, "map_elites": {}, "ite": {}}
 
 
 def spec_of(kind: str) -> ExperimentSpec:
