@@ -186,6 +186,9 @@ def _qd_problems(spec: ExperimentSpec, alg: MapElitesConfig | IteConfig, card: R
             out.append(f"algorithm.bounds: algorithm.bounds has {len(alg.bounds)} entries; the gait controller has "
                        f"{len(gait.params)} parameters")
         d = len(card.descriptor.names)
+        if spec.budget.max_trials < 2:
+            out.append("budget.max_trials: map_elites keeps the last trial of the budget back for the learn job that "
+                       f"ships the final map; expected at least 2, got {spec.budget.max_trials}")
         if alg.cells**d > MAX_QD_NICHES:
             out.append(f"algorithm.cells: {alg.cells} cells on each of the {d} descriptor dimensions make "
                        f"{alg.cells**d} niches; at most {MAX_QD_NICHES}")

@@ -79,6 +79,7 @@ class IteConfig(Model):
     """
 
     kind: Literal["ite"] = "ite"
+    policy: Literal["gait"] = Field("gait", description="the policy the map's niches hold: the gait controller")
     lengthscale: float = Field(0.4, gt=0, le=100, description="Matern 5/2 length scale, descriptor box units")
     signal_variance: float = Field(1.0, gt=0, le=1e6, description="the kernel's variance (performance^2)")
     noise: float = Field(0.001, gt=0, le=1e6, description="observation noise variance (performance^2)")

@@ -1,0 +1,198 @@
+"""The map_elites strategy on hand-made trials: the archive grows across learn jobs through its model artifact,
+equals the archive rebuilt from every trial, keeps elites, keeps the last trial back, and the card checks."""
+
+from __future__ import annotations
+
+import base64
+from collections.abc import Sequence
+
+import numpy as np
+import pytest
+
+from robots.biped.card import DESCRIPTOR_HIGH, DESCRIPTOR_LOW, GAIT_BOUNDS
+from robots.cards import spec_problems
+from schemas.errors import NotFoundError
+from schemas.messages import LearnJob, Proposal, TrialRecord, TrialResult
+from schemas.qd import IteConfig, MapElitesConfig
+from schemas.specs import ExperimentSpec, GaitPolicySpec, TrialSpec
+from workers.algorithms import qd
+from workers.learner.strategies import StrategyError, TrialData, get_strategy, policy_to_params
+from workers.learner.strategies.map_elites import performance
+from workers.model_artifacts import archive_from_bytes, archive_to_bytes
+
+DURATION = 2.0
+LO = np.array([b[0] for b in GAIT_BOUNDS])
+HI = np.array([b[1] for b in GAIT_BOUNDS])
+
+
+def spec(max_trials: int = 200, **alg: object) -> ExperimentSpec:
+    return ExperimentSpec.model_validate({
+        "name": "map-test", "robot": {"name": "biped"}, "task": {"name": "walk", "duration_s": DURATION},
+        "algorithm": {"kind": "map_elites", "cells": 5, "batch_size": 20, "initial_trials": 20, **alg},
+        "budget": {"max_trials": max_trials}, "seed": 4})
+
+
+def fake_sim(params: Sequence[float]) -> tuple[list[float], float]:
+    """A toy walker: its duty factors are its first two parameters scaled to [0, 1]; its score per second peaks
+    at the box's centre in the other six."""
+    u = (np.asarray(params) - LO) / (HI - LO)
+    return [float(u[0]), float(u[1])], float(2.0 - np.sum((u[2:] - 0.5) ** 2))
+
+
+def run(index: int, trial: TrialSpec, fail: bool = False) -> TrialRecord:
+    params = policy_to_params(trial.policy)
+    assert params is not None
+    desc, score = fake_sim(params)
+    result = TrialResult(total_cost=-score * DURATION, success=False, steps=100, interaction_s=DURATION,
+                         descriptor=None if fail else desc)
+    return TrialRecord(index=index, state="done", spec=trial, result=result)
+
+
+class Store:
+    """The orchestrator's model store: artifacts by (experiment, iteration), with the fetches counted."""
+
+    def __init__(self) -> None:
+        self.models: dict[tuple[str, int], bytes] = {}
+        self.fetched: list[int] = []
+
+    def keep(self, p: Proposal) -> None:
+        if p.model_b64 is not None:
+            self.models[("exp", p.iteration)] = base64.b64decode(p.model_b64)
+
+    def fetch(self, experiment_id: str, iteration: int) -> bytes:
+        self.fetched.append(iteration)
+        if (experiment_id, iteration) not in self.models:
+            raise NotFoundError(f"no model of iteration {iteration}")
+        return self.models[(experiment_id, iteration)]
+
+    def data(self) -> TrialData:
+        return TrialData(fetch=lambda i: b"", fetch_model=self.fetch)
+
+
+def job(s: ExperimentSpec, trials: list[TrialRecord], iteration: int) -> LearnJob:
+    return LearnJob(experiment_id="exp", iteration=iteration, spec=s, trials=trials,
+                    remaining_trials=s.budget.max_trials - len(trials))
+
+
+def loop(s: ExperimentSpec, store: Store, jobs: int, fail_every: int = 0) -> tuple[list[TrialRecord], list[Proposal]]:
+    strategy = get_strategy("map_elites")
+    trials: list[TrialRecord] = []
+    proposals = []
+    for it in range(jobs):
+        p = strategy.propose(job(s, list(trials), it), store.data())
+        store.keep(p)
+        proposals.append(p)
+        for t in p.trials:
+            trials.append(run(len(trials), t, fail=bool(fail_every) and len(trials) % fail_every == 0))
+        if p.stop:
+            break
+    return trials, proposals
+
+
+def test_the_archive_grows_across_learn_jobs_through_its_artifact() -> None:
+    s, store = spec(), Store()
+    trials, proposals = loop(s, store, 6)
+    assert [len(p.trials) for p in proposals] == [20] * 6
+    assert all(isinstance(t.spec.policy, GaitPolicySpec) for t in trials)
+    # the first job drew the random batch and shipped nothing (nothing was evaluated yet); then offspring
+    assert proposals[0].model_b64 is None and proposals[0].diagnostics["random_trials"] == 20
+    assert all(p.diagnostics["offspring_trials"] == 20 for p in proposals[1:])
+    # each job from the third on loaded the archive of the job before it
+    assert store.fetched == [1, 2, 3, 4]
+    filled = [p.diagnostics["filled_niches"] for p in proposals[1:]]
+    qd_score = [p.diagnostics["qd_score"] for p in proposals[1:]]
+    best = [p.diagnostics["best_performance"] for p in proposals[1:]]
+    assert filled == sorted(filled) and filled[-1] > filled[0] and filled[-1] <= 25
+    assert qd_score == sorted(qd_score) and best == sorted(best) and qd_score[-1] > qd_score[0]
+    assert [p.diagnostics["inserted"] for p in proposals[1:]] == [20.0] * 5
+    last = archive_from_bytes(store.models[("exp", 5)])  # holds every trial proposed before iteration 5
+    assert last.niches == 25 and (last.lo == DESCRIPTOR_LOW).all() and (last.hi == DESCRIPTOR_HIGH).all()
+    assert (last.param_lo == LO).all() and (last.param_hi == HI).all()
+    # elitism: each niche holds the best of the trials whose descriptor falls in it
+    seen = [t for t in trials if t.spec.iteration < 5]
+    desc = np.array([t.result.descriptor for t in seen if t.result is not None])
+    perf = np.array([performance(t.result, DURATION) for t in seen if t.result is not None])
+    cells = last.cell_of(desc)
+    idx, _, _, elite_perf = last.elites()
+    assert set(idx.tolist()) == set(cells.tolist())
+    for c, p in zip(idx, elite_perf, strict=True):
+        assert p == perf[cells == c].max()
+
+
+def test_the_incremental_archive_equals_the_one_rebuilt_from_every_trial() -> None:
+    s, store = spec(), Store()
+    trials, _ = loop(s, store, 4)
+    rebuilt = get_strategy("map_elites").propose(job(s, trials, 4), TrialData(fetch=lambda i: b""))  # no fetcher
+    fetched = get_strategy("map_elites").propose(job(s, trials, 4), store.data())
+    assert rebuilt.model_b64 == fetched.model_b64 and store.fetched[-1] == 3
+    assert rebuilt.trials == fetched.trials  # the same job, the same answer
+
+
+def test_the_last_trial_stays_back_for_the_job_that_ships_the_final_map() -> None:
+    s, store = spec(max_trials=45), Store()
+    trials, proposals = loop(s, store, 10)
+    assert [len(p.trials) for p in proposals] == [20, 20, 4, 0] and len(trials) == 44
+    final = proposals[-1]
+    assert final.stop and final.model_b64 is not None and "the map is final" in final.message
+    assert final.diagnostics["inserted"] == 4 and final.diagnostics["evaluations"] == 44
+
+
+def test_failed_and_descriptorless_trials_are_left_out() -> None:
+    s, store = spec(), Store()
+    trials, proposals = loop(s, store, 3, fail_every=4)
+    assert proposals[1].diagnostics["excluded"] == 5 and proposals[1].diagnostics["inserted"] == 15
+    trials[1] = trials[1].model_copy(update={"state": "failed", "failure_reason": "worker lost"})
+    p = get_strategy("map_elites").propose(job(s, trials, 3), TrialData(fetch=lambda i: b""))
+    assert len(trials) == 60 and p.diagnostics["excluded"] == 15 + 1 and p.diagnostics["inserted"] == 44
+
+
+def test_gaussian_variation_and_bounds_of_the_spec() -> None:
+    box = [[lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo)] for lo, hi in GAIT_BOUNDS]
+    s, store = spec(variation="gaussian", bounds=box), Store()
+    trials, proposals = loop(s, store, 3)
+    X = np.array([policy_to_params(t.spec.policy) for t in trials])
+    assert (X >= np.array(box)[:, 0]).all() and (X <= np.array(box)[:, 1]).all()
+    assert proposals[2].diagnostics["offspring_trials"] == 20
+
+
+def test_an_archive_of_another_grid_is_refused() -> None:
+    s, store = spec(), Store()
+    loop(s, store, 2)
+    other = qd.Archive(DESCRIPTOR_LOW, DESCRIPTOR_HIGH, 4, LO, HI)
+    other.insert([list((LO + HI) / 2)], [[0.5, 0.5]], [1.0])
+    store.models[("exp", 1)] = archive_to_bytes(other)
+    with pytest.raises(StrategyError, match="has grid \\(4, 4\\) over another box"):
+        get_strategy("map_elites").propose(job(s, [], 2), store.data())
+    store.models[("exp", 1)] = b"not safetensors"
+    with pytest.raises(StrategyError, match="the archive of iteration 1 does not load"):
+        get_strategy("map_elites").propose(job(s, [], 2), store.data())
+
+
+def test_config_defaults_are_those_of_the_numerics() -> None:
+    m, i = MapElitesConfig(), IteConfig()
+    assert (m.cells, m.batch_size, m.variation) == (20, 200, "iso_line_dd")
+    assert (m.sigma_iso, m.sigma_line, m.sigma) == (qd.SIGMA_ISO, qd.SIGMA_LINE, qd.SIGMA_GAUSS)
+    assert (i.lengthscale, i.signal_variance, i.noise) == (qd.ITE_LENGTHSCALE, qd.ITE_SIGNAL_VARIANCE, qd.ITE_NOISE)
+    assert (i.kappa, i.alpha, i.max_trials) == (qd.ITE_KAPPA, qd.ITE_ALPHA, qd.ITE_BUDGET)
+
+
+def problems(robot: str, task: str, alg: dict[str, object], **over: object) -> list[str]:
+    return spec_problems(ExperimentSpec.model_validate({"name": "x", "robot": {"name": robot}, "task": {"name": task},
+                                                        "algorithm": alg, **over}))
+
+
+def test_the_card_checks_refuse_what_cannot_make_or_use_a_map() -> None:
+    assert problems("biped", "walk", {"kind": "map_elites"}) == []
+    assert problems("biped", "walk", {"kind": "ite"}, model={"meta": "m"}) == []
+    (line,) = problems("cartpole", "balance", {"kind": "map_elites"})
+    assert line == ("algorithm.kind: map_elites maps gaits over a behaviour descriptor; cartpole has no behaviour "
+                    "descriptor (robots with both: biped)")
+    assert problems("arm", "reach", {"kind": "ite"}, model={"meta": "m"})[0].startswith("algorithm.kind: ite maps")
+    assert problems("biped", "walk", {"kind": "map_elites", "bounds": [[0, 1]] * 3}) == [
+        "algorithm.bounds: algorithm.bounds has 3 entries; the gait controller has 8 parameters"]
+    assert problems("biped", "walk", {"kind": "map_elites", "cells": 400}) == [
+        "algorithm.cells: 400 cells on each of the 2 descriptor dimensions make 160000 niches; at most 100000"]
+    assert problems("biped", "walk", {"kind": "map_elites"}, budget={"max_trials": 1})[0].startswith(
+        "budget.max_trials: map_elites keeps the last trial")
+    assert problems("biped", "walk", {"kind": "ite"}) == [
+        "model.meta: ite adapts from a behaviour map: name a map_elites model (model: {meta: NAME})"]
