@@ -76,7 +76,8 @@ def test_ite_tries_the_best_niche_first_updates_and_stops() -> None:
     assert d["predicted_std"] == 1.0 and d["trials_observed"] == 0 and "last_real" not in d
 
     # the damage halves that gait: the GP lowers it and its neighbours, and the next niche is another one
-    reference = qd.MBOA(desc, perf, lengthscale=0.15)  # the map's box is [0, 1]^2: the scaled descriptors are the descriptors
+    # the map's box is [0, 1]^2: its scaled descriptors are its descriptors
+    reference = qd.MBOA(desc, perf, lengthscale=0.15)
     reference.observe(reference.next(), 0.9)
     trials = [ran(first, 0, 0.9)]
     second = strategy.propose(job(s, ref, trials), data)

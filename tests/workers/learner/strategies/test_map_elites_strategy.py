@@ -150,8 +150,8 @@ def test_gaussian_variation_and_bounds_of_the_spec() -> None:
     box = [[lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo)] for lo, hi in GAIT_BOUNDS]
     s, store = spec(variation="gaussian", bounds=box), Store()
     trials, proposals = loop(s, store, 3)
-    X = np.array([policy_to_params(t.spec.policy) for t in trials])
-    assert (X >= np.array(box)[:, 0]).all() and (X <= np.array(box)[:, 1]).all()
+    X, B = np.array([policy_to_params(t.spec.policy) for t in trials]), np.array(box)
+    assert np.all((X - B[:, 0] >= 0) & (B[:, 1] - X >= 0))
     assert proposals[2].diagnostics["offspring_trials"] == 20
 
 
