@@ -10,11 +10,15 @@ import numpy as np
 import pytest
 
 from robots.biped.card import DESCRIPTOR_HIGH, DESCRIPTOR_LOW, GAIT_BOUNDS
+from robots import cards
 from robots.cards import spec_problems
 from schemas.errors import NotFoundError
 from schemas.messages import LearnJob, Proposal, TrialRecord, TrialResult
 from schemas.qd import IteConfig, MapElitesConfig
+from schemas.robots import DescriptorCard, PolicyCard, RobotCard
 from schemas.specs import ExperimentSpec, GaitPolicySpec, TrialSpec
+from tests.robots.pendulum.card import PendulumConfig
+from tests.robots.pendulum.card import card as pendulum_card
 from workers.algorithms import qd
 from workers.learner.strategies import StrategyError, TrialData, get_strategy, policy_to_params
 from workers.learner.strategies.map_elites import performance
@@ -196,3 +200,19 @@ def test_the_card_checks_refuse_what_cannot_make_or_use_a_map() -> None:
         "budget.max_trials: map_elites keeps the last trial")
     assert problems("biped", "walk", {"kind": "ite"}) == [
         "model.meta: ite adapts from a behaviour map: name a map_elites model (model: {meta: NAME})"]
+
+
+def test_a_task_with_a_cost_model_instead_of_its_own_score_is_refused() -> None:
+    def card(config: PendulumConfig) -> RobotCard:  # the pendulum with a descriptor and a gait: its swingup has a cost model
+        gait = PolicyCard(kind="gait", params=[f"p{i}" for i in range(8)], bounds=[(0.0, 1.0)] * 8)
+        return pendulum_card(config).model_copy(update={
+            "descriptor": DescriptorCard(names=["a", "b"], low=[0.0, 0.0], high=[1.0, 1.0]),
+            "policies": [PolicyCard(kind="linear"), gait]})
+
+    cards.register_card(cards.RobotEntry("pendulum", PendulumConfig, card, "tests.robots.pendulum.robot:Pendulum"))
+    try:
+        assert problems("pendulum", "swingup", {"kind": "map_elites"}) == [
+            "task.name: map_elites scores each trial by its task's own score; 'swingup' on pendulum has a cost model "
+            "instead (tasks that score trials: none)"]
+    finally:
+        cards.unregister_card("pendulum")
