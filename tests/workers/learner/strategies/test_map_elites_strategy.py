@@ -9,8 +9,8 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
-from robots.biped.card import DESCRIPTOR_HIGH, DESCRIPTOR_LOW, GAIT_BOUNDS
 from robots import cards
+from robots.biped.card import DESCRIPTOR_HIGH, DESCRIPTOR_LOW, GAIT_BOUNDS
 from robots.cards import spec_problems
 from schemas.errors import NotFoundError
 from schemas.messages import LearnJob, Proposal, TrialRecord, TrialResult
@@ -203,7 +203,7 @@ def test_the_card_checks_refuse_what_cannot_make_or_use_a_map() -> None:
 
 
 def test_a_task_with_a_cost_model_instead_of_its_own_score_is_refused() -> None:
-    def card(config: PendulumConfig) -> RobotCard:  # the pendulum with a descriptor and a gait: its swingup has a cost model
+    def card(config: PendulumConfig) -> RobotCard:  # the pendulum with a descriptor and a gait; swingup has a cost
         gait = PolicyCard(kind="gait", params=[f"p{i}" for i in range(8)], bounds=[(0.0, 1.0)] * 8)
         return pendulum_card(config).model_copy(update={
             "descriptor": DescriptorCard(names=["a", "b"], low=[0.0, 0.0], high=[1.0, 1.0]),
