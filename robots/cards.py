@@ -161,8 +161,9 @@ def spec_problems(spec: ExperimentSpec) -> list[str]:
     return out
 
 
-#: Most niches of a map_elites grid (``workers.algorithms.qd.MAX_NICHES``).
-MAX_QD_NICHES = 100_000
+#: Most niches of a map_elites grid and most descriptor dimensions it spans (``workers.algorithms.qd.MAX_NICHES``,
+#: ``MAX_DESCRIPTOR_DIMS``).
+MAX_QD_NICHES, MAX_QD_DIMS = 100_000, 8
 
 
 def _qd_problems(spec: ExperimentSpec, alg: MapElitesConfig | IteConfig, card: RobotCard) -> list[str]:
@@ -189,7 +190,10 @@ def _qd_problems(spec: ExperimentSpec, alg: MapElitesConfig | IteConfig, card: R
         if spec.budget.max_trials < 2:
             out.append("budget.max_trials: map_elites keeps the last trial of the budget back for the learn job that "
                        f"ships the final map; expected at least 2, got {spec.budget.max_trials}")
-        if alg.cells**d > MAX_QD_NICHES:
+        if d > MAX_QD_DIMS:
+            out.append(f"algorithm.kind: a map_elites grid spans at most {MAX_QD_DIMS} descriptor dimensions; {name} "
+                       f"reports {d}")
+        elif alg.cells**d > MAX_QD_NICHES:
             out.append(f"algorithm.cells: {alg.cells} cells on each of the {d} descriptor dimensions make "
                        f"{alg.cells**d} niches; at most {MAX_QD_NICHES}")
     elif spec.model is None or spec.model.meta is None:

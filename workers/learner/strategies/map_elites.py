@@ -156,7 +156,12 @@ class MapElitesStrategy(Strategy[MapElitesConfig]):
         card = card_for(job.spec.robot)
         lo, hi = descriptor_box(card)
         plo, phi = gait_box(card, config.bounds)
-        archive, since = self._previous(job, Archive(lo, hi, config.cells, plo, phi), data)
+        try:
+            fresh = Archive(lo, hi, config.cells, plo, phi)
+        except ValueError as e:
+            raise StrategyError(f"map_elites: no grid of {config.cells} cells per dimension over {card.name}'s "
+                                f"descriptor box: {e}") from None
+        archive, since = self._previous(job, fresh, data)
         rows = evaluated(in_order(job.trials, since), archive, job.spec.task.duration_s)
         outcome = np.zeros(0, dtype=np.int8)
         if rows.params:

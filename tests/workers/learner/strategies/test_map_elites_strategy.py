@@ -9,12 +9,13 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
+from orchestrator.server.limits import Limits
 from robots import cards
 from robots.biped.card import DESCRIPTOR_HIGH, DESCRIPTOR_LOW, GAIT_BOUNDS
 from robots.cards import spec_problems
 from schemas.errors import NotFoundError
 from schemas.messages import LearnJob, Proposal, TrialRecord, TrialResult
-from schemas.qd import IteConfig, MapElitesConfig
+from schemas.qd import MAX_QD_BATCH, MAX_QD_PARAMS, IteConfig, MapElitesConfig
 from schemas.robots import DescriptorCard, PolicyCard, RobotCard
 from schemas.specs import ExperimentSpec, GaitPolicySpec, TrialSpec
 from tests.robots.pendulum.card import PendulumConfig
@@ -178,6 +179,9 @@ def test_config_defaults_are_those_of_the_numerics() -> None:
     assert (m.sigma_iso, m.sigma_line, m.sigma) == (qd.SIGMA_ISO, qd.SIGMA_LINE, qd.SIGMA_GAUSS)
     assert (i.lengthscale, i.signal_variance, i.noise) == (qd.ITE_LENGTHSCALE, qd.ITE_SIGNAL_VARIANCE, qd.ITE_NOISE)
     assert (i.kappa, i.alpha, i.max_trials) == (qd.ITE_KAPPA, qd.ITE_ALPHA, qd.ITE_BUDGET)
+    assert (cards.MAX_QD_NICHES, cards.MAX_QD_DIMS, MAX_QD_PARAMS) == (qd.MAX_NICHES, qd.MAX_DESCRIPTOR_DIMS,
+                                                                      qd.MAX_PARAMS)
+    assert Limits().max_proposal_trials == MAX_QD_BATCH
 
 
 def problems(robot: str, task: str, alg: dict[str, object], **over: object) -> list[str]:
