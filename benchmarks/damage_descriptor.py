@@ -20,7 +20,9 @@ The best known gait per configuration: its best sampled gait refined on that rob
 evolution strategy for ``--es-generations`` generations on the mean performance over ``--es-starts`` starts
 (seeds ``100 + i``). Every refined gait then runs on every configuration from the ``--robust-starts`` new
 starts: mean performance, falls and mean descriptor (``best_known``; its cell is that of the mean descriptor on
-its own robot). Load (``os.getloadavg``) before and after.
+its own robot), and per configuration the best of the refined gaits on it (``best_of_pool``: a gait refined on
+another robot may do better from new starts than the one refined on three or four starts of its own). Load
+(``os.getloadavg``) before and after.
 
     python benchmarks/damage_descriptor.py [--gaits 128] [--duration 6] [--bins 20] [--seed 0] [--es-generations 8]
 
@@ -118,7 +120,7 @@ def main() -> int:
     ap.add_argument("--robust-starts", type=int, default=5)
     ap.add_argument("--es-generations", type=int, default=8)
     ap.add_argument("--es-offspring", type=int, default=8)
-    ap.add_argument("--es-starts", type=int, default=3)
+    ap.add_argument("--es-starts", type=int, default=4)
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "damage_descriptor.json")
     args = ap.parse_args()
     load_before = os.getloadavg()
@@ -181,6 +183,11 @@ def main() -> int:
                                               "mean_descriptor": [round(v, 4) for v in d]}
                                           for o, (p, d, f) in cross.items()},
         }
+        pick = max(DAMAGES, key=lambda o: cross[o][0])  # the best of the refined gaits on this robot
+        known[name]["best_of_pool"] = {"gait_of": pick, "mean_performance": round(cross[pick][0], 4),
+                                       "falls": cross[pick][2],
+                                       "mean_descriptor": [round(v, 4) for v in cross[pick][1]],
+                                       "cell": list(cell(cross[pick][1], args.bins))}
         print(f"{name}: refined {perf_here:.3f} ({falls_here} falls), descriptor {desc_here}", file=sys.stderr)
     shift = {name: round(float(np.mean(np.abs(desc[name] - desc["intact"]).sum(axis=1))), 4)
              for name in DAMAGES if name != "intact"}
@@ -193,6 +200,7 @@ def main() -> int:
         "distinct_best_cells": len({tuple(c["best_cell"]) for c in configs.values()}),
         "best_known": known,
         "distinct_best_known_cells": len({tuple(k["cell"]) for k in known.values()}),
+        "distinct_best_of_pool_cells": len({tuple(k["best_of_pool"]["cell"]) for k in known.values()}),
         "mean_l1_descriptor_shift_from_intact": shift,
         "wall_s": round(time.perf_counter() - started, 1),
         "loadavg_before": [round(v, 2) for v in load_before],
@@ -202,7 +210,8 @@ def main() -> int:
     summary = {n: {k: c[k] for k in ("best_performance", "best_descriptor", "best_cell", "trials_not_fallen")}
                for n, c in configs.items()}
     summary_known = {n: {k: c[k] for k in ("new_starts_mean_performance", "new_starts_falls",
-                                           "new_starts_mean_descriptor", "cell")} for n, c in known.items()}
+                                           "new_starts_mean_descriptor", "cell", "best_of_pool")}
+                     for n, c in known.items()}
     print(json.dumps({"summary": summary, "best_known": summary_known,
                       "distinct_best_cells": res["distinct_best_cells"],
                       "shift": shift, "wall_s": res["wall_s"]}, indent=2))
