@@ -63,9 +63,11 @@ class Biped(Robot):
     def foot_contacts(self) -> tuple[bool, bool]:
         """Whether the left and the right foot sphere touch the floor now (a MuJoCo contact between them)."""
         n = int(self.data.ncon)
-        pairs = {(int(a), int(b)) for a, b in self.data.contact.geom[:n]} if n else set()
-        touching = [(self._floor, f) in pairs or (f, self._floor) in pairs for f in self._feet]
-        return touching[0], touching[1]
+        if n == 0:
+            return False, False
+        floor, (left, right) = self._floor, self._feet
+        on_floor = {b if a == floor else a for a, b in self.data.contact.geom[:n].tolist() if floor in (a, b)}
+        return left in on_floor, right in on_floor
 
     def _after_step(self) -> None:
         self._contacts.append(self.foot_contacts())
