@@ -21,7 +21,7 @@ evolution strategy for ``--es-generations`` generations on the mean performance 
 (seeds ``100 + i``). Every refined gait then runs on every configuration from the ``--robust-starts`` new
 starts: mean performance, falls and mean descriptor (``best_known``; its cell is that of the mean descriptor on
 its own robot), and per configuration the best of the refined gaits on it (``best_of_pool``: a gait refined on
-another robot may do better from new starts than the one refined on three or four starts of its own). Load
+another robot may do better from new starts than the one refined on a few starts of its own). Load
 (``os.getloadavg``) before and after.
 
     python benchmarks/damage_descriptor.py [--gaits 128] [--duration 6] [--bins 20] [--seed 0] [--es-generations 8]
