@@ -40,17 +40,22 @@ matches only a link with both, so each subject names one; a link that matches se
 certificate *and* a user) gets what any of them allows: give each process one credential, or the
 same name in both.
 
-Not done: a worker's role (sim or learner, its robot) is what its descriptor says, not what its
-certificate's role says.
+A job's kind follows the role of the identity that leases it, not the worker's descriptor: the
+orchestrator reads identity -> role from its ``--acl`` file (:func:`acl_file_roles`) and refuses
+(``forbidden``) a ``worker`` identity's lease as a learner and a ``learner`` identity's as a sim worker
+(:meth:`orchestrator.server.registry.WorkerRegistry.check_role`); an identity the file does not name
+(a loopback tool when loopback is trusted, ``anonymous``) leases as its descriptor says, as does every
+caller of a lab run without ``--acl``.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from orchestrator.security import certs
+from orchestrator.security import ROLES, certs
 from orchestrator.security.identities import check_name, check_role
 from schemas import keys
 from schemas.endpoints import MODEL_DATA, MODELS, STATUS, TRIAL_DATA, TRIALS, WORKERS
@@ -167,3 +172,54 @@ def lab_identities(cert_dir: Path) -> dict[str, str]:
         if ident.role:
             out[ident.name] = ident.role
     return out
+
+
+def identity_roles(section: Mapping[str, Any], source: str = "the access_control section") -> dict[str, str]:
+    """Identity -> role of every identity an ``access_control`` section written by :func:`lab_acl` names.
+
+    The roles are read from the policy ids, ``"NAME (ROLE)"``, where ``ROLE`` is one of the lab's roles
+    (:data:`orchestrator.security.ROLES`); other policies (this host's, hand-written ones) name no
+    identity. The orchestrator reads them from its ``--acl`` file and binds a job's kind to the role of
+    the identity that leases it (a ``worker`` takes rollouts, a ``learner`` learn jobs; see
+    :mod:`orchestrator.server.registry`).
+
+    Args:
+        section: The section (the JSON of ``gplab acl``).
+        source: What to call it in an error (the file's name).
+
+    Raises:
+        ValueError: the section has no list of policies, or it gives one identity two roles.
+    """
+    policies = section.get("policies")
+    if not isinstance(policies, list):
+        raise ValueError(f"{source}: expected a list of policies (write it with `gplab acl`)")
+    out: dict[str, str] = {}
+    for policy in policies:
+        pid = policy.get("id") if isinstance(policy, Mapping) else None
+        name, sep, rest = pid.rpartition(" (") if isinstance(pid, str) else ("", "", "")
+        role = rest[:-1] if rest.endswith(")") else ""
+        if not sep or role not in ROLES:
+            continue
+        try:
+            check_name(name, "identity")
+        except ValueError:
+            continue
+        if out.get(name, role) != role:
+            raise ValueError(f"{source}: identity {name!r} has two roles, {out[name]!r} and {role!r}")
+        out[name] = role
+    return out
+
+
+def acl_file_roles(path: str | Path) -> dict[str, str]:
+    """:func:`identity_roles` of the ``--acl`` file at ``path`` (JSON, as ``gplab acl`` writes it).
+
+    Raises:
+        ValueError: the file cannot be read or is not such a section.
+    """
+    try:
+        section = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise ValueError(f"--acl {path}: {e}") from None
+    if not isinstance(section, Mapping):
+        raise ValueError(f"--acl {path}: expected an access_control section (write it with `gplab acl`)")
+    return identity_roles(section, f"--acl {path}")

@@ -32,6 +32,7 @@ import zenoh
 from pydantic import BaseModel
 
 from orchestrator.client.bus import check_listen, listen_endpoints, router_config
+from orchestrator.security.acl import acl_file_roles
 from orchestrator.server.artifacts import ArtifactStore, disk_full
 from orchestrator.server.callers import Callers, LongPolls, Reply
 from orchestrator.server.check import data_dir_lock, recover_incoming
@@ -68,6 +69,8 @@ class Orchestrator:
         self.lab = lab
         self.listen = listen_endpoints(listen, zenoh_config)  # the config file's endpoints, then --listen
         check_listen(self.listen, zenoh_config, insecure)  # no open bind by accident: before anything is opened
+        #: Identity -> certificate role from the access rules (empty without ``--acl``): a lease's kind follows it.
+        self.roles = acl_file_roles(acl_file) if acl_file is not None else {}
         self._lock = contextlib.ExitStack()
         self._lock.enter_context(data_dir_lock(self.data_dir))  # one orchestrator per data dir
         artifacts = ArtifactStore(self.data_dir)
@@ -81,7 +84,7 @@ class Orchestrator:
             log.warning("%s (its rename was lost before a restart)", line)
         if removed:
             log.info("removed %d received trial file(s) of completions that were never committed", len(removed))
-        self.engine = Engine(self.store, artifacts, lease_ttl_s=lease_ttl_s, limits=self.limits)
+        self.engine = Engine(self.store, artifacts, lease_ttl_s=lease_ttl_s, limits=self.limits, roles=self.roles)
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(self.limits.max_inbox)
         self._presence: collections.deque[tuple[str, Any]] = collections.deque(maxlen=self.limits.max_workers)
         self.refused_busy = 0

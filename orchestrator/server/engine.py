@@ -21,9 +21,10 @@ the bus's query objects, the identities read from their keys and the parked long
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from orchestrator.server import codec, course, scheduler, startup
@@ -66,11 +67,15 @@ class Engine:
             clock (the database keeps the wall-clock deadline for people to read, nothing decides on it).
         restart_grace_s: At start-up, leases that were live get this long to be renewed.
         limits: Bounds on running experiments, worker rows and proposal sizes.
+        roles: Identity -> certificate role from the lab's access rules (the daemon's ``--acl``): a lease's
+            kind follows it (:meth:`WorkerRegistry.check_role`); an identity not named leases as its
+            descriptor says.
     """
 
     def __init__(self, store: Store, artifacts: ArtifactStore, lease_ttl_s: float = 3.0,
                  clock: Callable[[], float] = time.time, restart_grace_s: float = 5.0,
-                 monotonic: Callable[[], float] = time.monotonic, limits: Limits | None = None) -> None:
+                 monotonic: Callable[[], float] = time.monotonic, limits: Limits | None = None,
+                 roles: Mapping[str, str] | None = None) -> None:
         self.limits = limits or Limits()
         #: The data disk is full: completions are refused "storage full" (retryable), nothing new is leased.
         self.storage_full = False
@@ -87,7 +92,8 @@ class Engine:
             #: Experiments set aside at start-up because their rows could not be read (id, reason).
             self.quarantined = startup.quarantine_unreadable(store, self.queries, clock)
             #: Worker presence, rows and identities.
-            self.workers = WorkerRegistry(store, self.limits, clock, startup.resume(store, clock(), restart_grace_s))
+            self.workers = WorkerRegistry(store, self.limits, clock, startup.resume(store, clock(), restart_grace_s),
+                                          roles)
             self.workers.expire_workers()
         self.ledger.rebuild_index()
 
@@ -109,10 +115,24 @@ class Engine:
         return self.ledger.take_events()
 
     # ------------------------------------------------------------------ submit / cancel
-    def submitted_before(self, request_id: str) -> str | None:
-        """The experiment an earlier submit with this client request id created, if any."""
-        known = self.store.experiment_by_request(request_id)
-        return None if known is None else known.id
+    def submitted_before(self, request_id: str, owner: str | None = None,
+                         spec: ExperimentSpec | None = None) -> str | None:
+        """The experiment an earlier submit by ``owner`` with this client request id created, if any.
+
+        Request ids are each identity's own: another identity's submit with the same id is a new one.
+
+        Raises:
+            ConflictError: ``owner`` used this id for a submit of another spec than ``spec``; nothing changes.
+        """
+        known = self.store.experiment_by_request(request_id, owner)
+        if known is None:
+            return None
+        if spec is not None and json.loads(known.spec) != json.loads(codec.spec_json(spec)):
+            who = "this caller" if owner is None else f"identity {owner!r}"
+            raise ConflictError(f"request_id {request_id!r} was used by {who} for experiment {known.id} with "
+                                "another spec: a retried submit sends the same spec; give a new submit a new "
+                                "request id; nothing was submitted")
+        return known.id
 
     def submit(self, spec: ExperimentSpec, request_id: str | None = None, owner: str | None = None) -> str:
         """Store a new experiment and queue its first learn job; returns its id.
@@ -120,11 +140,12 @@ class Engine:
         Args:
             spec: The experiment.
             request_id: The client's id of this submit: a retried submit (its reply was lost) gets the
-                experiment the first one created instead of a second one.
+                experiment the first one created instead of a second one; ids are ``owner``'s own, and
+                the same id with another spec is refused (:meth:`submitted_before`).
             owner: The bus identity submitting (from its key); only it may cancel the experiment
                 (``None``: in-process callers, anyone may).
         """
-        if request_id is not None and (known := self.submitted_before(request_id)) is not None:
+        if request_id is not None and (known := self.submitted_before(request_id, owner, spec)) is not None:
             return known
         running = len(self.ledger.index.specs)
         if running >= self.limits.max_running_experiments:
@@ -163,11 +184,17 @@ class Engine:
 
         ``identity``: the bus identity asking (from its key); the lease is bound to it, and only it may
         renew and complete the lease (``None``: in-process callers, bound to nobody).
+
+        Raises:
+            ForbiddenError: ``identity``'s role (the lab's access rules) does not take this kind of job, or
+                another identity registered the worker id.
+            SpecError: a sim worker names no robot.
         """
         now = self.clock()
         w = req.worker
         if w.role == "sim" and not w.robot:
             raise SpecError("worker.robot: a sim worker must name its robot")
+        self.workers.check_role(w, identity)  # before anything is registered: the certificate's role decides
         self.workers.see(w, now, identity)
         if self.storage_full:  # a trial's result could not be stored: hand out no work until space returns
             return None

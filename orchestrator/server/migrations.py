@@ -22,6 +22,9 @@ Versions:
    every experiment's spec; filled for the experiments already stored (``0`` where a stored spec no longer
    validates, as ``gplab status`` showed it before). A migration step is an SQL statement or, where SQL
    cannot compute it, a function of the connection (:func:`_fill_max_trials`).
+6. Request ids are each identity's own: the unique index ``experiments_request`` is on
+   ``(COALESCE(owner, ''), request_id)`` instead of ``request_id`` alone, so another identity's submit
+   with the same id is a submit of its own (the ids stored so far were unique, so they still are).
 """
 
 from __future__ import annotations
@@ -95,6 +98,8 @@ MIGRATIONS: list[tuple[int, list[Step]]] = [
     (4, ["ALTER TABLE jobs ADD COLUMN holder TEXT", "ALTER TABLE experiments ADD COLUMN owner TEXT",
          "ALTER TABLE workers ADD COLUMN identity TEXT"]),
     (5, ["ALTER TABLE experiments ADD COLUMN max_trials INTEGER NOT NULL DEFAULT 0", _fill_max_trials]),
+    (6, ["DROP INDEX IF EXISTS experiments_request",
+         "CREATE UNIQUE INDEX experiments_request ON experiments (COALESCE(owner, ''), request_id)"]),
 ]
 #: The version this code reads and writes.
 STORE_VERSION = MIGRATIONS[-1][0]

@@ -18,6 +18,14 @@ counted. The identity that took each lease is recorded in its job's row (``jobs.
 a restart) and :meth:`WorkerRegistry.check_holder` refuses a renewal or completion from any other
 identity before anything changes (so the holder's own completion still counts). A lease taken before
 the store had that column (version 4) is bound by its first accepted renewal or completion.
+
+Roles. With the lab's access rules (``--acl``) the registry knows each named identity's role (its
+certificate's, :func:`orchestrator.security.acl.acl_file_roles`), and :meth:`WorkerRegistry.check_role`
+binds the kind of job to it before a lease registers anything: a ``worker`` identity leases as a sim
+worker only (rollouts), a ``learner`` identity as a learner only (learn jobs, which choose the trials),
+the ``orchestrator`` as either; a ``user`` or ``router`` identity leases nothing. An identity the rules do
+not name (a loopback tool when loopback is trusted, ``anonymous``, every caller of a lab without rules)
+leases as its descriptor says.
 """
 
 from __future__ import annotations
@@ -31,6 +39,10 @@ from orchestrator.server.store import Store
 from schemas.errors import BusyError, ForbiddenError, StaleLeaseError
 from schemas.messages import WorkerDescriptor
 
+#: The descriptor role each certificate role leases as (the ``orchestrator`` may lease as either; the
+#: other roles take no jobs).
+JOB_ROLES: dict[str, str] = {"worker": "sim", "learner": "learner"}
+
 
 class WorkerRegistry:
     """Worker presence and identities over one database.
@@ -40,10 +52,17 @@ class WorkerRegistry:
         limits: The bounds on worker rows and their time to live.
         clock: Wall-clock seconds (last seen).
         presence: Who is alive, as reloaded at start-up (:func:`orchestrator.server.startup.resume`).
+        roles: Identity -> role (``worker``, ``learner``, ...) from the lab's access rules; an identity not
+            in it leases as its descriptor says.
     """
 
-    def __init__(self, store: Store, limits: Limits, clock: Callable[[], float], presence: Presence) -> None:
+    def __init__(self, store: Store, limits: Limits, clock: Callable[[], float], presence: Presence,
+                 roles: Mapping[str, str] | None = None) -> None:
         self.store = store
+        #: Identity -> role of the identities the lab's access rules name (empty: none known).
+        self.roles: Mapping[str, str] = dict(roles or {})
+        #: Leases refused because the descriptor's role is not the one the identity's role allows.
+        self.refused_role = 0
         self.limits = limits
         self.clock = clock
         self.presence = presence
@@ -102,6 +121,22 @@ class WorkerRegistry:
                                      identity)
             if identity is not None:
                 self.presence.identities[w.worker_id] = identity
+
+    def check_role(self, w: WorkerDescriptor, identity: str | None) -> None:
+        """Refuse (and count) a lease by ``identity`` whose descriptor's role its role does not allow.
+
+        Raises:
+            ForbiddenError: ``identity`` is named with a role that takes other jobs, or none; nothing changes.
+        """
+        role = self.roles.get(identity) if identity is not None else None
+        if role is None or role == "orchestrator" or JOB_ROLES.get(role) == w.role:
+            return
+        self.refused_role += 1
+        allowed = JOB_ROLES.get(role)
+        takes = f"it leases as a {allowed} worker only" if allowed else "it takes no jobs"
+        raise ForbiddenError(f"identity {identity!r} holds a {role} certificate: {takes}, not as a {w.role} "
+                             f"(worker id {w.worker_id!r}); a job's kind follows the certificate's role, not the "
+                             "descriptor; nothing was leased")
 
     def check_holder(self, holder: str | None, identity: str, lease_id: str, what: str) -> None:
         """Refuse (and count) a renewal or completion (``what``) by ``identity`` of a lease that ``holder`` took.

@@ -106,10 +106,11 @@ class Store:
             (exp_id, seq, name, spec_json, robot, algorithm, priority, now, request_id, owner, max_trials),
         )
 
-    def experiment_by_request(self, request_id: str) -> ExperimentRow | None:
-        """The experiment a submit with this client request id created, if any."""
-        row = self.db.execute(f"SELECT {_EXPERIMENT_COLS} FROM experiments WHERE request_id=?",
-                              (request_id,)).fetchone()
+    def experiment_by_request(self, request_id: str, owner: str | None = None) -> ExperimentRow | None:
+        """The experiment a submit with this client request id created for ``owner``, if any (request ids are
+        each identity's own: the unique index is on the owner and the id, ``None`` an owner of its own)."""
+        row = self.db.execute(f"SELECT {_EXPERIMENT_COLS} FROM experiments WHERE COALESCE(owner, '')=?"
+                              " AND request_id=?", (owner or "", request_id)).fetchone()
         return ExperimentRow(*row) if row else None
 
     def experiment(self, exp_id: str) -> ExperimentRow | None:

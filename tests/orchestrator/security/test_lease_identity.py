@@ -24,7 +24,7 @@ from orchestrator.client.bus import Client, call, client_config, config_identity
 from orchestrator.security import certs
 from orchestrator.server.daemon import Orchestrator
 from schemas import keys
-from schemas.endpoints import CANCEL, COMPLETE, LEASE, RENEW, STATUS, SUBMIT, TRIAL_DATA, encode
+from schemas.endpoints import CANCEL, COMPLETE, LEASE, RENEW, STATUS, SUBMIT, TRIAL_DATA, WORKERS, encode
 from schemas.errors import ForbiddenError, SpecError, StaleLeaseError, UnavailableError
 from schemas.messages import (
     CancelRequest,
@@ -37,6 +37,7 @@ from schemas.messages import (
     TrialDataRequest,
     TrialResult,
     WorkerDescriptor,
+    WorkersRequest,
 )
 from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.helpers.ports import free_port
@@ -224,6 +225,40 @@ def test_a_user_cancels_only_the_experiments_it_submitted(lab: tuple[dict[str, C
     assert st.state == "cancelled" and st.reason == "cancelled by alice"
     mine = bob.call(SUBMIT, SubmitRequest(spec=make_spec())).experiment_id  # bob's own: his to cancel
     assert bob.call(CANCEL, CancelRequest(experiment_id=mine)).experiments[0].owner == "bob"
+
+
+@pytest.mark.integration
+def test_a_job_s_kind_follows_the_certificate_s_role(lab: tuple[dict[str, Client], bool]) -> None:
+    """A ``worker`` identity that says it is a learner gets no learn job (it would choose the trials of alice's
+    experiment); a ``learner`` identity that says it is a sim worker gets no rollout; the learner still learns."""
+    clients, with_acl = lab
+    alice, w1, l1 = clients["alice"], clients["w1"], clients["l1"]
+    exp = alice.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 1}))).experiment_id
+    posing = WorkerDescriptor(worker_id="learn-of-w1", role="learner")
+    if not with_acl:  # without the rules no role is known: the descriptor decides, as it always did
+        lease = w1.call(LEASE, LeaseRequest(worker=posing, wait_s=0)).lease
+        assert lease is not None and lease.job.kind == "learn"
+        return
+    with pytest.raises(ForbiddenError, match="identity 'w1' holds a worker certificate: it leases as a sim worker "
+                       r"only, not as a learner .* nothing was leased") as info:
+        w1.call(LEASE, LeaseRequest(worker=posing, wait_s=0))
+    assert info.value.code == "forbidden"
+    as_sim = WorkerDescriptor(worker_id="sim-of-l1", role="sim", robot="cartpole")
+    with pytest.raises(ForbiddenError, match="identity 'l1' holds a learner certificate: it leases as a learner "
+                       "worker only, not as a sim"):
+        l1.call(LEASE, LeaseRequest(worker=as_sim, wait_s=0))
+    (st,) = alice.call(STATUS, StatusRequest(experiment_id=exp)).experiments
+    assert st.state == "running" and st.iteration == 0
+    assert {w.descriptor.worker_id for w in alice.call(WORKERS, WorkersRequest()).workers}.isdisjoint(
+        {posing.worker_id, as_sim.worker_id})  # a refused lease registers nothing
+    learn = l1.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease  # the learn job is still there, the learner's
+    assert learn is not None and learn.job.kind == "learn" and learn.job.experiment_id == exp
+    proposal = Proposal(iteration=0, trials=[TrialSpec(policy=RandomPolicySpec(), seed=0)])
+    ack = l1.call(COMPLETE, Completion(lease_id=learn.lease_id, worker_id=LEARN.worker_id, outcome="done",
+                                       proposal=proposal))
+    assert ack.accepted
+    rollout = w1.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease  # and the worker rolls out, as ever
+    assert rollout is not None and rollout.job.kind == "rollout"
 
 
 def tokens(c: Client) -> set[str]:

@@ -23,7 +23,7 @@ from orchestrator.server.rows import (
 from orchestrator.server.store import Store
 from tests.helpers.specs import make_spec
 
-#: The on-disk format (store version 5): changing a column needs a migration and a new version.
+#: The on-disk format (store version 6): changing a column needs a migration and a new version.
 COLUMNS = {
     "experiments": ("id", "seq", "name", "spec", "robot", "algorithm", "priority", "state", "iteration",
                     "strategy_stop", "created_at", "finished_at", "reason", "request_id", "owner", "max_trials"),
@@ -49,7 +49,7 @@ def columns(db: sqlite3.Connection, table: str) -> tuple[str, ...]:
 
 def test_the_on_disk_format_is_unchanged_and_each_row_type_names_its_columns(tmp_path: Path) -> None:
     s = Store(tmp_path / "gplab.db")
-    assert STORE_VERSION == 5 and s.version == 1  # a new database starts at 1 and migrates
+    assert STORE_VERSION == 6 and s.version == 1  # a new database starts at 1 and migrates
     tables = {str(r[0]) for r in s.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert tables - {"sqlite_sequence"} == set(COLUMNS)
     for table, cols in COLUMNS.items():
