@@ -260,7 +260,7 @@ class Orchestrator:
                 self.engine.artifacts.publish()  # every file of the burst durable before the commit
         except Exception as e:
             self.engine.artifacts.discard()
-            self.engine.take_events()
+            lost = [ev for ev in self.engine.take_events() if ev.kind == "submitted"]
             self.engine.rebuild_index()
             if disk_full(e):
                 self.engine.storage_full = True
@@ -268,11 +268,16 @@ class Orchestrator:
             else:
                 log.exception("commit failed; refusing this burst")
                 refusal = ErrorReply(code="internal", message="the orchestrator could not commit; retry")
+            for ev in lost:
+                log.warning("submit of %s rolled back (%s): nothing of it was stored", ev.experiment_id,
+                            "the disk is full" if disk_full(e) else "the commit failed")
             replies = [(q, refusal) for q, _ in replies]
         self._watch_storage()
         for q, body in replies:
             _send(q, body)
         for ev in self.engine.take_events():
+            if ev.kind == "submitted":  # logged once it is committed, never for a submit that rolled back
+                log.info("submitted %s (%s)", ev.experiment_id, ev.message)
             self._publish(ev)
 
     def _one(self, kind: str, obj: Any) -> list[Reply]:
@@ -294,15 +299,17 @@ class Orchestrator:
                 prepared.drop_file()  # refused, a duplicate, or rolled back: its received file goes
 
     def _request(self, kind: str, q: zenoh.Query, prepared: Prepared | None) -> list[Reply]:
-        mark = self.engine.artifacts.mark()
+        mark, events = self.engine.artifacts.mark(), self.engine.ledger.events_mark()
         try:
             with self.store.savepoint():
                 body = self._dispatch(kind, q, prepared)
         except GplabError as e:
-            self.engine.artifacts.discard(mark)  # the request rolled back: so do its files
+            self.engine.artifacts.discard(mark)  # the request rolled back: so do its files and its events
+            self.engine.ledger.drop_events(events)
             return [(q, ErrorReply(code=e.code, message=str(e)))]
         except Exception as e:
             self.engine.artifacts.discard(mark)
+            self.engine.ledger.drop_events(events)
             self.engine.rebuild_index()
             if disk_full(e):  # SQLite could not grow its file: this request is refused, retryably
                 self.engine.storage_full = True

@@ -83,8 +83,7 @@ def submit(engine: Engine, call: Call, req: SubmitRequest) -> SubmitReply:
     spec = check_spec(req.spec)  # what depends on the robot: against its card
     if req.request_id is not None and (known := engine.submitted_before(req.request_id, call.identity, spec)):
         return SubmitReply(experiment_id=known, existing=True)  # a retried submit: its reply was lost
-    exp_id = engine.submit(spec, req.request_id, call.identity)
-    log.info("submitted %s (%s on %s)", exp_id, spec.algorithm.kind, spec.robot.name)
+    exp_id = engine.submit(spec, req.request_id, call.identity)  # logged after the commit, from its event
     return SubmitReply(experiment_id=exp_id)
 
 

@@ -171,3 +171,12 @@ class Ledger:
     def take_events(self) -> list[ProgressEvent]:
         ev, self.events = self.events, []
         return ev
+
+    def events_mark(self) -> int:
+        """Where the events of the next transition start (see :meth:`drop_events`)."""
+        return len(self.events)
+
+    def drop_events(self, mark: int) -> None:
+        """Forget the events collected since ``mark``: their transition rolled back (its SAVEPOINT), so
+        nothing of it may be published or logged."""
+        del self.events[mark:]

@@ -1,10 +1,12 @@
 """A full data disk is a state, not a crash: on a real small tmpfs, completions are refused "storage full"
 (retryably), nothing is leased, status says so, no temporary file is left, and it all resumes by itself; a
-worker holding a finished result keeps its lease through it, so the result lands once (issue 25, item 3)."""
+worker holding a finished result keeps its lease through it, so the result lands once (issue 25, item 3); a submit
+it rolled back is not logged as submitted (item 7b)."""
 
 from __future__ import annotations
 
 import base64
+import logging
 import os
 import subprocess
 import threading
@@ -118,6 +120,41 @@ def test_sqlite_itself_out_of_space_is_the_same_state(small_disk: Path, endpoint
             time.sleep(0.2)
         exp = c.call(SUBMIT, SubmitRequest(spec=make_spec(name="after"))).experiment_id
         assert c.call(STATUS, StatusRequest(experiment_id=exp)).experiments[0].state == "running"
+    finally:
+        c.close()
+        orch.close()
+
+
+def test_a_submit_rolled_back_for_a_full_disk_is_not_logged_as_submitted(small_disk: Path, endpoint: str,
+                                                                         caplog: pytest.LogCaptureFixture) -> None:
+    """Issue 25, item 7b: the log says "submitted" only for a submit that was committed; a submit the full disk
+    rolled back is logged as rolled back, and nothing of it is stored."""
+    caplog.set_level(logging.INFO, logger="gplab.orchestrator")
+    data = small_disk / "data"
+    orch = Orchestrator(data, listen=[endpoint], monitor=False).start()
+    c = Client.connect(endpoint, timeout=10.0)
+    try:
+        wait_ready(c.session, c.lab)
+        filler = fill(small_disk, leave=0)
+        accepted: set[str] = set()
+        refused = 0
+        for k in range(20):
+            try:
+                req = SubmitRequest(spec=make_spec(name=f"s{k}"), request_id=f"r{k}")
+                accepted.add(c.call(SUBMIT, req).experiment_id)
+            except StorageFullError:
+                refused += 1
+        assert refused > 0
+        filler.unlink()
+        deadline = time.monotonic() + 10
+        while c.call(STATUS, StatusRequest()).storage_full and time.monotonic() < deadline:
+            time.sleep(0.2)
+        stored = {st.experiment_id for st in c.call(STATUS, StatusRequest()).experiments}
+        said = [r.getMessage().split() for r in caplog.records if r.name == "gplab.orchestrator"]
+        logged = [m[1] for m in said if m[0] == "submitted"]
+        rolled_back = {m[2] for m in said if m[:2] == ["submit", "of"] and "rolled back" in " ".join(m)}
+        assert sorted(logged) == sorted(stored) and stored == accepted  # logged once each, the committed only
+        assert rolled_back.isdisjoint(stored) and len(rolled_back) <= refused
     finally:
         c.close()
         orch.close()
