@@ -41,6 +41,7 @@ from orchestrator.server.handlers import HANDLERS, Call
 from orchestrator.server.limits import Limits
 from orchestrator.server.receiver import BURST, FileReceiver, Prepared, busy
 from orchestrator.server.receiver import send_reply as _send
+from orchestrator.server.reserve import SpaceReserve
 from orchestrator.server.store import Store
 from orchestrator.telemetry.lab import Telemetry, warm_up
 from orchestrator.telemetry.monitor import Monitor
@@ -79,6 +80,11 @@ class Orchestrator:
         if swept:
             log.warning("removed %d orphan temporary file(s) of writes cut off before a restart", len(swept))
         self.store = Store(self.data_dir / "gplab.db", synchronous)
+        #: Space held back for requeues on a full disk (released by :meth:`_expire`, held by :meth:`_watch_storage`).
+        self.reserve = SpaceReserve(self.data_dir / "reserve.bin")
+        if not self.reserve.hold():
+            log.warning("no room for the disk reserve (%d bytes) in %s: on a full disk requeues wait for space",
+                        self.reserve.size, self.data_dir)
         moved, removed = recover_incoming(artifacts, self.store)
         for line in moved:
             log.warning("%s (its rename was lost before a restart)", line)
@@ -112,6 +118,7 @@ class Orchestrator:
         self._crashed: BaseException | None = None
         self._next_sweep = time.monotonic() + 60.0
         self._storage_logged = False
+        self._expire_retry_at = 0.0  # after an expiry that could not commit: when to try again
         self._next_probe = 0.0
         for exp_id, reason in self.engine.quarantined:
             log.error("experiment %s quarantined: %s", exp_id, reason)
@@ -225,7 +232,7 @@ class Orchestrator:
                       "until space returns", self.data_dir)
         elif now >= self._next_probe:
             self._next_probe = now + 1.0
-            if self.engine.artifacts.has_space():
+            if self.engine.artifacts.has_space(self.reserve.size + (1 << 20)) and self.reserve.hold():
                 self.engine.storage_full = self._storage_logged = False
                 log.info("the data disk has space again: leasing resumes")
 
@@ -245,23 +252,49 @@ class Orchestrator:
         times = self.polls.deadlines()
         dl = self.engine.next_deadline()
         if dl is not None:
-            times.append(dl)
+            times.append(max(dl, self._expire_retry_at))
         return max(0.0, min(times) - now) + 0.001 if times else 0.5
+
+    def _expire(self) -> None:
+        """Requeue the overdue leases in a transaction of their own, before the burst's: a small update that
+        a burst the full disk rolls back (a submit, a trial file) cannot take with it. On a full disk the
+        reserve is released for it (:mod:`orchestrator.server.reserve`); if it fails even so, its events go
+        and it is tried again 0.1 s later (the index keeps the deadlines)."""
+        if time.monotonic() < self._expire_retry_at or not self.engine.index.overdue(self.engine.ledger.monotonic()):
+            return
+        for _ in range(2):  # once, and once more in the reserve's space
+            events, deadlines = self.engine.ledger.events_mark(), self.engine.ledger.deadlines()
+            try:
+                with self.store.transaction():
+                    self.engine.expire_leases()
+                return
+            except Exception as e:
+                self.engine.ledger.drop_events(events)
+                self.engine.rebuild_index(deadlines)  # still overdue: not a fresh grace
+                self._expire_retry_at = time.monotonic() + 0.1
+                if not disk_full(e):
+                    log.exception("expiring leases failed; trying again")
+                    return
+                self.engine.storage_full = True
+                if not self.reserve.release():
+                    return
+                log.warning("the data disk is full: released its reserve (%d bytes) to requeue overdue leases",
+                            self.reserve.size)
 
     def _burst(self, items: list[tuple[str, Any]]) -> None:
         replies: list[Reply] = []
+        self._expire()
+        deadlines = self.engine.ledger.deadlines()  # what a rolled-back burst leaves each lease
         try:
             with self.store.transaction():
                 for kind, obj in items:
                     replies.extend(self._one(kind, obj))
-                with self.store.savepoint():
-                    self.engine.expire_leases()
                 replies.extend(self.polls.serve(self.engine))
                 self.engine.artifacts.publish()  # every file of the burst durable before the commit
         except Exception as e:
             self.engine.artifacts.discard()
             lost = [ev for ev in self.engine.take_events() if ev.kind == "submitted"]
-            self.engine.rebuild_index()
+            self.engine.rebuild_index(deadlines)
             if disk_full(e):
                 self.engine.storage_full = True
                 refusal = ErrorReply(code="storage_full", message="the orchestrator's disk is full; retry later")

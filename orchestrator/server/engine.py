@@ -65,17 +65,20 @@ class Engine:
         clock: Wall-clock seconds, for what is recorded (creation and finish times, events, last seen).
         monotonic: Monotonic seconds, for every deadline: lease expiry never follows a step of the wall
             clock (the database keeps the wall-clock deadline for people to read, nothing decides on it).
-        restart_grace_s: At start-up, leases that were live get this long to be renewed.
+        restart_grace_s: At start-up, leases that were being renewed get at least this long to be renewed
+            again (a lease whose worker had stopped renewing keeps its deadline: :mod:`~.startup`).
         limits: Bounds on running experiments, worker rows and proposal sizes.
         roles: Identity -> certificate role from the lab's access rules (the daemon's ``--acl``): a lease's
             kind follows it (:meth:`WorkerRegistry.check_role`); an identity not named leases as its
             descriptor says.
+        boot: The host's boot id (default: :func:`orchestrator.server.startup.boot_id`), which stored
+            monotonic deadlines count from.
     """
 
     def __init__(self, store: Store, artifacts: ArtifactStore, lease_ttl_s: float = 3.0,
                  clock: Callable[[], float] = time.time, restart_grace_s: float = 5.0,
                  monotonic: Callable[[], float] = time.monotonic, limits: Limits | None = None,
-                 roles: Mapping[str, str] | None = None) -> None:
+                 roles: Mapping[str, str] | None = None, boot: str | None = None) -> None:
         self.limits = limits or Limits()
         #: The data disk is full: completions are refused "storage full" (retryable), nothing new is leased.
         self.storage_full = False
@@ -91,20 +94,22 @@ class Engine:
         with store.transaction():
             #: Experiments set aside at start-up because their rows could not be read (id, reason).
             self.quarantined = startup.quarantine_unreadable(store, self.queries, clock)
+            deadlines = startup.lease_deadlines(store, boot or startup.boot_id(), clock(), monotonic(), lease_ttl_s,
+                                                restart_grace_s)
             #: Worker presence, rows and identities.
-            self.workers = WorkerRegistry(store, self.limits, clock, startup.resume(store, clock(), restart_grace_s),
-                                          roles)
+            self.workers = WorkerRegistry(store, self.limits, clock, startup.resume(store), roles)
             self.workers.expire_workers()
-        self.ledger.rebuild_index()
+        self.ledger.rebuild_index(deadlines)
 
     @property
     def index(self) -> Index:
         """The ledger's in-memory index (read it here; it changes through the ledger only)."""
         return self.ledger.index
 
-    def rebuild_index(self) -> None:
-        """Rebuild the in-memory index from the database (worker presence is kept)."""
-        self.ledger.rebuild_index()
+    def rebuild_index(self, deadlines: Mapping[str, float] | None = None) -> None:
+        """Rebuild the in-memory index from the database (worker presence is kept; ``deadlines``: the leases'
+        deadlines from before a transaction that failed, see :meth:`Ledger.rebuilt_index`)."""
+        self.ledger.rebuild_index(deadlines)
 
     def census(self) -> Census:
         """Who is alive and busy now: the one count behind ``workers``, the lab rows and a learn job's parallelism."""
@@ -147,6 +152,9 @@ class Engine:
         """
         if request_id is not None and (known := self.submitted_before(request_id, owner, spec)) is not None:
             return known
+        if self.storage_full:  # nothing new while the disk is full (its reserve is for requeues)
+            raise StorageFullError("the orchestrator's disk is full: nothing was submitted; submit again when space "
+                                   "returns")
         running = len(self.ledger.index.specs)
         if running >= self.limits.max_running_experiments:
             raise BusyError(f"{running} experiments are running, the bound of this lab "

@@ -13,7 +13,7 @@ is stored goes through the row codec (:mod:`orchestrator.server.codec`). Progres
 from __future__ import annotations
 
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from orchestrator.server import codec
@@ -46,16 +46,23 @@ class Ledger:
         self.events: list[ProgressEvent] = []
 
     # ------------------------------------------------------------------ the index
-    def rebuild_index(self) -> None:
-        """Rebuild the in-memory index from the database."""
-        self.index = self.rebuilt_index()
+    def rebuild_index(self, deadlines: Mapping[str, float] | None = None) -> None:
+        """Rebuild the in-memory index from the database (``deadlines``: see :meth:`rebuilt_index`)."""
+        self.index = self.rebuilt_index(deadlines)
 
-    def rebuilt_index(self) -> Index:
-        """A fresh index of what the database holds. Live leases keep their monotonic deadlines (a lease the
-        index did not know, at start-up, gets the restart grace period from now) and the fair-share passes
-        and what each learner has seen are kept (they live in memory only: after a restart every experiment
-        starts level, and its next learn job sends every trial)."""
-        known = {lid: live.deadline for lid, live in self.index.leases.items()}
+    def deadlines(self) -> dict[str, float]:
+        """Every live lease's monotonic deadline now: what a rebuild after a failed commit keeps, also for a
+        lease the rolled-back transaction had dropped from the index (an expiry, a completion)."""
+        return {lid: live.deadline for lid, live in self.index.leases.items()}
+
+    def rebuilt_index(self, deadlines: Mapping[str, float] | None = None) -> Index:
+        """A fresh index of what the database holds. Live leases keep their monotonic deadlines: the index's,
+        else ``deadlines``' (taken before a transaction that failed, or at start-up from the store:
+        :func:`orchestrator.server.startup.lease_deadlines`); a lease known to neither gets the restart
+        grace period from now. The fair-share passes and what each learner has seen are kept (they live in
+        memory only: after a restart every experiment starts level, and its next learn job sends every
+        trial)."""
+        known = {**(deadlines or {}), **self.deadlines()}
         fresh = self.monotonic() + self.restart_grace_s
         idx = Index.rebuild(self.store, lambda job: known.get(job.lease_id or "", fresh))
         idx.passes, idx.floor = self.index.passes, self.index.floor
@@ -124,17 +131,17 @@ class Ledger:
         assert job is not None and job.state == "queued", job
         self.index.served(cap, exp_id)
         lease_id = uuid.uuid4().hex
-        self.store.lease_job(job.id, lease_id, worker_id, now + self.lease_ttl_s, now, identity)
-        self.index.add_lease(lease_id, LiveLease(job.id, exp_id, worker_id, self.monotonic() + self.lease_ttl_s,
-                                                 identity))
+        deadline = self.monotonic() + self.lease_ttl_s
+        self.store.lease_job(job.id, lease_id, worker_id, now + self.lease_ttl_s, now, identity, deadline)
+        self.index.add_lease(lease_id, LiveLease(job.id, exp_id, worker_id, deadline, identity))
         return job, lease_id
 
     def renew_lease(self, live: LiveLease) -> None:
         """Extend a live lease: the index's deadline first, which alone decides expiry, so a renewal whose
-        commit fails (a full disk) still holds (a rebuilt index keeps known deadlines); the database's
-        wall-clock deadline is for people to read, and a restart gives every live lease its grace anyway."""
+        commit fails (a full disk) still holds (a rebuilt index keeps known deadlines); the database keeps
+        the wall-clock deadline for people to read and the monotonic one for a restart."""
         live.deadline = self.monotonic() + self.lease_ttl_s
-        self.store.renew_job(live.job_id, self.clock() + self.lease_ttl_s)
+        self.store.renew_job(live.job_id, self.clock() + self.lease_ttl_s, live.deadline)
 
     def bind_holder(self, job_id: int, identity: str, live: LiveLease | None = None) -> None:
         """Bind a lease taken before version 4 (no holder recorded) to the identity of its first accepted

@@ -25,6 +25,10 @@ Versions:
 6. Request ids are each identity's own: the unique index ``experiments_request`` is on
    ``(COALESCE(owner, ''), request_id)`` instead of ``request_id`` alone, so another identity's submit
    with the same id is a submit of its own (the ids stored so far were unique, so they still are).
+   ``jobs.mono_deadline``: a lease's deadline on the host's monotonic clock, and ``meta.boot_id`` the
+   boot it counts from, so a restarted orchestrator keeps each lease's deadline instead of starting
+   every TTL afresh (:func:`orchestrator.server.startup.lease_deadlines`); ``NULL`` for the leases
+   stored before, which get the restart grace as before.
 """
 
 from __future__ import annotations
@@ -99,7 +103,8 @@ MIGRATIONS: list[tuple[int, list[Step]]] = [
          "ALTER TABLE workers ADD COLUMN identity TEXT"]),
     (5, ["ALTER TABLE experiments ADD COLUMN max_trials INTEGER NOT NULL DEFAULT 0", _fill_max_trials]),
     (6, ["DROP INDEX IF EXISTS experiments_request",
-         "CREATE UNIQUE INDEX experiments_request ON experiments (COALESCE(owner, ''), request_id)"]),
+         "CREATE UNIQUE INDEX experiments_request ON experiments (COALESCE(owner, ''), request_id)",
+         "ALTER TABLE jobs ADD COLUMN mono_deadline REAL"]),
 ]
 #: The version this code reads and writes.
 STORE_VERSION = MIGRATIONS[-1][0]

@@ -87,6 +87,8 @@ class JobRow:
     worker_id: str | None
     deadline: float | None
     holder: str | None = None  # the bus identity that took the current lease (None: taken before version 4)
+    #: The lease's deadline on the host's monotonic clock (its boot: ``meta.boot_id``); None before version 6.
+    mono_deadline: float | None = None
 
 
 @dataclass(frozen=True)

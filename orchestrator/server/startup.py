@@ -1,16 +1,27 @@
-"""Start-up recovery: quarantine what cannot be read, give live leases a grace period, reload the workers.
+"""Start-up recovery: quarantine what cannot be read, keep the live leases' deadlines, reload the workers.
 
 Where it sits: the :class:`~orchestrator.server.engine.Engine` runs these functions once, in one
 transaction, before it builds its index (the daemon's restart after a crash or an upgrade). An
 experiment whose stored rows no longer validate is set aside (:func:`quarantine_unreadable`: state
-``quarantined``, with the reason) so that the rest of the lab starts; leases that were live get
-``restart_grace_s`` to be renewed by workers that survived the restart, and the worker rows are
-reloaded as not alive, their liveliness tokens bringing them back (:func:`resume`).
+``quarantined``, with the reason) so that the rest of the lab starts; the worker rows are reloaded as
+not alive, their liveliness tokens bringing them back (:func:`resume`).
+
+Leases (:func:`lease_deadlines`). Each lease's deadline is stored on the host's monotonic clock, which
+no step of the wall clock moves and which goes on across a restart of the process (not of the host: the
+store keeps the boot it counts from). A restart does not start every TTL afresh: a lease whose worker had
+stopped renewing before the orchestrator stopped (its last renewal more than :data:`SILENT_RENEWALS`
+renewal periods behind the lab's freshest) keeps its deadline, and is requeued at once if that has
+passed while the orchestrator was down; a lease that was being renewed to the end gets at least
+``restart_grace_s`` from now, for its worker to reconnect and renew (its renewals failed while the
+orchestrator was away). After a reboot, or for a lease stored before version 6, every lease gets the
+grace, as before.
 """
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Callable
+from pathlib import Path
 
 from pydantic import ValidationError
 
@@ -46,13 +57,63 @@ def quarantine_unreadable(store: Store, queries: Queries, clock: Callable[[], fl
     return out
 
 
-def resume(store: Store, now: float, grace_s: float) -> Presence:
-    """Give leases that were live when the orchestrator stopped a fresh deadline, ``grace_s`` from ``now``;
-    returns the workers the store knows, none alive yet (an unreadable worker row is forgotten: the worker
+#: How many renewal periods (a third of the TTL each: workers renew at ``ttl / 3``) a lease's last renewal
+#: may lag the lab's freshest one before a restart takes its worker for stopped.
+SILENT_RENEWALS = 2.0
+
+#: Where Linux names the current boot (the monotonic clock counts from it).
+BOOT_ID = Path("/proc/sys/kernel/random/boot_id")
+
+
+def boot_id() -> str:
+    """The host's boot id (Linux), or a fresh random id where there is none (then a restart gives every
+    lease the grace: monotonic deadlines of another process cannot be compared)."""
+    try:
+        return BOOT_ID.read_text(encoding="ascii").strip() or uuid.uuid4().hex
+    except OSError:
+        return uuid.uuid4().hex
+
+
+def lease_deadlines(store: Store, boot: str, wall: float, mono: float, ttl_s: float,
+                    grace_s: float) -> dict[str, float]:
+    """The monotonic deadline of each lease that was live when the orchestrator stopped (module docstring).
+
+    Args:
+        store: The database, in the caller's transaction (the wall-clock deadlines people read are updated,
+            and ``meta.boot_id`` set to ``boot``).
+        boot: This host's boot id (:func:`boot_id`): stored deadlines count only on the boot they were taken on.
+        wall: Wall-clock seconds now.
+        mono: Monotonic seconds now.
+        ttl_s: The lease TTL (workers renew every third of it).
+        grace_s: What a lease that was being renewed gets at least, from now.
+
+    Returns:
+        Lease id -> monotonic deadline, for the index (:meth:`orchestrator.server.ledger.Ledger.rebuild_index`).
+    """
+    same_boot = store.meta("boot_id") == boot
+    store.set_meta("boot_id", boot)
+    leased = store.jobs_in_state("leased")
+    stored = [j.mono_deadline for j in leased if j.mono_deadline is not None]
+    freshest = max(stored, default=0.0)
+    out: dict[str, float] = {}
+    for job in leased:
+        if job.lease_id is None:
+            continue
+        kept = job.mono_deadline if same_boot else None
+        if kept is None:
+            deadline = mono + grace_s
+        elif freshest - kept > SILENT_RENEWALS * ttl_s / 3:
+            deadline = kept  # it had stopped renewing before the orchestrator stopped: no grace
+        else:
+            deadline = max(kept, mono + grace_s)
+        out[job.lease_id] = deadline
+        store.renew_job(job.id, wall + (deadline - mono), deadline)
+    return out
+
+
+def resume(store: Store) -> Presence:
+    """The workers the store knows, none alive yet (an unreadable worker row is forgotten: the worker
     registers again at its next lease)."""
-    deadline = now + grace_s
-    for job in store.jobs_in_state("leased"):
-        store.renew_job(job.id, deadline)
     presence = Presence()
     for row in store.workers():
         try:

@@ -221,18 +221,19 @@ class Store:
             (exp_id, kind)).fetchone()[0])
 
     def lease_job(self, job_id: int, lease_id: str, worker_id: str, deadline: float, now: float,
-                  holder: str | None = None) -> None:
+                  holder: str | None = None, mono_deadline: float | None = None) -> None:
         self.db.execute(
-            "UPDATE jobs SET state='leased', lease_id=?, worker_id=?, deadline=?, holder=?, updated_at=? WHERE id=?",
-            (lease_id, worker_id, deadline, holder, now, job_id),
+            "UPDATE jobs SET state='leased', lease_id=?, worker_id=?, deadline=?, holder=?, updated_at=?,"
+            " mono_deadline=? WHERE id=?", (lease_id, worker_id, deadline, holder, now, mono_deadline, job_id),
         )
 
     def bind_holder(self, job_id: int, holder: str) -> None:
         """Record the identity of a lease taken before version 4 (by its first accepted renewal or completion)."""
         self.db.execute("UPDATE jobs SET holder=? WHERE id=? AND holder IS NULL", (holder, job_id))
 
-    def renew_job(self, job_id: int, deadline: float) -> None:
-        self.db.execute("UPDATE jobs SET deadline=? WHERE id=?", (deadline, job_id))
+    def renew_job(self, job_id: int, deadline: float, mono_deadline: float | None = None) -> None:
+        """A lease's new deadline: wall-clock (for people) and monotonic (what a restart keeps)."""
+        self.db.execute("UPDATE jobs SET deadline=?, mono_deadline=? WHERE id=?", (deadline, mono_deadline, job_id))
 
     def finish_job(self, job_id: int, state: str, now: float, reason: str | None = None) -> None:
         self.db.execute("UPDATE jobs SET state=?, reason=?, updated_at=? WHERE id=?",
@@ -241,10 +242,18 @@ class Store:
     def requeue_job(self, job_id: int, attempt: int, now: float) -> None:
         self.db.execute(
             "UPDATE jobs SET state='queued', attempt=?, lease_id=NULL, worker_id=NULL, deadline=NULL,"
-            " updated_at=? WHERE id=?", (attempt, now, job_id))
+            " mono_deadline=NULL, updated_at=? WHERE id=?", (attempt, now, job_id))
 
     def record_failure(self, job_id: int, attempt: int, worker_id: str | None, reason: str, now: float) -> None:
         self.db.execute("INSERT INTO job_failures VALUES (?, ?, ?, ?, ?)", (job_id, attempt, worker_id, reason, now))
+
+    def meta(self, key: str) -> str | None:
+        """A value of the ``meta`` table (``None``: not set)."""
+        row = self.db.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
+        return None if row is None else str(row[0])
+
+    def set_meta(self, key: str, value: str) -> None:
+        self.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
 
     # ------------------------------------------------------------------ proposals
     def insert_proposal(self, exp_id: str, iteration: int, body: str, now: float) -> None:

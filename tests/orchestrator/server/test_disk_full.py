@@ -6,6 +6,7 @@ it rolled back is not logged as submitted (item 7b)."""
 from __future__ import annotations
 
 import base64
+import contextlib
 import logging
 import os
 import subprocess
@@ -212,5 +213,63 @@ def test_a_finished_result_outlives_a_full_disk_longer_than_the_lease(small_disk
         if loop is not None:
             loop.close()
         w.close()
+        c.close()
+        orch.close()
+
+
+def test_a_silent_lease_is_requeued_on_time_while_the_disk_is_full(small_disk: Path, endpoint: str) -> None:
+    """Issue 25, item 7d: a worker that stopped (it never renews) loses its lease at the TTL even while the disk
+    is full and every other commit fails (a user keeps submitting): the requeue commits in a transaction of its
+    own, which the failing bursts do not roll back."""
+    data = small_disk / "data"
+    ttl = 1.0
+    orch = Orchestrator(data, listen=[endpoint], lease_ttl_s=ttl, monitor=False).start()
+    c = Client.connect(endpoint, timeout=10.0)
+    stop = threading.Event()
+    submitter: threading.Thread | None = None
+    try:
+        wait_ready(c.session, c.lab)
+        exp = c.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 1}))).experiment_id
+        learn = c.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease
+        assert learn is not None
+        one = [TrialSpec(policy=RandomPolicySpec(), seed=0)]
+        c.call(COMPLETE, Completion(lease_id=learn.lease_id, worker_id=LEARN.worker_id, outcome="done",
+                                    proposal=Proposal(iteration=0, trials=one)))
+        lease = c.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease  # then the worker stops: never renewed
+        assert lease is not None
+        t0 = time.monotonic()
+        filler = fill(small_disk, leave=0)
+
+        def keep_submitting() -> None:  # every burst but the expiry's own transaction fails for the full disk
+            k = 0
+            while not stop.is_set():
+                k += 1
+                with contextlib.suppress(StorageFullError):
+                    c.call(SUBMIT, SubmitRequest(spec=make_spec(name=f"more{k}"), request_id=f"more{k}"))
+                time.sleep(0.01)
+
+        submitter = threading.Thread(target=keep_submitting, daemon=True)
+        submitter.start()
+        state = "running"
+        while state != "queued" and time.monotonic() < t0 + ttl + 3.0:
+            time.sleep(0.05)
+            with contextlib.suppress(StorageFullError):  # a read in a burst the full disk rolled back: read again
+                (trial,) = c.call(TRIALS, TrialsRequest(experiment_id=exp)).trials
+                state = trial.state
+        waited = time.monotonic() - t0
+        assert state == "queued" and waited < ttl + 0.5, waited  # requeued on time, the disk still full
+        assert orch.engine.storage_full and filler.exists()
+        stop.set()
+        submitter.join(10)
+        filler.unlink()
+        deadline = time.monotonic() + 10
+        while c.call(STATUS, StatusRequest()).storage_full and time.monotonic() < deadline:
+            time.sleep(0.2)
+        again = c.call(LEASE, LeaseRequest(worker=SIM2, wait_s=0)).lease  # the requeued trial's second attempt
+        assert again is not None and again.attempt == 2 and orch.crashed is None
+    finally:
+        stop.set()
+        if submitter is not None:
+            submitter.join(10)
         c.close()
         orch.close()

@@ -36,7 +36,7 @@ def test_resume_reloads_the_workers_as_not_alive_with_their_identities(tmp_path:
     with store.transaction():
         store.upsert_worker(SIM.worker_id, SIM.model_dump_json(), True, 1.0, "w1")
         store.upsert_worker("broken", "{not json", True, 1.0)
-        presence = startup.resume(store, 10.0, 5.0)
+        presence = startup.resume(store)
     assert presence.descriptors == {SIM.worker_id: SIM} and presence.identities == {SIM.worker_id: "w1"}
     assert presence.alive == set()
     assert [(w.id, w.alive) for w in store.workers()] == [(SIM.worker_id, False)]  # the unreadable row forgotten

@@ -30,7 +30,7 @@ COLUMNS = {
     "trials": ("experiment_id", "idx", "state", "spec", "iteration", "result", "attempts", "worker_id", "mcap_path",
                "failure_reason", "total_cost", "success", "interaction_s", "mcap_size", "mcap_sha256"),
     "jobs": ("id", "experiment_id", "kind", "capability", "trial_idx", "iteration", "state", "attempt", "lease_id",
-             "worker_id", "deadline", "reason", "created_at", "updated_at", "holder"),
+             "worker_id", "deadline", "reason", "created_at", "updated_at", "holder", "mono_deadline"),
     "job_failures": ("job_id", "attempt", "worker_id", "reason", "at"),
     "proposals": ("experiment_id", "iteration", "body", "created_at"),
     "workers": ("id", "descriptor", "alive", "last_seen", "jobs_done", "identity"),
