@@ -29,6 +29,10 @@ def add_lab_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     p.add_argument("--username", action="append", default=[], metavar="NAME:ROLE",
                    help="also this usrpwd user, allowed what its role allows: worker, learner, user, router or "
                         "orchestrator (repeatable)")
+    p.add_argument("--room", action="append", default=[], metavar="ROUTER=NAME[,NAME...]",
+                   help="the worker, learner and user identities behind room router ROUTER: it may forward their "
+                        "calls only (repeatable; a router without --room forwards for every worker and learner "
+                        "and for no user)")
     p.add_argument("--no-trust-loopback", dest="trust_loopback", action="store_false",
                    help="do not allow everything to links on the loopback interface (local tools without "
                         "credentials); they then get what their identity's role allows")
@@ -84,11 +88,12 @@ def add_certs_command(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 def run_acl(args: argparse.Namespace) -> int:
     """``gplab acl``: 0 when written, 2 when there is nothing to restrict or the certificates cannot be read."""
-    from orchestrator.security.acl import lab_acl, lab_identities
+    from orchestrator.security.acl import lab_acl, lab_identities, parse_rooms
 
     try:
         cns = lab_identities(args.certs) if args.certs is not None else []
-        text = json.dumps(lab_acl(args.lab, cns, args.username, args.trust_loopback), indent=2) + "\n"
+        acl = lab_acl(args.lab, cns, args.username, args.trust_loopback, parse_rooms(args.room))
+        text = json.dumps(acl, indent=2) + "\n"
     except (ValueError, OSError) as e:
         print(f"gplab acl: {e}", file=sys.stderr)
         return ExitCode.REFUSED
@@ -98,7 +103,8 @@ def run_acl(args: argparse.Namespace) -> int:
         args.out.write_text(text)
         print(f"wrote {args.out}: {len(cns) + len(args.username)} identities, each allowed what its role allows and "
               "nobody else anything (workers and learners lease under their own name only, users submit and cancel "
-              "under theirs, nobody but the orchestrator serves orch/* or publishes events"
+              "under theirs, routers forward their rooms' calls only, nobody but the orchestrator serves orch/* "
+              "or publishes events"
               + ("; loopback links are trusted)" if args.trust_loopback else ")"))
     return ExitCode.OK
 

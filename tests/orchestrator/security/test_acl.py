@@ -17,7 +17,7 @@ from orchestrator.client.bus import call, client_config
 from orchestrator.security import certs
 from orchestrator.security.acl import (
     ANYTHING,
-    EVENTS,
+    ENDPOINTS_OUT,
     FOLLOW,
     FOLLOWED,
     LOOPBACK,
@@ -26,6 +26,7 @@ from orchestrator.security.acl import (
     WORKER_READS,
     lab_acl,
     lab_identities,
+    parse_rooms,
 )
 from schemas import keys
 from schemas.endpoints import STATUS
@@ -62,6 +63,13 @@ def test_the_section_denies_by_default_and_lists_every_identity(tmp_path: Path) 
     assert {p["id"] for p in written["policies"]} == {LOOPBACK, "bob (user)", "orchestrator (orchestrator)",
                                                       "room (router)", "w1 (worker)"}
     assert "4 identities" in run.stdout and "loopback links are trusted" in run.stdout
+    roomed = subprocess.run([sys.executable, "-m", "orchestrator", "acl", "--lab", "mylab", "--certs", str(d),
+                             "--room", "room=w1,bob"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    (calls,) = [r["key_exprs"] for r in json.loads(roomed.stdout)["rules"] if r["id"] == "room calls for its room"]
+    assert roomed.returncode == 0 and {"gplab/mylab/orch/submit/bob", "gplab/mylab/orch/lease/w1"} <= set(calls)
+    bad = subprocess.run([sys.executable, "-m", "orchestrator", "acl", "--certs", str(d), "--room", "w1=bob"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "room 'w1': 'w1' is not a router identity" in bad.stderr
     empty = subprocess.run([sys.executable, "-m", "orchestrator", "acl"], cwd=ROOT, capture_output=True, text=True,
                            timeout=60)
     assert empty.returncode == 2 and "no identity given" in empty.stderr
@@ -86,10 +94,23 @@ def test_each_role_is_allowed_its_own_calls_only() -> None:
     assert set(rules["alice calls"]["key_exprs"]) == {f"gplab/mylab/orch/{ep}/alice" for ep in ("submit", "cancel")} | {
         f"gplab/mylab/orch/{ep}" for ep in USER_READS}
     assert rules[FOLLOW]["messages"] == ["declare_subscriber"] and rules[FOLLOWED]["messages"] == ["put"]
-    assert policies["room (router)"][1] == [SERVE, EVENTS, ANYTHING]  # forwards its room, serves nothing
+    # a router without a room forwards for every worker and learner, no user; it serves nothing
+    assert policies["room (router)"][1] == [SERVE, ENDPOINTS_OUT, "room calls for its room",
+                                            "room hears its room's replies", "room forwards its room's presence"]
+    assert set(rules["room calls for its room"]["key_exprs"]) == {
+        f"gplab/mylab/orch/{ep}/{n}" for ep in ("lease", "renew", "complete") for n in ("l1", "w1", "w2")} | {
+        f"gplab/mylab/orch/{ep}" for ep in WORKER_READS}
+    assert rules["room hears its room's replies"]["key_exprs"] == rules["room calls for its room"]["key_exprs"]
+    assert rules["room forwards its room's presence"]["key_exprs"] == [f"gplab/mylab/alive/{n}/**"
+                                                                       for n in ("l1", "w1", "w2")]
+    assert (rules[SERVE]["permission"], rules[SERVE]["flows"], rules[SERVE]["key_exprs"]) == (
+        "deny", ["ingress"], ["gplab/mylab/**"])
+    assert set(rules[SERVE]["messages"]) == {"declare_queryable", "reply", "put", "delete"}
+    assert (rules[ENDPOINTS_OUT]["flows"], rules[ENDPOINTS_OUT]["messages"], rules[ENDPOINTS_OUT]["key_exprs"]) == (
+        ["egress"], ["declare_queryable"], ["gplab/mylab/orch/**"])
     assert policies["orch (orchestrator)"][1] == [ANYTHING]
     assert rules[ANYTHING]["key_exprs"] == ["gplab/mylab/**"] and rules[ANYTHING]["flows"] == ["ingress", "egress"]
-    assert all(r["permission"] == "allow" for r in acl["rules"] if r["id"] not in (SERVE, EVENTS))
+    assert all(r["permission"] == "allow" for r in acl["rules"] if r["id"] != SERVE)
     assert not any(k.endswith("/w2") or "/alive/w2/" in k for p in ("w1 calls", "w1 is present")
                    for k in rules[p]["key_exprs"])
     for bad, why in ((["w1:boss"], "unknown role 'boss'"), (["anonymous"], "callers without credentials"),
@@ -98,6 +119,41 @@ def test_each_role_is_allowed_its_own_calls_only() -> None:
             lab_acl("mylab", usernames=bad)
     with pytest.raises(ValueError, match="'w1' is a worker certificate and a user user: give it one role"):
         lab_acl("mylab", {"w1": "worker"}, ["w1:user"])
+
+
+def test_a_room_router_forwards_for_the_identities_of_its_room_only() -> None:
+    ids = {"r1": "router", "r2": "router", "r3": "router", "w1": "worker", "w2": "worker", "l1": "learner",
+           "alice": "user", "bob": "user", "orch": "orchestrator"}
+    acl = lab_acl("mylab", ids, rooms=parse_rooms(["r1=w1,alice", "r1=l1", "r2=w2"]))
+    rules = {r["id"]: r for r in acl["rules"]}
+    policies = {p["id"]: p["rules"] for p in acl["policies"]}
+    assert set(rules["r1 calls for its room"]["key_exprs"]) == {
+        *(f"gplab/mylab/orch/{ep}/{n}" for ep in ("lease", "renew", "complete") for n in ("l1", "w1")),
+        "gplab/mylab/orch/submit/alice", "gplab/mylab/orch/cancel/alice",
+        *(f"gplab/mylab/orch/{ep}" for ep in USER_READS)}  # USER_READS holds WORKER_READS
+    assert rules["r1 forwards its room's presence"]["key_exprs"] == ["gplab/mylab/alive/l1/**",
+                                                                     "gplab/mylab/alive/w1/**"]
+    assert policies["r1 (router)"][-2:] == [FOLLOW, FOLLOWED]  # a user in its room follows events through it
+    assert set(rules["r2 calls for its room"]["key_exprs"]) == {
+        *(f"gplab/mylab/orch/{ep}/w2" for ep in ("lease", "renew", "complete")),
+        *(f"gplab/mylab/orch/{ep}" for ep in WORKER_READS)}
+    assert FOLLOW not in policies["r2 (router)"]
+    everyone_s = {k for r in ("r1", "r2", "r3") for k in rules[f"{r} calls for its room"]["key_exprs"]}
+    assert not any(k.endswith("/bob") for k in everyone_s)  # nobody named bob: no router submits as him
+    assert not any(k.endswith("/alice") for k in rules["r3 calls for its room"]["key_exprs"])  # the default: no user
+    only = lab_acl("mylab", {"r1": "router", "alice": "user"}, rooms={})
+    assert [p["rules"] for p in only["policies"] if p["id"] == "r1 (router)"] == [[SERVE, ENDPOINTS_OUT]]
+    for rooms, why in (({"w1": ["w2"]}, r"'w1' is not a router identity of the lab \(its role: worker\)"),
+                       ({"nobody": ["w2"]}, r"not a router identity of the lab \(its role: not listed\)"),
+                       ({"r1": ["r2"]}, r"'r2' is not a worker, learner or user identity of the lab \(its role: "
+                        r"router\)"),
+                       ({"r1": ["orch"]}, "its role: orchestrator"), ({"r1": ["w9"]}, "its role: not listed")):
+        with pytest.raises(ValueError, match=why):
+            lab_acl("mylab", ids, rooms=rooms)
+    for bad in ("r1", "r1=", "=w1", "r1=,"):
+        with pytest.raises(ValueError, match="expected ROUTER=NAME"):
+            parse_rooms([bad])
+    assert parse_rooms(["r1=w1, w2", "r1=w2,l1"]) == {"r1": ["w1", "w2", "l1"]}
 
 
 def session(endpoint: str, user: str) -> zenoh.Session:
