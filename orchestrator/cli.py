@@ -46,10 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("orchestrator", help="run the orchestrator daemon (Zenoh router + SQLite)")
     p.add_argument("--listen", action="append", default=None, help=f"endpoint to listen on, added to the "
-                   f"--zenoh-config file's (default {keys.DEFAULT_ENDPOINT}; repeatable). A plain tcp/udp/ws "
-                   "endpoint beyond loopback is refused without TLS or a password (see --insecure)")
+                   f"--zenoh-config file's (default {keys.DEFAULT_ENDPOINT}; repeatable). An endpoint beyond "
+                   "loopback that authenticates nobody (plain tcp/udp/ws, or tls/quic without client certificates) "
+                   "is refused unless a password is set (see --insecure)")
     p.add_argument("--insecure", action="store_true",
-                   help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
+                   help="allow an endpoint beyond loopback that authenticates nobody (no client certificates, no "
+                   "password), with a warning")
     p.add_argument("--acl", default=None, metavar="FILE",
                    help="the bus's access control (JSON from `gplab acl`): only the orchestrator serves orch/* "
                    "and publishes events, each worker leases only under its own identity, users never lease; "

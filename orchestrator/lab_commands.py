@@ -49,7 +49,8 @@ def add_lab_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     p.add_argument("--connect", action="append", default=None,
                    help="the orchestrator's endpoint (added to the config file's connect/endpoints)")
     p.add_argument("--insecure", action="store_true",
-                   help="allow a plain (no TLS, no password) endpoint beyond loopback, with a warning")
+                   help="allow an endpoint beyond loopback that authenticates nobody (no client certificates, no "
+                   "password), with a warning")
     p.add_argument("--acl", default=None, metavar="FILE",
                    help="the bus's access control (JSON from `gplab acl`): only the orchestrator serves orch/* "
                    "and publishes events, each worker leases only under its own identity, users never lease; "

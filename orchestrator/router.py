@@ -4,9 +4,10 @@ zenohd's role (zenohd is packaged neither for pip nor for apt): it routes, it ho
 serves no ``orch/*`` endpoint. Workers of a room connect to it; it connects to the orchestrator's
 endpoint, so the room shares one link to the lab server. Its config is a Zenoh JSON5 file like the
 orchestrator's (``deploy/zenoh/lab-router.json5``: mutual TLS with the router's own certificate); the
-same rule holds for what it listens on: the file's endpoints plus ``--listen``, and a plain endpoint
-beyond loopback is refused unless TLS, a password or ``--insecure``. Workers reconnect by themselves
-when it restarts, and it reconnects to the orchestrator by itself (``connect/timeout_ms`` -1).
+same rule holds for what it listens on: the file's endpoints plus ``--listen``, and an endpoint
+beyond loopback that authenticates nobody (plain, or TLS without client certificates) is refused
+unless a password or ``--insecure``. Workers reconnect by themselves when it restarts, and it
+reconnects to the orchestrator by itself (``connect/timeout_ms`` -1).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ def router_session_config(listen: list[str] | None, connect: list[str] | None, c
     """The router's Zenoh config, what it listens on and what it connects to.
 
     Raises:
-        OpenBindError: a plain endpoint beyond loopback without ``insecure``.
+        OpenBindError: an endpoint beyond loopback that authenticates nobody, without ``insecure``.
         ValueError: nothing to connect to (a router that reaches no orchestrator routes nothing).
     """
     endpoints = listen_endpoints(listen, config_file)

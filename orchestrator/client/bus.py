@@ -44,13 +44,16 @@ def base_config(config_file: str | None) -> zenoh.Config:
 
 
 class OpenBindError(ValueError):
-    """A router would listen beyond this host without TLS or a password (``--insecure`` allows it)."""
+    """A router would listen beyond this host without authenticating who connects (``--insecure`` allows it)."""
 
 
-#: Link protocols that encrypt and authenticate (TLS underneath); the others are plain.
+#: Link protocols that encrypt (TLS underneath); they authenticate clients only with mutual TLS.
 SECURE_PROTOCOLS = ("tls", "quic")
 #: Link protocols that never leave the host.
 LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe", "vsock")
+#: Where a root CA may be named: the config's ``transport/link/tls``, and an endpoint's own ``#`` settings.
+_CONFIG_CA = ("root_ca_certificate", "root_ca_certificate_base64")
+_ENDPOINT_CA = ("root_ca_certificate_file", "root_ca_certificate_raw", "root_ca_certificate_base64")
 
 
 def _configured_listen(conf: zenoh.Config) -> list[str]:
@@ -97,32 +100,69 @@ def has_password(conf: zenoh.Config) -> bool:
     return bool(auth and (auth.get("dictionary_file") or (auth.get("user") and auth.get("password"))))
 
 
+def _endpoint_settings(endpoint: str) -> dict[str, str]:
+    """The ``key=value;...`` settings after an endpoint's ``#`` (Zenoh's per-endpoint link config)."""
+    _, _, tail = endpoint.partition("#")
+    pairs = (item.partition("=") for item in tail.split(";") if item)
+    return {k.strip().lower(): v.strip() for k, _, v in pairs}
+
+
+def requires_client_certificates(conf: zenoh.Config, endpoint: str) -> bool:
+    """Whether a ``tls/`` or ``quic/`` listen endpoint admits only clients holding a certificate of a CA it names.
+
+    That is mutual TLS: ``enable_mtls`` true and a root CA to check client certificates against (without one,
+    Zenoh would fall back to the public web roots), each from the config's ``transport/link/tls`` (what
+    ``deploy/zenoh/*.json5`` write) or from the endpoint's own ``#`` settings, which win.
+    """
+    tls = json.loads(conf.get_json("transport/link/tls")) or {}
+    own = _endpoint_settings(endpoint)
+    mtls = own.get("enable_mtls", str(tls.get("enable_mtls") or False)).lower() == "true"
+    return mtls and (any(tls.get(k) for k in _CONFIG_CA) or any(own.get(k) for k in _ENDPOINT_CA))
+
+
 def open_binds(endpoints: list[str], config_file: str | None = None) -> list[str]:
-    """The endpoints others could reach with neither TLS nor a password: plain links on non-loopback addresses."""
-    if has_password(base_config(config_file)):
+    """The endpoints others could reach without being authenticated: beyond loopback, with no password, a plain
+    link or a ``tls/`` / ``quic/`` one without client certificates (:func:`requires_client_certificates`)."""
+    conf = base_config(config_file)
+    if has_password(conf):
         return []
     out = []
     for ep in endpoints:
         proto, host = _host_of(ep)
-        if proto in SECURE_PROTOCOLS or proto in LOCAL_PROTOCOLS or is_loopback(host):
+        if proto in LOCAL_PROTOCOLS or is_loopback(host):
+            continue
+        if proto in SECURE_PROTOCOLS and requires_client_certificates(conf, ep):
             continue
         out.append(ep)
     return out
 
 
 def check_listen(endpoints: list[str], config_file: str | None = None, insecure: bool = False) -> None:
-    """Refuse (:class:`OpenBindError`) a plain bind beyond loopback unless ``insecure`` (then log a warning)."""
+    """Refuse (:class:`OpenBindError`, saying what to add) a bind beyond loopback that authenticates nobody
+    (:func:`open_binds`) unless ``insecure`` (then log a warning)."""
     bad = open_binds(endpoints, config_file)
     if not bad:
         return
     if not insecure:
+        plain = [e for e in bad if _host_of(e)[0] not in SECURE_PROTOCOLS]
+        weak = [e for e in bad if e not in plain]
+        what, fix = [], []
+        if plain:
+            what.append(f"{', '.join(plain)} without TLS or a password")
+            fix.append("use a tls/ endpoint with client certificates in --zenoh-config (see deploy/README.md)")
+        if weak:
+            what.append(f"{', '.join(weak)} without client certificates or a password: TLS alone encrypts, it lets "
+                        "anyone in")
+            fix.append("add enable_mtls: true and root_ca_certificate (the lab CA) under transport/link/tls of "
+                       "--zenoh-config (as deploy/zenoh/orchestrator-tls.json5 does), or a transport/auth/usrpwd "
+                       "password")
         raise OpenBindError(
-            f"refusing to listen on {', '.join(bad)} without TLS or a password: anyone who reaches it could "
-            "submit, cancel, read every trial and forge results. Use a tls/ endpoint with --zenoh-config "
-            "(see deploy/README.md), or --insecure on a network you trust")
+            f"refusing to listen on {'; and on '.join(what)}. Anyone who reaches it could submit, cancel, read every "
+            f"trial and forge results. {'; '.join(fix).capitalize()[:1]}{'; '.join(fix)[1:]}, or --insecure on a "
+            "network you trust")
     logging.getLogger("gplab.bus").warning(
-        "--insecure: listening on %s with neither TLS nor a password; anyone who reaches it has the whole lab",
-        ", ".join(bad))
+        "--insecure: listening on %s with no client authentication (neither client certificates nor a password); "
+        "anyone who reaches it has the whole lab", ", ".join(bad))
 
 
 def config_identity(conf: zenoh.Config) -> str:
