@@ -3,9 +3,10 @@ per identity, the rules of `gplab acl` on the orchestrator and on the room's rou
 
 ``room`` (a `gplab router`) forwards for ``w1``, ``l1`` and ``alice``, who know only it; ``rogue`` is a second
 router identity, assigned ``w2`` only, connected straight to the orchestrator. The rogue declares queryables on the
-whole lab (and on every key): they hear no call, and every call is answered at once by the real orchestrator. It
-queries alice's cancel, w1's completion and a user's read: no answer, at once, nothing changed; its own room's lease
-key is answered. It declares w1's presence: not seen. Through ``room`` the experiment runs as ever: alice submits and
+whole lab (and on every key) that hold every query and never reply: they hear no call, and every call is answered at
+once by the real orchestrator (not at its timeout). From a second session with its certificate it queries alice's
+cancel, w1's completion and a user's read: no answer, at once, nothing changed; its own room's lease key is
+answered. It declares w1's presence: not seen. Through ``room`` the experiment runs as ever: alice submits and
 follows its events, l1 and w1 lease, renew and complete, w1's presence reaches the orchestrator.
 """
 
@@ -77,6 +78,7 @@ def client(d: Path, name: str, endpoint: str) -> Client:
 class Lab:
     clients: dict[str, Client]
     rogue: zenoh.Session  # a router-mode session with the rogue router's certificate, on the orchestrator
+    rogue_calls: zenoh.Session  # a second session with that certificate, for its own queries
 
 
 def served(c: Client) -> None:
@@ -112,11 +114,11 @@ def lab(tmp_path: Path) -> Iterator[Lab]:
             "connect": {"endpoints": [orch_ep]}, **tls(d, "rogue", True)})))
         for name in ("w1", "l1", "alice"):  # the room knows only its router
             clients[name] = client(d, name, room_ep)
-        for name in ("orchestrator", "bob"):
+        for name in ("orchestrator", "bob", "rogue"):
             clients[name] = client(d, name, orch_ep)
         served(clients["bob"])
         served(clients["alice"])
-        yield Lab(clients, rogue)
+        yield Lab(clients, rogue, clients["rogue"].session)
     finally:
         for c in clients.values():
             c.close()
@@ -135,10 +137,10 @@ def unanswered(s: zenoh.Session, key: str, body: bytes) -> float:
 
 
 def timed(c: Client, endpoint: Any, body: Any) -> Any:
-    """A call that must be answered promptly (a queryable that never replies would hold it for its timeout)."""
+    """A call answered well within its 5 s timeout (one held by a queryable that never replies would run to it)."""
     t0 = time.monotonic()
     reply = c.call(endpoint, body)
-    assert time.monotonic() - t0 < 1.5, f"{endpoint.name} took {time.monotonic() - t0:.2f} s"
+    assert time.monotonic() - t0 < 3.0, f"{endpoint.name} took {time.monotonic() - t0:.2f} s"
     return reply
 
 
@@ -149,11 +151,10 @@ def tokens(c: Client) -> set[str]:
 
 @pytest.mark.integration
 def test_a_router_serves_nothing_and_calls_for_its_own_room_only(lab: Lab) -> None:
-    c, rogue = lab.clients, lab.rogue
+    c, rogue, calls = lab.clients, lab.rogue, lab.rogue_calls
     alice, bob, w1, l1 = c["alice"], c["bob"], c["w1"], c["l1"]
-    heard: list[str] = []
-    fakes = [rogue.declare_queryable(k, lambda q: heard.append(str(q.key_expr)))  # never replies
-             for k in (f"{keys.root(LAB)}/**", "**")]
+    held: list[zenoh.Query] = []  # a query stays open while its object lives: these are never answered
+    fakes = [rogue.declare_queryable(k, held.append) for k in (f"{keys.root(LAB)}/**", "**")]
     events: list[ProgressEvent] = []
     sub = alice.session.declare_subscriber(keys.events_all(LAB), lambda s: events.append(
         ProgressEvent.model_validate_json(s.payload.to_bytes())))
@@ -171,7 +172,7 @@ def test_a_router_serves_nothing_and_calls_for_its_own_room_only(lab: Lab) -> No
     presence = w1.declare_presence(SIM.worker_id)
     lease = timed(w1, LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease
     assert lease is not None and lease.job.kind == "rollout"
-    assert heard == []  # the fake queryables heard none of these calls (nor their lease ids)
+    assert held == []  # the fake queryables heard none of these calls (nor their lease ids)
 
     # the rogue router calls as identities it does not forward for: no answer, at once
     renew = RenewRequest(lease_id=lease.lease_id, worker_id=SIM.worker_id)
@@ -184,13 +185,11 @@ def test_a_router_serves_nothing_and_calls_for_its_own_room_only(lab: Lab) -> No
               (keys.orch(LAB, "status"), encode(StatusRequest())),  # its room has no user
               (f"{keys.root(LAB)}/orch/*", encode(StatusRequest())))
     for key, body in denied:
-        assert unanswered(rogue, key, body) < 2.0, key
+        assert unanswered(calls, key, body) < 2.0, key
     (st,) = bob.call(STATUS, StatusRequest(experiment_id=exp)).experiments
     assert (st.state, st.trials_done, st.trials_running) == ("running", 0, 1)  # not cancelled, nothing forged
     ask = LeaseRequest(worker=WorkerDescriptor(worker_id="sim-of-w2", role="sim", robot="cartpole"), wait_s=0)
-    assert LEASE.decode_reply(query(rogue, keys.orch_as(LAB, "lease", "w2"), encode(ask))).lease is None  # its own
-    assert set(heard) <= {key for key, _ in denied} | {keys.orch_as(LAB, "lease", "w2")}
-    heard.clear()  # those were its own queries (a session's queryables hear its own), nobody else's
+    assert LEASE.decode_reply(query(calls, keys.orch_as(LAB, "lease", "w2"), encode(ask))).lease is None  # its own
     forged_presence = rogue.liveliness().declare_token(keys.alive(LAB, SIM.worker_id, "w1"))
     own_presence = rogue.liveliness().declare_token(keys.alive(LAB, "sim-of-w2", "w2"))
 
@@ -211,8 +210,11 @@ def test_a_router_serves_nothing_and_calls_for_its_own_room_only(lab: Lab) -> No
     while keys.alive(LAB, SIM.worker_id, "w1") in tokens(c["orchestrator"]) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert keys.alive(LAB, SIM.worker_id, "w1") not in tokens(c["orchestrator"])
-    assert heard == []
-    assert events and {e.experiment_id for e in events} == {exp}  # the orchestrator's events, no forged one
+    assert held == []
+    deadline = time.monotonic() + 5
+    while not any(e.kind == "finished" for e in events) and time.monotonic() < deadline:
+        time.sleep(0.1)  # events travel on their own, after the reply that said done
+    assert {e.experiment_id for e in events} == {exp}  # the orchestrator's events, no forged one
     decls: list[Any] = [*fakes, sub, forged_presence, own_presence]
     for decl in decls:
         decl.undeclare()
