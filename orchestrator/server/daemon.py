@@ -32,6 +32,7 @@ import zenoh
 from pydantic import BaseModel
 
 from orchestrator.client.bus import check_listen, listen_endpoints, router_config
+from orchestrator.security.acl import acl_file_roles
 from orchestrator.server.artifacts import ArtifactStore, disk_full
 from orchestrator.server.callers import Callers, LongPolls, Reply
 from orchestrator.server.check import data_dir_lock, recover_incoming
@@ -40,6 +41,7 @@ from orchestrator.server.handlers import HANDLERS, Call
 from orchestrator.server.limits import Limits
 from orchestrator.server.receiver import BURST, FileReceiver, Prepared, busy
 from orchestrator.server.receiver import send_reply as _send
+from orchestrator.server.reserve import SpaceReserve
 from orchestrator.server.store import Store
 from orchestrator.telemetry.lab import Telemetry, warm_up
 from orchestrator.telemetry.monitor import Monitor
@@ -68,6 +70,8 @@ class Orchestrator:
         self.lab = lab
         self.listen = listen_endpoints(listen, zenoh_config)  # the config file's endpoints, then --listen
         check_listen(self.listen, zenoh_config, insecure)  # no open bind by accident: before anything is opened
+        #: Identity -> certificate role from the access rules (empty without ``--acl``): a lease's kind follows it.
+        self.roles = acl_file_roles(acl_file) if acl_file is not None else {}
         self._lock = contextlib.ExitStack()
         self._lock.enter_context(data_dir_lock(self.data_dir))  # one orchestrator per data dir
         artifacts = ArtifactStore(self.data_dir)
@@ -76,12 +80,17 @@ class Orchestrator:
         if swept:
             log.warning("removed %d orphan temporary file(s) of writes cut off before a restart", len(swept))
         self.store = Store(self.data_dir / "gplab.db", synchronous)
+        #: Space held back for requeues on a full disk (released by :meth:`_expire`, held by :meth:`_watch_storage`).
+        self.reserve = SpaceReserve(self.data_dir / "reserve.bin")
+        if not self.reserve.hold():
+            log.warning("no room for the disk reserve (%d bytes) in %s: on a full disk requeues wait for space",
+                        self.reserve.size, self.data_dir)
         moved, removed = recover_incoming(artifacts, self.store)
         for line in moved:
             log.warning("%s (its rename was lost before a restart)", line)
         if removed:
             log.info("removed %d received trial file(s) of completions that were never committed", len(removed))
-        self.engine = Engine(self.store, artifacts, lease_ttl_s=lease_ttl_s, limits=self.limits)
+        self.engine = Engine(self.store, artifacts, lease_ttl_s=lease_ttl_s, limits=self.limits, roles=self.roles)
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(self.limits.max_inbox)
         self._presence: collections.deque[tuple[str, Any]] = collections.deque(maxlen=self.limits.max_workers)
         self.refused_busy = 0
@@ -109,6 +118,7 @@ class Orchestrator:
         self._crashed: BaseException | None = None
         self._next_sweep = time.monotonic() + 60.0
         self._storage_logged = False
+        self._expire_retry_at = 0.0  # after an expiry that could not commit: when to try again
         self._next_probe = 0.0
         for exp_id, reason in self.engine.quarantined:
             log.error("experiment %s quarantined: %s", exp_id, reason)
@@ -222,7 +232,7 @@ class Orchestrator:
                       "until space returns", self.data_dir)
         elif now >= self._next_probe:
             self._next_probe = now + 1.0
-            if self.engine.artifacts.has_space():
+            if self.engine.artifacts.has_space(self.reserve.size + (1 << 20)) and self.reserve.hold():
                 self.engine.storage_full = self._storage_logged = False
                 log.info("the data disk has space again: leasing resumes")
 
@@ -242,34 +252,65 @@ class Orchestrator:
         times = self.polls.deadlines()
         dl = self.engine.next_deadline()
         if dl is not None:
-            times.append(dl)
+            times.append(max(dl, self._expire_retry_at))
         return max(0.0, min(times) - now) + 0.001 if times else 0.5
+
+    def _expire(self) -> None:
+        """Requeue the overdue leases in a transaction of their own, before the burst's: a small update that
+        a burst the full disk rolls back (a submit, a trial file) cannot take with it. On a full disk the
+        reserve is released for it (:mod:`orchestrator.server.reserve`); if it fails even so, its events go
+        and it is tried again 0.1 s later (the index keeps the deadlines)."""
+        if time.monotonic() < self._expire_retry_at or not self.engine.index.overdue(self.engine.ledger.monotonic()):
+            return
+        for _ in range(2):  # once, and once more in the reserve's space
+            events, deadlines = self.engine.ledger.events_mark(), self.engine.ledger.deadlines()
+            try:
+                with self.store.transaction():
+                    self.engine.expire_leases()
+                return
+            except Exception as e:
+                self.engine.ledger.drop_events(events)
+                self.engine.rebuild_index(deadlines)  # still overdue: not a fresh grace
+                self._expire_retry_at = time.monotonic() + 0.1
+                if not disk_full(e):
+                    log.exception("expiring leases failed; trying again")
+                    return
+                self.engine.storage_full = True
+                if not self.reserve.release():
+                    return
+                log.warning("the data disk is full: released its reserve (%d bytes) to requeue overdue leases",
+                            self.reserve.size)
 
     def _burst(self, items: list[tuple[str, Any]]) -> None:
         replies: list[Reply] = []
+        self._expire()
+        deadlines = self.engine.ledger.deadlines()  # what a rolled-back burst leaves each lease
         try:
             with self.store.transaction():
                 for kind, obj in items:
                     replies.extend(self._one(kind, obj))
-                with self.store.savepoint():
-                    self.engine.expire_leases()
                 replies.extend(self.polls.serve(self.engine))
                 self.engine.artifacts.publish()  # every file of the burst durable before the commit
         except Exception as e:
             self.engine.artifacts.discard()
-            self.engine.take_events()
-            self.engine.rebuild_index()
+            lost = [ev for ev in self.engine.take_events() if ev.kind == "submitted"]
+            self.engine.rebuild_index(deadlines)
             if disk_full(e):
                 self.engine.storage_full = True
                 refusal = ErrorReply(code="storage_full", message="the orchestrator's disk is full; retry later")
             else:
                 log.exception("commit failed; refusing this burst")
                 refusal = ErrorReply(code="internal", message="the orchestrator could not commit; retry")
+            for ev in lost:
+                log.warning("submit of %s rolled back (%s): nothing of it was stored", ev.experiment_id,
+                            "the disk is full" if disk_full(e) else "the commit failed")
             replies = [(q, refusal) for q, _ in replies]
         self._watch_storage()
         for q, body in replies:
             _send(q, body)
         for ev in self.engine.take_events():
+            if ev.kind == "submitted":  # logged once it is committed, never for a submit that rolled back
+                log.info("submitted %s (%s)", ev.experiment_id, ev.message)
             self._publish(ev)
 
     def _one(self, kind: str, obj: Any) -> list[Reply]:
@@ -291,15 +332,17 @@ class Orchestrator:
                 prepared.drop_file()  # refused, a duplicate, or rolled back: its received file goes
 
     def _request(self, kind: str, q: zenoh.Query, prepared: Prepared | None) -> list[Reply]:
-        mark = self.engine.artifacts.mark()
+        mark, events = self.engine.artifacts.mark(), self.engine.ledger.events_mark()
         try:
             with self.store.savepoint():
                 body = self._dispatch(kind, q, prepared)
         except GplabError as e:
-            self.engine.artifacts.discard(mark)  # the request rolled back: so do its files
+            self.engine.artifacts.discard(mark)  # the request rolled back: so do its files and its events
+            self.engine.ledger.drop_events(events)
             return [(q, ErrorReply(code=e.code, message=str(e)))]
         except Exception as e:
             self.engine.artifacts.discard(mark)
+            self.engine.ledger.drop_events(events)
             self.engine.rebuild_index()
             if disk_full(e):  # SQLite could not grow its file: this request is refused, retryably
                 self.engine.storage_full = True

@@ -23,14 +23,14 @@ from orchestrator.server.rows import (
 from orchestrator.server.store import Store
 from tests.helpers.specs import make_spec
 
-#: The on-disk format (store version 5): changing a column needs a migration and a new version.
+#: The on-disk format (store version 6): changing a column needs a migration and a new version.
 COLUMNS = {
     "experiments": ("id", "seq", "name", "spec", "robot", "algorithm", "priority", "state", "iteration",
                     "strategy_stop", "created_at", "finished_at", "reason", "request_id", "owner", "max_trials"),
     "trials": ("experiment_id", "idx", "state", "spec", "iteration", "result", "attempts", "worker_id", "mcap_path",
                "failure_reason", "total_cost", "success", "interaction_s", "mcap_size", "mcap_sha256"),
     "jobs": ("id", "experiment_id", "kind", "capability", "trial_idx", "iteration", "state", "attempt", "lease_id",
-             "worker_id", "deadline", "reason", "created_at", "updated_at", "holder"),
+             "worker_id", "deadline", "reason", "created_at", "updated_at", "holder", "mono_deadline"),
     "job_failures": ("job_id", "attempt", "worker_id", "reason", "at"),
     "proposals": ("experiment_id", "iteration", "body", "created_at"),
     "workers": ("id", "descriptor", "alive", "last_seen", "jobs_done", "identity"),
@@ -49,7 +49,7 @@ def columns(db: sqlite3.Connection, table: str) -> tuple[str, ...]:
 
 def test_the_on_disk_format_is_unchanged_and_each_row_type_names_its_columns(tmp_path: Path) -> None:
     s = Store(tmp_path / "gplab.db")
-    assert STORE_VERSION == 5 and s.version == 1  # a new database starts at 1 and migrates
+    assert STORE_VERSION == 6 and s.version == 1  # a new database starts at 1 and migrates
     tables = {str(r[0]) for r in s.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert tables - {"sqlite_sequence"} == set(COLUMNS)
     for table, cols in COLUMNS.items():
