@@ -56,6 +56,7 @@ import json
 import multiprocessing
 import os
 import platform
+import shutil
 import statistics
 import sys
 import tempfile
@@ -559,6 +560,7 @@ def main() -> int:
             lab.close()
     finally:
         plat.close()
+        shutil.rmtree(tmp, ignore_errors=True)  # a map's trial files: about 0.2 GB per 1000 trials
     res["complete"] = True
     write()
     print(json.dumps({"maps": [{"map": {k: v for k, v in e["map"].items() if k not in ("curve", "best_params")},
