@@ -67,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="requests waiting for the engine; beyond, requests are refused 'busy'")
     p.add_argument("--max-parked", type=int, default=defaults.max_parked, help="long polls parked at once")
     p.add_argument("--max-workers", type=int, default=defaults.max_workers, help="worker rows kept")
+    p.add_argument("--max-inflight-mib", type=float, default=defaults.max_inflight_bytes / 2**20,
+                   help="MiB of request payloads held between arrival and answer (queued, being decoded, waiting "
+                   "for the engine); beyond, requests are refused 'busy'")
     p.add_argument("--check", action="store_true",
                    help="verify the database and every trial / model file against what was committed, remove "
                    "orphan temporary files, and exit (0: all good) instead of serving")
@@ -150,7 +153,8 @@ def run_orchestrator(args: argparse.Namespace) -> int:
         raise SystemExit(f"gplab: {e}") from None
     try:
         limits = Limits(max_inbox=args.max_inbox, max_parked=args.max_parked, max_workers=args.max_workers,
-                        max_running_experiments=args.max_running_experiments)
+                        max_running_experiments=args.max_running_experiments,
+                        max_inflight_bytes=round(args.max_inflight_mib * 2**20))
         orch = Orchestrator(args.data_dir, args.listen, args.lab, args.lease_ttl,
                             args.zenoh_config, args.sync, rerun_url=url, monitor=not args.no_rerun,
                             limits=limits, insecure=args.insecure, acl_file=args.acl).start()

@@ -5,7 +5,9 @@ The daemon side, which holds the bus (Zenoh):
 * :mod:`~orchestrator.server.daemon`: the Zenoh router, queryables, liveliness and the engine thread;
 * :mod:`~orchestrator.server.handlers`: one function per endpoint, bound in a typed table;
 * :mod:`~orchestrator.server.callers`: the identity in a query's key, and the parked long polls;
-* :mod:`~orchestrator.server.receiver`: trial files written and synced before their completion's turn.
+* :mod:`~orchestrator.server.receiver`: every request decoded off the engine thread, its bytes in flight bounded,
+  trial files written and synced before their completion's turn;
+* :mod:`~orchestrator.server.decoding`: the child process that decodes large requests.
 
 The state machine, which imports no bus (an import-linter contract says so):
 

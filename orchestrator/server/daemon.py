@@ -1,12 +1,14 @@
 """The orchestrator daemon: Zenoh router, queryables, liveliness, and the engine thread.
 
-Zenoh callbacks never do work: they put the query on one inbox queue (a completion first passes the
-file receiver, :mod:`orchestrator.server.receiver`, which makes its trial file durable). A single engine thread takes
-a burst of requests, handles each inside its own SAVEPOINT, commits the burst once, and only then
-replies and publishes progress events (group commit: durable and fast). Each request is decoded in
-one place through the endpoint table (:data:`schemas.endpoints.ENDPOINTS`), handled by the function
-the handler table binds to its endpoint (:data:`orchestrator.server.handlers.HANDLERS`), and its reply
-encoded in one place (:func:`_send`). Lease requests that find no work are parked (long poll,
+Zenoh callbacks never do work: they count the query's bytes in flight and hand it to the receiver
+(:mod:`orchestrator.server.receiver`), which decodes and validates every request off the engine thread
+(a large one in a child process, :mod:`orchestrator.server.decoding`), refuses one that does not decode
+with its reason, makes a completion's trial file durable, and puts the parsed request on the one inbox
+queue. A single engine thread takes a burst of parsed requests, handles each inside its own SAVEPOINT,
+commits the burst once, and only then replies and publishes progress events (group commit: durable
+and fast). Each request is handled by the function the handler table binds to its endpoint
+(:data:`orchestrator.server.handlers.HANDLERS`), and its reply encoded in one place (:func:`_send`).
+Lease requests that find no work are parked (long poll,
 :class:`~orchestrator.server.callers.LongPolls`) and answered when work is queued or their wait runs out.
 A lease is bound to the identity in the key that took it, an experiment to the one that submitted it
 (:mod:`orchestrator.server.callers` reads it from the key; the engine records it in the database). A
@@ -38,13 +40,13 @@ from orchestrator.server.check import data_dir_lock, recover_incoming
 from orchestrator.server.engine import Engine
 from orchestrator.server.handlers import HANDLERS, Call
 from orchestrator.server.limits import Limits
-from orchestrator.server.receiver import BURST, FileReceiver, Prepared, busy
+from orchestrator.server.receiver import BURST, InFlight, Prepared, Receiver
 from orchestrator.server.receiver import send_reply as _send
 from orchestrator.server.store import Store
 from orchestrator.telemetry.lab import Telemetry, warm_up
 from orchestrator.telemetry.monitor import Monitor
 from schemas import keys
-from schemas.endpoints import COMPLETE, ENDPOINTS, encode
+from schemas.endpoints import ENDPOINTS, encode
 from schemas.errors import GplabError
 from schemas.messages import (
     ErrorReply,
@@ -104,8 +106,10 @@ class Orchestrator:
         self._decls.append(self.session.liveliness().declare_subscriber(
             keys.alive_all(lab), self._on_liveliness, history=True))
         self._thread = threading.Thread(target=self._run, name="gplab-engine", daemon=True)
-        #: Completions reach the inbox through it, their trial files already durable.
-        self.receiver = FileReceiver(artifacts, self.inbox, self.limits.max_inbox, self._stop)
+        #: The bytes of the requests between their arrival and their answer (``Limits.max_inflight_bytes``).
+        self.inflight = InFlight(self.limits.max_inflight_bytes)
+        #: Every request reaches the inbox through it, decoded (a completion's trial file already durable).
+        self.receiver = Receiver(artifacts, self.inbox, self.limits.max_inbox, self._stop, self.inflight)
         self._crashed: BaseException | None = None
         self._next_sweep = time.monotonic() + 60.0
         self._storage_logged = False
@@ -149,14 +153,9 @@ class Orchestrator:
             if (refusal := self.callers.refusal(endpoint, query)) is not None:  # a wildcard, a malformed identity
                 _send(query, refusal)
                 return
-            try:
-                if endpoint == COMPLETE.name:  # its trial file is written and synced before the engine sees it
-                    self.receiver.arriving.put_nowait(query)
-                else:
-                    self.inbox.put_nowait((endpoint, query))
-            except queue.Full:  # the engine is behind: refuse at once, on this thread, without waiting
+            if (refusal := self.receiver.offer(endpoint, query)) is not None:  # too many bytes or requests waiting
                 self.refused_busy += 1
-                _send(query, busy(self.limits.max_inbox))
+                _send(query, refusal)
 
         return callback
 
@@ -197,12 +196,10 @@ class Orchestrator:
             while self._presence:
                 items.append(self._presence.popleft())
             if self._stop.is_set() or any(k == "stop" for k, _ in items):
-                for kind, obj in items:  # refuse what came with the stop: clients retry at the next orchestrator
-                    if kind not in ("alive", "lost", "stop"):
-                        if isinstance(obj, Prepared):
-                            obj.drop_file()
-                            obj = obj.query
-                        _send(obj, ErrorReply(code="unavailable", message="the orchestrator is stopping"))
+                for _kind, obj in items:  # refuse what came with the stop: clients retry at the next orchestrator
+                    if isinstance(obj, Prepared):
+                        obj.finish()
+                        _send(obj.query, ErrorReply(code="unavailable", message="the orchestrator is stopping"))
                 break
             self._burst(items)
             self._tick_telemetry()
@@ -283,18 +280,18 @@ class Orchestrator:
                     if n:
                         log.warning("worker %s lost; %d lease(s) requeued", worker_id, n)
             return []
-        prepared = obj if isinstance(obj, Prepared) else None
+        prepared: Prepared = obj
         try:
-            return self._request(kind, obj.query if prepared is not None else obj, prepared)
+            return self._request(kind, prepared)
         finally:
-            if prepared is not None:
-                prepared.drop_file()  # refused, a duplicate, or rolled back: its received file goes
+            prepared.finish()  # refused, a duplicate, or rolled back: its received file goes; its bytes leave
 
-    def _request(self, kind: str, q: zenoh.Query, prepared: Prepared | None) -> list[Reply]:
+    def _request(self, kind: str, prepared: Prepared) -> list[Reply]:
+        q = prepared.query
         mark = self.engine.artifacts.mark()
         try:
             with self.store.savepoint():
-                body = self._dispatch(kind, q, prepared)
+                body = self._dispatch(kind, prepared)
         except GplabError as e:
             self.engine.artifacts.discard(mark)  # the request rolled back: so do its files
             return [(q, ErrorReply(code=e.code, message=str(e)))]
@@ -308,20 +305,18 @@ class Orchestrator:
             return [(q, ErrorReply(code="error", message=f"unexpected error handling {kind}: {e}"))]
         return [] if body is None else [(q, body)]
 
-    def _dispatch(self, kind: str, q: zenoh.Query, prepared: Prepared | None = None) -> BaseModel | bytes | None:
-        """Decode the request through the endpoint table and run its handler (``None``: the query was parked).
+    def _dispatch(self, kind: str, prepared: Prepared) -> BaseModel | bytes | None:
+        """Run the handler of the request's endpoint (``None``: the query was parked).
 
-        A completion the file receiver prepared comes decoded, with its trial file received.
+        The request comes decoded and validated by the receiver (a completion with its trial file received).
         """
         endpoint = ENDPOINTS.get(kind)
         handler = HANDLERS.get(endpoint) if endpoint is not None else None
         if endpoint is None or handler is None:
             raise GplabError(f"unknown endpoint {kind}")
-        if prepared is not None:
-            request, incoming = prepared.request, prepared.incoming
-        else:
-            request, incoming = endpoint.decode_request(q.payload.to_bytes() if q.payload is not None else b""), None
-        return handler(self.engine, Call(q, self.callers.identity(endpoint.name, q), self.polls, incoming), request)
+        q = prepared.query
+        call = Call(q, self.callers.identity(endpoint.name, q), self.polls, prepared.incoming)
+        return handler(self.engine, call, prepared.request)
 
     def _publish(self, ev: ProgressEvent) -> None:
         try:

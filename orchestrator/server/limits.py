@@ -1,9 +1,10 @@
 """The bounds of the orchestrator's resources: beyond one, the answer is a clear "busy", never more memory.
 
-Where it sits: the daemon (inbox, parked long polls) and the engine (running experiments, worker rows,
-proposal size) read one :class:`Limits`; ``gplab orchestrator --max-...`` options set them. Artifact
-sizes are bounded by :data:`schemas.messages.MAX_ARTIFACT_BYTES` and :data:`schemas.gpmpc.MAX_MODEL_BYTES`,
-message sizes by :data:`schemas.messages.MAX_MESSAGE_BYTES`.
+Where it sits: the daemon (inbox, parked long polls, the bytes in flight) and the engine (running
+experiments, worker rows, proposal size) read one :class:`Limits`; ``gplab orchestrator --max-...``
+options set them. Artifact sizes are bounded by :data:`schemas.messages.MAX_ARTIFACT_BYTES` and
+:data:`schemas.gpmpc.MAX_MODEL_BYTES`, message sizes by :data:`schemas.messages.MAX_MESSAGE_BYTES`, each
+string and list of a message by its field's cap (:mod:`schemas.base`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ class Limits:
         max_workers: Worker rows kept; a lease from a new worker id beyond is refused "busy".
         worker_ttl_s: A worker row not alive and not seen for this long is forgotten.
         max_proposal_trials: Trials one proposal may carry (besides: never more than the experiment asked for).
+        max_inflight_bytes: Payload bytes of the requests held between their arrival and their answer (queued,
+            being decoded, waiting for the engine); a request beyond is refused "busy" at once. One request is
+            always let in when none is held, so the largest message the contract allows still passes.
     """
 
     max_inbox: int = 10_000
@@ -30,9 +34,11 @@ class Limits:
     max_workers: int = 10_000
     worker_ttl_s: float = 7 * 24 * 3600.0
     max_proposal_trials: int = 1_024
+    max_inflight_bytes: int = 256 * 2**20
 
     def __post_init__(self) -> None:
-        for name in ("max_inbox", "max_parked", "max_running_experiments", "max_workers", "max_proposal_trials"):
+        for name in ("max_inbox", "max_parked", "max_running_experiments", "max_workers", "max_proposal_trials",
+                     "max_inflight_bytes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.worker_ttl_s <= 0:
