@@ -11,12 +11,13 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
+from annotated_types import MaxLen
 from pydantic import Field, field_validator, model_validator
 
-from schemas.base import Model
+from schemas.base import MAX_DIM, Model
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
 
-Bounds = list[tuple[float, float]]
+Bounds = Annotated[list[tuple[float, float]], MaxLen(MAX_DIM)]
 #: Upper bound of ``starts_per_evaluation`` (random search and BO).
 MAX_STARTS_PER_EVALUATION = 16
 REPLICATE_DOC = ("'every': each candidate runs from starts_per_evaluation starts; 'survivors': a new candidate "

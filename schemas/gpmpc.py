@@ -16,7 +16,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from schemas.base import Model
+from schemas.base import Model, Vector
 
 #: Upper bound of one model artifact (bytes, before base64).
 MAX_MODEL_BYTES = 16 * 1024 * 1024
@@ -63,7 +63,7 @@ class ModelRef(Model):
     """A model artifact stored by the orchestrator: the learn iteration that made it and its digest."""
 
     iteration: int = Field(ge=0)
-    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    sha256: str = Field(max_length=64, pattern=r"^[0-9a-f]{64}$")
     size: int = Field(gt=0, le=MAX_MODEL_BYTES, description="bytes")
 
 
@@ -118,7 +118,7 @@ class GPMPCPolicySpec(Model):
     cost: CostKind = Field("saturating", description="the task's saturating cost or the quadratic one on its maps")
     model_index: int = Field(0, ge=0, le=63, description="which model of a bundle artifact (one per configuration)")
     latent: LatentPrior | None = Field(None, description="meta-RL: the belief about this configuration's latent h")
-    guide: list[list[float]] | None = Field(
+    guide: list[Vector] | None = Field(
         None, max_length=100_000,
         description="a plan of the whole trial (T x U controls) from the learner's long solve: the worker's "
                     "warm starts follow it (the first solve starts from it, later ones take the step entering "

@@ -14,7 +14,18 @@ from typing import Annotated, Literal
 
 from pydantic import Field, StringConstraints, field_validator
 
-from schemas.base import SCHEMA_VERSION, Ident, Model, Text, check_name, finite_json
+from schemas.base import (
+    MAX_DIM,
+    MAX_RECORDS,
+    SCHEMA_VERSION,
+    Ident,
+    Model,
+    Name,
+    PathText,
+    Text,
+    check_name,
+    finite_json,
+)
 from schemas.gpmpc import MAX_MODEL_BYTES
 from schemas.predictions import NoPredictions, Predictions
 from schemas.robots import RobotConfig
@@ -24,6 +35,12 @@ from schemas.specs import ExperimentSpec, TaskConfig, TrialSpec
 MAX_ARTIFACT_BYTES = 64 * 1024 * 1024
 #: Upper bound of any JSON message the orchestrator accepts (bytes, before base64 artifacts).
 MAX_MESSAGE_BYTES = MAX_ARTIFACT_BYTES * 4 // 3 + 1024 * 1024
+#: Longest base64 text of an MCAP artifact (characters).
+MAX_ARTIFACT_B64 = 4 * -(-MAX_ARTIFACT_BYTES // 3)
+#: Longest base64 text of a model artifact (characters).
+MAX_MODEL_B64 = 4 * -(-MAX_MODEL_BYTES // 3)
+#: A SHA-256 digest, hex.
+Sha256 = Annotated[str, StringConstraints(min_length=64, max_length=64, pattern=r"^[0-9a-f]{64}$")]
 
 #: ``quarantined``: its stored rows could not be read at start-up; the rest of the lab runs, it does not.
 ExperimentState = Literal["running", "done", "failed", "cancelled", "quarantined"]
@@ -32,7 +49,7 @@ JobKind = Literal["rollout", "learn"]
 
 
 class ErrorReply(Model):
-    code: str
+    code: Name
     message: Text
 
 
@@ -61,10 +78,11 @@ class TrialRecord(Model):
     result: TrialResult | None = None
     attempts: int = 0
     worker_id: Ident | None = None
-    mcap_path: str | None = None
+    mcap_path: PathText | None = None
     failure_reason: Text | None = None
-    variant_overrides: dict[str, float | int] | None = Field(
-        None, description="what the trial's robot variant (spec.variant) overrides of the experiment's robot; "
+    variant_overrides: dict[Name, float | int] | None = Field(
+        None, max_length=MAX_DIM,
+        description="what the trial's robot variant (spec.variant) overrides of the experiment's robot; "
                           "None for a trial without a variant")
 
 
@@ -76,10 +94,10 @@ class NamedModelRef(Model):
     ``orch/model-data`` (``experiment_id``, ``iteration``) and checks them against ``sha256`` and ``size``.
     """
 
-    name: str
+    name: Name
     experiment_id: Ident
     iteration: int = Field(ge=0, lt=2**63)
-    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    sha256: Sha256
     size: int = Field(gt=0, le=MAX_MODEL_BYTES, description="bytes")
 
     @field_validator("name")
@@ -111,7 +129,7 @@ class LearnJob(Model):
     experiment_id: Ident
     iteration: int
     spec: ExperimentSpec
-    trials: list[TrialRecord]
+    trials: list[TrialRecord] = Field(max_length=MAX_RECORDS)
     first_trial: int = Field(0, ge=0, description="index of the first trial in trials; earlier ones are known")
     parallelism: int = Field(1, ge=1, description="live workers of this robot when the job was queued")
     remaining_trials: int = Field(ge=0)
@@ -126,16 +144,17 @@ class Proposal(Model):
     """The learner's answer to a learn job: the next trials plus what it predicted and measured."""
 
     iteration: int
-    trials: list[TrialSpec]
+    trials: list[TrialSpec] = Field(max_length=MAX_RECORDS)
     stop: bool = False
     message: Text = ""
     expected_cost_before: float | None = None
     expected_cost_after: float | None = None
-    diagnostics: dict[str, float] = Field(default_factory=dict)
+    diagnostics: dict[Name, float] = Field(default_factory=dict, max_length=MAX_DIM)
     predictions: Predictions = Field(default_factory=NoPredictions, description="what the learner predicted: "
                                      "one variant of schemas.predictions, discriminated on kind")
     model_b64: str | None = Field(
-        None, description="a model artifact the proposed trials plan with (safetensors, base64); the "
+        None, max_length=MAX_MODEL_B64,
+        description="a model artifact the proposed trials plan with (safetensors, base64); the "
                           "orchestrator stores it and keeps only its reference in the proposal")
 
     @field_validator("predictions")
@@ -148,7 +167,7 @@ class Proposal(Model):
 class WorkerDescriptor(Model):
     worker_id: Ident
     role: Literal["sim", "learner"]
-    robot: str | None = None
+    robot: Name | None = None
     host: Annotated[str, StringConstraints(max_length=255)] = ""
     pid: int = 0
     version: int = SCHEMA_VERSION
@@ -189,7 +208,7 @@ class Completion(Model):
     proposal: Proposal | None = None
     failure_reason: Text | None = None
     retryable: bool = True
-    mcap_b64: str | None = Field(None, description="the trial's MCAP file, base64")
+    mcap_b64: str | None = Field(None, max_length=MAX_ARTIFACT_B64, description="the trial's MCAP file, base64")
     next_lease: LeaseRequest | None = Field(
         None, description="ask for the next job in the same round trip; answered without waiting")
 
@@ -217,10 +236,10 @@ class SubmitReply(Model):
 
 class ExperimentStatus(Model):
     experiment_id: Ident
-    name: str
+    name: Name
     state: ExperimentState
-    robot: str
-    algorithm: str
+    robot: Name
+    algorithm: Name
     trials_done: int
     trials_failed: int
     trials_running: int
@@ -234,8 +253,8 @@ class ExperimentStatus(Model):
     created_at: float
     finished_at: float | None = None
     reason: Text | None = None
-    data_dir: str | None = None
-    owner: str | None = Field(None, description="the bus identity that submitted it (only it may cancel it)")
+    data_dir: PathText | None = None
+    owner: Name | None = Field(None, description="the bus identity that submitted it (only it may cancel it)")
 
 
 class StatusRequest(Model):
@@ -243,7 +262,7 @@ class StatusRequest(Model):
 
 
 class StatusReply(Model):
-    experiments: list[ExperimentStatus]
+    experiments: list[ExperimentStatus] = Field(max_length=MAX_RECORDS)
     storage_full: bool = Field(False, description="the orchestrator's disk is full: leasing is paused")
 
 
@@ -252,8 +271,8 @@ class TrialsRequest(Model):
 
 
 class TrialsReply(Model):
-    trials: list[TrialRecord]
-    proposals: list[Proposal] = Field(default_factory=list)
+    trials: list[TrialRecord] = Field(max_length=MAX_RECORDS)
+    proposals: list[Proposal] = Field(default_factory=list, max_length=MAX_RECORDS)
 
 
 class CancelRequest(Model):
@@ -274,7 +293,7 @@ class WorkerStatus(Model):
 
 
 class WorkersReply(Model):
-    workers: list[WorkerStatus]
+    workers: list[WorkerStatus] = Field(max_length=MAX_RECORDS)
 
 
 class TrialDataRequest(Model):
@@ -296,13 +315,13 @@ class NamedModel(Model):
     experiment's learner ships a model artifact, ``iteration``, ``sha256`` and ``size`` are ``None``.
     """
 
-    name: str
+    name: Name
     experiment_id: Ident
     iteration: int | None = None
-    sha256: str | None = None
+    sha256: Sha256 | None = None
     size: int | None = None
-    robot: str
-    algorithm: str
+    robot: Name
+    algorithm: Name
     created_at: float
     updated_at: float
 
@@ -317,7 +336,7 @@ class NamedModel(Model):
 class ModelsRequest(Model):
     """List the named models (or the one called ``name``)."""
 
-    name: str | None = None
+    name: Name | None = None
 
     @field_validator("name")
     @classmethod
@@ -326,7 +345,7 @@ class ModelsRequest(Model):
 
 
 class ModelsReply(Model):
-    models: list[NamedModel]
+    models: list[NamedModel] = Field(max_length=MAX_RECORDS)
 
 
 EventKind = Literal["submitted", "proposal", "trial_started", "trial_done", "trial_failed", "requeued",

@@ -21,12 +21,15 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
+from annotated_types import MaxLen
 from pydantic import Field, model_validator
 
 from schemas.base import Model
 
 #: Most state dimensions, basis functions and action dimensions a policy may have (a bound on the spec's size).
 MAX_POLICY_DIM = 4096
+#: A row along the policy input (``Dp = S + len(angle_idx)``, at most twice ``MAX_POLICY_DIM``) or the actions.
+Row = Annotated[list[float], MaxLen(2 * MAX_POLICY_DIM)]
 
 
 def _check_shape(value: list[Any], shape: tuple[int, ...], name: str) -> None:
@@ -43,7 +46,8 @@ class _PolicyHead(Model):
     type: Literal["rbf", "linear"]
     version: Literal[1] = 1
     state_dim: int = Field(ge=1, le=MAX_POLICY_DIM, description="S, the raw state length")
-    angle_idx: list[int] = Field(description="angle dimensions of the raw state (unique, in [0, S))")
+    angle_idx: list[int] = Field(max_length=MAX_POLICY_DIM,
+                                 description="angle dimensions of the raw state (unique, in [0, S))")
     u_max: list[float] = Field(min_length=1, max_length=MAX_POLICY_DIM, description="U positive action bounds")
 
     @property
@@ -69,11 +73,11 @@ class RBFPolicyParams(_PolicyHead):
     """An RBF network policy behind the sine squash (pilco-matlab's ``conCat(@congp, @gSat)``)."""
 
     type: Literal["rbf"] = "rbf"
-    centres: list[list[float]] = Field(min_length=1, max_length=MAX_POLICY_DIM, description="N x Dp basis centres")
-    targets: list[list[float]] = Field(description="N x U training targets of the network")
-    log_lengthscales: list[list[float]] = Field(description="Dp x U log lengthscales")
-    log_signal_std: list[float] = Field(description="U log signal standard deviations")
-    log_noise_std: list[float] = Field(description="U log noise standard deviations")
+    centres: list[Row] = Field(min_length=1, max_length=MAX_POLICY_DIM, description="N x Dp basis centres")
+    targets: list[Row] = Field(max_length=MAX_POLICY_DIM, description="N x U training targets of the network")
+    log_lengthscales: list[Row] = Field(max_length=2 * MAX_POLICY_DIM, description="Dp x U log lengthscales")
+    log_signal_std: list[float] = Field(max_length=MAX_POLICY_DIM, description="U log signal standard deviations")
+    log_noise_std: list[float] = Field(max_length=MAX_POLICY_DIM, description="U log noise standard deviations")
 
     @model_validator(mode="after")
     def _shapes(self) -> RBFPolicyParams:
@@ -91,8 +95,8 @@ class LinearPolicyParams(_PolicyHead):
     """An affine controller ``W phi + b`` behind the sine squash (pilco-matlab's ``conlin``)."""
 
     type: Literal["linear"] = "linear"
-    W: list[list[float]] = Field(description="U x Dp gains")
-    b: list[float] = Field(description="U offsets")
+    W: list[Row] = Field(max_length=MAX_POLICY_DIM, description="U x Dp gains")
+    b: list[float] = Field(max_length=MAX_POLICY_DIM, description="U offsets")
 
     @model_validator(mode="after")
     def _shapes(self) -> LinearPolicyParams:

@@ -28,20 +28,24 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal
 
+from annotated_types import MaxLen
 from pydantic import (
     BeforeValidator,
     Field,
     SerializerFunctionWrapHandler,
+    StringConstraints,
     model_serializer,
     model_validator,
 )
 
-from schemas.base import Model, Text
+from schemas.base import MAX_DIM, MAX_STEPS, MAX_TEXT, Model, Name, Text, Vector
 
-Floats = list[float]
-Matrix = list[list[float]]
+#: A sequence of numbers (over time, over candidates, over a parameter vector): at most ``MAX_STEPS``.
+Floats = Annotated[list[float], MaxLen(MAX_STEPS)]
+#: Rows (over time, over candidates) of at most ``MAX_DIM`` numbers each: at most ``MAX_STEPS`` rows.
+Matrix = Annotated[list[Vector], MaxLen(MAX_STEPS)]
 #: Values of a posterior slice: ``None`` where the posterior or the acquisition was not finite.
-MaybeFloats = list[float | None]
+MaybeFloats = Annotated[list[float | None], MaxLen(MAX_STEPS)]
 
 
 def _shape(rows: list[list[Any]], what: str) -> tuple[int, int]:
@@ -79,11 +83,12 @@ class PredictedTrajectory(Entry):
     """
 
     means: Matrix = Field(min_length=1, description="(H+1) x S predicted state means")
-    covs: list[Matrix] | None = Field(None, description="(H+1) x S x S predicted state covariances")
+    covs: list[Matrix] | None = Field(None, max_length=MAX_STEPS,
+                                      description="(H+1) x S x S predicted state covariances")
     stds: Matrix | None = Field(None, description="(H+1) x S square roots of the covariances' diagonals")
     expected_costs: Floats = Field(description="H expected costs E[c(x_t)], t = 1..H")
     dt: float = Field(gt=0, description="control period (s) between rows")
-    state_names: list[str] = Field(description="a name per state dimension")
+    state_names: list[Name] = Field(max_length=MAX_DIM, description="a name per state dimension")
 
     @model_validator(mode="after")
     def _shapes(self) -> PredictedTrajectory:
@@ -132,8 +137,9 @@ class LatentEmbeddings(Entry):
 
     means: Matrix = Field(description="P x L latent means")
     vars: Matrix = Field(description="P x L latent variances")
-    labels: list[str] = Field(description="a label per configuration (its parameters)")
-    solved: list[bool] = Field(description="per configuration: it has had a successful trial")
+    labels: list[Annotated[str, StringConstraints(max_length=MAX_TEXT)]] = Field(
+        max_length=MAX_DIM, description="a label per configuration (its parameters)")
+    solved: list[bool] = Field(max_length=MAX_DIM, description="per configuration: it has had a successful trial")
 
     @model_validator(mode="after")
     def _shapes(self) -> LatentEmbeddings:
@@ -161,7 +167,8 @@ class Incumbent(Entry):
     trial_index: int = Field(ge=0, description="its trial (the first of its starts)")
     params: Floats
     cost: float = Field(description="its observed total cost (the mean over its starts)")
-    trial_indices: list[int] | None = Field(None, description="the trials of each start (several starts only)")
+    trial_indices: list[int] | None = Field(None, max_length=MAX_DIM,
+                                            description="the trials of each start (several starts only)")
     starts: int | None = Field(None, ge=1, description="finished starts (several starts only)")
     posterior_mean_cost: float | None = Field(None, description="BO: the posterior mean cost at its parameters")
 
@@ -206,7 +213,7 @@ class BOSlices(Entry):
     incumbent: Floats = Field(default_factory=list)
     incumbent_mean_cost: float | None = None
     points: int = Field(0, ge=0)
-    dims: list[SliceDim]
+    dims: list[SliceDim] = Field(max_length=MAX_DIM)
     error: Text | None = None
 
 

@@ -24,7 +24,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from schemas.base import Ident, Model
+from schemas.base import MAX_DIM, Ident, Model, Name, Vector
 from schemas.messages import TrialResult
 from schemas.robots import RobotConfig
 from schemas.specs import TaskConfig, TrialSpec
@@ -49,11 +49,12 @@ class StepRecord(Model):
 
     step: int = Field(ge=0)
     t: float = Field(ge=0, description="simulated time, s")
-    state: list[float]
-    action: list[float] | None = None
+    state: Vector
+    action: Vector | None = None
     cost: float | None = None
-    info: dict[str, float] | None = Field(
-        None, description="what the controller reported for this step (GP-MPC: planning time, expected cost)")
+    info: dict[Name, float] | None = Field(
+        None, max_length=MAX_DIM,
+        description="what the controller reported for this step (GP-MPC: planning time, expected cost)")
 
 
 class TrialSummaryRecord(Model):
@@ -80,8 +81,8 @@ class TrialMetadata(Model):
     trial: TrialSpec
     dt: float = Field(gt=0)
     steps: int = Field(ge=0, description="control steps the task asks for")
-    state_names: list[str]
-    action_names: list[str]
+    state_names: list[Name] = Field(max_length=MAX_DIM)
+    action_names: list[Name] = Field(max_length=MAX_DIM)
 
     def to_mcap(self) -> dict[str, str]:
         """The metadata as MCAP's ``dict[str, str]``."""

@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import ConfigDict, Discriminator, Field, Tag, model_validator
 
-from schemas.base import Model, finite_json
+from schemas.base import MAX_DIM, MAX_NAME, MAX_TEXT, Indices, Matrix, Model, Vector, finite_json
 
 
 class CartPoleConfig(Model):
@@ -96,8 +96,10 @@ BUILTIN_ROBOTS = ("cartpole", "arm", "biped")
 
 class CustomRobotConfig(Model):
     """A robot the contract does not know by name (a lab's own robot, a test's toy): its name and its parameters
-    as extra fields (finite numbers or lists of them), none filled in here. The robot's card (:mod:`robots.cards`)
-    validates them with the robot's own config model, which has the defaults (and the control period)."""
+    as extra fields (finite numbers or lists of them; at most ``MAX_DIM`` parameters of at most ``MAX_DIM``
+    numbers each, names of at most ``MAX_NAME`` characters), none filled in here. The robot's card
+    (:mod:`robots.cards`) validates them with the robot's own config model, which has the defaults (and the
+    control period)."""
 
     model_config = ConfigDict(extra="allow", validate_assignment=True, protected_namespaces=(), allow_inf_nan=False)
 
@@ -107,8 +109,15 @@ class CustomRobotConfig(Model):
     def _numbers(self) -> CustomRobotConfig:
         if self.name in BUILTIN_ROBOTS:
             raise ValueError(f"{self.name} is a built-in robot; its config has fixed fields")
-        for key, value in (self.model_extra or {}).items():
+        extra = self.model_extra or {}
+        if len(extra) > MAX_DIM:
+            raise ValueError(f"a custom robot has at most {MAX_DIM} parameters, got {len(extra)}")
+        for key, value in extra.items():
+            if len(key) > MAX_NAME:
+                raise ValueError(f"parameter names have at most {MAX_NAME} characters, got {len(key)}")
             items = value if isinstance(value, list) else [value]
+            if len(items) > MAX_DIM:
+                raise ValueError(f"parameter {key!r} holds at most {MAX_DIM} numbers, got {len(items)}")
             if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in items):
                 raise ValueError(f"parameter {key!r} must be a number or a list of numbers, got {value!r}")
             finite_json(value, key)
@@ -131,7 +140,6 @@ RobotConfig = Annotated[
 # ----------------------------------------------------------------------------------------- the card
 
 Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")]
-Matrix = list[list[float]]
 
 
 class StateDim(Model):
@@ -158,8 +166,8 @@ class ActionDim(Model):
 class StartDistribution(Model):
     """A diagonal Gaussian start ``N(mean, diag(std^2))``, by state name (a name left out: 0)."""
 
-    mean: dict[str, float] = Field(default_factory=dict)
-    std: dict[str, float] = Field(default_factory=dict)
+    mean: dict[Name, float] = Field(default_factory=dict, max_length=MAX_DIM)
+    std: dict[Name, float] = Field(default_factory=dict, max_length=MAX_DIM)
 
 
 class SaturatingCostCard(Model):
@@ -174,9 +182,9 @@ class SaturatingCostCard(Model):
     """
 
     state_map: Matrix | None = None
-    angles: list[int] = Field(default_factory=list)
+    angles: Indices = Field(default_factory=list)
     task_map: Matrix
-    target: list[float]
+    target: Vector
     weights: Matrix | None = None
 
 
@@ -205,7 +213,7 @@ class TaskCard(Model):
     cannot plan it, the task scores trials itself)."""
 
     name: Name
-    description: str = ""
+    description: str = Field("", max_length=MAX_TEXT)
     start: StartDistribution | None = None
     success: SuccessTest
     cost: SaturatingCostCard | None = None
@@ -227,17 +235,19 @@ class PolicyCard(Model):
     controller (``gait``) with its parameter names and search box."""
 
     kind: Literal["linear", "gait"]
-    params: list[Name] = Field(default_factory=list, description="named controller: one name per parameter")
-    bounds: list[tuple[float, float]] = Field(default_factory=list, description="named controller: search box")
+    params: list[Name] = Field(default_factory=list, max_length=MAX_DIM,
+                               description="named controller: one name per parameter")
+    bounds: list[tuple[float, float]] = Field(default_factory=list, max_length=MAX_DIM,
+                                              description="named controller: search box")
 
 
 class DisplayHints(Model):
     """How the robot is shown: the state dimensions plotted (all when empty), their y ranges, the body the 3-D
     camera follows (``None``: a fixed camera), the eye position relative to the look target and that target."""
 
-    plotted: list[Name] = Field(default_factory=list)
-    ranges: dict[str, tuple[float, float]] = Field(default_factory=dict)
-    track: str | None = None
+    plotted: list[Name] = Field(default_factory=list, max_length=MAX_DIM)
+    ranges: dict[Name, tuple[float, float]] = Field(default_factory=dict, max_length=MAX_DIM)
+    track: str | None = Field(None, max_length=MAX_NAME)
     eye: tuple[float, float, float] = (0.0, -3.0, 1.0)
     target: tuple[float, float, float] = (0.0, 0.0, 0.3)
 
@@ -246,13 +256,13 @@ class RobotCard(Model):
     """What the lab knows about a robot (of one config) without simulating it; see the module docstring."""
 
     name: Name
-    states: list[StateDim] = Field(min_length=1)
-    actions: list[ActionDim] = Field(min_length=1)
+    states: list[StateDim] = Field(min_length=1, max_length=MAX_DIM)
+    actions: list[ActionDim] = Field(min_length=1, max_length=MAX_DIM)
     dt: float = Field(gt=0, description="control period, s")
     noise_std: float = Field(0.0, ge=0, description="measurement noise std per state dim")
-    tasks: list[TaskCard] = Field(min_length=1)
-    walls: list[WallCard] = Field(default_factory=list)
-    policies: list[PolicyCard] = Field(default_factory=lambda: [PolicyCard(kind="linear")])
+    tasks: list[TaskCard] = Field(min_length=1, max_length=MAX_DIM)
+    walls: list[WallCard] = Field(default_factory=list, max_length=MAX_DIM)
+    policies: list[PolicyCard] = Field(default_factory=lambda: [PolicyCard(kind="linear")], max_length=MAX_DIM)
     display: DisplayHints = Field(default_factory=DisplayHints)
 
     @model_validator(mode="after")

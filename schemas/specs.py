@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
+from annotated_types import MaxLen
 from pydantic import (
     Field,
     StrictFloat,
@@ -34,7 +35,7 @@ from schemas.algorithms import (
     BOConfig,
     RandomSearchConfig,
 )
-from schemas.base import Model, check_name
+from schemas.base import MAX_DIM, Matrix, Model, Name, Vector, check_name
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCPolicySpec, MetaGPMPCConfig
 from schemas.policy_params import REQUIRED_KEYS, PilcoParams
@@ -47,7 +48,8 @@ MAX_ROBOT_VARIANTS = 32
 
 #: One robot variant: parameters of the spec's robot config and the values that replace them there
 #: (numbers only: a bool or a string is refused, not read as one).
-RobotVariant = dict[Annotated[str, StringConstraints(min_length=1, max_length=64)], StrictFloat | StrictInt]
+RobotVariant = Annotated[dict[Annotated[str, StringConstraints(min_length=1, max_length=64)], StrictFloat | StrictInt],
+                         MaxLen(MAX_DIM)]
 
 
 class TaskConfig(Model):
@@ -90,8 +92,8 @@ class LinearPolicySpec(Model):
     """``u = sat(W (s - s_ref) + b)``; ``s_ref`` is the task target (angle errors wrapped) or zero."""
 
     kind: Literal["linear"] = "linear"
-    weights: list[list[float]] = Field(description="U x S gain matrix")
-    bias: list[float] | None = None
+    weights: Matrix = Field(description="U x S gain matrix")
+    bias: Vector | None = None
     reference: Literal["target", "zero"] = "target"
     saturation: Literal["clip", "sin"] = "clip"
 
@@ -183,8 +185,8 @@ class ModelSource(Model):
     model artifact its learner ships moves the name to that newest one.
     """
 
-    save_as: str | None = Field(None, description="register this experiment's model artifacts under this name")
-    meta: str | None = Field(None, description="start from the model registered under this name")
+    save_as: Name | None = Field(None, description="register this experiment's model artifacts under this name")
+    meta: Name | None = Field(None, description="start from the model registered under this name")
 
     @field_validator("save_as", "meta")
     @classmethod
@@ -239,7 +241,7 @@ class ExperimentSpec(Model):
     """Everything the orchestrator needs to run one experiment."""
 
     schema_version: Literal[1] = 1
-    name: str
+    name: Name
     robot: RobotConfig
     task: TaskConfig
     algorithm: AlgorithmConfig

@@ -106,7 +106,7 @@ def test_model_source_rules() -> None:
         make_spec(model={})
     with pytest.raises(SpecError, match=r"model.meta: .*model name 'a/b' is not allowed"):
         make_spec(model={"meta": "a/b"})
-    with pytest.raises(SpecError, match=r"model.save_as: .*is not allowed"):
+    with pytest.raises(SpecError, match=r"model.save_as: .*at most 64 characters"):  # the length cap refuses first
         make_spec(model={"save_as": "x" * 65})
     with pytest.raises(SpecError, match=r"model.name: Extra inputs"):
         make_spec(model={"save_as": "a", "name": "b"})
