@@ -17,8 +17,8 @@ field without one), chosen generous for real use and far below what would cost t
 * :data:`MAX_PATH` (4096): a path or host name an orchestrator reply carries;
 * :data:`MAX_DIM` (4096) entries: one dimension of a vector or matrix (states, actions, parameters, basis
   functions, search bounds), the keys of a map (diagnostics, a start distribution, a variant's overrides);
-* :data:`MAX_STEPS` (1,000,000): a sequence over time (a predicted trajectory's steps: a 600 s task at the
-  finest control period, 1 ms, has 600,000);
+* :data:`MAX_STEPS` (100,000): a sequence over time or over candidates (a predicted trajectory's steps: a
+  600 s task at a 6 ms control period; the learners predict a few hundred);
 * :data:`MAX_RECORDS` (100,000): records of a reply or job (trials, proposals, experiments, workers, models:
   an experiment runs at most 100,000 trials);
 * base64 artifacts: their own bounds (``MAX_ARTIFACT_BYTES``, ``MAX_MODEL_BYTES``) in base64 characters.
@@ -49,7 +49,7 @@ MAX_PATH = 4096
 #: Most entries along one dimension of a vector or matrix, and most keys of a map.
 MAX_DIM = 4096
 #: Most steps of a sequence over time (a predicted trajectory).
-MAX_STEPS = 1_000_000
+MAX_STEPS = 100_000
 #: Most records in one reply or job (trials, proposals, experiments, workers, models).
 MAX_RECORDS = 100_000
 #: Deepest nesting of free-form JSON values.

@@ -39,6 +39,7 @@ from pydantic import (
 )
 
 from schemas.base import MAX_DIM, MAX_STEPS, MAX_TEXT, Model, Name, Text, Vector
+from schemas.base import Matrix as SquareMatrix
 
 #: A sequence of numbers (over time, over candidates, over a parameter vector): at most ``MAX_STEPS``.
 Floats = Annotated[list[float], MaxLen(MAX_STEPS)]
@@ -83,7 +84,7 @@ class PredictedTrajectory(Entry):
     """
 
     means: Matrix = Field(min_length=1, description="(H+1) x S predicted state means")
-    covs: list[Matrix] | None = Field(None, max_length=MAX_STEPS,
+    covs: list[SquareMatrix] | None = Field(None, max_length=MAX_STEPS,
                                       description="(H+1) x S x S predicted state covariances")
     stds: Matrix | None = Field(None, description="(H+1) x S square roots of the covariances' diagonals")
     expected_costs: Floats = Field(description="H expected costs E[c(x_t)], t = 1..H")

@@ -13,7 +13,9 @@ from typing import Any
 
 import zenoh
 from hypothesis import strategies as st
+from pydantic import BaseModel
 
+from benchmarks.fuzzing.bounds import SLOW, bounded
 from benchmarks.fuzzing.payloads import Payload, mutated, spec_docs
 from orchestrator.client.bus import call, query
 from robots.cards import spec_from_data
@@ -31,7 +33,7 @@ from schemas.messages import (
     TrialResult,
     WorkerDescriptor,
 )
-from schemas.specs import RandomPolicySpec, TrialSpec
+from schemas.specs import ExperimentSpec, RandomPolicySpec, TrialSpec
 
 #: The refusal codes a bad request may get: anything else is a failure of the promise.
 REFUSAL_CODES = frozenset({"invalid", "not_found", "stale_lease", "conflict", "too_large", "busy", "unreadable",
@@ -383,13 +385,20 @@ def reopen_problems(data_dir: Path) -> list[str]:
     return problems
 
 
+def request_model(name: str, variant: str) -> type[BaseModel]:
+    """The model an example request of endpoint ``name`` validates as (a bare submit is a spec)."""
+    return ExperimentSpec if name == "submit" and variant.startswith("bare") else ENDPOINTS[name].request
+
+
 def fuzz_one(target: Target, draw: Callable[[st.SearchStrategy[Any]], Any], name: str | None = None) -> Answer:
     """Draw one fuzz message (an endpoint unless ``name`` is given, one of its examples, a mutation of it),
     send it and return the answer; ``draw`` is Hypothesis's ``data.draw``."""
     if name is None:
         name = draw(st.sampled_from(list(ENDPOINTS)))
     variant = draw(st.sampled_from(target.variants(name)))
-    payload = draw(mutated(target.example(name, variant)))
+    doc = target.example(name, variant)
+    at_a_bound = draw(st.integers(0, 4)) == 0  # a fifth of the messages: one field at its bound or just beyond
+    payload = draw(bounded(request_model(name, variant), doc, SLOW) if at_a_bound else mutated(doc))
     answer = target.send(name, payload)
     target.observe(name, variant, answer)
     return answer

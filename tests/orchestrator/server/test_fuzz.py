@@ -2,7 +2,10 @@
 
 The messages come from ``benchmarks/fuzzing/`` (valid examples with the daemon's real ids, mutated by
 Hypothesis): each must get a reply of its endpoint's type or a refusal with a clear code, the engine
-thread must live on, and the database must reopen cleanly afterwards. The spec alone is fuzzed too:
+thread must live on, and the database must reopen cleanly afterwards. Every length and number bound of
+every message (read from the pydantic models: :mod:`benchmarks.fuzzing.bounds`) is tried at the bound
+and just beyond it, on the models (each request, each reply the daemon gave, the predictions, robot cards
+and trial records) and through the daemon. The spec alone is fuzzed too:
 ``spec_from_data`` / ``parse_spec`` validate or raise ``SpecError``, and a valid spec survives a JSON
 round trip with every float finite. The regression tests at the end keep the inputs that found bugs.
 Hypothesis runs derandomized (the same messages on every run, in CI too).
@@ -21,26 +24,39 @@ from typing import Any
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from benchmarks.fuzzing import (
+    SLOW,
     Answer,
+    Bound,
     Payload,
     Target,
+    at_bound,
+    bound_errors,
+    bounded,
+    bounds,
     dumps,
     fuzz_one,
+    get,
     mutated,
     oversize,
+    possible,
     reopen_problems,
+    request_model,
     spec_docs,
     status_answers,
 )
 from orchestrator.client.bus import Client, wait_ready
 from orchestrator.server.daemon import Orchestrator
 from orchestrator.server.limits import Limits
-from robots.cards import parse_spec, spec_from_data
+from robots.cards import default_card, parse_spec, spec_from_data
 from schemas.endpoints import ENDPOINTS, SUBMIT
 from schemas.errors import SpecError
-from schemas.messages import SubmitRequest, TrialResult
+from schemas.messages import LearnJob, ModelsReply, Proposal, SubmitRequest, TrialResult
+from schemas.predictions import BOPredictions, FirstPlan, LatentPlan, PolicyPrediction, SearchPredictions
+from schemas.records import StepRecord, TrialMetadata, TrialSummaryRecord
+from schemas.robots import BUILTIN_ROBOTS, RobotCard
 from schemas.specs import ExperimentSpec
 from tests.helpers.ports import free_port
 
@@ -114,6 +130,129 @@ def test_fuzzed_messages_to_any_endpoint(lab: Lab, data: st.DataObject) -> None:
     answer = fuzz_one(lab.target, data.draw)
     assert lab.orch.crashed is None, f"the engine thread died on {answer.describe()}"
     assert answer.ok, answer.describe()
+
+
+# ------------------------------------------------------------------------------------- at the bounds
+
+PLAN = {"means": [[0.0, 0.0], [0.1, -0.2]], "covs": [[[0.01, 0.0], [0.0, 0.02]]] * 2, "stds": [[0.1, 0.1]] * 2,
+        "expected_costs": [0.9], "dt": 0.1, "state_names": ["x", "theta"], "controls": [[1.0]], "feasible": True}
+SLICES = {"incumbent": [0.0], "incumbent_mean_cost": 1.2, "points": 2,
+          "dims": [{"index": 0, "low": -1.0, "high": 1.0, "x": [-1.0, 1.0], "mean_cost": [2.0, None],
+                    "std_cost": [0.1, 0.2], "acquisition": [None, 0.5]}], "error": "none"}
+INCUMBENT = {"trial_index": 2, "trial_indices": [2, 5], "params": [0.5], "cost": 3.0, "starts": 2,
+             "posterior_mean_cost": 1.0}
+#: Valid documents of the models no request or reply of the fuzz lab holds in full.
+DOCUMENTS: list[tuple[type[Any], dict[str, Any]]] = [
+    (PolicyPrediction, {k: v for k, v in PLAN.items() if k not in ("controls", "feasible")}),
+    (FirstPlan, PLAN),
+    (LatentPlan, {**PLAN, "latents": {"means": [[0.1, 0.2]], "vars": [[0.01, 0.02]], "labels": ["pole_mass=0.4"],
+                                      "solved": [True]}}),
+    (SearchPredictions, {"incumbent": INCUMBENT, "candidates": [[0.1]], "confirm": [[0.5]]}),
+    (BOPredictions, {"incumbent": INCUMBENT, "acquisition": "qlognei", "candidates": [[0.4]],
+                     "posterior_mean_cost": [0.9], "posterior_std_cost": [0.3], "posterior_mean_survival": [0.8],
+                     "slices": SLICES}),
+    (StepRecord, {"step": 1, "t": 0.1, "state": [0.0, 1.0], "action": [0.5], "cost": 0.2, "info": {"plan_ms": 1.0}}),
+    (TrialSummaryRecord, {"experiment_id": "e-1", "trial_index": 0, "result": {
+        "total_cost": 1.0, "success": True, "steps": 10, "interaction_s": 1.0, "failure_reason": "none"}}),
+    (TrialMetadata, {"experiment_id": "e-1", "trial_index": 0, "robot": {"name": "cartpole"},
+                     "task": {"name": "balance"}, "trial": {"policy": {"kind": "random"}, "seed": 1}, "dt": 0.1,
+                     "steps": 10, "state_names": ["x", "v"], "action_names": ["u"]}),
+    *[(RobotCard, default_card(name).model_dump(mode="json")) for name in BUILTIN_ROBOTS],
+    (RobotCard, {**default_card("cartpole").model_dump(mode="json"), "display": {"plotted": ["x"]}}),
+    (LearnJob, {"experiment_id": "e-1", "iteration": 1, "spec": spec_docs()["random"], "remaining_trials": 3,
+                "trials": [{"index": 0, "state": "done", "spec": {"policy": {"kind": "random"}, "seed": 0}}]}),
+    (ModelsReply, {"models": [{"name": "m", "experiment_id": "e-1", "iteration": 1, "sha256": "0" * 64, "size": 1,
+                               "robot": "cartpole", "algorithm": "gpmpc", "created_at": 1.0, "updated_at": 2.0}]}),
+    (Proposal, {"iteration": 1, "trials": [], "diagnostics": {"nll": 1.5}}),
+]
+
+
+def _full(model: type[Any], doc: Any) -> Any:
+    """The document with every field the model fills in (so the bounds of fields left at a default are tried)."""
+    return model.model_validate_json(dumps(doc)).model_dump(mode="json")
+
+
+def _messages(lab: Lab) -> list[tuple[type[Any], Any]]:
+    """Every example request of every endpoint, the reply the daemon gave to it, and :data:`DOCUMENTS`."""
+    out: list[tuple[type[Any], Any]] = []
+    for name in ENDPOINTS:
+        for variant in lab.target.variants(name):
+            doc = lab.target.example(name, variant)
+            out.append((request_model(name, variant), doc))
+            answer = send(lab, name, Payload("the valid example", dumps(doc)))
+            lab.target.observe(name, variant, answer)
+            if answer.kind == "reply" and not isinstance(answer.reply, bytes):
+                out.append((type(answer.reply), answer.reply.model_dump(mode="json")))
+    return out + DOCUMENTS
+
+
+def _check_bound(model: type[Any], doc: Any, b: Bound) -> str:
+    """At the bound the bound never refuses; just beyond it the model refuses naming the field (a text is cut)."""
+    outcome = []
+    for side in ("at", "beyond"):
+        if not possible(doc, b, side):  # type: ignore[arg-type]  # a Side
+            continue
+        try:
+            value = model.model_validate_json(json.dumps(at_bound(doc, b, side)))  # type: ignore[arg-type]
+        except ValidationError as e:
+            errors = bound_errors(e, b)
+            if side == "at":
+                assert not errors, f"{b.describe('at')}: refused by its own bound: {errors}"
+                outcome.append("at: another rule refused")
+            else:
+                assert errors, f"{b.describe('beyond')}: not refused by the bound ({e.errors()[:2]})"
+                outcome.append("beyond: refused")
+            continue
+        if side == "beyond":  # a text is cut at its cap rather than refused
+            kept = get(value.model_dump(mode="json"), b.path)
+            assert b.limit == "max_length" and isinstance(kept, str) and len(kept) <= b.value, b.describe("beyond")
+            outcome.append("beyond: cut")
+        else:
+            outcome.append("at: valid")
+    return ", ".join(outcome)
+
+
+def test_every_bound_of_every_message_at_and_just_beyond(lab: Lab) -> None:
+    seen: dict[tuple[str, str], str] = {}
+    models: set[str] = set()
+    for model, doc in _messages(lab):
+        full = _full(model, doc)
+        models.add(model.__name__)
+        for b in bounds(model, full):
+            key = (b.field, b.limit)
+            if not seen.get(key):  # tried once (where the example lets it be: a list to copy an entry of)
+                seen[key] = _check_bound(model, full, b)
+    assert {"ExperimentSpec", "SubmitRequest", "Completion", "LeaseRequest", "LeaseReply", "TrialsReply",
+            "StatusReply", "WorkersReply", "RobotCard", "LatentPlan", "StepRecord"} <= models, models
+    valid = sum("at: valid" in v for v in seen.values())
+    print(f"{len(seen)} bounds of {len(models)} models, {valid} valid at the bound")
+    untried = [k for k, v in seen.items() if "beyond" not in v and k[1] != "min_length"]
+    assert len(seen) > 300 and not untried, untried
+    assert valid > len(seen) * 0.8, (len(seen), valid)  # at most bounds the whole message validates
+
+
+@pytest.mark.parametrize("name", [n for n in ENDPOINTS if n not in ("models", "workers")])  # no bounded field
+@FUZZ
+@given(data=st.data())
+def test_fuzzed_bounds_through_the_daemon(lab: Lab, name: str, data: st.DataObject) -> None:
+    """Through the daemon: a request at a bound is answered or refused by another rule; one just beyond a bound
+    is refused ``invalid`` with the field named (a text beyond its cap is cut and taken)."""
+    variant = data.draw(st.sampled_from(lab.target.variants(name)))
+    model = request_model(name, variant)
+    doc = lab.target.example(name, variant)
+    payload = data.draw(bounded(model, doc, SLOW))  # a lease at its longest wait: tried on the model above
+    try:
+        model.model_validate_json(payload.data)
+        refused = None
+    except ValidationError as e:
+        refused = e
+    answer = send(lab, name, payload)
+    lab.target.observe(name, variant, answer)
+    assert answer.ok, answer.describe()
+    if refused is not None and "beyond" in payload.label:
+        assert (answer.kind, answer.code) in (("refusal", "invalid"), ("refusal", "too_large")), answer.describe()
+        field = payload.label.split(" (")[1].split(".")[1].split(")")[0].rstrip("[]{}")
+        assert field in answer.message, (field, answer.describe())
 
 
 def test_a_payload_over_the_size_bound_is_refused(lab: Lab) -> None:
