@@ -70,7 +70,7 @@ class Call:
         query: The query (a parked lease request keeps it, to answer later).
         identity: The identity its key names (``""`` for an endpoint whose key names none).
         polls: The daemon's parked long polls.
-        incoming: A completion's trial file, received and synced by the daemon's file receiver.
+        incoming: A completion's trial file, received and synced by the daemon's receiver.
     """
 
     query: zenoh.Query

@@ -1,11 +1,12 @@
 """Child processes of the big-message tests: a lease holder that renews at a short TTL, and a flood of big requests.
 
 ``python -m tests.helpers.bigload hold ENDPOINT SECONDS OUT``: submit an experiment, lease its learn job as a
-learner and renew it every third of its TTL for ``SECONDS``, then complete it; writes to ``OUT`` (JSON) every
-renewal's outcome and latency and the completion's. ``python -m tests.helpers.bigload flood ENDPOINT KIND N MB
-OUT``: fire ``N`` requests of about ``MB`` megabytes at once (``KIND``: ``submit`` malformed submits of three
-shapes; ``complete`` completions of a stale lease carrying ``MB`` of trial file) and write each answer's code.
-Each runs in its own process, so its own bytes and parsing never share a GIL with the orchestrator or each other.
+learner and renew it every third of its TTL for ``SECONDS`` or until the stop file (``OUT`` with the suffix
+``.stop``) exists, then complete it; writes to ``OUT`` (JSON) every renewal's outcome and latency and the
+completion's. ``python -m tests.helpers.bigload flood ENDPOINT KIND N MB OUT``: fire ``N`` requests of about
+``MB`` megabytes at once (``KIND``: ``submit`` malformed submits of three shapes; ``complete`` completions of a
+stale lease carrying ``MB`` of trial file) and write each answer's code. Each runs in its own process, so its
+own bytes and parsing never share a GIL with the orchestrator or each other.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def hold(endpoint: str, seconds: float, out: Path) -> None:
         renewals: list[dict[str, Any]] = []
         out.write_text(json.dumps({"leased": True}))  # the flood starts once the lease is held
         end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        stop = out.with_suffix(".stop")
+        while time.monotonic() < end and not stop.exists():
             t0 = time.monotonic()
             try:
                 c.call(RENEW, RenewRequest(lease_id=lease.lease_id, worker_id=LEARNER.worker_id),

@@ -44,14 +44,16 @@ def test_big_malformed_submits_leave_a_renewed_lease_alive(tmp_path: Path, endpo
     try:
         wait_ready(endpoint)
         held, flooded = tmp_path / "held.json", tmp_path / "flood.json"
-        holder = _child("hold", endpoint, "25", str(held))
+        holder = _child("hold", endpoint, "120", str(held))  # renews until the flood is over
         deadline = time.monotonic() + 30
         while not held.exists() and time.monotonic() < deadline:
             time.sleep(0.1)
         assert held.exists(), g.logs()
         flood = _child("flood", endpoint, "submit", "6", "18", str(flooded))  # two of each shape, at once
         assert flood.wait(240) == 0, g.logs()
-        assert holder.wait(120) == 0, g.logs()
+        time.sleep(2 * TTL_S)  # and a little longer: a lease the flood starved would expire now
+        held.with_suffix(".stop").touch()
+        assert holder.wait(60) == 0, g.logs()
         codes = json.loads(flooded.read_text())["codes"]
         assert codes == ["invalid"] * 6, codes  # refused with the reason, by the receiver
         got = json.loads(held.read_text())
