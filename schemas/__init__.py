@@ -3,6 +3,7 @@
 This package imports nothing else of gplab; every other package depends on it. Modules:
 
 * ``base``: the strict base model and the bounded field types;
+* ``magnitudes``: the magnitude caps of costs, states, actions, gains and bounds;
 * ``specs``: the experiment spec a user submits (step 1 of the loop) and the trial spec each trial runs;
 * ``algorithms``: the algorithm configs (``random``, ``bo``, ``pilco``) and their union on ``kind``;
 * ``gpmpc``: GP-MPC's and meta-RL's algorithm configs and the controller spec a trial runs;
@@ -13,6 +14,7 @@ This package imports nothing else of gplab; every other package depends on it. M
 * ``endpoints``: the typed endpoint table (queryable -> request model, reply model);
 * ``keys``: the whole Zenoh key space (``gplab/<lab>/...``);
 * ``records``: what a trial's MCAP file holds;
+* ``trial_file``: the check of a trial's MCAP file against the contract (orchestrator and learner);
 * ``errors``: the error hierarchy shared by the SDK, CLI, daemon and workers.
 """
 

@@ -15,6 +15,7 @@ from pydantic import Field, field_validator, model_validator
 
 from schemas.base import Model
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
+from schemas.magnitudes import MAX_PARAM
 
 Bounds = list[tuple[float, float]]
 #: Upper bound of ``starts_per_evaluation`` (random search and BO).
@@ -29,9 +30,13 @@ STARTS_DOC = ("perturbed starts each candidate runs from: one trial per start, e
 
 
 def _check_bounds(bounds: Bounds) -> Bounds:
+    """Each ``[low, high]`` finite, ``low < high``, both within ``+-MAX_PARAM`` (1e6, :mod:`schemas.magnitudes`):
+    a wider box has draws (and a width) that overflow float64 in the learner."""
     for i, (lo, hi) in enumerate(bounds):
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"bounds[{i}] = ({lo}, {hi}): expected finite lower < upper")
+        if max(abs(lo), abs(hi)) > MAX_PARAM:
+            raise ValueError(f"bounds[{i}] = ({lo}, {hi}): expected |low|, |high| <= {MAX_PARAM:g}")
     return bounds
 
 

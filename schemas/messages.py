@@ -16,6 +16,7 @@ from pydantic import Field, StringConstraints, field_validator
 
 from schemas.base import SCHEMA_VERSION, Ident, Model, Text, check_name, finite_json
 from schemas.gpmpc import MAX_MODEL_BYTES
+from schemas.magnitudes import TrialCost
 from schemas.predictions import NoPredictions, Predictions
 from schemas.robots import RobotConfig
 from schemas.specs import ExperimentSpec, TaskConfig, TrialSpec
@@ -42,9 +43,10 @@ class ErrorReply(Model):
 class TrialResult(Model):
     """Summary of one rollout, reported by the worker."""
 
-    total_cost: float
+    total_cost: TrialCost = Field(description="the sum of the trial's step costs; |total_cost| <= MAX_TRIAL_COST "
+                                  "(1e12, schemas.magnitudes)")
     success: bool
-    steps: int = Field(ge=0)
+    steps: int = Field(ge=0, le=1_000_000, description="control steps done (a task asks for at most 600 s / 1 ms)")
     interaction_s: float = Field(ge=0, le=86_400, description="robot seconds; at most a day (a task lasts at "
                                  "most 600 s), so the sums over an experiment's trials stay finite")
     failure_reason: Text | None = None
@@ -129,8 +131,8 @@ class Proposal(Model):
     trials: list[TrialSpec]
     stop: bool = False
     message: Text = ""
-    expected_cost_before: float | None = None
-    expected_cost_after: float | None = None
+    expected_cost_before: TrialCost | None = None
+    expected_cost_after: TrialCost | None = None
     diagnostics: dict[str, float] = Field(default_factory=dict)
     predictions: Predictions = Field(default_factory=NoPredictions, description="what the learner predicted: "
                                      "one variant of schemas.predictions, discriminated on kind")

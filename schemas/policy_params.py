@@ -4,7 +4,8 @@ The learner optimises an RBF network or a linear controller (``workers/algorithm
 sends it in a :class:`~schemas.specs.PilcoPolicySpec` as one of these models; the sim worker rebuilds the
 very same policy from it. :data:`PilcoParams` is the union of :class:`RBFPolicyParams` and
 :class:`LinearPolicyParams`, discriminated on ``type``. Every number is finite (the base model refuses
-``NaN``/``Infinity``) and every array has the shape its dimensions imply, with ``S = state_dim``,
+``NaN``/``Infinity``) and within ``+-MAX_PARAM`` (1e6, :mod:`schemas.magnitudes`), and every array has the
+shape its dimensions imply, with ``S = state_dim``,
 ``Dp = S + len(angle_idx)`` (the policy input: the non-angle states and the sine and cosine of each
 angle), ``U = len(u_max)`` and ``N`` basis functions::
 
@@ -24,6 +25,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, model_validator
 
 from schemas.base import Model
+from schemas.magnitudes import check_magnitudes
 
 #: Most state dimensions, basis functions and action dimensions a policy may have (a bound on the spec's size).
 MAX_POLICY_DIM = 4096
@@ -63,6 +65,7 @@ class _PolicyHead(Model):
             raise ValueError(f"angle_idx entries must lie in [0, {self.state_dim}), got {self.angle_idx}")
         if any(u <= 0 for u in self.u_max):
             raise ValueError(f"u_max must be positive, got {self.u_max}")
+        check_magnitudes(self.u_max, "u_max")
 
 
 class RBFPolicyParams(_PolicyHead):
@@ -84,6 +87,8 @@ class RBFPolicyParams(_PolicyHead):
         _check_shape(self.log_lengthscales, (dp, u), "log_lengthscales")
         _check_shape(self.log_signal_std, (u,), "log_signal_std")
         _check_shape(self.log_noise_std, (u,), "log_noise_std")
+        for name in ("centres", "targets", "log_lengthscales", "log_signal_std", "log_noise_std"):
+            check_magnitudes(getattr(self, name), name)
         return self
 
 
@@ -99,6 +104,8 @@ class LinearPolicyParams(_PolicyHead):
         self._check_head()
         _check_shape(self.W, (self.action_dim, self.input_dim), "W")
         _check_shape(self.b, (self.action_dim,), "b")
+        check_magnitudes(self.W, "W")
+        check_magnitudes(self.b, "b")
         return self
 
 

@@ -25,6 +25,7 @@ from typing import Literal
 from pydantic import Field
 
 from schemas.base import Ident, Model
+from schemas.magnitudes import InfoValue, StateValue, StepCost
 from schemas.messages import TrialResult
 from schemas.robots import RobotConfig
 from schemas.specs import TaskConfig, TrialSpec
@@ -45,14 +46,16 @@ class StepRecord(Model):
     ``state`` is the observation at ``t = k dt``; ``action`` the (clipped) action held over
     ``[t, t + dt)`` (absent at the last step ``k = T``); ``cost`` the task cost of ``state`` (absent at
     ``k = 0``: the initial state is not charged, so the trial's total cost is the sum over ``k >= 1``).
+    Magnitudes are capped (:mod:`schemas.magnitudes`): ``|state|``, ``|action|`` entries at most ``1e9``,
+    ``|cost|`` at most ``1e9``, each ``info`` value at most ``1e12``.
     """
 
-    step: int = Field(ge=0)
-    t: float = Field(ge=0, description="simulated time, s")
-    state: list[float]
-    action: list[float] | None = None
-    cost: float | None = None
-    info: dict[str, float] | None = Field(
+    step: int = Field(ge=0, le=1_000_000)
+    t: float = Field(ge=0, le=86_400, description="simulated time, s")
+    state: list[StateValue]
+    action: list[StateValue] | None = None
+    cost: StepCost | None = None
+    info: dict[str, InfoValue] | None = Field(
         None, description="what the controller reported for this step (GP-MPC: planning time, expected cost)")
 
 

@@ -37,6 +37,7 @@ from schemas.algorithms import (
 from schemas.base import Model, check_name
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCPolicySpec, MetaGPMPCConfig
+from schemas.magnitudes import check_magnitudes
 from schemas.policy_params import REQUIRED_KEYS, PilcoParams
 from schemas.robots import RobotConfig
 
@@ -87,7 +88,10 @@ class RandomPolicySpec(Model):
 
 
 class LinearPolicySpec(Model):
-    """``u = sat(W (s - s_ref) + b)``; ``s_ref`` is the task target (angle errors wrapped) or zero."""
+    """``u = sat(W (s - s_ref) + b)``; ``s_ref`` is the task target (angle errors wrapped) or zero.
+
+    Each gain and offset is finite and within ``+-MAX_PARAM`` (1e6, :mod:`schemas.magnitudes`).
+    """
 
     kind: Literal["linear"] = "linear"
     weights: list[list[float]] = Field(description="U x S gain matrix")
@@ -103,6 +107,8 @@ class LinearPolicySpec(Model):
             raise ValueError(f"bias must have {len(self.weights)} entries (one per action)")
         if not all(math.isfinite(v) for r in self.weights for v in r):
             raise ValueError("weights must be finite")
+        check_magnitudes(self.weights, "weights")
+        check_magnitudes(self.bias or [], "bias")
         return self
 
 
@@ -137,7 +143,8 @@ class PilcoPolicySpec(Model):
 
 
 class GaitPolicySpec(Model):
-    """The biped's finite-state-machine gait controller with its 8 parameters (see robots/biped)."""
+    """The biped's finite-state-machine gait controller with its 8 parameters (see robots/biped), each
+    finite and within ``+-MAX_PARAM`` (1e6, :mod:`schemas.magnitudes`)."""
 
     kind: Literal["gait"] = "gait"
     params: list[float] = Field(min_length=GAIT_PARAMS, max_length=GAIT_PARAMS)
@@ -147,6 +154,7 @@ class GaitPolicySpec(Model):
     def _finite(cls, v: list[float]) -> list[float]:
         if not all(math.isfinite(x) for x in v):
             raise ValueError("gait parameters must be finite")
+        check_magnitudes(v, "params")
         return v
 
 

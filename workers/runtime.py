@@ -29,7 +29,7 @@ from typing import Any, Protocol
 
 from schemas import keys
 from schemas.endpoints import COMPLETE, LEASE, MODEL_DATA, RENEW, Endpoint
-from schemas.errors import ConflictError, ForbiddenError, GplabError, StaleLeaseError, UnavailableError
+from schemas.errors import ConflictError, ForbiddenError, GplabError, SpecError, StaleLeaseError, UnavailableError
 from schemas.messages import Completion, Lease, LeaseRequest, ModelDataRequest, RenewRequest, WorkerDescriptor
 
 log = logging.getLogger("gplab.worker")
@@ -235,7 +235,9 @@ class LeaseLoop:
         and a finished trial is thrown away only when its lease was really lost (a stale-lease or
         conflict refusal). After :meth:`stop` the retries go on for :attr:`stop_grace_s` more seconds. The
         lease is renewed all the while (:meth:`_work`), so a refusal that says "retry" (a full disk for
-        minutes) never costs the lease, and so an attempt.
+        minutes) never costs the lease, and so an attempt. A result whose trial file the orchestrator refuses
+        as invalid (its records fail the contract's check) becomes a failed, retryable completion with the
+        refusal as its reason, so the attempt ends at once instead of when the lease expires.
         """
         more = not self._stop.is_set() and (self.max_jobs is None or self.jobs_done + 1 < self.max_jobs)
         if more:
@@ -250,6 +252,11 @@ class LeaseLoop:
                 if not e.retryable:
                     level = logging.WARNING if isinstance(e, StaleLeaseError | ConflictError) else logging.ERROR
                     log.log(level, "completion of lease %s refused: %s", c.lease_id, e)
+                    if isinstance(e, SpecError) and c.outcome == "done" and c.mcap_b64 is not None:
+                        # its trial file was refused: the attempt fails now with the reason (not at the TTL)
+                        self._complete(c.model_copy(update={
+                            "outcome": "failed", "result": None, "mcap_b64": None, "retryable": True,
+                            "failure_reason": f"the orchestrator refused the result: {e}"}))
                     return
                 if self._stop.is_set():
                     stopping_since = stopping_since or time.monotonic()

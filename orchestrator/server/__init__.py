@@ -27,6 +27,7 @@ Storage:
 * :mod:`~orchestrator.server.codec`: the row codec (each stored message parsed in one place) and base64;
 * :mod:`~orchestrator.server.migrations`: the on-disk format and its migrations;
 * :mod:`~orchestrator.server.artifacts`: trial files and model artifacts on disk;
+* :mod:`~orchestrator.server.trial_check`: a trial file's records checked before it is stored;
 * :mod:`~orchestrator.server.check`: ``gplab orchestrator --check`` and the data dir's lock.
 
 The orchestrator's rows in each experiment's Rerun recording are :mod:`orchestrator.telemetry.lab`.

@@ -1,9 +1,11 @@
 """The file receiver: trial files written and synced before the engine sees their completion.
 
 Zenoh callbacks put every ``complete`` query on :attr:`FileReceiver.arriving`; this thread decodes a
-batch, writes each trial MCAP under ``incoming/`` and makes the batch durable with one sync
-(:meth:`ArtifactStore.receive`), then hands each completion to the engine's inbox as a
-:class:`Prepared`. The engine only renames the file into place in the burst that commits its trial.
+batch, checks each trial MCAP's records (:mod:`orchestrator.server.trial_check`: a file that fails is
+refused here with the record and field named, and nothing is written), writes each under ``incoming/``
+and makes the batch durable with one sync (:meth:`ArtifactStore.receive`), then hands each completion to
+the engine's inbox as a :class:`Prepared`. The engine only renames the file into place in the burst that
+commits its trial.
 Anything this stage cannot take (a request that does not decode, bad base64, a file over the bound, a
 full disk) goes to the engine as it came, which refuses it or writes the file itself with the reasons
 it always gives: this stage only moves work off the engine thread.
@@ -23,7 +25,9 @@ from pydantic import BaseModel
 
 from orchestrator.server import codec
 from orchestrator.server.artifacts import ArtifactStore, Incoming
+from orchestrator.server.trial_check import check_trial_file, refusal
 from schemas.endpoints import COMPLETE, encode
+from schemas.errors import SpecError
 from schemas.messages import Completion, ErrorReply
 
 log = logging.getLogger("gplab.orchestrator")
@@ -124,6 +128,9 @@ class FileReceiver:
                     raise ValueError("too large")
             except Exception:
                 ready.append((q, None))
+                continue
+            if reasons := check_trial_file(data, req):  # poison never reaches the store (nor the learner)
+                send_reply(q, ErrorReply(code=SpecError.code, message=refusal(reasons)))
                 continue
             blobs.append(data)
             owners.append((q, req))

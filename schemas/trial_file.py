@@ -1,0 +1,177 @@
+"""The check of a trial's MCAP file against the contract, shared by the orchestrator and the learner.
+
+Where it sits: between step 4 of the loop (a sim worker sends a trial file with its completion) and step 5
+(the learner reads it back). The orchestrator's file receiver runs :func:`check_trial_file` on every file
+before it stores it, off the engine thread, and refuses a file with a reason; the learner's data loader
+(``workers.learner.strategies.screening``) runs the same check on every file it fetches and quarantines a
+trial whose file fails (a store written before this check). It lives in the contract because both sides
+import it (the workers may not import the daemon side, the daemon side may not import the workers).
+
+A file passes when it is a finished (indexed) MCAP file whose records are those of :mod:`schemas.records`:
+the ``gplab`` metadata parses; every ``/trial/step`` record decodes as a :class:`~schemas.records.StepRecord`
+(every number finite and within the caps of :mod:`schemas.magnitudes`); the steps are ``0..T``, each once,
+with states of the metadata's state dimension, actions of its action dimension at ``k < T`` and none at
+``T``, a cost at every ``k >= 1`` and none at ``0``; exactly one ``/trial/summary`` record whose trial is the
+metadata's; and the records agree with the result the completion carries (the values the engine checked): the
+summary's result is that result, ``T = result.steps`` and the step costs sum to ``result.total_cost``. The
+bytes the chunks claim to decompress to are bounded before anything is decompressed
+(:data:`MAX_UNCOMPRESSED_BYTES`).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from typing import Any
+
+from mcap.reader import make_reader
+from pydantic import ValidationError
+
+from schemas.messages import TrialResult
+from schemas.records import METADATA_NAME, STEP_TOPIC, SUMMARY_TOPIC, StepRecord, TrialMetadata, TrialSummaryRecord
+
+#: Most bytes a trial file's chunks may decompress to (600 s at 1 ms is about 120 MB of step records).
+MAX_UNCOMPRESSED_BYTES = 256 * 1024 * 1024
+#: Most reasons one refusal lists (the first ones found).
+MAX_REASONS = 8
+#: Relative tolerance of the step costs' sum against ``result.total_cost`` (a float64 sum in another order).
+COST_RTOL = 1e-9
+
+
+def _where(err: dict[str, Any]) -> str:
+    """A pydantic error's location as a field path: ``state[2]``, ``info.plan_ms``, ``result.total_cost``."""
+    out = ""
+    for part in err["loc"]:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "record"
+
+
+def _invalid(what: str, e: ValidationError) -> str:
+    """One reason naming the record and each offending field (the first three)."""
+    errors = e.errors()
+    fields = "; ".join(f"{_where(dict(err))}: {err['msg']}" for err in errors[:3])
+    more = f" ({len(errors) - 3} more)" if len(errors) > 3 else ""
+    return f"{what}: {fields}{more}"
+
+
+def _step_number(payload: bytes) -> str:
+    """The ``step`` a record claims, for the refusal of one that does not decode (``?`` if unreadable)."""
+    try:
+        value = json.loads(payload).get("step")
+    except (ValueError, AttributeError):
+        return "?"
+    return str(value) if isinstance(value, int) else "?"
+
+
+def check_trial_file(data: bytes, result: TrialResult | None) -> list[str]:
+    """Check a trial file's records (see the module docstring).
+
+    Args:
+        data: The file's bytes.
+        result: The result the completion carries (what the engine checks and stores), or ``None`` to check
+            the file on its own (its records against its own summary).
+
+    Returns:
+        The reasons it is refused, each naming the record and the field (at most :data:`MAX_REASONS`);
+        empty when the file passes.
+    """
+    try:
+        reader = make_reader(io.BytesIO(data))
+        summary = reader.get_summary()
+    except Exception as e:
+        return [f"not a readable MCAP file ({type(e).__name__}: {e})"]
+    if summary is None:
+        return ["not a finished MCAP file: it has no summary section (a trial file is sent once it is complete)"]
+    claimed = sum(ci.uncompressed_size for ci in summary.chunk_indexes)
+    if claimed > MAX_UNCOMPRESSED_BYTES:
+        return [f"its chunks decompress to {claimed} bytes, more than the {MAX_UNCOMPRESSED_BYTES} a trial file may"]
+    try:
+        return _check_records(reader, result)
+    except Exception as e:  # a damaged chunk, a bad index: the file does not decode
+        return [f"the file's records do not decode ({type(e).__name__}: {e})"]
+
+
+def _check_records(reader: Any, result: TrialResult | None) -> list[str]:
+    reasons: list[str] = []
+    meta: TrialMetadata | None = None
+    for record in reader.iter_metadata():
+        if record.name == METADATA_NAME:
+            try:
+                meta = TrialMetadata.from_mcap(dict(record.metadata))
+            except ValidationError as e:
+                return [_invalid(f"metadata {METADATA_NAME}", e)]
+            except (KeyError, ValueError) as e:
+                return [f"metadata {METADATA_NAME}: cannot be read ({type(e).__name__}: {e})"]
+    if meta is None:
+        return [f"no {METADATA_NAME!r} metadata record (what the trial ran)"]
+    steps: dict[int, StepRecord] = {}
+    summaries: list[TrialSummaryRecord] = []
+    for n, (_, channel, message) in enumerate(reader.iter_messages(log_time_order=False)):
+        if len(reasons) >= MAX_REASONS:
+            break
+        if channel.topic == STEP_TOPIC:
+            try:
+                step = StepRecord.model_validate_json(message.data)
+            except ValidationError as e:
+                reasons.append(_invalid(f"{STEP_TOPIC} record {n} (step {_step_number(message.data)})", e))
+                continue
+            if step.step in steps:
+                reasons.append(f"{STEP_TOPIC} record {n}: step {step.step} appears twice")
+            steps[step.step] = step
+        elif channel.topic == SUMMARY_TOPIC:
+            try:
+                summaries.append(TrialSummaryRecord.model_validate_json(message.data))
+            except ValidationError as e:
+                reasons.append(_invalid(f"{SUMMARY_TOPIC} record {n}", e))
+        else:
+            reasons.append(f"record {n}: topic {channel.topic!r} is not one of a trial file's "
+                           f"({STEP_TOPIC}, {SUMMARY_TOPIC})")
+    if reasons:
+        return reasons
+    return _check_consistency(meta, steps, summaries, result)[:MAX_REASONS]
+
+
+def _check_consistency(meta: TrialMetadata, steps: dict[int, StepRecord], summaries: list[TrialSummaryRecord],
+                       result: TrialResult | None) -> list[str]:
+    """The steps against the metadata, the summary and the completion's result."""
+    reasons: list[str] = []
+    if len(summaries) != 1:
+        return [f"{SUMMARY_TOPIC}: {len(summaries)} records, a finished trial file has exactly one"]
+    (summary,) = summaries
+    if (summary.experiment_id, summary.trial_index) != (meta.experiment_id, meta.trial_index):
+        reasons.append(f"{SUMMARY_TOPIC}: trial {summary.trial_index} of {summary.experiment_id}, the metadata says "
+                       f"trial {meta.trial_index} of {meta.experiment_id}")
+    if result is not None and summary.result != result:
+        reasons.append(f"{SUMMARY_TOPIC}.result differs from the completion's result")
+    expected = result if result is not None else summary.result
+    last = len(steps) - 1
+    if sorted(steps) != list(range(len(steps))):
+        missing = sorted(set(range(max(steps, default=-1) + 1)) - set(steps))
+        return [*reasons, f"{STEP_TOPIC}: steps must be 0..T each once; missing {missing[:5]}"]
+    if last != expected.steps:
+        reasons.append(f"{STEP_TOPIC}: the file holds {last} control step(s), result.steps is {expected.steps}")
+    if last > meta.steps:
+        reasons.append(f"{STEP_TOPIC}: {last} control step(s), more than the {meta.steps} the task asks for")
+    s_dim, u_dim = len(meta.state_names), len(meta.action_names)
+    for k in range(len(steps)):
+        r = steps[k]
+        where = f"{STEP_TOPIC} step {k}"
+        if len(r.state) != s_dim:
+            reasons.append(f"{where}: state has {len(r.state)} entries, the robot has {s_dim}")
+        if k < last and (r.action is None or len(r.action) != u_dim):
+            got = None if r.action is None else len(r.action)
+            reasons.append(f"{where}: action must have {u_dim} entries, got {got}")
+        if k == last and r.action is not None:
+            reasons.append(f"{where}: the last step holds no action")
+        if (k == 0) != (r.cost is None):
+            reasons.append(f"{where}: cost must be {'absent at step 0' if k == 0 else 'present'}")
+        if not math.isclose(r.t, k * meta.dt, rel_tol=1e-9, abs_tol=1e-9):
+            reasons.append(f"{where}: t = {r.t!r}, expected {k} * dt = {k * meta.dt!r}")
+        if len(reasons) >= MAX_REASONS:
+            return reasons
+    total = math.fsum(steps[k].cost or 0.0 for k in range(1, len(steps)))
+    scale = math.fsum(abs(steps[k].cost or 0.0) for k in range(1, len(steps)))
+    if abs(total - expected.total_cost) > COST_RTOL * max(1.0, scale):
+        reasons.append(f"{STEP_TOPIC}: the step costs sum to {total!r}, result.total_cost is {expected.total_cost!r}")
+    return reasons
