@@ -64,13 +64,16 @@ def _step_number(payload: bytes) -> str:
     return str(value) if isinstance(value, int) else "?"
 
 
-def check_trial_file(data: bytes, result: TrialResult | None) -> list[str]:
+def check_trial_file(data: bytes, result: TrialResult | None, *, same_summary: bool = True) -> list[str]:
     """Check a trial file's records (see the module docstring).
 
     Args:
         data: The file's bytes.
         result: The result the completion carries (what the engine checks and stores), or ``None`` to check
             the file on its own (its records against its own summary).
+        same_summary: Whether the file's summary must equal ``result`` (at the orchestrator). The learner
+            checks a stored file against the stored result with ``False``: the step count and the cost
+            sum must still agree with it, what it learns from.
 
     Returns:
         The reasons it is refused, each naming the record and the field (at most :data:`MAX_REASONS`);
@@ -87,12 +90,12 @@ def check_trial_file(data: bytes, result: TrialResult | None) -> list[str]:
     if claimed > MAX_UNCOMPRESSED_BYTES:
         return [f"its chunks decompress to {claimed} bytes, more than the {MAX_UNCOMPRESSED_BYTES} a trial file may"]
     try:
-        return _check_records(reader, result)
+        return _check_records(reader, result, same_summary)
     except Exception as e:  # a damaged chunk, a bad index: the file does not decode
         return [f"the file's records do not decode ({type(e).__name__}: {e})"]
 
 
-def _check_records(reader: Any, result: TrialResult | None) -> list[str]:
+def _check_records(reader: Any, result: TrialResult | None, same_summary: bool) -> list[str]:
     reasons: list[str] = []
     meta: TrialMetadata | None = None
     for record in reader.iter_metadata():
@@ -129,11 +132,11 @@ def _check_records(reader: Any, result: TrialResult | None) -> list[str]:
                            f"({STEP_TOPIC}, {SUMMARY_TOPIC})")
     if reasons:
         return reasons
-    return _check_consistency(meta, steps, summaries, result)[:MAX_REASONS]
+    return _check_consistency(meta, steps, summaries, result, same_summary)[:MAX_REASONS]
 
 
 def _check_consistency(meta: TrialMetadata, steps: dict[int, StepRecord], summaries: list[TrialSummaryRecord],
-                       result: TrialResult | None) -> list[str]:
+                       result: TrialResult | None, same_summary: bool) -> list[str]:
     """The steps against the metadata, the summary and the completion's result."""
     reasons: list[str] = []
     if len(summaries) != 1:
@@ -142,7 +145,7 @@ def _check_consistency(meta: TrialMetadata, steps: dict[int, StepRecord], summar
     if (summary.experiment_id, summary.trial_index) != (meta.experiment_id, meta.trial_index):
         reasons.append(f"{SUMMARY_TOPIC}: trial {summary.trial_index} of {summary.experiment_id}, the metadata says "
                        f"trial {meta.trial_index} of {meta.experiment_id}")
-    if result is not None and summary.result != result:
+    if same_summary and result is not None and summary.result != result:
         reasons.append(f"{SUMMARY_TOPIC}.result differs from the completion's result")
     expected = result if result is not None else summary.result
     last = len(steps) - 1

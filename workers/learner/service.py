@@ -4,7 +4,8 @@
 strategy named by the spec's ``algorithm.kind``, gives it the trial records and a
 :class:`~workers.learner.strategies.TrialData` accessor that fetches recorded MCAP files and stored model
 artifacts (a named model the experiment starts from, ``job.base_model``) from the orchestrator on
-demand, and completes the lease with the strategy's proposal. A strategy that
+demand, and completes the lease with the strategy's proposal; a trial the strategy quarantined (a record or file that
+breaks the contract, :mod:`workers.learner.strategies.screening`) is logged as a warning. A strategy that
 raises becomes a failed, retryable completion carrying the reason. Each proposal's predictions and
 diagnostics also go to the experiment's Rerun recording (:mod:`orchestrator.telemetry.learner`; saved
 under ``--data-dir``, live to ``--rerun-url``), best effort; what is drawn is read from the proposal
@@ -114,6 +115,9 @@ def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink], mon
             return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="failed", retryable=False,
                               failure_reason=str(e))
         proposal.diagnostics.setdefault("learn_wall_s", time.perf_counter() - t0)
+        if proposal.diagnostics.get("quarantined_trials"):
+            log.warning("%s iteration %d: %d trial(s) quarantined, learned without them: %s", job.experiment_id,
+                        job.iteration, int(proposal.diagnostics["quarantined_trials"]), proposal.message)
         if monitor is not None:
             log_proposal(monitor, job, proposal, table)
         log.info("%s iteration %d: %d trial(s) proposed in %.2f s%s", job.experiment_id, job.iteration,

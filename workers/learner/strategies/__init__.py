@@ -12,7 +12,8 @@ strategy class and the registry read it from the config type.
 
 Modules: ``base`` (the :class:`Strategy` template and errors), ``registry`` (kind -> strategy),
 ``seeding`` (seeds of every random stream and trial), ``params`` (parameter vectors <-> policy specs),
-``observations`` (a job's usable data), ``dynamics`` (the GP dynamics model from trial files, shared by
+``observations`` (a job's usable data), ``screening`` (the data loader: a bad trial's record or file
+quarantined with a reason), ``dynamics`` (the GP dynamics model from trial files, shared by
 PILCO and GP-MPC), and one module per strategy (``random``, ``bo``, ``pilco``, ``gpmpc``, ``meta``).
 """
 

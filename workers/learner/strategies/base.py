@@ -2,7 +2,8 @@
 
 The learner service leases a :class:`~schemas.messages.LearnJob`, looks the experiment's strategy up
 by ``spec.algorithm.kind`` (:mod:`workers.learner.strategies.registry`) and calls
-:meth:`Strategy.propose`, which returns a :class:`~schemas.messages.Proposal`: the next
+:meth:`Strategy.propose`, which quarantines the bad trials (:mod:`workers.learner.strategies.screening`)
+and returns a :class:`~schemas.messages.Proposal`: the next
 :class:`~schemas.specs.TrialSpec` objects plus diagnostics and predictions.
 
 :meth:`Strategy.propose` is a template method. It does what every strategy must do first (check that
@@ -25,6 +26,7 @@ from typing import Any, ClassVar, Generic, TypeVar
 from schemas.base import Model
 from schemas.errors import GplabError
 from schemas.messages import LearnJob, NamedModelRef, Proposal
+from workers.learner.strategies import screening
 
 #: The ``spec.algorithm`` config a strategy answers (one of ``schemas.specs.AlgorithmConfig``).
 ConfigT = TypeVar("ConfigT", bound=Model)
@@ -112,6 +114,8 @@ class Strategy(abc.ABC, Generic[ConfigT]):
 
     kind: ClassVar[str]
     config_type: type[ConfigT]
+    #: Whether the strategy learns from trial files (then :meth:`propose` screens them too).
+    reads_trial_files: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -132,6 +136,10 @@ class Strategy(abc.ABC, Generic[ConfigT]):
             At most ``job.remaining_trials`` trial specs for ``job.iteration``; with no budget left,
             no trials and ``stop=True``.
 
+        A finished trial whose record or (:attr:`reads_trial_files`) file breaks the contract is quarantined
+        first (:func:`~workers.learner.strategies.screening.screen`): the strategy sees it as failed, the
+        proposal reports it, and the job goes on without it.
+
         Raises:
             StrategyError: ``job.spec.algorithm`` is not of this strategy's kind (or the strategy
                 refuses the job, see :meth:`propose_for`).
@@ -144,7 +152,8 @@ class Strategy(abc.ABC, Generic[ConfigT]):
             )
         if job.remaining_trials <= 0:
             return stop_proposal(job, self.kind)
-        return self.propose_for(job, config, data)
+        screened = screening.screen(job, data if self.reads_trial_files else None)
+        return screened.report(self.propose_for(screened.job, config, data))
 
     @abc.abstractmethod
     def propose_for(self, job: LearnJob, config: ConfigT, data: TrialData | None) -> Proposal:

@@ -1,8 +1,9 @@
 """GP dynamics from trial files: the data set, the fit and its diagnostics (shared by PILCO and GP-MPC).
 
 Where it sits: step 5 of the loop. A model-based strategy fetches every usable trial's MCAP file through
-:class:`~workers.learner.strategies.base.TrialData` (parsed trajectories are cached per process by
-``(experiment_id, index)``, so each file crosses the bus once), builds the training set
+:class:`~workers.learner.strategies.base.TrialData` (checked and parsed by the learner's one data loader,
+:mod:`~workers.learner.strategies.screening`, cached per process by ``(experiment_id, index)``, so each file
+crosses the bus once), builds the training set
 ``[phi(x_t), u_t] -> x_{t+1} - x_t`` and fits one SE-ARD GP per state dimension
 (:func:`workers.algorithms.gp.dynamics.train_dynamics`, a FITC sparse GP past ``sparse_threshold``
 points); the fit's hyperparameters and per-output marginal likelihoods go into the proposal's
@@ -25,35 +26,31 @@ from schemas.robots import RobotCard
 from workers.algorithms.gp.dynamics import GPDynamics, GPTrainConfig, build_training_data, train_dynamics
 from workers.algorithms.gp.moment_matching import se_kernel
 from workers.algorithms.gp.online import one_step_nlpd, prequential_nlpd
-from workers.cache import ArtifactCache
+from workers.learner.strategies import screening
 from workers.learner.strategies.base import StrategyError, TrialData
 from workers.learner.strategies.seeding import stream_seed
 from workers.model_artifacts import model_from_bytes
-from workers.recording import read_trial_mcap
 
 DTYPE = torch.float64
 Tensor = torch.Tensor
 
-_CACHE_SIZE = 4096
-_TRAJECTORIES: ArtifactCache[tuple[str, int], tuple[np.ndarray, np.ndarray]] = ArtifactCache(_CACHE_SIZE)
-
-
 def clear_trajectory_cache() -> None:
     """Forget every parsed trajectory (tests)."""
-    _TRAJECTORIES.clear()
+    screening.clear_cache()
 
 
-def trajectory(experiment_id: str, index: int, data: TrialData) -> tuple[np.ndarray, np.ndarray]:
-    """``(states (T+1, S), actions (T, U))`` of a trial, fetched and parsed at most once per process."""
-    def parse() -> tuple[np.ndarray, np.ndarray]:
-        parsed = read_trial_mcap(data.mcap(index)).trajectory
-        states = np.asarray(parsed.states, dtype=np.float64)
-        actions = np.asarray(parsed.actions, dtype=np.float64)
-        return states[: actions.shape[0] + 1], actions
+def trajectory(experiment_id: str, trial: TrialRecord, data: TrialData) -> tuple[np.ndarray, np.ndarray]:
+    """``(states (T+1, S), actions (T, U))`` of a trial, fetched, checked and parsed at most once per process
+    (:func:`~workers.learner.strategies.screening.load`).
 
-    return _TRAJECTORIES.get((experiment_id, index), parse)
-
-
+    Raises:
+        StrategyError: the trial's file is quarantined (:func:`~workers.learner.strategies.screening.screen`
+            takes such a trial out of the job first).
+    """
+    loaded = screening.load(experiment_id, trial, data)
+    if isinstance(loaded, str):
+        raise StrategyError(f"trial {trial.index} of {experiment_id} is quarantined: {loaded}")
+    return loaded
 
 
 def log_marginal_likelihood(inputs: Tensor, targets: Tensor, log_hyp: Tensor) -> Tensor:
@@ -99,7 +96,7 @@ def trajectories(job: LearnJob, trials: Sequence[TrialRecord], data: TrialData) 
     """States ``(T+1, S)`` and actions ``(T, U)`` of each of ``trials`` that holds at least one control step."""
     xs, us = [], []
     for t in trials:
-        states, actions = trajectory(job.experiment_id, t.index, data)
+        states, actions = trajectory(job.experiment_id, t, data)
         if actions.shape[0] >= 1:
             xs.append(torch.as_tensor(states, dtype=DTYPE))
             us.append(torch.as_tensor(actions, dtype=DTYPE))
@@ -194,7 +191,7 @@ def heldout_nlpd(job: LearnJob, robot: RobotCard, usable: Sequence[TrialRecord],
     spec = newest.spec.policy
     if not isinstance(spec, GPMPCPolicySpec) or spec.latent is not None:
         return {}
-    states, actions = trajectory(job.experiment_id, newest.index, data)
+    states, actions = trajectory(job.experiment_id, newest, data)
     if actions.shape[0] < 1:
         return {}
     x, y = build_training_data(torch.as_tensor(states, dtype=DTYPE), torch.as_tensor(actions, dtype=DTYPE),

@@ -52,6 +52,7 @@ class GPMPCStrategy(Strategy[GPMPCConfig]):
     """GP-MPC: random trials first, then after every trial a refitted GP shipped to a planning controller."""
 
     config_type = GPMPCConfig
+    reads_trial_files = True
 
     def propose_for(self, job: LearnJob, config: GPMPCConfig, data: TrialData | None) -> Proposal:
         """Random-action trials first, then one GP-MPC trial per learn job.

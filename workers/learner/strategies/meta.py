@@ -104,6 +104,7 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
     """Meta-RL with a latent-variable GP (or the independent/aggregated baselines) planning with GP-MPC."""
 
     config_type = MetaGPMPCConfig
+    reads_trial_files = True
 
     def propose_for(self, job: LearnJob, config: MetaGPMPCConfig, data: TrialData | None) -> Proposal:
         """One trial per unsolved configuration (random ones first where there is no data and no meta model).

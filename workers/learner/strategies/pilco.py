@@ -88,6 +88,7 @@ class PilcoStrategy(Strategy[PilcoConfig]):
     """PILCO: GP dynamics, moment-matched long-term prediction and gradient-based policy search."""
 
     config_type = PilcoConfig
+    reads_trial_files = True
 
     def propose_for(self, job: LearnJob, config: PilcoConfig, data: TrialData | None) -> Proposal:
         """Random trials first, then one optimised policy per learn job.

@@ -1,0 +1,91 @@
+"""Real trial files for the tests: written by the real recorder from real or synthetic trajectories, and poisoned.
+
+:func:`rollout_file` runs a real cart-pole rollout and records it; :func:`sized_file` records a synthetic
+trajectory of at least some bytes whose result agrees with its records (what the orchestrator's check asks);
+:func:`poisoned` writes a trajectory's file with the real :class:`~workers.recording.TrialRecorder` but with
+one field of one ``/trial/step`` record replaced by raw JSON text (``Infinity``, ``1e308``): what a hostile
+or broken worker could send, and what a store written before the check may hold.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+
+import numpy as np
+
+from schemas.messages import RolloutJob, TrialResult
+from schemas.records import TrialSummaryRecord
+from schemas.robots import CartPoleConfig
+from schemas.specs import RandomPolicySpec, TaskConfig, TrialSpec
+from workers.recording import Trajectory, TrialRecorder, metadata_for_job, step_records, write_trial_mcap
+from workers.sim.rollout import run_rollout
+
+
+def rollout_job(experiment_id: str = "exp-poison", index: int = 0, seed: int = 0, duration_s: float = 2.0,
+                trial: TrialSpec | None = None) -> RolloutJob:
+    return RolloutJob(experiment_id=experiment_id, trial_index=index, robot=CartPoleConfig(),
+                      task=TaskConfig(name="swingup", duration_s=duration_s),
+                      trial=trial or TrialSpec(policy=RandomPolicySpec(), seed=seed))
+
+
+def rollout_file(experiment_id: str = "exp-poison", index: int = 0, seed: int = 0,
+                 trial: TrialSpec | None = None) -> tuple[RolloutJob, Trajectory, bytes]:
+    """A real cart-pole rollout, its trajectory and its trial file."""
+    job = rollout_job(experiment_id, index, seed, trial=trial)
+    traj = run_rollout(job)
+    return job, traj, write_trial_mcap(job, traj)
+
+
+def sized_file(min_bytes: int = 0, experiment_id: str = "exp-sized", seed: int = 0) -> tuple[TrialResult, bytes]:
+    """A synthetic cart-pole trial file of at least ``min_bytes`` bytes and the result its records sum to."""
+    rng = np.random.default_rng(seed)
+    steps, dt = 8, 0.01
+    while True:
+        costs = rng.random(steps)
+        result = TrialResult(total_cost=float(np.sum(costs)), success=False, steps=steps, interaction_s=steps * dt)
+        traj = Trajectory(states=rng.standard_normal((steps + 1, 4)), actions=rng.standard_normal((steps, 1)),
+                          costs=costs, times=np.arange(steps + 1) * dt, result=result, dt=dt)
+        job = RolloutJob(experiment_id=experiment_id, trial_index=0, robot=CartPoleConfig(dt=dt),
+                         task=TaskConfig(name="balance", duration_s=steps * dt),
+                         trial=TrialSpec(policy=RandomPolicySpec(), seed=seed))
+        data = write_trial_mcap(job, traj)
+        if len(data) >= min_bytes:
+            return result, data
+        steps = max(steps + 1, int(steps * 1.1 * min_bytes / len(data)))
+
+
+def b64(data: bytes) -> str:
+    return base64.b64encode(data).decode()
+
+
+def poisoned(job: RolloutJob, traj: Trajectory, step: int | set[int], field: str, raw: str,
+             entry: int | None = None) -> bytes:
+    """The trial file of ``traj`` with ``field`` (``entry`` of it, for a list) of step ``step`` set to ``raw`` JSON.
+
+    Args:
+        job: The rollout job (for the metadata).
+        traj: The trajectory (its result goes into the summary unchanged).
+        step: The step record to poison (or a set of them).
+        field: ``cost``, ``state``, ``action``, ``t``.
+        raw: The JSON text that replaces the value (``Infinity``, ``1e308``, ``-1e400``).
+        entry: For ``state`` and ``action``: which entry.
+    """
+    buffer = io.BytesIO()
+    recorder = TrialRecorder(buffer, metadata_for_job(job))
+    for record in step_records(traj):
+        payload = record.model_dump_json()
+        if record.step in (step if isinstance(step, set) else {step}):
+            body = json.loads(payload)
+            if entry is None:
+                body[field] = "@POISON@"
+            else:
+                body[field][entry] = "@POISON@"
+            payload = json.dumps(body).replace('"@POISON@"', raw)
+        recorder._add(recorder._step_channel, record.t, payload)  # the recorder's own write, of the raw text
+    assert traj.result is not None
+    recorder.add_summary(TrialSummaryRecord(experiment_id=job.experiment_id, trial_index=job.trial_index,
+                                            result=traj.result), traj.steps * traj.dt)
+    recorder.finish()
+    return buffer.getvalue()
