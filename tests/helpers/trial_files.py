@@ -1,7 +1,8 @@
 """Real trial files for the tests: written by the real recorder from real or synthetic trajectories, and poisoned.
 
 :func:`rollout_file` runs a real cart-pole rollout and records it; :func:`sized_file` records a synthetic
-trajectory of at least some bytes whose result agrees with its records (what the orchestrator's check asks);
+trajectory of at least some bytes whose result agrees with its records (what the orchestrator's check asks),
+:func:`file_for` one that agrees with a given result;
 :func:`poisoned` writes a trajectory's file with the real :class:`~workers.recording.TrialRecorder` but with
 one field of one ``/trial/step`` record replaced by raw JSON text (``Infinity``, ``1e308``): what a hostile
 or broken worker could send, and what a store written before the check may hold.
@@ -54,6 +55,22 @@ def sized_file(min_bytes: int = 0, experiment_id: str = "exp-sized", seed: int =
         if len(data) >= min_bytes:
             return result, data
         steps = max(steps + 1, int(steps * 1.1 * min_bytes / len(data)))
+
+
+def file_for(result: TrialResult, seed: int = 0, experiment_id: str = "exp-any") -> bytes:
+    """A synthetic cart-pole trial file whose records agree with ``result`` (its steps, its total cost spread
+    evenly over them); ``seed`` draws the states, so two seeds give two different files."""
+    if result.steps == 0 and result.total_cost != 0:
+        raise ValueError("a trial of no steps costs nothing")
+    rng = np.random.default_rng(seed)
+    n, dt = result.steps, 0.1
+    costs = np.full(n, result.total_cost / n) if n else np.zeros(0)
+    traj = Trajectory(states=rng.standard_normal((n + 1, 4)), actions=rng.standard_normal((n, 1)), costs=costs,
+                      times=np.arange(n + 1) * dt, result=result, dt=dt)
+    job = RolloutJob(experiment_id=experiment_id, trial_index=0, robot=CartPoleConfig(dt=dt),
+                     task=TaskConfig(name="balance", duration_s=max(n, 1) * dt),
+                     trial=TrialSpec(policy=RandomPolicySpec(), seed=seed))
+    return write_trial_mcap(job, traj)
 
 
 def b64(data: bytes) -> str:

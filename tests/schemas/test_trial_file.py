@@ -52,7 +52,7 @@ def test_costs_beyond_the_cap_are_refused_naming_the_field():
     TrialResult(total_cost=MAX_TRIAL_COST, success=False, steps=1, interaction_s=0.1)
     with pytest.raises(ValidationError, match="cost"):
         StepRecord(step=1, t=0.1, state=[0.0], cost=MAX_STEP_COST * 10)
-    with pytest.raises(ValidationError, match="state.1"):
+    with pytest.raises(ValidationError, match=r"state\.1"):
         StepRecord(step=1, t=0.1, state=[0.0, 1e10])
 
 

@@ -41,6 +41,7 @@ from schemas.messages import (
 from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.helpers.ports import free_port
 from tests.helpers.specs import make_spec
+from tests.helpers.trial_files import file_for
 
 LAB = keys.DEFAULT_LAB
 USERS = {"orchestrator": "o-secret", "w1": "w1-secret", "w2": "w2-secret", "l1": "l1-secret",
@@ -141,7 +142,7 @@ def test_only_the_identity_that_took_a_lease_renews_and_completes_it(lab: tuple[
     # w2 knows w1's lease id and worker id, and forges a result with a trial file
     renew = RenewRequest(lease_id=lease.lease_id, worker_id=SIM.worker_id)
     forged = Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done", result=DONE,
-                        mcap_b64=base64.b64encode(b"forged").decode())
+                        mcap_b64=base64.b64encode(file_for(DONE, seed=1)).decode())
     if with_acl:  # w1's keys are not w2's to query: no answer, at once
         assert unanswered(w2, keys.orch_as(LAB, "complete", "w1"), encode(forged)) < 2.0
         assert unanswered(w2, keys.orch_as(LAB, "renew", "w1"), encode(renew)) < 2.0
@@ -156,7 +157,7 @@ def test_only_the_identity_that_took_a_lease_renews_and_completes_it(lab: tuple[
 
     # the holder renews and completes as ever, once
     assert w1.call(RENEW, renew).ttl_s > 0
-    real = forged.model_copy(update={"mcap_b64": base64.b64encode(b"real").decode()})
+    real = forged.model_copy(update={"mcap_b64": base64.b64encode(file_for(DONE, seed=2)).decode()})
     ack = w1.call(COMPLETE, real)
     assert ack.accepted and not ack.duplicate
     assert w1.call(COMPLETE, real).duplicate
@@ -164,7 +165,7 @@ def test_only_the_identity_that_took_a_lease_renews_and_completes_it(lab: tuple[
         w2.call(COMPLETE, forged)  # not even as a duplicate
     (st,) = alice.call(STATUS, StatusRequest(experiment_id=exp)).experiments
     assert (st.trials_done, st.state) == (1, "done")
-    assert alice.call(TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=0)) == b"real"
+    assert alice.call(TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=0)) == file_for(DONE, seed=2)
 
 
 @pytest.mark.integration

@@ -14,6 +14,7 @@ from orchestrator.server.daemon import Orchestrator
 from schemas.messages import Completion, LeaseRequest
 from tests.helpers.engine import SIM, Clock, open_engine, propose, result, tx
 from tests.helpers.specs import make_spec
+from tests.helpers.trial_files import file_for
 
 
 def lab_with_two_trials(tmp: Path) -> tuple[str, list[Path]]:
@@ -23,7 +24,7 @@ def lab_with_two_trials(tmp: Path) -> tuple[str, list[Path]]:
     for k in range(2):
         lease = tx(e, e.lease, LeaseRequest(worker=SIM))
         tx(e, e.complete, Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done",
-                                     result=result(), mcap_b64=base64.b64encode(b"mcap %d" % k * 50).decode()))
+                                     result=result(), mcap_b64=base64.b64encode(file_for(result(), seed=k)).decode()))
     e.store.close()
     return exp, sorted((tmp / "experiments" / exp / "trials").glob("*.mcap"))
 

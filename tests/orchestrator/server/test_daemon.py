@@ -30,6 +30,7 @@ from schemas.messages import (
 )
 from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.helpers.specs import make_spec
+from tests.helpers.trial_files import file_for
 
 SIM = WorkerDescriptor(worker_id="sim-1", role="sim", robot="cartpole")
 LEARN = WorkerDescriptor(worker_id="learn-1", role="learner")
@@ -65,12 +66,13 @@ def test_the_loop_through_every_endpoint(daemon: tuple[Orchestrator, Client]) ->
     assert c.call(RENEW, RenewRequest(lease_id=rollout.lease_id, worker_id=SIM.worker_id)).ttl_s > 0
     (busy,) = [w for w in c.call(WORKERS, WorkersRequest()).workers if w.descriptor.worker_id == SIM.worker_id]
     assert busy.busy and busy.leases == 1 and not busy.alive  # no liveliness token in this test
-    done = Completion(lease_id=rollout.lease_id, worker_id=SIM.worker_id, outcome="done",
-                      result=TrialResult(total_cost=1.5, success=False, steps=10, interaction_s=1.0),
-                      mcap_b64=base64.b64encode(b"mcap!").decode())
+    result = TrialResult(total_cost=1.5, success=False, steps=10, interaction_s=1.0)
+    mcap = file_for(result)  # a real trial file: the orchestrator checks its records before it stores it
+    done = Completion(lease_id=rollout.lease_id, worker_id=SIM.worker_id, outcome="done", result=result,
+                      mcap_b64=base64.b64encode(mcap).decode())
     assert c.call(COMPLETE, done).accepted
     assert c.call(COMPLETE, done).duplicate  # exactly once
-    assert c.call(TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=0)) == b"mcap!"  # raw bytes pass through
+    assert c.call(TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=0)) == mcap  # raw bytes pass through
     trials = c.call(TRIALS, TrialsRequest(experiment_id=exp))
     assert [t.state for t in trials.trials] == ["done"] and [p.iteration for p in trials.proposals] == [0]
     assert c.call(STATUS, StatusRequest()).experiments[0].state == "done"  # budget of one trial spent
@@ -108,7 +110,7 @@ def test_trial_files_are_received_ahead_and_refused_ones_leave_nothing(daemon: t
     result = TrialResult(total_cost=1.0, success=False, steps=10, interaction_s=1.0)
     first = c.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease
     assert first is not None
-    data = b"a trial file" * 100
+    data = file_for(result, seed=1)
     done = Completion(lease_id=first.lease_id, worker_id=SIM.worker_id, outcome="done", result=result,
                       mcap_b64=base64.b64encode(data).decode())
     assert c.call(COMPLETE, done).accepted and c.call(COMPLETE, done).duplicate  # the duplicate's copy is dropped
@@ -122,7 +124,8 @@ def test_trial_files_are_received_ahead_and_refused_ones_leave_nothing(daemon: t
         with pytest.raises(error):
             c.call(COMPLETE, bad)
     assert sorted(incoming.iterdir()) == []
-    ok = done.model_copy(update={"lease_id": second.lease_id, "mcap_b64": base64.b64encode(b"second").decode()})
+    second_file = file_for(result, seed=2)
+    ok = done.model_copy(update={"lease_id": second.lease_id, "mcap_b64": base64.b64encode(second_file).decode()})
     assert c.call(COMPLETE, ok).accepted
-    assert c.call(TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=second.job.trial_index)) == b"second"  # type: ignore[union-attr]
+    assert c.call(TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=second.job.trial_index)) == second_file  # type: ignore[union-attr]
     assert sorted(incoming.iterdir()) == []

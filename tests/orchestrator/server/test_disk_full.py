@@ -26,15 +26,17 @@ from schemas.messages import (
     Proposal,
     StatusRequest,
     SubmitRequest,
-    TrialResult,
     TrialsRequest,
 )
 from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.helpers.engine import LEARN, SIM, SIM2
 from tests.helpers.specs import make_spec
+from tests.helpers.trial_files import sized_file
 from workers.runtime import JobContext, LeaseLoop
 
 pytestmark = pytest.mark.integration
+#: A real trial file of 600 kB (the orchestrator checks a file's records before it stores it) and its result.
+BIG_RESULT, BIG_FILE = sized_file(600_000)
 
 
 @pytest.fixture
@@ -59,8 +61,8 @@ def fill(mnt: Path, leave: int) -> Path:
 
 
 def test_a_full_disk_pauses_the_lab_and_it_resumes_by_itself(small_disk: Path, endpoint: str) -> None:
-    data = small_disk / "data"
-    orch = Orchestrator(data, listen=[endpoint], monitor=False).start()
+    data = small_disk / "data"  # the lease outlives the wait for space: this test does not renew it
+    orch = Orchestrator(data, listen=[endpoint], monitor=False, lease_ttl_s=30.0).start()
     c = Client.connect(endpoint, timeout=10.0)
     try:
         wait_ready(c.session, c.lab)
@@ -73,9 +75,8 @@ def test_a_full_disk_pauses_the_lab_and_it_resumes_by_itself(small_disk: Path, e
         lease = c.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease
         assert lease is not None
         filler = fill(small_disk, leave=200_000)  # room for SQLite's pages, not for a 600 kB trial file
-        done = Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done",
-                          result=TrialResult(total_cost=1.0, success=False, steps=10, interaction_s=1.0),
-                          mcap_b64=base64.b64encode(os.urandom(600_000)).decode())
+        done = Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done", result=BIG_RESULT,
+                          mcap_b64=base64.b64encode(BIG_FILE).decode())
         with pytest.raises(StorageFullError) as info:
             c.call(COMPLETE, done)
         assert info.value.retryable
@@ -91,7 +92,7 @@ def test_a_full_disk_pauses_the_lab_and_it_resumes_by_itself(small_disk: Path, e
         assert c.call(COMPLETE, done).accepted  # the worker's retry of the same lease now lands
         st = c.call(STATUS, StatusRequest(experiment_id=exp)).experiments[0]
         assert st.trials_done == 1
-        assert (data / "experiments" / exp / "trials" / "00000.mcap").stat().st_size == 600_000
+        assert (data / "experiments" / exp / "trials" / "00000.mcap").stat().st_size == len(BIG_FILE)
         assert c.call(LEASE, LeaseRequest(worker=SIM2, wait_s=0)).lease is not None  # leasing resumed
     finally:
         c.close()
@@ -148,9 +149,8 @@ def test_a_finished_result_outlives_a_full_disk_longer_than_the_lease(small_disk
 
         def finish_on_a_full_disk(lease: Lease, ctx: JobContext) -> Completion:
             fillers.append(fill(small_disk, leave=leave))  # the disk fills while the trial runs
-            return Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done",
-                              result=TrialResult(total_cost=1.0, success=False, steps=10, interaction_s=1.0),
-                              mcap_b64=base64.b64encode(os.urandom(600_000)).decode())
+            return Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done", result=BIG_RESULT,
+                              mcap_b64=base64.b64encode(BIG_FILE).decode())
 
         loop = LeaseLoop(SIM, finish_on_a_full_disk, w, wait_s=0.5, max_jobs=1)
         worker = threading.Thread(target=loop.run, daemon=True)
@@ -170,7 +170,7 @@ def test_a_finished_result_outlives_a_full_disk_longer_than_the_lease(small_disk
         assert trial.state == "done" and trial.attempts == 1 and trial.failure_reason is None
         st = c.call(STATUS, StatusRequest(experiment_id=exp)).experiments[0]
         assert st.trials_done == 1 and st.trials_failed == 0 and st.state != "failed"
-        assert (data / "experiments" / exp / "trials" / "00000.mcap").stat().st_size == 600_000
+        assert (data / "experiments" / exp / "trials" / "00000.mcap").stat().st_size == len(BIG_FILE)
     finally:
         if loop is not None:
             loop.close()

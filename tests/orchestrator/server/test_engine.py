@@ -12,6 +12,7 @@ from schemas.messages import Completion, LeaseRequest, Proposal, RenewRequest, W
 from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.helpers.engine import LEARN, SIM, SIM2, Clock, open_engine, propose, result, tx
 from tests.helpers.specs import make_spec
+from tests.helpers.trial_files import file_for
 
 
 def test_full_cycle_until_budget(tmp_path: Path) -> None:
@@ -23,7 +24,7 @@ def test_full_cycle_until_budget(tmp_path: Path) -> None:
         lease = tx(e, e.lease, LeaseRequest(worker=SIM))
         assert lease is not None and lease.job.kind == "rollout" and lease.job.trial_index == k
         c = Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done", result=result(5.0 - k),
-                       mcap_b64=base64.b64encode(b"mcap!").decode())
+                       mcap_b64=base64.b64encode(file_for(result(5.0 - k), seed=k)).decode())
         tx(e, e.complete, c)
     learn = tx(e, e.lease, LeaseRequest(worker=LEARN))
     too_many = Proposal(iteration=learn.job.iteration, trials=[TrialSpec(policy=RandomPolicySpec(), seed=k)
@@ -42,7 +43,7 @@ def test_full_cycle_until_budget(tmp_path: Path) -> None:
     st = e.status(exp)[0]
     assert st.state == "done" and st.trials_done == 4 and st.best_cost == 0.5 and st.best_trial == 3
     assert "budget" in (st.reason or "")
-    assert e.trial_data(exp, 0) == b"mcap!"
+    assert e.trial_data(exp, 0) == file_for(result(5.0), seed=0)
     # duplicate completion is idempotent, never double-counted
     assert tx(e, e.complete, c).duplicate
     assert e.status(exp)[0].trials_done == 4

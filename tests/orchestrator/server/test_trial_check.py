@@ -75,7 +75,7 @@ def test_a_poisoned_trial_file_is_refused_naming_record_and_field(daemon: tuple[
         assert sorted((orch.data_dir / "incoming").iterdir()) == []
         assert not orch.engine.artifacts.trial_path(exp, lease.job.trial_index).exists()
     other = traj.result.model_copy(update={"total_cost": traj.result.total_cost + 1.0})
-    with pytest.raises(SpecError, match="the step costs sum to|differs from the completion's result"):
+    with pytest.raises(SpecError, match=r"the step costs sum to|differs from the completion's result"):
         c.call(COMPLETE, done.model_copy(update={"result": other}))  # the file disagrees with the result
     (trial,) = c.call(TRIALS, TrialsRequest(experiment_id=exp)).trials
     assert trial.state == "running" and trial.result is None  # nothing of the refused completions was kept

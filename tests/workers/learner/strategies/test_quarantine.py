@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from schemas.messages import Completion, Lease, LearnJob, RolloutJob, TrialRecord, TrialResult
+from schemas.messages import Completion, LearnJob, Lease, RolloutJob, TrialRecord, TrialResult
 from schemas.specs import ExperimentSpec
 from tests.helpers.pilco_loop import Loop
 from tests.helpers.trial_files import poisoned
