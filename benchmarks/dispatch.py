@@ -76,10 +76,11 @@ def fsync_latency(directory: Path, n: int = 300) -> dict[str, float]:
     return {"p50": round(times[n // 2], 3), "p99": round(times[int(n * 0.99)], 3), "max": round(times[-1], 3)}
 
 
-def trial_file(size: int) -> str | None:
-    """A real trial MCAP file (``workers.recording``) of about ``size`` bytes, base64; ``None`` for 0."""
+def trial_file(size: int) -> tuple[str | None, TrialResult]:
+    """A real trial MCAP file (``workers.recording``) of about ``size`` bytes, base64 (``None`` for 0), and the
+    result its records agree with."""
     if size <= 0:
-        return None
+        return None, TrialResult(total_cost=1.0, success=False, steps=1, interaction_s=0.1)
     import numpy as np
 
     from schemas.messages import RolloutJob
@@ -90,28 +91,30 @@ def trial_file(size: int) -> str | None:
     rng = np.random.default_rng(0)
     steps = 8
     while True:
+        costs = rng.random(steps)  # the result agrees with the records: the orchestrator checks the file
         traj = Trajectory(states=rng.standard_normal((steps + 1, 4)), actions=rng.standard_normal((steps, 1)),
-                          costs=rng.random(steps), times=np.arange(steps + 1) * 0.1,
-                          result=TrialResult(total_cost=1.0, success=False, steps=steps, interaction_s=0.1 * steps),
+                          costs=costs, times=np.arange(steps + 1) * 0.1,
+                          result=TrialResult(total_cost=float(np.sum(costs)), success=False, steps=steps,
+                                             interaction_s=0.1 * steps),
                           dt=0.1)
         job = RolloutJob(experiment_id="dispatch", trial_index=0, robot=CartPoleConfig(),
                          task=TaskConfig(name="balance", duration_s=0.1 * steps),
                          trial=TrialSpec(policy=RandomPolicySpec(), seed=0))
         data = write_trial_mcap(job, traj)
         if len(data) >= size:
-            return base64.b64encode(data).decode()
+            assert traj.result is not None
+            return base64.b64encode(data).decode(), traj.result
         steps = max(steps + 1, int(steps * size / len(data)))
 
 
 def trivial_worker(endpoint: str, worker_id: str, role: str, out: Path, idle_exit_s: float,
                    mcap_bytes: int) -> None:
     """Lease, complete at once (with the trial file), record (lease received, completion acknowledged) times."""
-    mcap = trial_file(mcap_bytes) if role == "sim" else None
+    mcap, result = trial_file(mcap_bytes if role == "sim" else 0)
     s = open_client(endpoint)
     token = s.liveliness().declare_token(keys.alive(LAB, worker_id))
     desc = WorkerDescriptor(worker_id=worker_id, role=role, robot="cartpole" if role == "sim" else None)
     times: list[tuple[float, float]] = []
-    result = TrialResult(total_cost=1.0, success=False, steps=1, interaction_s=0.1)
     last_work = time.monotonic()
     nxt = None
     while time.monotonic() - last_work < idle_exit_s:

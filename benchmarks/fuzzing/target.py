@@ -42,7 +42,30 @@ LEASE_TIMEOUT_S = 70.0
 
 FUZZ_SIM = WorkerDescriptor(worker_id="fuzz-sim", role="sim", robot="cartpole", host="fuzz", pid=1)
 FUZZ_LEARNER = WorkerDescriptor(worker_id="fuzz-learner", role="learner", host="fuzz", pid=2)
-MCAP = b"fuzz: not a real MCAP file, the orchestrator keeps it as it is"
+
+
+def _trial_file(total_cost: float, steps: int) -> bytes:
+    """A real trial file whose records agree with a result of ``total_cost`` over ``steps`` (the orchestrator
+    checks a completion's file against its result before it stores it)."""
+    import numpy as np
+
+    from schemas.messages import RolloutJob
+    from schemas.robots import CartPoleConfig
+    from schemas.specs import TaskConfig
+    from workers.recording import Trajectory, write_trial_mcap
+
+    rng = np.random.default_rng(0)
+    result = TrialResult(total_cost=total_cost, success=False, steps=steps, interaction_s=0.1 * steps)
+    traj = Trajectory(states=rng.standard_normal((steps + 1, 4)), actions=rng.standard_normal((steps, 1)),
+                      costs=np.full(steps, total_cost / steps), times=np.arange(steps + 1) * 0.1, result=result,
+                      dt=0.1)
+    job = RolloutJob(experiment_id="fuzz", trial_index=0, robot=CartPoleConfig(), trial=TrialSpec(
+        policy=RandomPolicySpec(), seed=0), task=TaskConfig(name="balance", duration_s=0.1 * steps))
+    return write_trial_mcap(job, traj)
+
+
+#: The home trial's file (a result of 1.0 over 5 steps) and the example completion's (12.5 over 10 steps).
+HOME_MCAP, MCAP = _trial_file(1.0, 5), _trial_file(12.5, 10)
 MODEL = b"fuzz: not a real safetensors file, the orchestrator keeps it as it is"
 
 
@@ -144,7 +167,7 @@ class Target:
             raise RuntimeError(f"no rollout of the home experiment was queued (got {rollout})")
         self._call(COMPLETE, Completion(lease_id=rollout.lease_id, worker_id=FUZZ_SIM.worker_id, outcome="done",
                                         result=TrialResult(total_cost=1.0, success=False, steps=5, interaction_s=0.5),
-                                        mcap_b64=_b64(MCAP)))
+                                        mcap_b64=_b64(HOME_MCAP)))
         self.home_trial = rollout.job.trial_index
         return self
 
