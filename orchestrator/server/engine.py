@@ -26,7 +26,7 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from orchestrator.server import codec, course, scheduler, startup, trial_check
+from orchestrator.server import codec, course, scheduler, startup
 from orchestrator.server.artifacts import ArtifactStore, Incoming, disk_full
 from orchestrator.server.index import Census, Index, capability
 from orchestrator.server.ledger import Ledger
@@ -301,7 +301,6 @@ class Engine:
             size, digest = incoming.size, incoming.sha256
         elif c.mcap_b64 is not None:
             data = codec.decode_b64(c.mcap_b64, "mcap_b64")
-            trial_check.require_valid(data, c)  # the receiver checked the files it took; this one it could not
             path = self._write(lambda: self.artifacts.write_trial(job.experiment_id, idx, data))
             size, digest = len(data), hashlib.sha256(data).hexdigest()
         course.rollout_done(self.ledger, job, c.result, c.worker_id, path, size, digest)

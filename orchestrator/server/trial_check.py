@@ -2,9 +2,11 @@
 
 Where it sits: in the file receiver (:mod:`orchestrator.server.receiver`), on its own thread, between a
 completion's decoding and the write of its trial file under ``incoming/``: a file that fails is refused
-there with the reasons and nothing is written; the engine never sees it. The engine calls it too, for the
-one path where it writes a file itself (the receiver could not take the file: a full disk), so no file is
-stored unchecked. The check is the contract's (:func:`schemas.trial_file.check_trial_file`: every step record
+there with the reasons and nothing is written; the engine never sees it. The engine writes a file itself
+only when the receiver checked it and could not write it (a full disk); every other completion the receiver
+passes on as it came (it does not decode, bad base64, over the size bound) the engine refuses. So no file is
+stored unchecked, and the check (tens of microseconds per step record, mostly the MCAP reader) never runs on
+the engine thread. The check is the contract's (:func:`schemas.trial_file.check_trial_file`: every step record
 decodes, every number finite and within :mod:`schemas.magnitudes`, the records agree with the completion's
 result); this module only says which completions carry a file to check and how a refusal reads. Pure: no
 I/O, no bus, no store.
@@ -12,7 +14,6 @@ I/O, no bus, no store.
 
 from __future__ import annotations
 
-from schemas.errors import SpecError
 from schemas.messages import Completion
 from schemas.trial_file import check_trial_file as check_records
 
@@ -38,10 +39,3 @@ def check_trial_file(data: bytes, completion: Completion) -> list[str]:
 def refusal(reasons: list[str]) -> str:
     """The message of a refused trial file: what was refused, that nothing was stored, and why."""
     return "mcap_b64: the trial file is refused, nothing was stored: " + "; ".join(reasons)
-
-
-def require_valid(data: bytes, completion: Completion) -> None:
-    """Raise :class:`SpecError` (:func:`refusal`) unless ``data`` passes :func:`check_trial_file`."""
-    reasons = check_trial_file(data, completion)
-    if reasons:
-        raise SpecError(refusal(reasons))

@@ -39,15 +39,21 @@ def rollout_file(experiment_id: str = "exp-poison", index: int = 0, seed: int = 
     return job, traj, write_trial_mcap(job, traj)
 
 
-def sized_file(min_bytes: int = 0, experiment_id: str = "exp-sized", seed: int = 0) -> tuple[TrialResult, bytes]:
-    """A synthetic cart-pole trial file of at least ``min_bytes`` bytes and the result its records sum to."""
+def sized_file(min_bytes: int = 0, experiment_id: str = "exp-sized", seed: int = 0,
+               info_values: int = 32) -> tuple[TrialResult, bytes]:
+    """A synthetic cart-pole trial file of at least ``min_bytes`` bytes and the result its records sum to.
+
+    Each step carries ``info_values`` random values a controller could report, so a big file has few records
+    (checking and reading a file costs mostly per record)."""
     rng = np.random.default_rng(seed)
     steps, dt = 8, 0.01
     while True:
         costs = rng.random(steps)
         result = TrialResult(total_cost=float(np.sum(costs)), success=False, steps=steps, interaction_s=steps * dt)
+        info = [{f"v{j}": float(v) for j, v in enumerate(rng.standard_normal(info_values))} for _ in range(steps)]
         traj = Trajectory(states=rng.standard_normal((steps + 1, 4)), actions=rng.standard_normal((steps, 1)),
-                          costs=costs, times=np.arange(steps + 1) * dt, result=result, dt=dt)
+                          costs=costs, times=np.arange(steps + 1) * dt, result=result, dt=dt,
+                          step_info=info if info_values else None)
         job = RolloutJob(experiment_id=experiment_id, trial_index=0, robot=CartPoleConfig(dt=dt),
                          task=TaskConfig(name="balance", duration_s=steps * dt),
                          trial=TrialSpec(policy=RandomPolicySpec(), seed=seed))
