@@ -60,11 +60,11 @@ def record_problem(trial: TrialRecord) -> str | None:
     """
     try:
         if trial.result is not None:
-            TrialResult.model_validate(trial.result.model_dump())
+            TrialResult.model_validate_json(trial.result.model_dump_json())  # as the wire would read it
     except ValidationError as e:
         return _first_error("result", e)
     try:
-        TrialSpec.model_validate(trial.spec.model_dump())
+        TrialSpec.model_validate_json(trial.spec.model_dump_json())
     except ValidationError as e:
         return _first_error("spec", e)
     return None

@@ -104,7 +104,7 @@ def _poison_record(trials: list[TrialRecord], index: int, cost: float) -> list[T
     return out
 
 
-@pytest.mark.parametrize("cost", [1e308, -1e308])
+@pytest.mark.parametrize("cost", [1e308, -1e308, math.inf])
 def test_bo_quarantines_a_trial_with_an_extreme_cost_and_proposes(toy, cost):
     spec = toy.make_spec("random", seed=5, bounds=toy.BOX, batch_size=6)
     trials = toy.run_loop(spec, 6)[0]
