@@ -1,10 +1,13 @@
 """A full data disk is a state, not a crash: on a real small tmpfs, completions are refused "storage full"
 (retryably), nothing is leased, status says so, no temporary file is left, and it all resumes by itself; a
-worker holding a finished result keeps its lease through it, so the result lands once (issue 25, item 3)."""
+worker holding a finished result keeps its lease through it, so the result lands once (issue 25, item 3); a submit
+it rolled back is not logged as submitted (item 7b)."""
 
 from __future__ import annotations
 
 import base64
+import contextlib
+import logging
 import os
 import subprocess
 import threading
@@ -124,6 +127,41 @@ def test_sqlite_itself_out_of_space_is_the_same_state(small_disk: Path, endpoint
         orch.close()
 
 
+def test_a_submit_rolled_back_for_a_full_disk_is_not_logged_as_submitted(small_disk: Path, endpoint: str,
+                                                                         caplog: pytest.LogCaptureFixture) -> None:
+    """Issue 25, item 7b: the log says "submitted" only for a submit that was committed; a submit the full disk
+    rolled back is logged as rolled back, and nothing of it is stored."""
+    caplog.set_level(logging.INFO, logger="gplab.orchestrator")
+    data = small_disk / "data"
+    orch = Orchestrator(data, listen=[endpoint], monitor=False).start()
+    c = Client.connect(endpoint, timeout=10.0)
+    try:
+        wait_ready(c.session, c.lab)
+        filler = fill(small_disk, leave=0)
+        accepted: set[str] = set()
+        refused = 0
+        for k in range(20):
+            try:
+                req = SubmitRequest(spec=make_spec(name=f"s{k}"), request_id=f"r{k}")
+                accepted.add(c.call(SUBMIT, req).experiment_id)
+            except StorageFullError:
+                refused += 1
+        assert refused > 0
+        filler.unlink()
+        deadline = time.monotonic() + 10
+        while c.call(STATUS, StatusRequest()).storage_full and time.monotonic() < deadline:
+            time.sleep(0.2)
+        stored = {st.experiment_id for st in c.call(STATUS, StatusRequest()).experiments}
+        said = [r.getMessage().split() for r in caplog.records if r.name == "gplab.orchestrator"]
+        logged = [m[1] for m in said if m[0] == "submitted"]
+        rolled_back = {m[2] for m in said if m[:2] == ["submit", "of"] and "rolled back" in " ".join(m)}
+        assert sorted(logged) == sorted(stored) and stored == accepted  # logged once each, the committed only
+        assert rolled_back.isdisjoint(stored) and len(rolled_back) <= refused
+    finally:
+        c.close()
+        orch.close()
+
+
 @pytest.mark.parametrize("leave", [200_000, 0], ids=["files-full", "sqlite-full-too"])
 def test_a_finished_result_outlives_a_full_disk_longer_than_the_lease(small_disk: Path, endpoint: str,
                                                                       leave: int) -> None:
@@ -175,5 +213,63 @@ def test_a_finished_result_outlives_a_full_disk_longer_than_the_lease(small_disk
         if loop is not None:
             loop.close()
         w.close()
+        c.close()
+        orch.close()
+
+
+def test_a_silent_lease_is_requeued_on_time_while_the_disk_is_full(small_disk: Path, endpoint: str) -> None:
+    """Issue 25, item 7d: a worker that stopped (it never renews) loses its lease at the TTL even while the disk
+    is full and every other commit fails (a user keeps submitting): the requeue commits in a transaction of its
+    own, which the failing bursts do not roll back."""
+    data = small_disk / "data"
+    ttl = 1.0
+    orch = Orchestrator(data, listen=[endpoint], lease_ttl_s=ttl, monitor=False).start()
+    c = Client.connect(endpoint, timeout=10.0)
+    stop = threading.Event()
+    submitter: threading.Thread | None = None
+    try:
+        wait_ready(c.session, c.lab)
+        exp = c.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 1}))).experiment_id
+        learn = c.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease
+        assert learn is not None
+        one = [TrialSpec(policy=RandomPolicySpec(), seed=0)]
+        c.call(COMPLETE, Completion(lease_id=learn.lease_id, worker_id=LEARN.worker_id, outcome="done",
+                                    proposal=Proposal(iteration=0, trials=one)))
+        lease = c.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease  # then the worker stops: never renewed
+        assert lease is not None
+        t0 = time.monotonic()
+        filler = fill(small_disk, leave=0)
+
+        def keep_submitting() -> None:  # every burst but the expiry's own transaction fails for the full disk
+            k = 0
+            while not stop.is_set():
+                k += 1
+                with contextlib.suppress(StorageFullError):
+                    c.call(SUBMIT, SubmitRequest(spec=make_spec(name=f"more{k}"), request_id=f"more{k}"))
+                time.sleep(0.01)
+
+        submitter = threading.Thread(target=keep_submitting, daemon=True)
+        submitter.start()
+        state = "running"
+        while state != "queued" and time.monotonic() < t0 + ttl + 3.0:
+            time.sleep(0.05)
+            with contextlib.suppress(StorageFullError):  # a read in a burst the full disk rolled back: read again
+                (trial,) = c.call(TRIALS, TrialsRequest(experiment_id=exp)).trials
+                state = trial.state
+        waited = time.monotonic() - t0
+        assert state == "queued" and waited < ttl + 0.5, waited  # requeued on time, the disk still full
+        assert orch.engine.storage_full and filler.exists()
+        stop.set()
+        submitter.join(10)
+        filler.unlink()
+        deadline = time.monotonic() + 10
+        while c.call(STATUS, StatusRequest()).storage_full and time.monotonic() < deadline:
+            time.sleep(0.2)
+        again = c.call(LEASE, LeaseRequest(worker=SIM2, wait_s=0)).lease  # the requeued trial's second attempt
+        assert again is not None and again.attempt == 2 and orch.crashed is None
+    finally:
+        stop.set()
+        if submitter is not None:
+            submitter.join(10)
         c.close()
         orch.close()
