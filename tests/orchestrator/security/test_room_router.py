@@ -47,6 +47,7 @@ from schemas.messages import (
 from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.helpers.ports import free_port
 from tests.helpers.specs import make_spec
+from tests.helpers.trial_files import file_for
 
 LAB = keys.DEFAULT_LAB
 ROLES = {"orchestrator": "orchestrator", "room": "router", "rogue": "router", "w1": "worker", "w2": "worker",
@@ -55,6 +56,7 @@ ROOMS = {"room": ["w1", "l1", "alice"], "rogue": ["w2"]}
 SIM = WorkerDescriptor(worker_id="sim-of-w1", role="sim", robot="cartpole")
 LEARN = WorkerDescriptor(worker_id="learn-of-l1", role="learner")
 DONE = TrialResult(total_cost=1.5, success=False, steps=10, interaction_s=1.0)
+REAL = file_for(DONE, seed=2)  # a real trial file: the orchestrator checks its records before it stores it
 
 
 def tls(d: Path, name: str, listen: bool) -> dict[str, Any]:
@@ -177,7 +179,7 @@ def test_a_router_serves_nothing_and_calls_for_its_own_room_only(lab: Lab) -> No
     # the rogue router calls as identities it does not forward for: no answer, at once
     renew = RenewRequest(lease_id=lease.lease_id, worker_id=SIM.worker_id)
     forged = Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done", result=DONE,
-                        mcap_b64=base64.b64encode(b"forged").decode())
+                        mcap_b64=base64.b64encode(file_for(DONE, seed=1)).decode())
     denied = ((keys.orch_as(LAB, "cancel", "alice"), encode(CancelRequest(experiment_id=exp))),
               (keys.orch_as(LAB, "complete", "w1"), encode(forged)),
               (keys.orch_as(LAB, "renew", "w1"), encode(renew)),
@@ -195,11 +197,11 @@ def test_a_router_serves_nothing_and_calls_for_its_own_room_only(lab: Lab) -> No
 
     # the room's worker goes on through its router: renews, completes once, its presence seen
     assert timed(w1, RENEW, renew).ttl_s > 0
-    ack = timed(w1, COMPLETE, forged.model_copy(update={"mcap_b64": base64.b64encode(b"real").decode()}))
+    ack = timed(w1, COMPLETE, forged.model_copy(update={"mcap_b64": base64.b64encode(REAL).decode()}))
     assert ack.accepted and not ack.duplicate
     (st,) = timed(alice, STATUS, StatusRequest(experiment_id=exp)).experiments
     assert (st.state, st.trials_done, st.owner) == ("done", 1, "alice")
-    assert timed(alice, TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=0)) == b"real"
+    assert timed(alice, TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=0)) == REAL
     deadline = time.monotonic() + 5
     want = {keys.alive(LAB, SIM.worker_id, "w1"), keys.alive(LAB, "sim-of-w2", "w2")}
     while not want <= (seen := tokens(c["orchestrator"])) and time.monotonic() < deadline:
