@@ -27,8 +27,9 @@ from schemas.base import (
     finite_json,
 )
 from schemas.gpmpc import MAX_MODEL_BYTES
+from schemas.magnitudes import TrialCost
 from schemas.predictions import NoPredictions, Predictions
-from schemas.robots import RobotConfig
+from schemas.robots import MAX_DESCRIPTOR_DIMS, RobotConfig
 from schemas.specs import ExperimentSpec, TaskConfig, TrialSpec
 
 #: Upper bound of one MCAP artifact sent with a completion (bytes).
@@ -46,6 +47,8 @@ Sha256 = Annotated[str, StringConstraints(min_length=64, max_length=64, pattern=
 ExperimentState = Literal["running", "done", "failed", "cancelled", "quarantined"]
 TrialState = Literal["queued", "running", "done", "failed", "cancelled"]
 JobKind = Literal["rollout", "learn"]
+#: One entry of a behaviour descriptor: finite and bounded (a robot card's descriptor box lies within).
+DescriptorValue = Annotated[float, Field(ge=-1e6, le=1e6)]
 
 
 class ErrorReply(Model):
@@ -59,14 +62,19 @@ class ErrorReply(Model):
 class TrialResult(Model):
     """Summary of one rollout, reported by the worker."""
 
-    total_cost: float
+    total_cost: TrialCost = Field(description="the sum of the trial's step costs; |total_cost| <= MAX_TRIAL_COST "
+                                  "(1e12, schemas.magnitudes)")
     success: bool
-    steps: int = Field(ge=0)
+    steps: int = Field(ge=0, le=1_000_000, description="control steps done (a task asks for at most 600 s / 1 ms)")
     interaction_s: float = Field(ge=0, le=86_400, description="robot seconds; at most a day (a task lasts at "
                                  "most 600 s), so the sums over an experiment's trials stay finite")
     failure_reason: Text | None = None
     violated: bool = Field(False, description="the trial hit a state constraint of the task (the wall) and ended")
     violation_step: int | None = Field(None, ge=1, description="the control step that reached the violation")
+    descriptor: list[DescriptorValue] | None = Field(
+        None, max_length=MAX_DESCRIPTOR_DIMS,
+        description="the trial's behaviour descriptor, computed by the worker (names and box: the robot card's "
+                    "descriptor); None for a robot without one and in results stored before it existed")
 
 
 class TrialRecord(Model):
@@ -147,8 +155,8 @@ class Proposal(Model):
     trials: list[TrialSpec] = Field(max_length=MAX_RECORDS)
     stop: bool = False
     message: Text = ""
-    expected_cost_before: float | None = None
-    expected_cost_after: float | None = None
+    expected_cost_before: TrialCost | None = None
+    expected_cost_after: TrialCost | None = None
     diagnostics: dict[Name, float] = Field(default_factory=dict, max_length=MAX_DIM)
     predictions: Predictions = Field(default_factory=NoPredictions, description="what the learner predicted: "
                                      "one variant of schemas.predictions, discriminated on kind")

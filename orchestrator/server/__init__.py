@@ -7,7 +7,8 @@ The daemon side, which holds the bus (Zenoh):
 * :mod:`~orchestrator.server.callers`: the identity in a query's key, and the parked long polls;
 * :mod:`~orchestrator.server.receiver`: every request decoded off the engine thread, its bytes in flight bounded,
   trial files written and synced before their completion's turn;
-* :mod:`~orchestrator.server.decoding`: the child process that decodes large requests.
+* :mod:`~orchestrator.server.decoding`: the child process that decodes large requests;
+* :mod:`~orchestrator.server.reserve`: space held back on the data disk, so a requeue commits on a full disk.
 
 The state machine, which imports no bus (an import-linter contract says so):
 
@@ -29,6 +30,7 @@ Storage:
 * :mod:`~orchestrator.server.codec`: the row codec (each stored message parsed in one place) and base64;
 * :mod:`~orchestrator.server.migrations`: the on-disk format and its migrations;
 * :mod:`~orchestrator.server.artifacts`: trial files and model artifacts on disk;
+* :mod:`~orchestrator.server.trial_check`: a trial file's records checked before it is stored;
 * :mod:`~orchestrator.server.check`: ``gplab orchestrator --check`` and the data dir's lock.
 
 The orchestrator's rows in each experiment's Rerun recording are :mod:`orchestrator.telemetry.lab`.

@@ -6,10 +6,11 @@ it the query is refused ``busy`` at once) and puts it on :attr:`Receiver.arrivin
 and validates each request through its endpoint (:mod:`orchestrator.server.decoding`: a small one here,
 a large one in the decoding process, whose answer comes back on the same queue), so the engine sees only
 parsed requests of bounded size: a request that does not decode is refused here with its reason and
-never reaches the engine. A completion that carries a trial file has its MCAP written under
-``incoming/`` and made durable with one sync per batch (:meth:`ArtifactStore.receive`) before it goes
-to the engine as a :class:`Prepared`; the engine only renames the file into place in the burst that
-commits its trial. A file this stage cannot take (bad base64, over the bound, a full disk) goes to the
+never reaches the engine. A completion that carries a trial file has its MCAP's records checked
+(:mod:`orchestrator.server.trial_check`: a file that fails is refused here with the record and field
+named, and nothing is written), written under ``incoming/`` and made durable with one sync per batch
+(:meth:`ArtifactStore.receive`) before it goes to the engine as a :class:`Prepared`; the engine only
+renames the file into place in the burst that commits its trial. A file this stage cannot take (bad base64, over the bound, a full disk) goes to the
 engine without its file, which refuses it or writes the file itself with the reasons it always gives.
 A request's bytes count as in flight until the engine has answered it (:meth:`Prepared.finish`).
 """
@@ -31,8 +32,9 @@ from pydantic import BaseModel
 from orchestrator.server import codec
 from orchestrator.server.artifacts import ArtifactStore, Incoming
 from orchestrator.server.decoding import INLINE_BYTES, DecodePool, decode
+from orchestrator.server.trial_check import check_trial_file, refusal
 from schemas.endpoints import encode
-from schemas.errors import GplabError
+from schemas.errors import GplabError, SpecError
 from schemas.messages import Completion, ErrorReply
 
 log = logging.getLogger("gplab.orchestrator")
@@ -257,6 +259,11 @@ class Receiver:
                     raise ValueError("too large")
             except Exception:  # the engine refuses it with its reason
                 ready.append(prepared)
+                continue
+            if reasons := check_trial_file(data, req):  # poison never reaches the store (nor the learner)
+                self.refused_invalid += 1
+                prepared.finish()
+                send_reply(prepared.query, ErrorReply(code=SpecError.code, message=refusal(reasons)))
                 continue
             blobs.append(data)
             owners.append(prepared)

@@ -24,7 +24,7 @@ from orchestrator.client.bus import Client, call, client_config, config_identity
 from orchestrator.security import certs
 from orchestrator.server.daemon import Orchestrator
 from schemas import keys
-from schemas.endpoints import CANCEL, COMPLETE, LEASE, RENEW, STATUS, SUBMIT, TRIAL_DATA, encode
+from schemas.endpoints import CANCEL, COMPLETE, LEASE, RENEW, STATUS, SUBMIT, TRIAL_DATA, WORKERS, encode
 from schemas.errors import ForbiddenError, SpecError, StaleLeaseError, UnavailableError
 from schemas.messages import (
     CancelRequest,
@@ -37,10 +37,12 @@ from schemas.messages import (
     TrialDataRequest,
     TrialResult,
     WorkerDescriptor,
+    WorkersRequest,
 )
 from schemas.specs import RandomPolicySpec, TrialSpec
 from tests.helpers.ports import free_port
 from tests.helpers.specs import make_spec
+from tests.helpers.trial_files import file_for
 
 LAB = keys.DEFAULT_LAB
 USERS = {"orchestrator": "o-secret", "w1": "w1-secret", "w2": "w2-secret", "l1": "l1-secret",
@@ -141,7 +143,7 @@ def test_only_the_identity_that_took_a_lease_renews_and_completes_it(lab: tuple[
     # w2 knows w1's lease id and worker id, and forges a result with a trial file
     renew = RenewRequest(lease_id=lease.lease_id, worker_id=SIM.worker_id)
     forged = Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done", result=DONE,
-                        mcap_b64=base64.b64encode(b"forged").decode())
+                        mcap_b64=base64.b64encode(file_for(DONE, seed=1)).decode())
     if with_acl:  # w1's keys are not w2's to query: no answer, at once
         assert unanswered(w2, keys.orch_as(LAB, "complete", "w1"), encode(forged)) < 2.0
         assert unanswered(w2, keys.orch_as(LAB, "renew", "w1"), encode(renew)) < 2.0
@@ -156,7 +158,7 @@ def test_only_the_identity_that_took_a_lease_renews_and_completes_it(lab: tuple[
 
     # the holder renews and completes as ever, once
     assert w1.call(RENEW, renew).ttl_s > 0
-    real = forged.model_copy(update={"mcap_b64": base64.b64encode(b"real").decode()})
+    real = forged.model_copy(update={"mcap_b64": base64.b64encode(file_for(DONE, seed=2)).decode()})
     ack = w1.call(COMPLETE, real)
     assert ack.accepted and not ack.duplicate
     assert w1.call(COMPLETE, real).duplicate
@@ -164,7 +166,7 @@ def test_only_the_identity_that_took_a_lease_renews_and_completes_it(lab: tuple[
         w2.call(COMPLETE, forged)  # not even as a duplicate
     (st,) = alice.call(STATUS, StatusRequest(experiment_id=exp)).experiments
     assert (st.trials_done, st.state) == (1, "done")
-    assert alice.call(TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=0)) == b"real"
+    assert alice.call(TRIAL_DATA, TrialDataRequest(experiment_id=exp, index=0)) == file_for(DONE, seed=2)
 
 
 @pytest.mark.integration
@@ -224,6 +226,40 @@ def test_a_user_cancels_only_the_experiments_it_submitted(lab: tuple[dict[str, C
     assert st.state == "cancelled" and st.reason == "cancelled by alice"
     mine = bob.call(SUBMIT, SubmitRequest(spec=make_spec())).experiment_id  # bob's own: his to cancel
     assert bob.call(CANCEL, CancelRequest(experiment_id=mine)).experiments[0].owner == "bob"
+
+
+@pytest.mark.integration
+def test_a_job_s_kind_follows_the_certificate_s_role(lab: tuple[dict[str, Client], bool]) -> None:
+    """A ``worker`` identity that says it is a learner gets no learn job (it would choose the trials of alice's
+    experiment); a ``learner`` identity that says it is a sim worker gets no rollout; the learner still learns."""
+    clients, with_acl = lab
+    alice, w1, l1 = clients["alice"], clients["w1"], clients["l1"]
+    exp = alice.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 1}))).experiment_id
+    posing = WorkerDescriptor(worker_id="learn-of-w1", role="learner")
+    if not with_acl:  # without the rules no role is known: the descriptor decides, as it always did
+        lease = w1.call(LEASE, LeaseRequest(worker=posing, wait_s=0)).lease
+        assert lease is not None and lease.job.kind == "learn"
+        return
+    with pytest.raises(ForbiddenError, match="identity 'w1' holds a worker certificate: it leases as a sim worker "
+                       r"only, not as a learner .* nothing was leased") as info:
+        w1.call(LEASE, LeaseRequest(worker=posing, wait_s=0))
+    assert info.value.code == "forbidden"
+    as_sim = WorkerDescriptor(worker_id="sim-of-l1", role="sim", robot="cartpole")
+    with pytest.raises(ForbiddenError, match="identity 'l1' holds a learner certificate: it leases as a learner "
+                       "worker only, not as a sim"):
+        l1.call(LEASE, LeaseRequest(worker=as_sim, wait_s=0))
+    (st,) = alice.call(STATUS, StatusRequest(experiment_id=exp)).experiments
+    assert st.state == "running" and st.iteration == 0
+    assert {w.descriptor.worker_id for w in alice.call(WORKERS, WorkersRequest()).workers}.isdisjoint(
+        {posing.worker_id, as_sim.worker_id})  # a refused lease registers nothing
+    learn = l1.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease  # the learn job is still there, the learner's
+    assert learn is not None and learn.job.kind == "learn" and learn.job.experiment_id == exp
+    proposal = Proposal(iteration=0, trials=[TrialSpec(policy=RandomPolicySpec(), seed=0)])
+    ack = l1.call(COMPLETE, Completion(lease_id=learn.lease_id, worker_id=LEARN.worker_id, outcome="done",
+                                       proposal=proposal))
+    assert ack.accepted
+    rollout = w1.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease  # and the worker rolls out, as ever
+    assert rollout is not None and rollout.job.kind == "rollout"
 
 
 def tokens(c: Client) -> set[str]:
