@@ -5,16 +5,19 @@ Where it sits: between the Zenoh callbacks and the engine thread, inside the rec
 that hold the GIL from start to end: on the daemon's own threads, one 18 MB malformed submit held every
 thread of the process (the engine's too) for seconds, long enough for a healthy lease to expire. So a
 request of more than :data:`INLINE_BYTES` is decoded here, in a child process started with ``spawn`` (a
-fresh interpreter: none of the parent's Zenoh threads), and only the validated message (a pickle)
-comes back; a refusal comes back as the :class:`~schemas.errors.GplabError` it raised. A request of
-at most :data:`INLINE_BYTES` is decoded on the receiver's thread: that costs at most a few milliseconds,
-less than a round trip to the child. The child imports only the contract (:mod:`schemas`), no bus.
+fresh interpreter: none of the parent's Zenoh threads; at a lower CPU priority, :data:`NICENESS`), and
+only the validated message (a pickle) comes back; a refusal comes back as the
+:class:`~schemas.errors.GplabError` it raised. A request of at most :data:`INLINE_BYTES` is decoded on the
+receiver's thread: that costs at most a few milliseconds, less than a round trip to the child. The child
+imports only the contract (:mod:`schemas`), no bus.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
+import os
 import threading
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -30,6 +33,15 @@ log = logging.getLogger("gplab.orchestrator")
 INLINE_BYTES = 256 * 1024
 #: Child processes decoding at once (one: the bytes in flight are bounded, and the lab's cores are for its work).
 PROCESSES = 1
+#: How much lower the child's CPU priority is than the orchestrator's (``nice``): on a busy host a flood of big
+#: messages takes the decoder's CPU time, not the engine's.
+NICENESS = 10
+
+
+def _lower_priority() -> None:
+    """In the child, before its first request: a lower CPU priority than the daemon's threads."""
+    with contextlib.suppress(OSError):
+        os.nice(NICENESS)
 
 
 def decode(name: str, data: bytes) -> BaseModel:
@@ -55,7 +67,8 @@ class DecodePool:
         with self._lock:
             for _ in range(2):
                 if self._pool is None:
-                    self._pool = ProcessPoolExecutor(self.processes, mp_context=multiprocessing.get_context("spawn"))
+                    self._pool = ProcessPoolExecutor(self.processes, mp_context=multiprocessing.get_context("spawn"),
+                                                     initializer=_lower_priority)
                 try:
                     return self._pool.submit(decode, name, data)
                 except (BrokenProcessPool, RuntimeError) as e:  # the child died (killed, out of memory): a new one

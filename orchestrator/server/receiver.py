@@ -10,8 +10,9 @@ never reaches the engine. A completion that carries a trial file has its MCAP's 
 (:mod:`orchestrator.server.trial_check`: a file that fails is refused here with the record and field
 named, and nothing is written), written under ``incoming/`` and made durable with one sync per batch
 (:meth:`ArtifactStore.receive`) before it goes to the engine as a :class:`Prepared`; the engine only
-renames the file into place in the burst that commits its trial. A file this stage cannot take (bad base64, over the bound, a full disk) goes to the
-engine without its file, which refuses it or writes the file itself with the reasons it always gives.
+renames the file into place in the burst that commits its trial. A file this stage cannot take (bad
+base64, over the bound, a full disk) goes to the engine without its file, which refuses it or writes the
+file itself with the reasons it always gives.
 A request's bytes count as in flight until the engine has answered it (:meth:`Prepared.finish`).
 """
 

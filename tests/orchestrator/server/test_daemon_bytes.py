@@ -23,7 +23,9 @@ from tests.helpers.procs import ROOT, ProcGroup, wait_ready
 
 pytestmark = pytest.mark.integration
 
-TTL_S = 1.5
+#: The lease TTL: the default (3 s); on main the engine decoded the six 18 MB submits of one burst for
+#: about 15 s (2.4 s each at load 1), and every renewal in between timed out.
+TTL_S = 3.0
 
 
 def _child(*argv: str) -> subprocess.Popen[bytes]:
