@@ -102,6 +102,8 @@ class RolloutJob(Model):
     task: TaskConfig
     trial: TrialSpec
     record: bool = True
+    record_mode: Literal["steps", "summary"] = Field(
+        "steps", description="the trial file's kind (ExperimentSpec.record): every step, or a summary")
 
 
 class LearnJob(Model):

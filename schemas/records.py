@@ -8,12 +8,17 @@ topic / record      model                       content
 ==================  ==========================  ================================================
 ``/trial/step``     :class:`StepRecord`         one per time step ``k = 0..T``: state, action
                                                 held from ``t_k``, cost of the state (JSON)
+``/trial/sample``   :class:`SampleRecord`       a summary file's states only: every ``stride``-th state and
+                                                the last (at most :data:`MAX_SUMMARY_STATES`), instead of steps
 ``/trial/summary``  :class:`TrialSummaryRecord` once, at ``t_T``: the :class:`TrialResult` (JSON)
 metadata ``gplab``  :class:`TrialMetadata`      experiment id, trial index, schema version, robot /
                                                 task / trial spec (each value a string)
 ==================  ==========================  ================================================
 
 Messages are JSON with JSON-Schema channels generated from these models, so files open in Foxglove.
+A file is of one of two kinds (``ExperimentSpec.record``): ``steps`` (the default: every step) or ``summary``
+(the result with its descriptor and the sampled states, for maps of 10^4-10^5 trials); a summary file says so
+in its metadata (``record: summary`` and its ``stride``), and a file without the key is a steps file.
 Log times are nanoseconds of simulated time since the start of the trial.
 """
 
@@ -33,6 +38,10 @@ from schemas.specs import TaskConfig, TrialSpec
 STEP_TOPIC = "/trial/step"
 #: Topic of the trial summary.
 SUMMARY_TOPIC = "/trial/summary"
+#: Topic of a summary file's sampled states.
+SAMPLE_TOPIC = "/trial/sample"
+#: The most states a summary file keeps (every ``stride``-th one and the last).
+MAX_SUMMARY_STATES = 26
 #: Name of the MCAP metadata record describing the trial.
 METADATA_NAME = "gplab"
 #: MCAP profile of gplab trial files (free-form; no ROS semantics).
@@ -54,6 +63,29 @@ class StepRecord(Model):
     cost: float | None = None
     info: dict[str, float] | None = Field(
         None, description="what the controller reported for this step (GP-MPC: planning time, expected cost)")
+
+
+class SampleRecord(Model):
+    """One sampled state of a summary file: the observation at step ``step`` (``t = step dt``)."""
+
+    step: int = Field(ge=0, lt=2**63)
+    t: float = Field(ge=0, le=1e9, description="simulated time, s")
+    state: list[float] = Field(max_length=4096)
+
+
+def summary_stride(steps: int) -> int:
+    """The stride ``k`` of a summary file of a ``steps``-step trial: states ``0, k, 2k, ...`` and the last one
+    make at most :data:`MAX_SUMMARY_STATES`."""
+    if steps < 0:
+        raise ValueError(f"expected a step count >= 0, got {steps}")
+    return max(1, -(-steps // (MAX_SUMMARY_STATES - 1)))
+
+
+def summary_steps(steps: int) -> list[int]:
+    """The steps a summary file of a ``steps``-step trial keeps the state of, in order (always 0 and ``steps``)."""
+    stride = summary_stride(steps)
+    kept = list(range(0, steps + 1, stride))
+    return kept if kept[-1] == steps else [*kept, steps]
 
 
 class TrialSummaryRecord(Model):
@@ -82,10 +114,13 @@ class TrialMetadata(Model):
     steps: int = Field(ge=0, description="control steps the task asks for")
     state_names: list[str]
     action_names: list[str]
+    record: Literal["steps", "summary"] = Field("steps", description="the file's kind (ExperimentSpec.record)")
+    stride: int = Field(1, ge=1, le=2**31, description="a summary file's state stride (steps: 1)")
 
     def to_mcap(self) -> dict[str, str]:
-        """The metadata as MCAP's ``dict[str, str]``."""
-        return {
+        """The metadata as MCAP's ``dict[str, str]`` (a steps file writes no ``record``/``stride``, as before)."""
+        kind = {"record": self.record, "stride": str(self.stride)} if self.record == "summary" else {}
+        return kind | {
             "schema_version": str(self.schema_version),
             "experiment_id": self.experiment_id,
             "trial_index": str(self.trial_index),
@@ -122,6 +157,8 @@ class TrialMetadata(Model):
             "steps": int(data["steps"]),
             "state_names": json.loads(data["state_names"]),
             "action_names": json.loads(data["action_names"]),
+            "record": data.get("record", "steps"),
+            "stride": int(data.get("stride", "1")),
         })
 
 

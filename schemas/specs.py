@@ -235,6 +235,10 @@ def _check_variant(robot: RobotConfig, i: int, overrides: Mapping[str, float | i
         raise ValueError("; ".join(lines)) from None
 
 
+#: Algorithms whose learner reads every step of the trial files (``record: summary`` is refused for them).
+STEP_DATA_ALGORITHMS = ("pilco", "gpmpc", "gpmpc_meta")
+
+
 class ExperimentSpec(Model):
     """Everything the orchestrator needs to run one experiment."""
 
@@ -253,6 +257,11 @@ class ExperimentSpec(Model):
                     "(e.g. {pole_mass: 0.4, pole_length: 0.6}; {} is robot itself); a trial names its "
                     "entry by index (TrialSpec.variant)")
     model: ModelSource | None = Field(None, description="named model artifacts: register them, or start from one")
+    record: Literal["steps", "summary"] = Field(
+        "steps", description="what each trial's file holds: every step (MCAP, the default), or a summary: the "
+                             "result, the descriptor and every k-th state (at most schemas.records."
+                             "MAX_SUMMARY_STATES), for maps of 10^4-10^5 trials; strategies that learn from "
+                             "the steps (pilco, gpmpc, gpmpc_meta) refuse it")
 
     @field_validator("name")
     @classmethod
@@ -276,6 +285,10 @@ class ExperimentSpec(Model):
         if isinstance(alg, MetaGPMPCConfig) and from_model and alg.mode == "independent":
             raise ValueError("model.meta: the independent baseline learns each configuration from scratch; start from "
                              "a named model with mode meta (or aggregated)")
+        if self.record == "summary" and alg.kind in STEP_DATA_ALGORITHMS:
+            raise ValueError(f"record 'summary' keeps no steps, but algorithm {alg.kind!r} learns from the trials' "
+                             "steps (its dynamics data); use record 'steps' (the default), or a strategy that reads "
+                             "only the trial results (random, bo, map_elites, ite)")
         for i, overrides in enumerate(self.robot_variants or ()):
             _check_variant(self.robot, i, overrides)
         return self

@@ -8,7 +8,10 @@ them back with :func:`read_trial_mcap`, which returns the same :class:`Trajector
 ``gplab``) is the contract in :mod:`schemas.records`. :class:`TrialRecorder` writes the same file
 incrementally to any binary stream, so a worker can also record while it runs; :func:`read_trial_mcap`
 reads a finished file with the indexed reader and falls back to a linear scan (``NonSeekingReader``)
-that recovers what an unfinished or truncated file holds.
+that recovers what an unfinished or truncated file holds. A job with ``record_mode: summary``
+(``ExperimentSpec.record``) gets a summary file instead: the metadata (saying ``record: summary``), the
+sampled states (``/trial/sample``, every ``stride``-th and the last) and the summary, no steps;
+:func:`read_trial_mcap` reads both kinds (:attr:`RecordedTrial.record` says which).
 """
 
 from __future__ import annotations
@@ -28,12 +31,16 @@ from schemas.messages import RolloutJob, TrialResult
 from schemas.records import (
     MCAP_PROFILE,
     METADATA_NAME,
+    SAMPLE_TOPIC,
     STEP_TOPIC,
     SUMMARY_TOPIC,
+    SampleRecord,
     StepRecord,
     TrialMetadata,
     TrialSummaryRecord,
     json_schema,
+    summary_steps,
+    summary_stride,
 )
 
 LIBRARY = "gplab"
@@ -78,16 +85,18 @@ def to_ns(seconds: float) -> int:
 
 
 def metadata_for_job(job: RolloutJob) -> TrialMetadata:
-    """The ``gplab`` metadata record describing a rollout job."""
+    """The ``gplab`` metadata record describing a rollout job (a summary job's says so, with its stride)."""
     robot = card_for(job.robot)
+    steps = job.task.steps(robot.dt)
     return TrialMetadata(
+        record=job.record_mode, stride=summary_stride(steps) if job.record_mode == "summary" else 1,
         experiment_id=job.experiment_id,
         trial_index=job.trial_index,
         robot=job.robot,
         task=job.task,
         trial=job.trial,
         dt=robot.dt,
-        steps=job.task.steps(robot.dt),
+        steps=steps,
         state_names=list(robot.state_names),
         action_names=list(robot.action_names),
     )
@@ -109,7 +118,10 @@ class TrialRecorder:
         self._writer = Writer(output, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=MCAP_PROFILE, library=LIBRARY)
         self._writer.add_metadata(METADATA_NAME, metadata.to_mcap())
-        self._step_channel = self._channel(STEP_TOPIC, StepRecord)
+        if metadata.record == "summary":
+            self._sample_channel = self._channel(SAMPLE_TOPIC, SampleRecord)
+        else:
+            self._step_channel = self._channel(STEP_TOPIC, StepRecord)
         self._summary_channel = self._channel(SUMMARY_TOPIC, TrialSummaryRecord)
         self._sequence = 0
         self.finished = False
@@ -127,6 +139,10 @@ class TrialRecorder:
     def add_step(self, record: StepRecord) -> None:
         """Append one ``/trial/step`` message (log time = ``record.t``)."""
         self._add(self._step_channel, record.t, record.model_dump_json())
+
+    def add_sample(self, record: SampleRecord) -> None:
+        """Append one ``/trial/sample`` message of a summary file (log time = ``record.t``)."""
+        self._add(self._sample_channel, record.t, record.model_dump_json())
 
     def add_summary(self, record: TrialSummaryRecord, t: float) -> None:
         """Append the ``/trial/summary`` message at simulated time ``t`` (s)."""
@@ -157,8 +173,15 @@ def step_records(trajectory: Trajectory) -> Iterator[StepRecord]:
         )
 
 
+def sample_records(trajectory: Trajectory) -> Iterator[SampleRecord]:
+    """A summary file's ``/trial/sample`` records: the states of :func:`schemas.records.summary_steps`."""
+    for k in summary_steps(trajectory.steps):
+        yield SampleRecord(step=k, t=float(k * trajectory.dt), state=trajectory.states[k].tolist())
+
+
 def write_trial_mcap(job: RolloutJob, trajectory: Trajectory) -> bytes:
-    """Record a finished rollout as a complete MCAP file in memory.
+    """Record a finished rollout as a complete MCAP file in memory: every step, or for a job with
+    ``record_mode: summary`` the sampled states only.
 
     Args:
         job: The job the trajectory ran (for the metadata).
@@ -169,8 +192,12 @@ def write_trial_mcap(job: RolloutJob, trajectory: Trajectory) -> bytes:
     """
     buffer = io.BytesIO()
     recorder = TrialRecorder(buffer, metadata_for_job(job))
-    for record in step_records(trajectory):
-        recorder.add_step(record)
+    if job.record_mode == "summary":
+        for sample in sample_records(trajectory):
+            recorder.add_sample(sample)
+    else:
+        for record in step_records(trajectory):
+            recorder.add_step(record)
     if trajectory.result is None:
         raise ValueError("a trial file needs the trial's result (the trajectory has none)")
     summary = TrialSummaryRecord(experiment_id=job.experiment_id, trial_index=job.trial_index,
@@ -194,6 +221,9 @@ class RecordedTrial:
         info: The parsed metadata, or ``None`` if missing or invalid.
         recovered: Whether the file was unfinished or damaged and read by a linear scan.
         summary: The whole ``/trial/summary`` record (result, cancelled flag), or ``None``.
+
+    A summary file's trajectory holds its sampled states at their times (``states[i]`` at ``times[i]``, the
+    steps :func:`schemas.records.summary_steps`), and no actions, costs or step info.
     """
 
     trajectory: Trajectory
@@ -206,6 +236,11 @@ class RecordedTrial:
     def result(self) -> TrialResult | None:
         """The trial's result from the summary (``None`` when the file was never finished)."""
         return self.trajectory.result
+
+    @property
+    def record(self) -> str:
+        """The file's kind: ``"summary"`` when its metadata says so, else ``"steps"``."""
+        return "summary" if self.metadata.get("record") == "summary" else "steps"
 
 
 def _read_indexed(data: bytes) -> tuple[list[tuple[str, bytes]], dict[str, str]]:
@@ -260,13 +295,19 @@ def read_trial_mcap(source: bytes | bytearray | memoryview | str | os.PathLike[s
         recovered = True
 
     steps: dict[int, StepRecord] = {}
+    samples: dict[int, SampleRecord] = {}
     summary: TrialSummaryRecord | None = None
     for topic, payload in messages:
         if topic == STEP_TOPIC:
             record = StepRecord.model_validate_json(payload)
             steps[record.step] = record
+        elif topic == SAMPLE_TOPIC:
+            sample = SampleRecord.model_validate_json(payload)
+            samples[sample.step] = sample
         elif topic == SUMMARY_TOPIC:
             summary = TrialSummaryRecord.model_validate_json(payload)
+    if meta.get("record") == "summary":
+        return _summary_trial(samples, summary, meta, recovered)
     ordered: list[StepRecord] = []
     while len(ordered) in steps:
         ordered.append(steps[len(ordered)])
@@ -293,4 +334,25 @@ def read_trial_mcap(source: bytes | bytearray | memoryview | str | os.PathLike[s
     trajectory = Trajectory(states=states, actions=actions, costs=costs, times=times,
                             result=summary.result if summary else None, dt=dt, state_names=names,
                             cancelled=bool(summary and summary.cancelled), step_info=step_info)
+    return RecordedTrial(trajectory=trajectory, metadata=meta, info=info, recovered=recovered, summary=summary)
+
+
+def _summary_trial(samples: dict[int, SampleRecord], summary: TrialSummaryRecord | None, meta: dict[str, str],
+                   recovered: bool) -> RecordedTrial:
+    """The :class:`RecordedTrial` of a summary file: its sampled states in step order, no steps."""
+    try:
+        info: TrialMetadata | None = TrialMetadata.from_mcap(meta)
+    except (KeyError, ValueError):
+        info = None
+    ordered = [samples[k] for k in sorted(samples)]
+    s_dim = len(info.state_names) if info is not None else (len(ordered[0].state) if ordered else 0)
+    u_dim = len(info.action_names) if info is not None else 0
+    if any(len(r.state) != s_dim for r in ordered):
+        raise ValueError(f"a summary file's sampled states must each have {s_dim} values")
+    states = np.array([r.state for r in ordered], dtype=np.float64).reshape(len(ordered), s_dim)
+    trajectory = Trajectory(states=states, actions=np.zeros((0, u_dim)), costs=np.zeros(0),
+                            times=np.array([r.t for r in ordered], dtype=np.float64),
+                            result=summary.result if summary else None, dt=info.dt if info is not None else 0.0,
+                            state_names=tuple(info.state_names) if info is not None else (),
+                            cancelled=bool(summary and summary.cancelled))
     return RecordedTrial(trajectory=trajectory, metadata=meta, info=info, recovered=recovered, summary=summary)

@@ -221,7 +221,7 @@ class Engine:
             assert trow is not None
             trial = codec.trial_spec(trow)
             payload = RolloutJob(experiment_id=exp_id, trial_index=job.trial_idx, robot=spec.robot_for(trial.variant),
-                                 task=spec.task, trial=trial)
+                                 task=spec.task, trial=trial, record_mode=spec.record)
         else:
             stats = ledger.index.stats[exp_id]
             first = stats.seen_by_learner

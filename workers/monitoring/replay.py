@@ -67,7 +67,7 @@ def replay_trial(source: bytes | str | os.PathLike[str], monitor: Monitor, *, po
             stream.set_duration(robot)
         if k < len(data.actions):
             stream.action(float(data.times[k]), data.actions[k])
-        if k >= 1:
+        if 1 <= k <= len(data.costs):  # a summary file (record: summary) has sampled states, no costs
             stream.cost(float(data.times[k]), float(data.costs[k - 1]))
         stream.state(k, float(data.times[k]), data.states[k], robot.data)
         if data.step_info is not None and k < len(data.step_info):

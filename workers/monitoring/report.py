@@ -223,7 +223,7 @@ def build_report(status: ExperimentStatus, trials: Sequence[TrialRecord], propos
     if pair is not None:
         p, t = pair
         recorded = read_trial_mcap(fetch(t.index))
-        td = recorded.trajectory
+        td = recorded.trajectory  # a summary file's sampled states at their times plot against the prediction too
         predicted = p.predictions
         assert isinstance(predicted, PredictedTrajectory)
         pred = predicted_trajectory(predicted)

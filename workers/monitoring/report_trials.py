@@ -75,7 +75,7 @@ def score_trials(trials: Sequence[TrialRecord], fetch: Callable[[int], bytes]) -
         info, traj = recorded.info, recorded.trajectory
         paper: bool | None = None
         window = 0
-        if info is not None:
+        if info is not None and recorded.record == "steps":  # a summary file has no steps to test the paper's way
             card = card_for(info.robot)
             if has_step_test(card, info.task.name):
                 test = card.task(info.task.name).success

@@ -46,7 +46,11 @@ def clear_trajectory_cache() -> None:
 def trajectory(experiment_id: str, index: int, data: TrialData) -> tuple[np.ndarray, np.ndarray]:
     """``(states (T+1, S), actions (T, U))`` of a trial, fetched and parsed at most once per process."""
     def parse() -> tuple[np.ndarray, np.ndarray]:
-        parsed = read_trial_mcap(data.mcap(index)).trajectory
+        recorded = read_trial_mcap(data.mcap(index))
+        if recorded.record == "summary":
+            raise ValueError(f"trial {index} was recorded as a summary (record: summary): it has no steps to learn "
+                             "dynamics from")
+        parsed = recorded.trajectory
         states = np.asarray(parsed.states, dtype=np.float64)
         actions = np.asarray(parsed.actions, dtype=np.float64)
         return states[: actions.shape[0] + 1], actions

@@ -1,0 +1,101 @@
+"""``record: summary`` trial files: a real biped walk trial written both ways through the sim worker's handler, read
+back (result, descriptor, sampled states at their steps), the summary file far smaller; the spec refusals."""
+
+from __future__ import annotations
+
+import base64
+import io
+
+import numpy as np
+import pytest
+from mcap.writer import CompressionType, Writer
+from pydantic import ValidationError
+
+from robots.biped.gait import REFERENCE_GAIT
+from schemas.messages import Lease, RolloutJob
+from schemas.records import MAX_SUMMARY_STATES, METADATA_NAME, summary_steps, summary_stride
+from schemas.specs import ExperimentSpec
+from workers.recording import read_trial_mcap
+from workers.runtime import JobContext
+from workers.sim.service import rollout_handler
+
+
+def _trial(mode: str, duration_s: float = 5.0) -> tuple[RolloutJob, bytes]:
+    job = RolloutJob.model_validate(dict(
+        experiment_id="map", trial_index=3, robot=dict(name="biped"), task=dict(name="walk", duration_s=duration_s),
+        trial=dict(policy=dict(kind="gait", params=list(REFERENCE_GAIT)), seed=5), record_mode=mode))
+    done = rollout_handler("w-1")(Lease(lease_id="l-1", job_id=1, attempt=1, ttl_s=5.0, job=job),
+                                  JobContext(Lease(lease_id="l-1", job_id=1, attempt=1, ttl_s=5.0, job=job)))
+    assert done.outcome == "done" and done.mcap_b64 is not None and done.result is not None
+    return job, base64.b64decode(done.mcap_b64)
+
+
+def test_summary_steps_are_bounded_and_keep_both_ends() -> None:
+    for steps in (0, 1, 99, 100, 101, 250, 1000, 12345):
+        kept = summary_steps(steps)
+        assert kept[0] == 0 and kept[-1] == steps and len(kept) <= MAX_SUMMARY_STATES
+        assert kept == sorted(set(kept))
+        assert all(b - a == summary_stride(steps) for a, b in zip(kept[:-2], kept[1:-1], strict=True))
+    assert summary_steps(25) == list(range(26)) and summary_stride(26) == 2 and summary_steps(250)[1] == 10
+    with pytest.raises(ValueError, match="step count"):
+        summary_stride(-1)
+
+
+def test_a_biped_summary_file_holds_the_result_descriptor_and_sampled_states() -> None:
+    _, full = _trial("steps")
+    job, small = _trial("summary")
+    steps_rec, summ = read_trial_mcap(full), read_trial_mcap(small)
+    assert steps_rec.record == "steps" and "record" not in steps_rec.metadata  # a steps file is as it always was
+    assert summ.record == "summary" and summ.info is not None and summ.info.record == "summary"
+    assert summ.result == steps_rec.result and summ.result is not None and summ.result.descriptor is not None
+    assert len(summ.result.descriptor) == 2
+    n = steps_rec.trajectory.steps
+    kept = summary_steps(n)
+    assert summ.info.stride == summary_stride(n) and n > MAX_SUMMARY_STATES
+    traj = summ.trajectory
+    assert traj.states.shape == (len(kept), steps_rec.trajectory.states.shape[1])
+    np.testing.assert_array_equal(traj.states, steps_rec.trajectory.states[kept])
+    np.testing.assert_allclose(traj.times, np.asarray(kept) * steps_rec.trajectory.dt)
+    assert traj.actions.shape == (0, 4) and traj.costs.shape == (0,) and traj.step_info is None
+    assert summ.info.robot == job.robot and not summ.recovered
+    assert len(small) * 4 < len(full), (len(small), len(full))  # 5 s: about 10 kB against 60 kB
+
+
+def test_a_summary_file_cut_short_recovers_its_samples() -> None:
+    _, small = _trial("summary", duration_s=2.0)
+    cut = read_trial_mcap(small[: len(small) * 2 // 3])
+    assert cut.recovered and cut.record == "summary" and cut.result is None
+    assert cut.trajectory.states.shape[0] <= MAX_SUMMARY_STATES
+
+
+def test_a_summary_file_with_a_wrong_state_length_is_refused() -> None:
+    _, small = _trial("summary", duration_s=1.0)
+    meta = dict(read_trial_mcap(small).metadata)
+    buf = io.BytesIO()
+    w = Writer(buf, compression=CompressionType.NONE)
+    w.start(profile="gplab", library="test")
+    w.add_metadata(METADATA_NAME, meta)
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    ch = w.register_channel("/trial/sample", "json", sid)
+    w.add_message(ch, log_time=0, publish_time=0, data=b'{"step": 0, "t": 0.0, "state": [1.0, 2.0]}')
+    w.finish()  # type: ignore[no-untyped-call]
+    with pytest.raises(ValueError, match="sampled states must each have"):
+        read_trial_mcap(buf.getvalue())
+
+
+def _spec(kind: dict[str, object], record: str) -> dict[str, object]:
+    return dict(name="s", robot=dict(name="cartpole"), task=dict(name="swingup"), algorithm=kind, record=record)
+
+
+@pytest.mark.parametrize("kind", ["pilco", "gpmpc"])
+def test_strategies_that_learn_from_steps_refuse_a_summary_record(kind: str) -> None:
+    with pytest.raises(ValidationError, match=f"record 'summary' keeps no steps, but algorithm '{kind}'"):
+        ExperimentSpec.model_validate(_spec({"kind": kind}, "summary"))
+    assert ExperimentSpec.model_validate(_spec({"kind": kind}, "steps")).record == "steps"
+
+
+def test_the_default_record_is_steps_and_result_strategies_take_a_summary() -> None:
+    assert ExperimentSpec.model_validate(_spec({"kind": "random"}, "steps")).record == "steps"
+    assert ExperimentSpec.model_validate(_spec({"kind": "random"}, "summary")).record == "summary"
+    with pytest.raises(ValidationError):
+        ExperimentSpec.model_validate(_spec({"kind": "random"}, "every"))
