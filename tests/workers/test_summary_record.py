@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import io
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,10 +15,12 @@ from pydantic import ValidationError
 from robots.biped.gait import REFERENCE_GAIT
 from schemas.messages import Lease, RolloutJob
 from schemas.records import MAX_SUMMARY_STATES, METADATA_NAME, summary_steps, summary_stride
-from schemas.specs import ExperimentSpec
+from schemas.specs import ExperimentSpec, load_spec
 from workers.recording import read_trial_mcap
 from workers.runtime import JobContext
 from workers.sim.service import rollout_handler
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def _trial(mode: str, duration_s: float = 5.0) -> tuple[RolloutJob, bytes]:
@@ -63,9 +66,11 @@ def test_a_biped_summary_file_holds_the_result_descriptor_and_sampled_states() -
 
 def test_a_summary_file_cut_short_recovers_its_samples() -> None:
     _, small = _trial("summary", duration_s=2.0)
-    cut = read_trial_mcap(small[: len(small) * 2 // 3])
-    assert cut.recovered and cut.record == "summary" and cut.result is None
-    assert cut.trajectory.states.shape[0] <= MAX_SUMMARY_STATES
+    whole = read_trial_mcap(small)
+    cut = read_trial_mcap(small[: len(small) * 2 // 3])  # the one chunk survives, the summary section does not
+    assert cut.recovered and cut.record == "summary" and cut.info == whole.info
+    np.testing.assert_array_equal(cut.trajectory.states, whole.trajectory.states)
+    assert read_trial_mcap(small[:200]).trajectory.states.shape[0] == 0  # only the metadata: no state
 
 
 def test_a_summary_file_with_a_wrong_state_length_is_refused() -> None:
@@ -95,7 +100,11 @@ def test_strategies_that_learn_from_steps_refuse_a_summary_record(kind: str) -> 
 
 
 def test_the_default_record_is_steps_and_result_strategies_take_a_summary() -> None:
-    assert ExperimentSpec.model_validate(_spec({"kind": "random"}, "steps")).record == "steps"
-    assert ExperimentSpec.model_validate(_spec({"kind": "random"}, "summary")).record == "summary"
-    with pytest.raises(ValidationError):
-        ExperimentSpec.model_validate(_spec({"kind": "random"}, "every"))
+    spec = load_spec(EXAMPLES / "biped-map-elites.yaml")
+    assert spec.record == "steps" and load_spec(EXAMPLES / "biped-bo-gait.yaml").record == "steps"
+    data = spec.model_dump(mode="json")
+    assert ExperimentSpec.model_validate(data | {"record": "summary"}).record == "summary"
+    random = _spec({"kind": "random", "bounds": [[-1.0, 1.0]] * 4}, "summary")
+    assert ExperimentSpec.model_validate(random).record == "summary"
+    with pytest.raises(ValidationError, match="record"):
+        ExperimentSpec.model_validate(data | {"record": "every"})
