@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import io
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,7 @@ def test_summary_steps_are_bounded_and_keep_both_ends() -> None:
         kept = summary_steps(steps)
         assert kept[0] == 0 and kept[-1] == steps and len(kept) <= MAX_SUMMARY_STATES
         assert kept == sorted(set(kept))
-        assert all(b - a == summary_stride(steps) for a, b in zip(kept[:-2], kept[1:-1], strict=True))
+        assert all(b - a == summary_stride(steps) for a, b in itertools.pairwise(kept[:-1]))
     assert summary_steps(25) == list(range(26)) and summary_stride(26) == 2 and summary_steps(250)[1] == 10
     with pytest.raises(ValueError, match="step count"):
         summary_stride(-1)
