@@ -22,17 +22,51 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from orchestrator.client.shell import ExitCode, Settings, StopSignals
 from orchestrator.lab_commands import add_lab_commands, run_acl, run_certs
 from orchestrator.server.limits import Limits
 from schemas import keys
 from schemas.errors import GplabError, NotFoundError, SpecError, UnavailableError
+from schemas.messages import MAX_TRIALS_PAGE, TRIALS_PAGE
+
+if TYPE_CHECKING:
+    from orchestrator.client.sdk import Lab
+    from schemas.messages import TrialRecord
 
 #: Commands that replace this process with a module of the ``workers`` package (torch / MuJoCo / MCAP).
 EXEC_MODULES = {"worker": "workers.sim", "learner": "workers.learner", "replay": "workers.monitoring.replay",
                 "report": "workers.monitoring.report"}
+
+
+def print_trials(lab: Lab, args: argparse.Namespace) -> ExitCode:
+    """``gplab trials``: the trials from ``--since`` on, a page of ``--page`` per request, each page printed as
+    it arrives (``--json``: one list at the end), at most ``--limit`` of them (then where to go on from)."""
+    from orchestrator.client.console import format_trial
+
+    if not 1 <= args.page <= MAX_TRIALS_PAGE or args.since < 0 or (args.limit is not None and args.limit < 0):
+        print(f"gplab trials: --page must be 1 to {MAX_TRIALS_PAGE}, --since and --limit >= 0", file=sys.stderr)
+        return ExitCode.REFUSED
+    left = args.limit
+    shown: list[TrialRecord] = []
+    more_from: int | None = None
+    for page in lab.experiment(args.experiment_id).trial_pages(since=args.since, limit=args.page):
+        if left is not None and len(page) > left:
+            more_from = page[left].index
+            page = page[:left]
+        for t in [] if args.json else page:
+            print(format_trial(t), flush=True)
+        shown += page if args.json else []
+        if left is not None:
+            left -= len(page)
+            if more_from is not None or left == 0:
+                break
+    if args.json:
+        print(json.dumps([t.model_dump(mode="json") for t in shown], indent=2))
+    elif more_from is not None:
+        print(f"... more trials from {more_from}: gplab trials {args.experiment_id} --since {more_from}")
+    return ExitCode.OK
 
 
 def _client_args(p: argparse.ArgumentParser) -> None:
@@ -100,9 +134,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("experiment_id", nargs="?")
     p.add_argument("--json", action="store_true")
     _client_args(p)
-    p = sub.add_parser("trials", help="the trials of one experiment")
+    p = sub.add_parser("trials", help="the trials of one experiment (paged: each page prints as it arrives)")
     p.add_argument("experiment_id")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--since", type=int, default=0, help="the first trial index (default 0)")
+    p.add_argument("--limit", type=int, default=None, help="print at most this many trials (default: all)")
+    p.add_argument("--page", type=int, default=TRIALS_PAGE,
+                   help=f"trials per request, 1 to {MAX_TRIALS_PAGE} (default {TRIALS_PAGE})")
     _client_args(p)
     p = sub.add_parser("watch", help="a live progress bar for one experiment")
     p.add_argument("experiment_id")
@@ -194,7 +232,7 @@ def serve(orch: Served, stop: Callable[[], bool], poll_s: float = 0.2, name: str
 
 
 def run_client(args: argparse.Namespace) -> int:
-    from orchestrator.client.console import format_models, format_status, format_trial, format_worker, watch
+    from orchestrator.client.console import format_models, format_status, format_worker, watch
     from orchestrator.client.sdk import Lab
 
     settings = Settings.from_args(args)
@@ -219,11 +257,7 @@ def run_client(args: argparse.Namespace) -> int:
                 for e in exps:
                     print(format_status(e))
         elif args.cmd == "trials":
-            trials = lab.experiment(args.experiment_id).trials()
-            if args.json:
-                print(json.dumps([t.model_dump(mode="json") for t in trials], indent=2))
-            for t in [] if args.json else trials:
-                print(format_trial(t))
+            return print_trials(lab, args)
         elif args.cmd == "watch":
             final = watch(lab, args.experiment_id)
             return ExitCode.OK if final.state == "done" else ExitCode.FAILED

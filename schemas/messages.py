@@ -255,13 +255,32 @@ class StatusReply(Model):
     storage_full: bool = Field(False, description="the orchestrator's disk is full: leasing is paused")
 
 
+#: The default and the largest trials page of ``orch/trials``.
+TRIALS_PAGE, MAX_TRIALS_PAGE = 1000, 5000
+#: The default and the largest proposals page of ``orch/trials``.
+PROPOSALS_PAGE, MAX_PROPOSALS_PAGE = 100, 1000
+
+
 class TrialsRequest(Model):
+    """One page of an experiment's trials (index ``>= since``) and of its proposals (iteration
+    ``>= proposals_since``). The cursors are indices, so a trial added between two pages comes in a later one;
+    page on with the reply's ``next_since`` / ``next_proposals_since`` until both are ``None``."""
+
     experiment_id: Ident
+    since: int = Field(0, ge=0, lt=2**63, description="the first trial index of the page")
+    limit: int = Field(TRIALS_PAGE, ge=0, le=MAX_TRIALS_PAGE, description="the most trials in the page")
+    proposals_since: int = Field(0, ge=0, lt=2**63, description="the first learn iteration of the proposals page")
+    proposals_limit: int = Field(PROPOSALS_PAGE, ge=0, le=MAX_PROPOSALS_PAGE,
+                                 description="the most proposals in the page (0: none)")
 
 
 class TrialsReply(Model):
     trials: list[TrialRecord]
     proposals: list[Proposal] = Field(default_factory=list)
+    next_since: int | None = Field(None, ge=0, lt=2**63,
+                                   description="the next page's since, or None: no trial remains after this page")
+    next_proposals_since: int | None = Field(None, ge=0, lt=2**63,
+                                             description="the next proposals_since, or None: no proposal remains")
 
 
 class CancelRequest(Model):

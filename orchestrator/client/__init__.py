@@ -2,6 +2,7 @@
 
 * :mod:`~orchestrator.client.bus`: Zenoh session set-up and typed calls of the orchestrator's endpoints;
 * :mod:`~orchestrator.client.sdk`: the Python SDK (:class:`~orchestrator.client.sdk.Lab`);
+* :mod:`~orchestrator.client.pages`: paging through ``orch/trials`` (every trial and proposal, a page at a time);
 * :mod:`~orchestrator.client.console`: status and progress lines for terminals;
 * :mod:`~orchestrator.client.live`: the live progress display of ``gplab demo``;
 * :mod:`~orchestrator.client.shell`: the process shell: the shared flags (:class:`~orchestrator.client.shell.Settings`),

@@ -17,18 +17,20 @@ import contextlib
 import queue
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import TracebackType
 
 import zenoh
 
 from orchestrator.client.bus import Client
+from orchestrator.client.pages import all_proposals, all_trials, pages
 from robots.cards import check_spec, load_spec
 from schemas import keys
 from schemas.endpoints import CANCEL, MODELS, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS, parse
 from schemas.errors import GplabError
 from schemas.messages import (
+    TRIALS_PAGE,
     CancelRequest,
     ExperimentStatus,
     ModelsRequest,
@@ -143,16 +145,23 @@ class Experiment:
     def status(self) -> ExperimentStatus:
         return self.lab.client.call(STATUS, StatusRequest(experiment_id=self.id)).experiments[0]
 
-    def trials(self) -> list[TrialRecord]:
-        """Every trial, in index order; a trial of a robot variant names it (``spec.variant``) and what it
-        overrides of the robot (``variant_overrides``; :func:`schemas.specs.format_overrides` writes it short)."""
-        return self._trials().trials
+    def trials(self, since: int = 0) -> list[TrialRecord]:
+        """Every trial (index ``>= since``), in index order, paged through ``orch/trials``; a trial of a robot
+        variant names it (``spec.variant``) and what it overrides of the robot (``variant_overrides``;
+        :func:`schemas.specs.format_overrides` writes it short)."""
+        return all_trials(self._call, self.id, since)
+
+    def trial_pages(self, since: int = 0, limit: int = TRIALS_PAGE) -> Iterator[list[TrialRecord]]:
+        """The trials one page (at most ``limit``) at a time, for an experiment too large to hold at once."""
+        for reply in pages(self._call, self.id, since=since, limit=limit, proposals=False):
+            yield reply.trials
 
     def proposals(self) -> list[Proposal]:
-        return self._trials().proposals
+        """Every proposal of the learner, in iteration order (paged)."""
+        return all_proposals(self._call, self.id)
 
-    def _trials(self) -> TrialsReply:
-        return self.lab.client.call(TRIALS, TrialsRequest(experiment_id=self.id))
+    def _call(self, req: TrialsRequest) -> TrialsReply:
+        return self.lab.client.call(TRIALS, req)
 
     def best(self) -> TrialRecord | None:
         """The done trial with the lowest total cost, or ``None`` before any trial finished."""

@@ -92,8 +92,7 @@ def status(engine: Engine, call: Call, req: StatusRequest) -> StatusReply:
 
 
 def trials(engine: Engine, call: Call, req: TrialsRequest) -> TrialsReply:
-    reads = engine.queries
-    return TrialsReply(trials=reads.trial_records(req.experiment_id), proposals=reads.proposals(req.experiment_id))
+    return engine.queries.trials_page(req)
 
 
 def cancel(engine: Engine, call: Call, req: CancelRequest) -> StatusReply:

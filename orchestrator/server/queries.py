@@ -7,7 +7,9 @@ it builds a learn job (step 5 of the loop: the experiment's trial records). Ever
 nothing here changes state. Who is alive and busy comes in as a
 :class:`~orchestrator.server.index.Census` (the engine's in-memory view). Stored rows are parsed by the
 row codec (:mod:`orchestrator.server.codec`); a running experiment's spec comes parsed from the index,
-and a status reads the trial budget from its column, parsing no spec.
+and a status reads the trial budget from its column, parsing no spec. The trials endpoint reads one page
+(:meth:`Queries.trials_page`: ranges of the primary keys), so an experiment of 10^5 trials is never read whole
+per request; a status counts rows in SQL and reads none.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from orchestrator.server.index import Census
 from orchestrator.server.rows import ExperimentRow, WorkerRow
 from orchestrator.server.store import Store
 from schemas.errors import NotFoundError
-from schemas.messages import ExperimentStatus, Proposal, TrialRecord, WorkerStatus
+from schemas.messages import ExperimentStatus, Proposal, TrialRecord, TrialsReply, TrialsRequest, WorkerStatus
 from schemas.specs import ExperimentSpec
 
 
@@ -75,16 +77,16 @@ class Queries:
             finished_at=r.finished_at, reason=r.reason, data_dir=str(self.artifacts.experiment_dir(r.id)),
             owner=r.owner)
 
-    def trial_records(self, exp_id: str, since: int = 0) -> list[TrialRecord]:
-        """The trials of the experiment with index ``>= since``, in index order; a trial of a robot variant
-        says what its variant overrides (``variant_overrides``).
+    def trial_records(self, exp_id: str, since: int = 0, limit: int | None = None) -> list[TrialRecord]:
+        """The trials of the experiment with index ``>= since``, in index order, at most ``limit`` (``None``:
+        all of them); a trial of a robot variant says what its variant overrides (``variant_overrides``).
 
         Raises:
             NotFoundError: no such experiment.
         """
         row = self.experiment(exp_id)
         try:
-            records = [codec.trial_record(r) for r in self.store.trials(exp_id) if r.idx >= since]
+            records = [codec.trial_record(r) for r in self.store.trials(exp_id, since, limit)]
             if any(t.spec.variant is not None for t in records):  # say what each trial's robot variant changes
                 spec = self.running_spec(exp_id) or codec.experiment_spec(row)
                 records = [t.model_copy(update={"variant_overrides": spec.variant_overrides(t.spec.variant)})
@@ -106,12 +108,29 @@ class Queries:
             return codec.reason(e)
         return None
 
-    def proposals(self, exp_id: str) -> list[Proposal]:
-        """The learner's proposals for the experiment, in iteration order."""
+    def proposals(self, exp_id: str, since: int = 0, limit: int | None = None) -> list[Proposal]:
+        """The learner's proposals for the experiment of iteration ``>= since``, in iteration order, at most
+        ``limit`` (``None``: all of them)."""
         try:
-            return [codec.proposal(r) for r in self.store.proposals(exp_id)]
+            return [codec.proposal(r) for r in self.store.proposals(exp_id, since, limit)]
         except ValidationError as e:
             raise codec.unreadable("proposals", exp_id, e) from None
+
+    def trials_page(self, req: TrialsRequest) -> TrialsReply:
+        """One page of trials and proposals (``orch/trials``): a range of each primary key, one row past the
+        page read to tell whether more remain.
+
+        Raises:
+            NotFoundError: no such experiment.
+        """
+        trials = self.trial_records(req.experiment_id, req.since, req.limit + 1)
+        more = len(trials) > req.limit
+        proposals = self.proposals(req.experiment_id, req.proposals_since, req.proposals_limit + 1)
+        more_p = len(proposals) > req.proposals_limit
+        trials, proposals = trials[: req.limit], proposals[: req.proposals_limit]
+        next_p = (proposals[-1].iteration + 1 if proposals else req.proposals_since) if more_p else None
+        return TrialsReply(trials=trials, proposals=proposals, next_proposals_since=next_p,
+                           next_since=(trials[-1].index + 1 if trials else req.since) if more else None)
 
     def trial_data(self, exp_id: str, index: int) -> bytes:
         """One trial's MCAP file.

@@ -148,9 +148,11 @@ class Store:
                               (exp_id, idx)).fetchone()
         return TrialRow(*row) if row else None
 
-    def trials(self, exp_id: str) -> list[TrialRow]:
+    def trials(self, exp_id: str, since: int = 0, limit: int | None = None) -> list[TrialRow]:
+        """The trials with index ``>= since`` in index order, at most ``limit`` (a range of the primary key)."""
         return [TrialRow(*r) for r in self.db.execute(
-            f"SELECT {_TRIAL_COLS} FROM trials WHERE experiment_id=? ORDER BY idx", (exp_id,))]
+            f"SELECT {_TRIAL_COLS} FROM trials WHERE experiment_id=? AND idx>=? ORDER BY idx LIMIT ?",
+            (exp_id, since, -1 if limit is None else limit))]
 
     def set_trial_state(self, exp_id: str, idx: int, state: str, worker_id: str | None = None,
                         attempts: int | None = None, reason: str | None = None) -> None:
@@ -259,9 +261,11 @@ class Store:
     def insert_proposal(self, exp_id: str, iteration: int, body: str, now: float) -> None:
         self.db.execute("INSERT OR REPLACE INTO proposals VALUES (?, ?, ?, ?)", (exp_id, iteration, body, now))
 
-    def proposals(self, exp_id: str) -> list[ProposalRow]:
+    def proposals(self, exp_id: str, since: int = 0, limit: int | None = None) -> list[ProposalRow]:
+        """The proposals of iteration ``>= since`` in iteration order, at most ``limit``."""
         return [ProposalRow(*r) for r in self.db.execute(
-            f"SELECT {_PROPOSAL_COLS} FROM proposals WHERE experiment_id=? ORDER BY iteration", (exp_id,))]
+            f"SELECT {_PROPOSAL_COLS} FROM proposals WHERE experiment_id=? AND iteration>=? ORDER BY iteration"
+            " LIMIT ?", (exp_id, since, -1 if limit is None else limit))]
 
     # ------------------------------------------------------------------ workers
     def upsert_worker(self, worker_id: str, descriptor_json: str, alive: bool, now: float,

@@ -20,6 +20,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 
+from orchestrator.client.pages import all_trials
 from orchestrator.telemetry.learner import DiagnosticsTable, log_proposal
 from orchestrator.telemetry.monitor import Monitor, safe_name
 from schemas.endpoints import TRIAL_DATA, TRIALS
@@ -84,10 +85,13 @@ class TrialHistory:
 
 
 def trials_fetcher(client: OrchestratorLink) -> Callable[[str], list[TrialRecord]]:
-    """``fetch(experiment_id) -> records``: every trial record of an experiment from the orchestrator."""
+    """``fetch(experiment_id) -> records``: every trial record of an experiment from the orchestrator, paged."""
+    def call(req: TrialsRequest) -> TrialsReply:
+        reply: TrialsReply = client.call(TRIALS, req, timeout=30.0)
+        return reply
+
     def fetch(experiment_id: str) -> list[TrialRecord]:
-        reply: TrialsReply = client.call(TRIALS, TrialsRequest(experiment_id=experiment_id), timeout=30.0)
-        return reply.trials
+        return all_trials(call, experiment_id)
 
     return fetch
 
