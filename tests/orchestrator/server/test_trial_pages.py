@@ -149,9 +149,9 @@ def test_the_sdk_and_gplab_trials_page_through(tmp_path: Path, capsys: pytest.Ca
 
 
 def test_a_summary_experiment_leases_summary_rollouts(tmp_path: Path) -> None:
-    e, exp = _engine(tmp_path, 2, record="summary")
+    e, _ = _engine(tmp_path, 2, record="summary")
     lease = tx(e, e.lease, LeaseRequest(worker=SIM))
     assert lease is not None and isinstance(lease.job, RolloutJob) and lease.job.record_mode == "summary"
-    e2, exp2 = _engine(tmp_path / "b", 2)
+    e2, _ = _engine(tmp_path / "b", 2)
     lease2 = tx(e2, e2.lease, LeaseRequest(worker=SIM))
     assert lease2 is not None and isinstance(lease2.job, RolloutJob) and lease2.job.record_mode == "steps"
