@@ -69,11 +69,12 @@ class StepRecord(Model):
 
 
 class SampleRecord(Model):
-    """One sampled state of a summary file: the observation at step ``step`` (``t = step dt``)."""
+    """One sampled state of a summary file: the observation at step ``step`` (``t = step dt``), its entries
+    capped as a :class:`StepRecord`'s."""
 
-    step: int = Field(ge=0, lt=2**63)
-    t: float = Field(ge=0, le=1e9, description="simulated time, s")
-    state: list[float] = Field(max_length=4096)
+    step: int = Field(ge=0, le=1_000_000)
+    t: float = Field(ge=0, le=86_400, description="simulated time, s")
+    state: list[StateValue]
 
 
 def summary_stride(steps: int) -> int:
@@ -84,9 +85,13 @@ def summary_stride(steps: int) -> int:
     return max(1, -(-steps // (MAX_SUMMARY_STATES - 1)))
 
 
-def summary_steps(steps: int) -> list[int]:
-    """The steps a summary file of a ``steps``-step trial keeps the state of, in order (always 0 and ``steps``)."""
-    stride = summary_stride(steps)
+def summary_steps(steps: int, stride: int | None = None) -> list[int]:
+    """The steps a summary file of a ``steps``-step trial keeps the state of, in order (always 0 and ``steps``):
+    every ``stride``-th (default :func:`summary_stride` of ``steps``; a file uses the stride of the task's step
+    count, its metadata's, so a trial that ends early keeps fewer)."""
+    stride = summary_stride(steps) if stride is None else stride
+    if stride < 1:
+        raise ValueError(f"expected a stride >= 1, got {stride}")
     kept = list(range(0, steps + 1, stride))
     return kept if kept[-1] == steps else [*kept, steps]
 

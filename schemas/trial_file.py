@@ -16,6 +16,12 @@ metadata's; and the records agree with the result the completion carries (the va
 summary's result is that result, ``T = result.steps`` and the step costs sum to ``result.total_cost``. The
 bytes the chunks claim to decompress to are bounded before anything is decompressed
 (:data:`MAX_UNCOMPRESSED_BYTES`).
+
+A summary file (``record: summary`` in its metadata, ``ExperimentSpec.record``) holds ``/trial/sample`` records
+instead of steps: it passes when its stride is the one of the task's step count
+(:func:`~schemas.records.summary_stride`), its samples are exactly the states
+:func:`~schemas.records.summary_steps` keeps of ``T = result.steps`` (each once, of the state dimension, at
+``t = k dt``), and its one summary agrees as above (it has no step costs to sum).
 """
 
 from __future__ import annotations
@@ -29,7 +35,18 @@ from mcap.reader import make_reader
 from pydantic import ValidationError
 
 from schemas.messages import TrialResult
-from schemas.records import METADATA_NAME, STEP_TOPIC, SUMMARY_TOPIC, StepRecord, TrialMetadata, TrialSummaryRecord
+from schemas.records import (
+    METADATA_NAME,
+    SAMPLE_TOPIC,
+    STEP_TOPIC,
+    SUMMARY_TOPIC,
+    SampleRecord,
+    StepRecord,
+    TrialMetadata,
+    TrialSummaryRecord,
+    summary_steps,
+    summary_stride,
+)
 
 #: Most bytes a trial file's chunks may decompress to (600 s at 1 ms is about 120 MB of step records).
 MAX_UNCOMPRESSED_BYTES = 256 * 1024 * 1024
@@ -109,11 +126,22 @@ def _check_records(reader: Any, result: TrialResult | None, same_summary: bool) 
     if meta is None:
         return [f"no {METADATA_NAME!r} metadata record (what the trial ran)"]
     steps: dict[int, StepRecord] = {}
+    samples: dict[int, SampleRecord] = {}
     summaries: list[TrialSummaryRecord] = []
+    data_topic = SAMPLE_TOPIC if meta.record == "summary" else STEP_TOPIC
     for n, (_, channel, message) in enumerate(reader.iter_messages(log_time_order=False)):
         if len(reasons) >= MAX_REASONS:
             break
-        if channel.topic == STEP_TOPIC:
+        if channel.topic == SAMPLE_TOPIC and data_topic == SAMPLE_TOPIC:
+            try:
+                sample = SampleRecord.model_validate_json(message.data)
+            except ValidationError as e:
+                reasons.append(_invalid(f"{SAMPLE_TOPIC} record {n} (step {_step_number(message.data)})", e))
+                continue
+            if sample.step in samples:
+                reasons.append(f"{SAMPLE_TOPIC} record {n}: step {sample.step} appears twice")
+            samples[sample.step] = sample
+        elif channel.topic == STEP_TOPIC and data_topic == STEP_TOPIC:
             try:
                 step = StepRecord.model_validate_json(message.data)
             except ValidationError as e:
@@ -128,26 +156,61 @@ def _check_records(reader: Any, result: TrialResult | None, same_summary: bool) 
             except ValidationError as e:
                 reasons.append(_invalid(f"{SUMMARY_TOPIC} record {n}", e))
         else:
-            reasons.append(f"record {n}: topic {channel.topic!r} is not one of a trial file's "
-                           f"({STEP_TOPIC}, {SUMMARY_TOPIC})")
+            reasons.append(f"record {n}: topic {channel.topic!r} is not one of a {meta.record} trial file's "
+                           f"({data_topic}, {SUMMARY_TOPIC})")
     if reasons:
         return reasons
+    if meta.record == "summary":
+        return _check_samples(meta, samples, summaries, result, same_summary)[:MAX_REASONS]
     return _check_consistency(meta, steps, summaries, result, same_summary)[:MAX_REASONS]
 
 
-def _check_consistency(meta: TrialMetadata, steps: dict[int, StepRecord], summaries: list[TrialSummaryRecord],
-                       result: TrialResult | None, same_summary: bool) -> list[str]:
-    """The steps against the metadata, the summary and the completion's result."""
-    reasons: list[str] = []
+def _check_summary(meta: TrialMetadata, summaries: list[TrialSummaryRecord], result: TrialResult | None,
+                   same_summary: bool) -> tuple[list[str], TrialResult | None]:
+    """The one summary against the metadata and the completion's result; the result to check the rest by."""
     if len(summaries) != 1:
-        return [f"{SUMMARY_TOPIC}: {len(summaries)} records, a finished trial file has exactly one"]
+        return [f"{SUMMARY_TOPIC}: {len(summaries)} records, a finished trial file has exactly one"], None
     (summary,) = summaries
+    reasons: list[str] = []
     if (summary.experiment_id, summary.trial_index) != (meta.experiment_id, meta.trial_index):
         reasons.append(f"{SUMMARY_TOPIC}: trial {summary.trial_index} of {summary.experiment_id}, the metadata says "
                        f"trial {meta.trial_index} of {meta.experiment_id}")
     if same_summary and result is not None and summary.result != result:
         reasons.append(f"{SUMMARY_TOPIC}.result differs from the completion's result")
-    expected = result if result is not None else summary.result
+    return reasons, result if result is not None else summary.result
+
+
+def _check_samples(meta: TrialMetadata, samples: dict[int, SampleRecord], summaries: list[TrialSummaryRecord],
+                   result: TrialResult | None, same_summary: bool) -> list[str]:
+    """A summary file's samples against its metadata, its summary and the completion's result."""
+    reasons, expected = _check_summary(meta, summaries, result, same_summary)
+    if expected is None:
+        return reasons
+    if meta.stride != summary_stride(meta.steps):
+        return [*reasons, f"metadata {METADATA_NAME}: stride {meta.stride}, a summary file of a {meta.steps}-step "
+                          f"task has stride {summary_stride(meta.steps)}"]
+    if expected.steps > meta.steps:
+        return [*reasons, f"result.steps is {expected.steps}, more than the {meta.steps} the task asks for"]
+    kept = summary_steps(expected.steps, meta.stride)
+    if sorted(samples) != kept:
+        return [*reasons, f"{SAMPLE_TOPIC}: the sampled steps must be {kept[:4]}...{kept[-1:]} (every "
+                          f"{meta.stride}-th of {expected.steps} and the last), got {sorted(samples)[:6]}"]
+    s_dim = len(meta.state_names)
+    for k in kept:
+        r, where = samples[k], f"{SAMPLE_TOPIC} step {k}"
+        if len(r.state) != s_dim:
+            reasons.append(f"{where}: state has {len(r.state)} entries, the robot has {s_dim}")
+        if not math.isclose(r.t, k * meta.dt, rel_tol=1e-9, abs_tol=1e-9):
+            reasons.append(f"{where}: t = {r.t!r}, expected {k} * dt = {k * meta.dt!r}")
+    return reasons
+
+
+def _check_consistency(meta: TrialMetadata, steps: dict[int, StepRecord], summaries: list[TrialSummaryRecord],
+                       result: TrialResult | None, same_summary: bool) -> list[str]:
+    """The steps against the metadata, the summary and the completion's result."""
+    reasons, expected = _check_summary(meta, summaries, result, same_summary)
+    if expected is None:
+        return reasons
     last = len(steps) - 1
     if sorted(steps) != list(range(len(steps))):
         missing = sorted(set(range(max(steps, default=-1) + 1)) - set(steps))

@@ -173,9 +173,9 @@ def step_records(trajectory: Trajectory) -> Iterator[StepRecord]:
         )
 
 
-def sample_records(trajectory: Trajectory) -> Iterator[SampleRecord]:
+def sample_records(trajectory: Trajectory, stride: int) -> Iterator[SampleRecord]:
     """A summary file's ``/trial/sample`` records: the states of :func:`schemas.records.summary_steps`."""
-    for k in summary_steps(trajectory.steps):
+    for k in summary_steps(trajectory.steps, stride):
         yield SampleRecord(step=k, t=float(k * trajectory.dt), state=trajectory.states[k].tolist())
 
 
@@ -193,7 +193,7 @@ def write_trial_mcap(job: RolloutJob, trajectory: Trajectory) -> bytes:
     buffer = io.BytesIO()
     recorder = TrialRecorder(buffer, metadata_for_job(job))
     if job.record_mode == "summary":
-        for sample in sample_records(trajectory):
+        for sample in sample_records(trajectory, recorder.metadata.stride):
             recorder.add_sample(sample)
     else:
         for record in step_records(trajectory):

@@ -14,10 +14,19 @@ from mcap.writer import CompressionType, Writer
 from pydantic import ValidationError
 
 from robots.biped.gait import REFERENCE_GAIT
-from schemas.messages import Lease, RolloutJob
-from schemas.records import MAX_SUMMARY_STATES, METADATA_NAME, summary_steps, summary_stride
-from schemas.specs import ExperimentSpec, load_spec
-from workers.recording import read_trial_mcap
+from schemas.messages import Lease, RolloutJob, TrialResult
+from schemas.records import MAX_SUMMARY_STATES, METADATA_NAME, TrialSummaryRecord, summary_steps, summary_stride
+from schemas.robots import CartPoleConfig
+from schemas.specs import ExperimentSpec, RandomPolicySpec, TaskConfig, TrialSpec, load_spec
+from schemas.trial_file import check_trial_file
+from workers.recording import (
+    Trajectory,
+    TrialRecorder,
+    metadata_for_job,
+    read_trial_mcap,
+    sample_records,
+    write_trial_mcap,
+)
 from workers.runtime import JobContext
 from workers.sim.service import rollout_handler
 
@@ -109,3 +118,52 @@ def test_the_default_record_is_steps_and_result_strategies_take_a_summary() -> N
     assert ExperimentSpec.model_validate(random).record == "summary"
     with pytest.raises(ValidationError, match="record"):
         ExperimentSpec.model_validate(data | {"record": "every"})
+
+
+def _synthetic(steps: int, task_steps: int, stride: int | None = None) -> tuple[TrialResult, bytes]:
+    """A cart-pole summary file of a ``steps``-step trial of a ``task_steps``-step task (dt 0.01)."""
+    rng = np.random.default_rng(steps)
+    result = TrialResult(total_cost=1.5, success=False, steps=steps, interaction_s=steps * 0.01)
+    traj = Trajectory(states=rng.standard_normal((steps + 1, 4)), actions=rng.standard_normal((steps, 1)),
+                      costs=rng.random(steps), times=np.arange(steps + 1) * 0.01, result=result, dt=0.01)
+    job = RolloutJob(experiment_id="exp-s", trial_index=2, robot=CartPoleConfig(dt=0.01),
+                     task=TaskConfig(name="balance", duration_s=task_steps * 0.01),
+                     trial=TrialSpec(policy=RandomPolicySpec(), seed=0), record_mode="summary")
+    if stride is None:
+        return result, write_trial_mcap(job, traj)
+    buf = io.BytesIO()
+    rec = TrialRecorder(buf, metadata_for_job(job).model_copy(update={"stride": stride}))
+    for sample in sample_records(traj, stride):
+        rec.add_sample(sample)
+    rec.add_summary(TrialSummaryRecord(experiment_id="exp-s", trial_index=2, result=result), steps * 0.01)
+    rec.finish()
+    return result, buf.getvalue()
+
+
+def test_the_trial_file_check_passes_summary_files_and_a_trial_that_ended_early() -> None:
+    _, small = _trial("summary")
+    recorded = read_trial_mcap(small)
+    assert recorded.result is not None and check_trial_file(small, recorded.result) == []
+    result, early = _synthetic(steps=37, task_steps=500)  # a fall at step 37 of 500: stride 20, states 0..20, 37
+    assert check_trial_file(early, result) == [] and check_trial_file(early, None) == []
+    np.testing.assert_allclose(read_trial_mcap(early).trajectory.times, [0.0, 0.2, 0.37])
+
+
+def test_the_trial_file_check_refuses_a_summary_file_that_disagrees() -> None:
+    result, data = _synthetic(steps=100, task_steps=100)
+    longer = result.model_copy(update={"steps": 90})
+    assert any("the sampled steps must be" in r for r in check_trial_file(data, longer, same_summary=False))
+    _, wrong_stride = _synthetic(steps=100, task_steps=100, stride=1)  # every state: beyond the summary's bound
+    assert any("stride 1, a summary file of a 100-step task has stride 4" in r
+               for r in check_trial_file(wrong_stride, result))
+    _, steps_file = _trial("steps", duration_s=1.0)
+    meta = read_trial_mcap(steps_file).metadata
+    buf = io.BytesIO()
+    w = Writer(buf, compression=CompressionType.NONE)
+    w.start(profile="gplab", library="test")
+    w.add_metadata(METADATA_NAME, {**meta, "record": "summary", "stride": "2"})
+    ch = w.register_channel("/trial/step", "json", w.register_schema("s", "jsonschema", b"{}"))
+    w.add_message(ch, log_time=0, publish_time=0, data=b'{"step": 0, "t": 0.0, "state": [0.0]}')
+    w.finish()  # type: ignore[no-untyped-call]
+    assert any("is not one of a summary trial file's (/trial/sample" in r
+               for r in check_trial_file(buf.getvalue(), None))

@@ -74,7 +74,8 @@ def test_pages_cover_every_trial_once_with_exact_boundaries(tmp_path: Path) -> N
 
 def test_a_trial_added_between_pages_comes_in_a_later_page(tmp_path: Path) -> None:
     e, exp = _engine(tmp_path, 4)
-    got, log = [], []
+    got: list[int] = []
+    log: list[TrialsRequest] = []
     for reply in pages(_call(e, log), exp, limit=2, proposals=False):
         got += [t.index for t in reply.trials]
         if len(log) == 1:
