@@ -58,7 +58,9 @@ class Stats:
         strategy_stop: The last proposal said stop.
         learn_open: Learn jobs queued or leased.
         seen_by_learner: Trials that existed at the last completed learn job (the next one sends only the
-            rest; in memory only: after a restart the next learn job sends everything).
+            rest). After a restart: the trials below the first one still open (they are final), so the next
+            learn job of an experiment of 10^5 trials does not carry them all; a learner that lacks them
+            pages through ``orch/trials``.
     """
 
     counts: Counter[str] = field(default_factory=Counter)
@@ -139,6 +141,8 @@ class Index:
                 counts=Counter(store.trial_counts(row.id)), best=best, any_success=agg.any_success,
                 interaction_s=agg.interaction_s, iteration=row.iteration, strategy_stop=row.strategy_stop,
                 learn_open=store.open_jobs(row.id, "learn"))
+            first_open = store.first_open_trial(row.id)
+            idx.stats[row.id].seen_by_learner = idx.stats[row.id].created if first_open is None else first_open
         for job in store.jobs_in_state("queued"):
             if job.experiment_id in idx.specs:
                 idx.queue(job.capability, job.experiment_id, job.id)

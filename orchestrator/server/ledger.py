@@ -60,15 +60,16 @@ class Ledger:
         else ``deadlines``' (taken before a transaction that failed, or at start-up from the store:
         :func:`orchestrator.server.startup.lease_deadlines`); a lease known to neither gets the restart
         grace period from now. The fair-share passes and what each learner has seen are kept (they live in
-        memory only: after a restart every experiment starts level, and its next learn job sends every
-        trial)."""
+        memory only: after a restart every experiment starts level, and its next learn job sends the trials
+        from the first one still open, :meth:`Index.rebuild <orchestrator.server.index.Index.rebuild>`)."""
         known = {**(deadlines or {}), **self.deadlines()}
         fresh = self.monotonic() + self.restart_grace_s
         idx = Index.rebuild(self.store, lambda job: known.get(job.lease_id or "", fresh))
         idx.passes, idx.floor = self.index.passes, self.index.floor
         for exp_id, stats in idx.stats.items():  # what the learner has seen: in memory only, kept too
             old = self.index.stats.get(exp_id)
-            stats.seen_by_learner = old.seen_by_learner if old is not None else 0
+            if old is not None:
+                stats.seen_by_learner = old.seen_by_learner
         return idx
 
     def spec(self, exp_id: str) -> ExperimentSpec:

@@ -171,6 +171,12 @@ class Store:
              result["interaction_s"], result.get("failure_reason"), mcap_size, mcap_sha256, exp_id, idx),
         )
 
+    def first_open_trial(self, exp_id: str) -> int | None:
+        """The lowest index of a trial still queued or running (``None``: every trial is final)."""
+        row = self.db.execute("SELECT MIN(idx) FROM trials WHERE experiment_id=? AND state IN ('queued', 'running')",
+                              (exp_id,)).fetchone()
+        return None if row[0] is None else int(row[0])
+
     def trial_counts(self, exp_id: str) -> dict[str, int]:
         rows = self.db.execute("SELECT state, COUNT(*) FROM trials WHERE experiment_id=? GROUP BY state",
                                (exp_id,))

@@ -68,12 +68,12 @@ def test_a_learn_job_carries_only_the_trials_its_learner_has_not_seen(tmp_path: 
     job = learn.job
     assert isinstance(job, LearnJob) and job.first_trial == 2 and [t.index for t in job.trials] == [2, 3]
     e.store.close()
-    e2 = engine(tmp_path, clock)  # restarted: the learner may be new too, so everything is sent
+    e2 = engine(tmp_path, clock)  # restarted: the trials are final, a new learner pages through orch/trials
     e2.rebuild_index()
     clock.t += 10
     tx(e2, e2.expire_leases)
     again = tx(e2, e2.lease, LeaseRequest(worker=LEARN)).job
-    assert isinstance(again, LearnJob) and again.first_trial == 0 and len(again.trials) == 4 and exp
+    assert isinstance(again, LearnJob) and again.first_trial == 4 and again.trials == [] and exp
 
 
 def test_parked_polls_one_per_worker_and_bounded(tmp_path: Path, endpoint: str) -> None:

@@ -21,13 +21,15 @@ from schemas.messages import (
     MAX_PROPOSALS_PAGE,
     MAX_TRIALS_PAGE,
     TRIALS_PAGE,
+    Completion,
+    LearnJob,
     LeaseRequest,
     RolloutJob,
     TrialsReply,
     TrialsRequest,
 )
 from schemas.specs import RandomPolicySpec, TrialSpec
-from tests.helpers.engine import SIM, Clock, open_engine, propose, tx
+from tests.helpers.engine import LEARN, SIM, Clock, open_engine, propose, result, tx
 from tests.helpers.specs import make_spec
 
 
@@ -156,3 +158,24 @@ def test_a_summary_experiment_leases_summary_rollouts(tmp_path: Path) -> None:
     e2, _ = _engine(tmp_path / "b", 2)
     lease2 = tx(e2, e2.lease, LeaseRequest(worker=SIM))
     assert lease2 is not None and isinstance(lease2.job, RolloutJob) and lease2.job.record_mode == "steps"
+
+
+def test_after_a_restart_a_learn_job_sends_the_trials_from_the_first_open_one(tmp_path: Path) -> None:
+    e, exp = _engine(tmp_path, 3)
+    for _ in range(2):  # trials 0 and 1 done, trial 2 still queued
+        lease = tx(e, e.lease, LeaseRequest(worker=SIM))
+        assert lease is not None
+        tx(e, e.complete, Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done",
+                                     result=result()))
+    assert e.store.first_open_trial(exp) == 2
+    e.store.close()
+    e2 = open_engine(tmp_path, Clock())
+    assert e2.index.stats[exp].seen_by_learner == 2  # 0 and 1 are final: a learner that lacks them pages
+    lease = tx(e2, e2.lease, LeaseRequest(worker=SIM))
+    assert lease is not None
+    tx(e2, e2.complete, Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done",
+                                   result=result()))
+    assert e2.store.first_open_trial(exp) is None
+    learn = tx(e2, e2.lease, LeaseRequest(worker=LEARN))
+    assert learn is not None and isinstance(learn.job, LearnJob)
+    assert learn.job.first_trial == 2 and [t.index for t in learn.job.trials] == [2]
