@@ -260,7 +260,7 @@ class StatusReply(Model):
 #: The default and the largest trials page of ``orch/trials``.
 TRIALS_PAGE, MAX_TRIALS_PAGE = 1000, 5000
 #: The default and the largest proposals page of ``orch/trials``.
-PROPOSALS_PAGE, MAX_PROPOSALS_PAGE = 100, 1000
+PROPOSALS_PAGE, MAX_PROPOSALS_PAGE = 10, 100
 
 
 class TrialsRequest(Model):

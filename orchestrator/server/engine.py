@@ -88,7 +88,8 @@ class Engine:
         self.clock = clock
         #: The store and the in-memory index, changed together; the progress events.
         self.ledger = Ledger(store, clock, monotonic, lease_ttl_s, restart_grace_s)
-        self.queries = Queries(store, artifacts, self.ledger.running_spec)
+        self.queries = Queries(store, artifacts, self.ledger.running_spec,
+                               lambda exp_id: self.ledger.index.stats.get(exp_id))
         #: Model names (meta-RL): who holds each, what it points at, what an experiment is pinned to.
         self.models = NamedModels(store)
         with store.transaction():

@@ -9,18 +9,19 @@ nothing here changes state. Who is alive and busy comes in as a
 row codec (:mod:`orchestrator.server.codec`); a running experiment's spec comes parsed from the index,
 and a status reads the trial budget from its column, parsing no spec. The trials endpoint reads one page
 (:meth:`Queries.trials_page`: ranges of the primary keys), so an experiment of 10^5 trials is never read whole
-per request; a status counts rows in SQL and reads none.
+per request; a running experiment's status comes from the engine's index (its counts and aggregates, kept as
+its trials move) and a finished one's is counted in SQL once.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 from pydantic import ValidationError
 
 from orchestrator.server import codec
 from orchestrator.server.artifacts import ArtifactStore
-from orchestrator.server.index import Census
+from orchestrator.server.index import Census, Stats
 from orchestrator.server.rows import ExperimentRow, WorkerRow
 from orchestrator.server.store import Store
 from schemas.errors import NotFoundError
@@ -39,10 +40,14 @@ class Queries:
     """
 
     def __init__(self, store: Store, artifacts: ArtifactStore,
-                 running_spec: Callable[[str], ExperimentSpec | None] | None = None) -> None:
+                 running_spec: Callable[[str], ExperimentSpec | None] | None = None,
+                 running_stats: Callable[[str], Stats | None] | None = None) -> None:
         self.store = store
         self.artifacts = artifacts
         self.running_spec = running_spec or (lambda exp_id: None)
+        self.running_stats = running_stats or (lambda exp_id: None)
+        #: The status of each finished experiment, read once (its trials no longer change).
+        self._finished: dict[tuple[str, str, float | None], ExperimentStatus] = {}
 
     def experiment(self, exp_id: str) -> ExperimentRow:
         """The experiment's row.
@@ -65,17 +70,33 @@ class Queries:
         return [self._status(r) for r in rows]
 
     def _status(self, r: ExperimentRow) -> ExperimentStatus:
-        counts = self.store.trial_counts(r.id)
-        agg = self.store.trial_aggregates(r.id)
-        return ExperimentStatus(
+        """A running experiment's counts and aggregates come from the engine's index (kept as its trials move,
+        no row read), a finished one's from SQL once."""
+        key = (r.id, r.state, r.finished_at)
+        if key in self._finished:
+            return self._finished[key]
+        stats = self.running_stats(r.id) if r.state == "running" else None
+        if stats is not None:
+            counts: Mapping[str, int] = stats.counts
+            best_cost, best_trial = stats.best if stats.best is not None else (None, None)
+            any_success, interaction_s = stats.any_success, stats.interaction_s
+        else:
+            counts = self.store.trial_counts(r.id)
+            agg = self.store.trial_aggregates(r.id)
+            best_cost, best_trial, any_success, interaction_s = (agg.best_cost, agg.best_trial, agg.any_success,
+                                                                 agg.interaction_s)
+        status = ExperimentStatus(
             experiment_id=r.id, name=r.name, state=r.state,
             robot=r.robot, algorithm=r.algorithm, trials_done=counts.get("done", 0),
             trials_failed=counts.get("failed", 0), trials_running=counts.get("running", 0),
             trials_queued=counts.get("queued", 0), max_trials=r.max_trials,
-            iteration=r.iteration, best_cost=agg.best_cost, best_trial=agg.best_trial,
-            any_success=agg.any_success, interaction_s=agg.interaction_s, created_at=r.created_at,
+            iteration=r.iteration, best_cost=best_cost, best_trial=best_trial,
+            any_success=any_success, interaction_s=interaction_s, created_at=r.created_at,
             finished_at=r.finished_at, reason=r.reason, data_dir=str(self.artifacts.experiment_dir(r.id)),
             owner=r.owner)
+        if r.state != "running":
+            self._finished[key] = status
+        return status
 
     def trial_records(self, exp_id: str, since: int = 0, limit: int | None = None) -> list[TrialRecord]:
         """The trials of the experiment with index ``>= since``, in index order, at most ``limit`` (``None``:

@@ -16,6 +16,7 @@ from orchestrator.cli import print_trials
 from orchestrator.client.pages import all_proposals, all_trials, pages
 from orchestrator.client.sdk import Experiment
 from orchestrator.server.engine import Engine
+from orchestrator.server.queries import Queries
 from schemas.endpoints import TRIALS
 from schemas.messages import (
     MAX_PROPOSALS_PAGE,
@@ -179,3 +180,24 @@ def test_after_a_restart_a_learn_job_sends_the_trials_from_the_first_open_one(tm
     learn = tx(e2, e2.lease, LeaseRequest(worker=LEARN))
     assert learn is not None and isinstance(learn.job, LearnJob)
     assert learn.job.first_trial == 2 and [t.index for t in learn.job.trials] == [2]
+
+
+def test_a_running_status_comes_from_the_index_and_agrees_with_sql(tmp_path: Path) -> None:
+    e, exp = _engine(tmp_path, 4)
+    for cost in (3.0, 1.0):
+        lease = tx(e, e.lease, LeaseRequest(worker=SIM))
+        assert lease is not None
+        tx(e, e.complete, Completion(lease_id=lease.lease_id, worker_id=SIM.worker_id, outcome="done",
+                                     result=result(cost, success=cost < 2)))
+    sql = Queries(e.store, e.artifacts)  # no index: counts and aggregates in SQL
+    fast = e.queries.status(exp)[0]
+    assert fast == sql.status(exp)[0]
+    assert (fast.trials_done, fast.trials_running, fast.trials_queued) == (2, 0, 2)
+    assert (fast.best_cost, fast.best_trial, fast.any_success, fast.interaction_s) == (1.0, 1, True, 2.0)
+    e.store.db.execute("UPDATE trials SET total_cost=-9 WHERE experiment_id=?", (exp,))  # the index reads no row
+    assert e.queries.status(exp)[0].best_cost == 1.0
+    tx(e, e.cancel, exp, None)
+    done = e.queries.status(exp)[0]
+    assert done.state == "cancelled" and done == sql.status(exp)[0] and done.best_cost == -9
+    e.store.db.execute("UPDATE trials SET total_cost=-5 WHERE experiment_id=?", (exp,))
+    assert e.queries.status(exp)[0] == done  # a finished experiment's status is read once
