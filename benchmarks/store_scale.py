@@ -3,8 +3,9 @@
 Fills a real SQLite store (the orchestrator's own :class:`~orchestrator.server.store.Store`, ``synchronous=FULL``)
 with one MAP-Elites experiment (``record: summary``) of ``--trials`` biped trials: all but the last ``--batch``
 finished (each with its duty-factor descriptor and its rollout job done, a proposal per batch holding that
-batch's gait specs), the last batch queued, directly through the store's API in transactions of 10,000 rows (driving 10^5 leases through the
-engine would measure the fill, not the reads). Then it opens the orchestrator's engine on that file and times:
+batch's gait specs), the last batch queued, directly through the store's API in transactions of 10,000 rows
+(driving 10^5 leases through the engine would measure the fill, not the reads). Then it opens the
+orchestrator's engine on that file and times:
 
 * ``startup_s``: the engine's start-up (migrations, the in-memory index rebuilt from the store, the start-up
   check that every running experiment's stored rows parse);
