@@ -22,6 +22,7 @@ import collections
 import contextlib
 import logging
 import queue
+import sqlite3
 import sys
 import threading
 import time
@@ -79,18 +80,12 @@ class Orchestrator:
         swept = artifacts.sweep_temporary()
         if swept:
             log.warning("removed %d orphan temporary file(s) of writes cut off before a restart", len(swept))
-        self.store = Store(self.data_dir / "gplab.db", synchronous)
         #: Space held back for requeues on a full disk (released by :meth:`_expire`, held by :meth:`_watch_storage`).
         self.reserve = SpaceReserve(self.data_dir / "reserve.bin")
         if not self.reserve.hold():
             log.warning("no room for the disk reserve (%d bytes) in %s: on a full disk requeues wait for space",
                         self.reserve.size, self.data_dir)
-        moved, removed = recover_incoming(artifacts, self.store)
-        for line in moved:
-            log.warning("%s (its rename was lost before a restart)", line)
-        if removed:
-            log.info("removed %d received trial file(s) of completions that were never committed", len(removed))
-        self.engine = Engine(self.store, artifacts, lease_ttl_s=lease_ttl_s, limits=self.limits, roles=self.roles)
+        self.store, self.engine = self._start(artifacts, synchronous, lease_ttl_s)
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(self.limits.max_inbox)
         self._presence: collections.deque[tuple[str, Any]] = collections.deque(maxlen=self.limits.max_workers)
         self.refused_busy = 0
@@ -122,6 +117,32 @@ class Orchestrator:
         self._next_probe = 0.0
         for exp_id, reason in self.engine.quarantined:
             log.error("experiment %s quarantined: %s", exp_id, reason)
+
+    def _start(self, artifacts: ArtifactStore, synchronous: str, lease_ttl_s: float) -> tuple[Store, Engine]:
+        """Open the database and start the engine, whose start-up recovery commits; on a full disk, once more
+        in the reserve's space (the lab then starts in the storage-full state: a restart during a full disk is
+        no crash)."""
+        for last in (False, True):
+            store: Store | None = None
+            try:
+                store = Store(self.data_dir / "gplab.db", synchronous)
+                moved, removed = recover_incoming(artifacts, store)
+                for line in moved:
+                    log.warning("%s (its rename was lost before a restart)", line)
+                if removed:
+                    log.info("removed %d received trial file(s) of completions that were never committed",
+                             len(removed))
+                engine = Engine(store, artifacts, lease_ttl_s=lease_ttl_s, limits=self.limits, roles=self.roles)
+                engine.storage_full = last
+                return store, engine
+            except Exception as e:
+                if store is not None:
+                    store.close()
+                full = disk_full(e) or (isinstance(e, sqlite3.OperationalError) and "disk I/O error" in str(e))
+                if last or not (full and self.reserve.release()):
+                    raise
+            log.warning("the data disk is full: released its reserve (%d bytes) to start", self.reserve.size)
+        raise AssertionError("unreachable")
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Orchestrator:

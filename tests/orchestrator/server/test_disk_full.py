@@ -273,3 +273,33 @@ def test_a_silent_lease_is_requeued_on_time_while_the_disk_is_full(small_disk: P
             submitter.join(10)
         c.close()
         orch.close()
+
+
+def test_an_orchestrator_restarted_on_a_full_disk_starts_and_resumes(small_disk: Path, endpoint: str) -> None:
+    """The start-up recovery commits (each live lease's deadline): on a full disk it commits in the space of the
+    reserve, the lab starts in the storage-full state, and resumes (its reserve held again) when space returns."""
+    data = small_disk / "data"
+    orch = Orchestrator(data, listen=[endpoint], monitor=False).start()
+    c = Client.connect(endpoint, timeout=10.0)
+    try:
+        wait_ready(c.session, c.lab)
+        c.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 1})))
+        assert c.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease is not None  # live across the restart
+    finally:
+        c.close()
+        orch.close()
+    filler = fill(small_disk, leave=0)
+    orch = Orchestrator(data, listen=[endpoint], monitor=False).start()
+    c = Client.connect(endpoint, timeout=10.0)
+    try:
+        wait_ready(c.session, c.lab)
+        assert c.call(STATUS, StatusRequest()).storage_full and not orch.reserve.held
+        filler.unlink()
+        deadline = time.monotonic() + 10
+        while c.call(STATUS, StatusRequest()).storage_full and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not c.call(STATUS, StatusRequest()).storage_full and orch.reserve.held and orch.crashed is None
+        assert len(orch.engine.index.leases) == 1
+    finally:
+        c.close()
+        orch.close()
