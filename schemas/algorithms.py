@@ -1,7 +1,8 @@
 """Algorithm configs: what a spec's ``algorithm`` holds, a union discriminated on ``kind``.
 
 ``random`` (:class:`RandomSearchConfig`, the baseline), ``bo`` (:class:`BOConfig`), ``pilco``
-(:class:`PilcoConfig`), and GP-MPC's ``gpmpc`` and ``gpmpc_meta`` (:mod:`schemas.gpmpc`). Each field
+(:class:`PilcoConfig`), GP-MPC's ``gpmpc`` and ``gpmpc_meta`` (:mod:`schemas.gpmpc`), and quality
+diversity's ``map_elites`` and ``ite`` (:mod:`schemas.qd`). Each field
 says its bounds and what it does; the learner's strategy of the same ``kind`` reads it
 (``workers/learner/strategies/``). :class:`schemas.specs.ExperimentSpec` holds one as ``algorithm``.
 """
@@ -15,6 +16,8 @@ from pydantic import Field, field_validator, model_validator
 
 from schemas.base import Model
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
+from schemas.magnitudes import MAX_PARAM
+from schemas.qd import IteConfig, MapElitesConfig
 
 Bounds = list[tuple[float, float]]
 #: Upper bound of ``starts_per_evaluation`` (random search and BO).
@@ -29,9 +32,13 @@ STARTS_DOC = ("perturbed starts each candidate runs from: one trial per start, e
 
 
 def _check_bounds(bounds: Bounds) -> Bounds:
+    """Each ``[low, high]`` finite, ``low < high``, both within ``+-MAX_PARAM`` (1e6, :mod:`schemas.magnitudes`):
+    a wider box has draws (and a width) that overflow float64 in the learner."""
     for i, (lo, hi) in enumerate(bounds):
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"bounds[{i}] = ({lo}, {hi}): expected finite lower < upper")
+        if max(abs(lo), abs(hi)) > MAX_PARAM:
+            raise ValueError(f"bounds[{i}] = ({lo}, {hi}): expected |low|, |high| <= {MAX_PARAM:g}")
     return bounds
 
 
@@ -136,5 +143,5 @@ class PilcoConfig(Model):
         return self
 
 
-AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig | PilcoConfig | GPMPCConfig | MetaGPMPCConfig,
-                            Field(discriminator="kind")]
+AlgorithmConfig = Annotated[RandomSearchConfig | BOConfig | PilcoConfig | GPMPCConfig | MetaGPMPCConfig
+                            | MapElitesConfig | IteConfig, Field(discriminator="kind")]

@@ -16,8 +16,9 @@ from pydantic import Field, StringConstraints, field_validator
 
 from schemas.base import SCHEMA_VERSION, Ident, Model, Text, check_name, finite_json
 from schemas.gpmpc import MAX_MODEL_BYTES
+from schemas.magnitudes import TrialCost
 from schemas.predictions import NoPredictions, Predictions
-from schemas.robots import RobotConfig
+from schemas.robots import MAX_DESCRIPTOR_DIMS, RobotConfig
 from schemas.specs import ExperimentSpec, TaskConfig, TrialSpec
 
 #: Upper bound of one MCAP artifact sent with a completion (bytes).
@@ -29,6 +30,8 @@ MAX_MESSAGE_BYTES = MAX_ARTIFACT_BYTES * 4 // 3 + 1024 * 1024
 ExperimentState = Literal["running", "done", "failed", "cancelled", "quarantined"]
 TrialState = Literal["queued", "running", "done", "failed", "cancelled"]
 JobKind = Literal["rollout", "learn"]
+#: One entry of a behaviour descriptor: finite and bounded (a robot card's descriptor box lies within).
+DescriptorValue = Annotated[float, Field(ge=-1e6, le=1e6)]
 
 
 class ErrorReply(Model):
@@ -42,14 +45,19 @@ class ErrorReply(Model):
 class TrialResult(Model):
     """Summary of one rollout, reported by the worker."""
 
-    total_cost: float
+    total_cost: TrialCost = Field(description="the sum of the trial's step costs; |total_cost| <= MAX_TRIAL_COST "
+                                  "(1e12, schemas.magnitudes)")
     success: bool
-    steps: int = Field(ge=0)
+    steps: int = Field(ge=0, le=1_000_000, description="control steps done (a task asks for at most 600 s / 1 ms)")
     interaction_s: float = Field(ge=0, le=86_400, description="robot seconds; at most a day (a task lasts at "
                                  "most 600 s), so the sums over an experiment's trials stay finite")
     failure_reason: Text | None = None
     violated: bool = Field(False, description="the trial hit a state constraint of the task (the wall) and ended")
     violation_step: int | None = Field(None, ge=1, description="the control step that reached the violation")
+    descriptor: list[DescriptorValue] | None = Field(
+        None, max_length=MAX_DESCRIPTOR_DIMS,
+        description="the trial's behaviour descriptor, computed by the worker (names and box: the robot card's "
+                    "descriptor); None for a robot without one and in results stored before it existed")
 
 
 class TrialRecord(Model):
@@ -129,8 +137,8 @@ class Proposal(Model):
     trials: list[TrialSpec]
     stop: bool = False
     message: Text = ""
-    expected_cost_before: float | None = None
-    expected_cost_after: float | None = None
+    expected_cost_before: TrialCost | None = None
+    expected_cost_after: TrialCost | None = None
     diagnostics: dict[str, float] = Field(default_factory=dict)
     predictions: Predictions = Field(default_factory=NoPredictions, description="what the learner predicted: "
                                      "one variant of schemas.predictions, discriminated on kind")
