@@ -92,7 +92,6 @@ def fill(store: Store, exp_id: str, n: int, batch: int, seed: int) -> int:
     """``n`` finished trials in batches of ``batch`` (a done learn job and a proposal each), then one open batch
     of queued trials with queued rollout jobs; returns the next learn iteration."""
     rng = np.random.default_rng(seed)
-    lo, hi = np.asarray(GAIT_BOUNDS).T
     now, idx, iteration = 1000.0, 0, 1
     store.db.execute("UPDATE jobs SET state='done' WHERE experiment_id=?", (exp_id,))  # the submit's learn job
     while idx < n + batch:
@@ -100,8 +99,9 @@ def fill(store: Store, exp_id: str, n: int, batch: int, seed: int) -> int:
             for _ in range(CHUNK // batch):
                 if idx >= n + batch:
                     break
-                specs = [TrialSpec(policy=GaitPolicySpec(params=rng.uniform(lo, hi).tolist()), seed=idx + k,
-                                   iteration=iteration) for k in range(batch)]
+                gaits = [[float(rng.uniform(a, b)) for a, b in GAIT_BOUNDS] for _ in range(batch)]
+                specs = [TrialSpec(policy=GaitPolicySpec(params=g), seed=idx + k, iteration=iteration)
+                         for k, g in enumerate(gaits)]
                 store.insert_proposal(exp_id, iteration - 1, Proposal(iteration=iteration - 1,
                                                                       trials=specs).model_dump_json(), now)
                 open_batch = idx >= n
@@ -151,7 +151,7 @@ def main() -> int:
                               "seed": args.seed}
     res["trial_file"] = tb = trial_bytes(args.duration)
     for mode in ("steps", "summary"):
-        tb[f"{mode}_gb_for_{args.trials}"] = round(int(tb[f"{mode}_bytes"]) * args.trials / 1e9, 3)  # type: ignore[index, call-overload]
+        tb[f"{mode}_gb_for_{args.trials}"] = round(int(tb[f"{mode}_bytes"]) * args.trials / 1e9, 3)  # type: ignore[call-overload]
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
         data = load_spec(ROOT / "examples" / "biped-map-elites.yaml").model_dump(mode="json")
@@ -189,7 +189,9 @@ def main() -> int:
             "page_bytes": len(first.model_dump_json())}
 
         def page_all() -> int:
-            n, since, psince = 0, 0, 0
+            n = 0
+            since: int | None = 0
+            psince: int | None = 0
             while since is not None or psince is not None:
                 r = q.trials_page(TrialsRequest(experiment_id=exp, since=since or 0, limit=1000 if since is not None
                                                 else 0, proposals_since=psince or 0,
