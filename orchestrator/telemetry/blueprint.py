@@ -30,6 +30,14 @@ entity                              from        what
 ``step_ms/<scalar>/trial_<n>``      sim worker  GP-MPC: ``latency_ms``, ``compute_ms``, ``plan_ms`` per control step
 ``step_ms/period``                  sim worker  GP-MPC: the control period (ms), the line those should stay under
 ``bo/slice/p<i>/...``               learner     BO posterior ±2σ and acquisition along parameter i
+``map/archive/...``                 learner     map_elites: the archive as a heat map over the descriptor box
+                                                (``image``, ``axes``, ``ticks``, ``legend``;
+                                                :mod:`orchestrator.telemetry.damage`)
+``map/coverage|qd_score/...``       learner     map_elites: coverage, QD-score against evaluations (2-D plots)
+``ite/prior|posterior/...``         learner     ite: the map and the posterior mean as heat maps, ``tried``
+                                                (the niches in trial order), ``chosen`` (the chosen gait)
+``ite/trials/...``                  learner     ite: predicted (±2σ) and real performance per trial, the stop
+``ite/gait``                        learner     ite: the chosen niche and its gait parameters (markdown)
 ``trials/cost|success|best_so_far`` orchestr.   per trial, on ``trial``
 ``trials/bars/<series>``            orchestr.   static bar charts: real_cost, successful, predicted, best_so_far
 ``lab/...``                         orchestr.   experiments running, workers busy and idle; ``lab/status`` text
@@ -47,6 +55,7 @@ import rerun.blueprint.encodings as rrbe
 from robots.cards import card_for, default_card, robot_names
 from schemas.algorithms import BOConfig
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
+from schemas.qd import IteConfig, MapElitesConfig
 from schemas.robots import DisplayHints
 from schemas.specs import ExperimentSpec
 
@@ -65,6 +74,13 @@ LABEL = "world/label"
 BO_SLICES = "bo/slice"
 PLAN = "plan"
 LATENTS = "learner/latents"
+MAP_ARCHIVE = "map/archive"
+MAP_COVERAGE = "map/coverage"
+MAP_QD = "map/qd_score"
+ITE_PRIOR = "ite/prior"
+ITE_POSTERIOR = "ite/posterior"
+ITE_TRIALS = "ite/trials"
+ITE_GAIT = "ite/gait"
 
 PlayState = Literal["paused", "playing", "following"]
 
@@ -249,18 +265,46 @@ _EVENT_COLUMNS = rrb.TextLogColumns(
 
 
 def _method_tab(spec: ExperimentSpec) -> rrb.Container | None:
-    """The method's own views: BO's posterior slices, GP-MPC's plans, meta-RL's latent embeddings and plans."""
+    """The method's own views: BO's posterior slices, GP-MPC's plans, meta-RL's latent embeddings and plans,
+    damage recovery's behaviour map (map_elites) and adaptation (ite)."""
     alg = spec.algorithm
     if isinstance(alg, BOConfig):
         slices = [rrb.Spatial2DView(origin=f"/{slice_path(i)}", name=f"p{i}: posterior cost ±2σ, acquisition")
                   for i in range(len(alg.bounds))]
         return rrb.Grid(*slices, name="BO posterior slices")
+    if isinstance(alg, MapElitesConfig | IteConfig):
+        return _damage_tab(spec, alg)
     views: list[rrb.View] = []
     if isinstance(alg, MetaGPMPCConfig):
         views.append(rrb.Spatial2DView(origin=f"/{LATENTS}", name="latent embeddings q(h_p) ±2σ (green: solved)"))
     if isinstance(alg, GPMPCConfig | MetaGPMPCConfig):
         return _plans_tab(spec, views, "GP-MPC plans" if isinstance(alg, GPMPCConfig) else "meta-RL: latents and plans")
     return None
+
+
+def _descriptor_names(spec: ExperimentSpec) -> tuple[str, str]:
+    """The names of the two descriptor axes a heat map shows (``-`` for a missing second one)."""
+    desc = card_for(spec.robot).descriptor
+    names = list(desc.names) if desc is not None else ["descriptor 0", "descriptor 1"]
+    return names[0], names[1] if len(names) > 1 else "-"
+
+
+def _damage_tab(spec: ExperimentSpec, alg: MapElitesConfig | IteConfig) -> rrb.Container:
+    """Damage recovery's tab: map_elites' archive and progress; ite's prior, posterior and trials."""
+    x, y = _descriptor_names(spec)
+    axes = f"x: {x}, y: {y}"
+    if isinstance(alg, MapElitesConfig):
+        archive = rrb.Spatial2DView(origin=f"/{MAP_ARCHIVE}",
+                                    name=f"behaviour map: performance per niche ({axes}; grey: empty)")
+        curves = rrb.Vertical(rrb.Spatial2DView(origin=f"/{MAP_COVERAGE}", name="coverage against evaluations"),
+                              rrb.Spatial2DView(origin=f"/{MAP_QD}", name="QD-score against evaluations"))
+        return rrb.Horizontal(archive, curves, column_shares=[3, 2], name="MAP-Elites map")
+    prior = rrb.Spatial2DView(origin=f"/{ITE_PRIOR}", name=f"prior: the map ({axes}); niches tried in order")
+    post = rrb.Spatial2DView(origin=f"/{ITE_POSTERIOR}", name="posterior mean; tried (white, in order), chosen (red)")
+    trials = rrb.Spatial2DView(origin=f"/{ITE_TRIALS}", name="predicted (blue, ±2σ) vs real (black) per trial")
+    gait = rrb.TextDocumentView(origin=f"/{ITE_GAIT}", name="the chosen gait")
+    return rrb.Vertical(rrb.Horizontal(prior, post), rrb.Horizontal(trials, gait, column_shares=[3, 1]),
+                        row_shares=[3, 2], name="ITE adaptation")
 
 
 def _plans_tab(spec: ExperimentSpec, first: list[rrb.View], name: str) -> rrb.Container:
@@ -301,7 +345,10 @@ def default_blueprint(spec: ExperimentSpec, *, active_tab: int = 0,
       workers and the progress events;
     * the method's own tab where it has one: BO's posterior slices; GP-MPC's plots of the plan made at the
       cursor's step against trial time (axes drawn, mean ±2σ) beside the measured state and the wall, and
-      the latency, compute and planning time per control step; meta-RL's latent embeddings and plans.
+      the latency, compute and planning time per control step; meta-RL's latent embeddings and plans;
+      map_elites' behaviour map as a heat map (axes named by the card's descriptor, empty niches grey) beside
+      coverage and QD-score against evaluations; ite's prior and posterior mean heat maps with the niches
+      tried in order and the chosen gait, and predicted against real performance per trial.
 
     Rerun 0.41 views follow the one global timeline, so nothing here needs the ``trial`` timeline: data per
     trial are static bar charts and documents (the series on ``trial`` are logged too, for a person who

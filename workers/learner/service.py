@@ -9,7 +9,9 @@ raises becomes a failed, retryable completion carrying the reason. Each proposal
 diagnostics also go to the experiment's Rerun recording (:mod:`orchestrator.telemetry.learner`; saved
 under ``--data-dir``, live to ``--rerun-url``), best effort; what is drawn is read from the proposal
 alone (for BO, the ``slices`` of its :class:`~schemas.predictions.BOPredictions`, the posterior slices
-through the incumbent).
+through the incumbent). Damage recovery's pictures (the behaviour map of ``map_elites``, the prior,
+posterior and trials of ``ite``) are drawn by :mod:`workers.learner.damage_view` from the proposal's
+archive and the named map.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from schemas.messages import (
     TrialsRequest,
 )
 from workers.cache import ArtifactCache
+from workers.learner.damage_view import DamageViews
 from workers.learner.strategies import TrialData, get_strategy
 from workers.runtime import Handler, JobContext, OrchestratorLink, model_fetcher
 from workers.shell import Service, run_service, service_parser
@@ -96,6 +99,7 @@ def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink], mon
                   history: TrialHistory | None = None) -> Handler:
     history = history or TrialHistory(lambda exp_id: trials_fetcher(client_of())(exp_id))
     table = DiagnosticsTable()
+    damage = DamageViews()
 
     def handle(lease: Lease, ctx: JobContext) -> Completion:
         job = lease.job
@@ -116,6 +120,7 @@ def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink], mon
         proposal.diagnostics.setdefault("learn_wall_s", time.perf_counter() - t0)
         if monitor is not None:
             log_proposal(monitor, job, proposal, table)
+            damage.log(monitor, job, proposal, data)
         log.info("%s iteration %d: %d trial(s) proposed in %.2f s%s", job.experiment_id, job.iteration,
                  len(proposal.trials), time.perf_counter() - t0, f" ({proposal.message})" if proposal.message else "")
         return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done", proposal=proposal)
