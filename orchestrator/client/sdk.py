@@ -26,11 +26,12 @@ import zenoh
 from orchestrator.client.bus import Client
 from robots.cards import check_spec, load_spec
 from schemas import keys
-from schemas.endpoints import CANCEL, MODELS, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS, parse
+from schemas.endpoints import CANCEL, MODEL_DATA, MODELS, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS, parse
 from schemas.errors import GplabError
 from schemas.messages import (
     CancelRequest,
     ExperimentStatus,
+    ModelDataRequest,
     ModelsRequest,
     NamedModel,
     ProgressEvent,
@@ -128,6 +129,16 @@ class Lab:
             NotFoundError: ``name`` names no model.
         """
         return self.client.call(MODELS, ModelsRequest(name=name)).models
+
+    def model_data(self, experiment_id: str, iteration: int) -> bytes:
+        """The bytes of the model artifact learn iteration ``iteration`` of ``experiment_id`` stored (a GP model,
+        a behaviour map: ``orch/model-data``).
+
+        Raises:
+            NotFoundError: that iteration stored none.
+        """
+        data: bytes = self.client.call(MODEL_DATA, ModelDataRequest(experiment_id=experiment_id, iteration=iteration))
+        return data
 
 
 class Experiment:

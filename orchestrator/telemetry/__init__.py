@@ -11,5 +11,7 @@ and hands arrays here).
 * :mod:`~orchestrator.telemetry.learner`: what a learner logs after each proposal (predictions, diagnostics);
 * :mod:`~orchestrator.telemetry.trial`: one trial's per-step stream (states, actions, costs, poses, plans);
 * :mod:`~orchestrator.telemetry.plans`: GP-MPC's plan plots (the plan against trial time, axes, the wall);
+* :mod:`~orchestrator.telemetry.damage`: damage recovery's pictures from arrays (the behaviour map as a heat map,
+  coverage and QD-score, ITE's prior, posterior, tried niches and trials);
 * :mod:`~orchestrator.telemetry.shapes`: robot geometry as Rerun shapes, from arrays (no MuJoCo).
 """

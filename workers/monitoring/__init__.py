@@ -10,6 +10,8 @@ what does need MuJoCo or MCAP parsing, and the success test the report and the b
 * :mod:`~workers.monitoring.report`: ``gplab report`` (``python -m workers.monitoring.report``);
 * :mod:`~workers.monitoring.report_trials`: the report's per-trial success by both criteria and GP-MPC's time
   per control step;
+* :mod:`~workers.monitoring.report_damage`: the report's damage-recovery figures: MAP-Elites' final map as a heat
+  map and its progress over learn jobs, ITE's predicted vs real performance per trial and the tried niches;
 * :mod:`~workers.monitoring.success`: a task's success test per step from the robot's card, the lab's window
   rule (the last steps, as ``TrialResult.success``) and the paper's (any consecutive steps), success rates
   per trial and by trial ``k`` over seeds;

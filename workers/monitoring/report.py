@@ -18,6 +18,9 @@ Where it sits: after (or during) the loop, as a client. ``gplab report`` execs
 * ``latents.png``: for meta-RL (a :class:`~schemas.predictions.LatentPlan`), the latest latent embeddings: the mean and
   2σ ellipse of each configuration's ``q(h_p)`` (first two latent dims), labelled with its parameters,
   solved ones in green; ``summary.md`` then lists each configuration's trials and first success;
+* ``map.png`` and ``map_progress.png`` for MAP-Elites (the final map as a heat map, filled niches and QD-score
+  over learn jobs); ``ite_trials.png`` and ``ite_map.png`` for ITE (predicted vs real performance per trial,
+  the niches tried on the map): :mod:`workers.monitoring.report_damage`, with their lines in ``summary.md``;
 * ``summary.md`` linking them, and ``report.json`` with the plotted arrays, read back from the
   figures' own line data (what is drawn is what is recorded).
 """
@@ -30,7 +33,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -39,6 +42,7 @@ from orchestrator.telemetry.learner import BAND, predicted_trajectory, slice_val
 from robots.cards import default_card, robot_names
 from schemas.messages import ExperimentStatus, Proposal, TrialRecord
 from schemas.predictions import BOPredictions, BOSlices, LatentEmbeddings, LatentPlan, PredictedTrajectory
+from workers.monitoring.report_damage import damage_report
 from workers.monitoring.report_trials import (
     TrialScore,
     score_trials,
@@ -47,6 +51,9 @@ from workers.monitoring.report_trials import (
     success_markdown,
 )
 from workers.recording import read_trial_mcap
+
+if TYPE_CHECKING:
+    from orchestrator.client.sdk import Lab
 
 
 @dataclass
@@ -208,8 +215,11 @@ def latest_prediction(trials: Sequence[TrialRecord], proposals: Sequence[Proposa
 
 
 def build_report(status: ExperimentStatus, trials: Sequence[TrialRecord], proposals: Sequence[Proposal],
-                 fetch: Callable[[int], bytes], out: Path) -> Report:
-    """Write the figures, ``summary.md`` and ``report.json`` for one experiment into ``out``."""
+                 fetch: Callable[[int], bytes], out: Path, map_bytes: bytes | None = None) -> Report:
+    """Write the figures, ``summary.md`` and ``report.json`` for one experiment into ``out``.
+
+    ``map_bytes``: a behaviour map's artifact (``map_elites``: the final map; ``ite``: the map it adapted from).
+    """
     out.mkdir(parents=True, exist_ok=True)
     rep = Report(out)
     figures: dict[str, Figure] = {"cost": cost_figure(trials), "best_so_far": best_so_far_figure(trials)}
@@ -248,6 +258,10 @@ def build_report(status: ExperimentStatus, trials: Sequence[TrialRecord], propos
         latest_l = max(with_latents, key=lambda pair: pair[0])[1]
         figures["latents"] = latent_figure(latest_l)
         rep.data["latent_labels"] = list(latest_l.labels)
+    damage = damage_report(status.algorithm, status.robot, proposals, map_bytes)
+    figures.update(damage.figures)
+    rep.data.update(damage.data)
+    rep.data["damage_lines"] = damage.markdown
     for name, fig in figures.items():
         path = out / f"{name}.png"
         rep.data[name] = lines_of(fig)
@@ -274,6 +288,7 @@ def summary_markdown(status: ExperimentStatus, trials: Sequence[TrialRecord], re
     scores = [TrialScore(d["trial"], d["lab"], d["paper"], d["violated"], d["window"])
               for d in rep.data.get("success_by_trial", [])]
     lines += success_markdown(scores, rep.data.get("step_ms", {})) if scores else []
+    lines += list(rep.data.get("damage_lines") or [])
     lines.append("")
     lines += [f"![{p.stem}]({p.name})" for p in rep.files if p.suffix == ".png"]
     variants = sorted({v for t in trials if (v := getattr(t.spec, "variant", None)) is not None})
@@ -302,6 +317,19 @@ def summary_markdown(status: ExperimentStatus, trials: Sequence[TrialRecord], re
     return "\n".join(lines) + "\n"
 
 
+def map_artifact(lab: Lab, status: ExperimentStatus, proposals: Sequence[Proposal], name: str | None
+                 ) -> bytes | None:
+    """The behaviour map to draw: ``map_elites``' newest shipped archive, or the map ``name`` (its current
+    artifact, for ``ite``); ``None`` when there is none."""
+    if name is not None:
+        ref = lab.models(name)[0].ref()
+        return None if ref is None else lab.model_data(ref.experiment_id, ref.iteration)
+    if status.algorithm != "map_elites":
+        return None
+    shipped = [p.iteration for p in proposals if "model_bytes" in p.diagnostics]
+    return lab.model_data(status.experiment_id, max(shipped)) if shipped else None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from orchestrator.client.sdk import Lab
     from orchestrator.client.shell import ExitCode, Settings
@@ -310,6 +338,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="gplab report", description="plots and a summary of one experiment")
     ap.add_argument("experiment_id")
     ap.add_argument("--out", type=Path, default=None, help="output folder (default report-<id>)")
+    ap.add_argument("--map", default=None, help="ite: the named behaviour map it adapted from (draws the tried "
+                                                "niches on it)")
     Settings.add_flags(ap, "connect", "lab", "log_level", log_level="WARNING",
                        help={"connect": "orchestrator endpoint (default $GPLAB_CONNECT or local)", "lab": None})
     args = ap.parse_args(argv)
@@ -320,7 +350,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         with Lab.connect(settings.endpoint(), settings.lab, timeout=30.0) as lab:
             exp = lab.experiment(args.experiment_id)
             status = exp.status()
-            rep = build_report(status, exp.trials(), exp.proposals(), exp.trial_data, out)
+            proposals = exp.proposals()
+            rep = build_report(status, exp.trials(), proposals, exp.trial_data, out,
+                               map_bytes=map_artifact(lab, status, proposals, args.map))
     except GplabError as e:
         print(f"gplab report: {e}", file=sys.stderr)
         return ExitCode.UNAVAILABLE if e.code == "unavailable" else ExitCode.REFUSED
