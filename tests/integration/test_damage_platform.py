@@ -4,7 +4,9 @@ A tiny ``map_elites`` experiment (two batches of short trials) builds a behaviou
 biped's duty factors, keeps it in its model artifact and registers it as ``walks`` (``gplab models`` lists
 it); an ``ite`` experiment on a biped whose left knee has 30 % of its strength starts from ``walks``: it tries
 the map's best niche first, then niches of the map chosen by M-BOA, and records the predicted against the real
-performance of each trial in its proposals, until it adapts or its budget is spent.
+performance of each trial in its proposals, until it adapts or its budget is spent. Both show in the learner's
+Rerun recording (the map's heat map; ITE's prior, posterior, tried niches and trials) and in ``gplab report``'s
+figures, the map fetched through the SDK.
 """
 
 from __future__ import annotations
@@ -17,11 +19,15 @@ import numpy as np
 import pytest
 
 from orchestrator.client.sdk import Lab
+from orchestrator.telemetry.blueprint import ITE_POSTERIOR, ITE_TRIALS, MAP_ARCHIVE
+from orchestrator.telemetry.monitor import recording_files
 from robots.cards import spec_from_data
 from schemas.specs import GaitPolicySpec
 from tests.helpers.procs import ProcGroup, gplab, wait_ready
+from tests.helpers.rrd import read_rows
 from workers.learner.strategies.map_elites import performance
 from workers.model_artifacts import archive_from_bytes
+from workers.monitoring.report import build_report, map_artifact
 from workers.recording import read_trial_mcap
 
 pytestmark = pytest.mark.integration
@@ -96,3 +102,21 @@ def test_build_a_tiny_map_then_adapt_a_damaged_biped_from_it(tmp_path: Path, end
             assert after["last_predicted_mean"] == pytest.approx(before["predicted_mean"])
             assert t.result is not None and after["last_real"] == pytest.approx(performance(t.result, DURATION))
         assert steps[0].diagnostics["predicted_mean"] == pytest.approx(perf.max())
+
+        # gplab report: the final map through the SDK's model-data, and ITE's trials on the map named by --map
+        blob = map_artifact(lab, final, proposals, None)
+        assert blob == (data / "experiments" / build.id / "models" / "00002.safetensors").read_bytes()
+        rep = build_report(final, trials, proposals, build.trial_data, tmp_path / "map-report", map_bytes=blob)
+        assert {"map.png", "map_progress.png"} <= {f.name for f in rep.files}
+        ite_rep = build_report(done, tried, steps, adapt.trial_data, tmp_path / "ite-report",
+                               map_bytes=map_artifact(lab, done, steps, "walks"))
+        assert {"ite_trials.png", "ite_map.png"} <= {f.name for f in ite_rep.files}
+        assert [r["niche"] for r in ite_rep.data["ite_trial_records"]] == [s.diagnostics["chosen_niche"]
+                                                                           for s in steps[:-1]]
+
+    group.close()  # the learner's recording is complete once it stopped
+    rows = read_rows(*recording_files(data, build.id))
+    assert f"/{MAP_ARCHIVE}/image" in rows and len(rows[f"/{MAP_ARCHIVE}/image"]) == 2  # the jobs that shipped a map
+    rows = read_rows(*recording_files(data, adapt.id))
+    assert len(rows[f"/{ITE_POSTERIOR}/tried"][-1].values["Points2D:labels"]) == len(tried)
+    assert f"/{ITE_TRIALS}/real" in rows
