@@ -88,7 +88,8 @@ class Engine:
         self.clock = clock
         #: The store and the in-memory index, changed together; the progress events.
         self.ledger = Ledger(store, clock, monotonic, lease_ttl_s, restart_grace_s)
-        self.queries = Queries(store, artifacts, self.ledger.running_spec)
+        self.queries = Queries(store, artifacts, self.ledger.running_spec,
+                               lambda exp_id: self.ledger.index.stats.get(exp_id))
         #: Model names (meta-RL): who holds each, what it points at, what an experiment is pinned to.
         self.models = NamedModels(store)
         with store.transaction():
@@ -221,7 +222,7 @@ class Engine:
             assert trow is not None
             trial = codec.trial_spec(trow)
             payload = RolloutJob(experiment_id=exp_id, trial_index=job.trial_idx, robot=spec.robot_for(trial.variant),
-                                 task=spec.task, trial=trial)
+                                 task=spec.task, trial=trial, record_mode=spec.record)
         else:
             stats = ledger.index.stats[exp_id]
             first = stats.seen_by_learner

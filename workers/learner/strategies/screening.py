@@ -77,7 +77,10 @@ def load(experiment_id: str, trial: TrialRecord, data: TrialData) -> Loaded:
         reasons = check_trial_file(raw, trial.result, same_summary=False)
         if reasons:
             return "trial file: " + "; ".join(reasons)
-        parsed = read_trial_mcap(raw).trajectory
+        recorded = read_trial_mcap(raw)
+        if recorded.record == "summary":  # (a spec with record: summary refuses these strategies)
+            return "trial file: recorded as a summary (record: summary), it has no steps to learn from"
+        parsed = recorded.trajectory
         states = np.asarray(parsed.states, dtype=np.float64)
         actions = np.asarray(parsed.actions, dtype=np.float64)
         return states[: actions.shape[0] + 1], actions
