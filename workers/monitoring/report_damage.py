@@ -26,6 +26,7 @@ from typing import Any
 import matplotlib as mpl
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from orchestrator.telemetry.damage import HeatMap, heat_map, niche_cell
 from robots.cards import default_card, robot_names
@@ -96,6 +97,7 @@ def map_progress_figure(proposals: Sequence[Proposal]) -> Figure | None:
     b.plot(it, score, "o-", color="tab:green", label="QD-score")
     b.set(title="QD-score over learn jobs", xlabel="learn job (iteration)", ylabel="QD-score")
     for ax in (a, b):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     return fig
 
