@@ -116,14 +116,15 @@ class Queries:
         except ValidationError as e:
             raise codec.unreadable("trials", exp_id, e) from None
 
-    def unreadable(self, exp_id: str) -> str | None:
-        """Why the stored rows of an experiment cannot be read (spec, trials, proposals), or ``None``."""
+    def unreadable(self, exp_id: str, since_trial: int = 0, since_iteration: int = 0) -> str | None:
+        """Why the stored rows of an experiment cannot be read (its spec, its trials from index ``since_trial``
+        and its proposals from iteration ``since_iteration``), or ``None``."""
         row = self.experiment(exp_id)
         try:
             codec.experiment_spec(row)
-            for t in self.store.trials(exp_id):
+            for t in self.store.trials(exp_id, since_trial):
                 codec.trial_record(t)
-            for p in self.store.proposals(exp_id):
+            for p in self.store.proposals(exp_id, since_iteration):
                 codec.proposal(p)
         except ValidationError as e:
             return codec.reason(e)

@@ -3,7 +3,9 @@
 Where it sits: the :class:`~orchestrator.server.engine.Engine` runs these functions once, in one
 transaction, before it builds its index (the daemon's restart after a crash or an upgrade). An
 experiment whose stored rows no longer validate is set aside (:func:`quarantine_unreadable`: state
-``quarantined``, with the reason) so that the rest of the lab starts; the worker rows are reloaded as
+``quarantined``, with the reason) so that the rest of the lab starts; the rows a check read under the same
+contract and that cannot change since (final trials, stored proposals) are not read again
+(:func:`checked_rows`), so a start-up on 10^5 trials reads only what came after; the worker rows are reloaded as
 not alive, their liveliness tokens bringing them back (:func:`resume`).
 
 Leases (:func:`lease_deadlines`). Each lease's deadline is stored on the host's monotonic clock, which
@@ -19,6 +21,8 @@ grace, as before.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -29,6 +33,31 @@ from orchestrator.server import codec
 from orchestrator.server.index import Presence
 from orchestrator.server.queries import Queries
 from orchestrator.server.store import Store
+from schemas.messages import Proposal, TrialResult
+from schemas.specs import TrialSpec
+
+#: Meta key prefix of the rows of an experiment the start-up check has read (``<prefix><experiment id>``).
+CHECKED_KEY = "rows_checked:"
+
+
+def contract_fingerprint() -> str:
+    """A hash of the JSON schemas of the stored rows' models (trial spec and result, proposal): it changes with
+    the contract, so an upgrade checks every row again."""
+    schemas = [m.model_json_schema() for m in (TrialSpec, TrialResult, Proposal)]
+    return hashlib.sha256(json.dumps(schemas, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def checked_rows(store: Store, exp_id: str, contract: str) -> tuple[int, int]:
+    """``(first trial, first iteration)`` the start-up check has not read yet under ``contract``: the trials
+    below the first one open at the last check (final, so their rows no longer change) and the proposals then
+    stored (never rewritten); ``(0, 0)`` after an upgrade or for a mark that does not parse."""
+    try:
+        mark = json.loads(store.meta(CHECKED_KEY + exp_id) or "{}")
+        if mark.get("contract") == contract:
+            return max(0, int(mark["trial"])), max(0, int(mark["iteration"]))
+    except (ValueError, KeyError, TypeError, AttributeError):
+        pass
+    return 0, 0
 
 
 def quarantine_unreadable(store: Store, queries: Queries, clock: Callable[[], float]) -> list[tuple[str, str]]:
@@ -44,9 +73,15 @@ def quarantine_unreadable(store: Store, queries: Queries, clock: Callable[[], fl
         ``(experiment id, reason)`` of each one quarantined.
     """
     out = []
+    contract = contract_fingerprint()
     for row in store.experiments("running"):
-        why = queries.unreadable(row.id)
+        since_trial, since_iteration = checked_rows(store, row.id, contract)
+        why = queries.unreadable(row.id, since_trial, since_iteration)
         if why is None:
+            first_open = store.first_open_trial(row.id)
+            mark = {"contract": contract, "iteration": store.next_proposal_iteration(row.id),
+                    "trial": store.trial_count(row.id) if first_open is None else first_open}
+            store.set_meta(CHECKED_KEY + row.id, json.dumps(mark))
             continue
         now = clock()
         for job in store.jobs_of(row.id, ("queued", "leased")):

@@ -177,6 +177,11 @@ class Store:
                               (exp_id,)).fetchone()
         return None if row[0] is None else int(row[0])
 
+    def next_proposal_iteration(self, exp_id: str) -> int:
+        """One past the highest iteration of a stored proposal (0: none)."""
+        row = self.db.execute("SELECT MAX(iteration) FROM proposals WHERE experiment_id=?", (exp_id,)).fetchone()
+        return 0 if row[0] is None else int(row[0]) + 1
+
     def trial_counts(self, exp_id: str) -> dict[str, int]:
         rows = self.db.execute("SELECT state, COUNT(*) FROM trials WHERE experiment_id=? GROUP BY state",
                                (exp_id,))
