@@ -13,7 +13,8 @@ orchestrator's engine on that file and times:
   no row read), and ``status_sql_ms`` the same counted in SQL (what every status did before, and what a
   finished experiment's first status does);
 * ``startup_parts_s``: the start-up's two scans on their own (the check that every stored row parses, the
-  index rebuild);
+  index rebuild), and ``restart_s`` the start-up after that, which reads again only the rows the first check
+  could not mark as final (here the open batch);
 * ``trials_page_ms``: one ``orch/trials`` page (the default 1000 trials and 10 proposals) at the start and at
   the end of the experiment, and ``all_pages_s``: paging through every trial and proposal;
 * ``before_whole_read_s``: what the endpoint did before pages (every trial record and every proposal of the
@@ -225,6 +226,11 @@ def main() -> int:
             complete_s.append(time.perf_counter() - t0)
             assert reply.accepted, reply
         res["lease_ms"], res["complete_ms"] = _ms(lease_s), _ms(complete_s)
+        e.store.close()
+        t0 = time.perf_counter()  # a restart: the rows the first start-up checked are not read again
+        e = Engine(Store(tmp / "gplab.db"), ArtifactStore(tmp))
+        res["restart_s"] = round(time.perf_counter() - t0, 3)
+        assert e.quarantined == [], e.quarantined
         e.store.close()
     res["load_avg"] = {"before": [round(x, 2) for x in load_before], "after": [round(x, 2) for x in os.getloadavg()]}
     print(json.dumps(res, indent=2))
