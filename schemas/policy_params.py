@@ -4,7 +4,8 @@ The learner optimises an RBF network or a linear controller (``workers/algorithm
 sends it in a :class:`~schemas.specs.PilcoPolicySpec` as one of these models; the sim worker rebuilds the
 very same policy from it. :data:`PilcoParams` is the union of :class:`RBFPolicyParams` and
 :class:`LinearPolicyParams`, discriminated on ``type``. Every number is finite (the base model refuses
-``NaN``/``Infinity``) and every array has the shape its dimensions imply, with ``S = state_dim``,
+``NaN``/``Infinity``) and within ``+-MAX_PARAM`` (1e6, :mod:`schemas.magnitudes`), and every array has the
+shape its dimensions imply, with ``S = state_dim``,
 ``Dp = S + len(angle_idx)`` (the policy input: the non-angle states and the sine and cosine of each
 angle), ``U = len(u_max)`` and ``N`` basis functions::
 
@@ -21,12 +22,16 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
+from annotated_types import MaxLen
 from pydantic import Field, model_validator
 
 from schemas.base import Model
+from schemas.magnitudes import check_magnitudes
 
 #: Most state dimensions, basis functions and action dimensions a policy may have (a bound on the spec's size).
 MAX_POLICY_DIM = 4096
+#: A row along the policy input (``Dp = S + len(angle_idx)``, at most twice ``MAX_POLICY_DIM``) or the actions.
+Row = Annotated[list[float], MaxLen(2 * MAX_POLICY_DIM)]
 
 
 def _check_shape(value: list[Any], shape: tuple[int, ...], name: str) -> None:
@@ -43,7 +48,8 @@ class _PolicyHead(Model):
     type: Literal["rbf", "linear"]
     version: Literal[1] = 1
     state_dim: int = Field(ge=1, le=MAX_POLICY_DIM, description="S, the raw state length")
-    angle_idx: list[int] = Field(description="angle dimensions of the raw state (unique, in [0, S))")
+    angle_idx: list[int] = Field(max_length=MAX_POLICY_DIM,
+                                 description="angle dimensions of the raw state (unique, in [0, S))")
     u_max: list[float] = Field(min_length=1, max_length=MAX_POLICY_DIM, description="U positive action bounds")
 
     @property
@@ -63,17 +69,18 @@ class _PolicyHead(Model):
             raise ValueError(f"angle_idx entries must lie in [0, {self.state_dim}), got {self.angle_idx}")
         if any(u <= 0 for u in self.u_max):
             raise ValueError(f"u_max must be positive, got {self.u_max}")
+        check_magnitudes(self.u_max, "u_max")
 
 
 class RBFPolicyParams(_PolicyHead):
     """An RBF network policy behind the sine squash (pilco-matlab's ``conCat(@congp, @gSat)``)."""
 
     type: Literal["rbf"] = "rbf"
-    centres: list[list[float]] = Field(min_length=1, max_length=MAX_POLICY_DIM, description="N x Dp basis centres")
-    targets: list[list[float]] = Field(description="N x U training targets of the network")
-    log_lengthscales: list[list[float]] = Field(description="Dp x U log lengthscales")
-    log_signal_std: list[float] = Field(description="U log signal standard deviations")
-    log_noise_std: list[float] = Field(description="U log noise standard deviations")
+    centres: list[Row] = Field(min_length=1, max_length=MAX_POLICY_DIM, description="N x Dp basis centres")
+    targets: list[Row] = Field(max_length=MAX_POLICY_DIM, description="N x U training targets of the network")
+    log_lengthscales: list[Row] = Field(max_length=2 * MAX_POLICY_DIM, description="Dp x U log lengthscales")
+    log_signal_std: list[float] = Field(max_length=MAX_POLICY_DIM, description="U log signal standard deviations")
+    log_noise_std: list[float] = Field(max_length=MAX_POLICY_DIM, description="U log noise standard deviations")
 
     @model_validator(mode="after")
     def _shapes(self) -> RBFPolicyParams:
@@ -84,6 +91,8 @@ class RBFPolicyParams(_PolicyHead):
         _check_shape(self.log_lengthscales, (dp, u), "log_lengthscales")
         _check_shape(self.log_signal_std, (u,), "log_signal_std")
         _check_shape(self.log_noise_std, (u,), "log_noise_std")
+        for name in ("centres", "targets", "log_lengthscales", "log_signal_std", "log_noise_std"):
+            check_magnitudes(getattr(self, name), name)
         return self
 
 
@@ -91,14 +100,16 @@ class LinearPolicyParams(_PolicyHead):
     """An affine controller ``W phi + b`` behind the sine squash (pilco-matlab's ``conlin``)."""
 
     type: Literal["linear"] = "linear"
-    W: list[list[float]] = Field(description="U x Dp gains")
-    b: list[float] = Field(description="U offsets")
+    W: list[Row] = Field(max_length=MAX_POLICY_DIM, description="U x Dp gains")
+    b: list[float] = Field(max_length=MAX_POLICY_DIM, description="U offsets")
 
     @model_validator(mode="after")
     def _shapes(self) -> LinearPolicyParams:
         self._check_head()
         _check_shape(self.W, (self.action_dim, self.input_dim), "W")
         _check_shape(self.b, (self.action_dim,), "b")
+        check_magnitudes(self.W, "W")
+        check_magnitudes(self.b, "b")
         return self
 
 

@@ -21,6 +21,7 @@ from typing import Literal
 from pydantic import Field, field_validator
 
 from schemas.base import Model
+from schemas.magnitudes import MAX_PARAM
 
 #: Most parameters of a searched policy (the archive artifact's bound, ``workers.algorithms.qd.MAX_PARAMS``).
 MAX_QD_PARAMS = 64
@@ -65,6 +66,8 @@ class MapElitesConfig(Model):
         for i, (lo, hi) in enumerate(v or ()):
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ValueError(f"bounds[{i}] = ({lo}, {hi}): expected finite lower < upper")
+            if max(abs(lo), abs(hi)) > MAX_PARAM:  # a wider box overflows float64 (schemas.magnitudes)
+                raise ValueError(f"bounds[{i}] = ({lo}, {hi}): expected |low|, |high| <= {MAX_PARAM:g}")
         return v
 
 

@@ -8,12 +8,17 @@ topic / record      model                       content
 ==================  ==========================  ================================================
 ``/trial/step``     :class:`StepRecord`         one per time step ``k = 0..T``: state, action
                                                 held from ``t_k``, cost of the state (JSON)
+``/trial/sample``   :class:`SampleRecord`       a summary file's states only: every ``stride``-th state and
+                                                the last (at most :data:`MAX_SUMMARY_STATES`), instead of steps
 ``/trial/summary``  :class:`TrialSummaryRecord` once, at ``t_T``: the :class:`TrialResult` (JSON)
 metadata ``gplab``  :class:`TrialMetadata`      experiment id, trial index, schema version, robot /
                                                 task / trial spec (each value a string)
 ==================  ==========================  ================================================
 
 Messages are JSON with JSON-Schema channels generated from these models, so files open in Foxglove.
+A file is of one of two kinds (``ExperimentSpec.record``): ``steps`` (the default: every step) or ``summary``
+(the result with its descriptor and the sampled states, for maps of 10^4-10^5 trials); a summary file says so
+in its metadata (``record: summary`` and its ``stride``), and a file without the key is a steps file.
 Log times are nanoseconds of simulated time since the start of the trial.
 """
 
@@ -24,7 +29,8 @@ from typing import Literal
 
 from pydantic import Field
 
-from schemas.base import Ident, Model
+from schemas.base import MAX_DIM, Ident, Model, Name
+from schemas.magnitudes import InfoValue, StateValue, StepCost
 from schemas.messages import TrialResult
 from schemas.robots import RobotConfig
 from schemas.specs import TaskConfig, TrialSpec
@@ -33,6 +39,10 @@ from schemas.specs import TaskConfig, TrialSpec
 STEP_TOPIC = "/trial/step"
 #: Topic of the trial summary.
 SUMMARY_TOPIC = "/trial/summary"
+#: Topic of a summary file's sampled states.
+SAMPLE_TOPIC = "/trial/sample"
+#: The most states a summary file keeps (every ``stride``-th one and the last).
+MAX_SUMMARY_STATES = 26
 #: Name of the MCAP metadata record describing the trial.
 METADATA_NAME = "gplab"
 #: MCAP profile of gplab trial files (free-form; no ROS semantics).
@@ -45,15 +55,46 @@ class StepRecord(Model):
     ``state`` is the observation at ``t = k dt``; ``action`` the (clipped) action held over
     ``[t, t + dt)`` (absent at the last step ``k = T``); ``cost`` the task cost of ``state`` (absent at
     ``k = 0``: the initial state is not charged, so the trial's total cost is the sum over ``k >= 1``).
+    Magnitudes are capped (:mod:`schemas.magnitudes`): ``|state|``, ``|action|`` entries at most ``1e9``,
+    ``|cost|`` at most ``1e9``, each ``info`` value at most ``1e12``.
     """
 
-    step: int = Field(ge=0)
-    t: float = Field(ge=0, description="simulated time, s")
-    state: list[float]
-    action: list[float] | None = None
-    cost: float | None = None
-    info: dict[str, float] | None = Field(
-        None, description="what the controller reported for this step (GP-MPC: planning time, expected cost)")
+    step: int = Field(ge=0, le=1_000_000)
+    t: float = Field(ge=0, le=86_400, description="simulated time, s")
+    state: list[StateValue] = Field(max_length=MAX_DIM)
+    action: list[StateValue] | None = Field(None, max_length=MAX_DIM)
+    cost: StepCost | None = None
+    info: dict[Name, InfoValue] | None = Field(
+        None, max_length=MAX_DIM,
+        description="what the controller reported for this step (GP-MPC: planning time, expected cost)")
+
+
+class SampleRecord(Model):
+    """One sampled state of a summary file: the observation at step ``step`` (``t = step dt``), its entries
+    capped as a :class:`StepRecord`'s."""
+
+    step: int = Field(ge=0, le=1_000_000)
+    t: float = Field(ge=0, le=86_400, description="simulated time, s")
+    state: list[StateValue] = Field(max_length=MAX_DIM)
+
+
+def summary_stride(steps: int) -> int:
+    """The stride ``k`` of a summary file of a ``steps``-step trial: states ``0, k, 2k, ...`` and the last one
+    make at most :data:`MAX_SUMMARY_STATES`."""
+    if steps < 0:
+        raise ValueError(f"expected a step count >= 0, got {steps}")
+    return max(1, -(-steps // (MAX_SUMMARY_STATES - 1)))
+
+
+def summary_steps(steps: int, stride: int | None = None) -> list[int]:
+    """The steps a summary file of a ``steps``-step trial keeps the state of, in order (always 0 and ``steps``):
+    every ``stride``-th (default :func:`summary_stride` of ``steps``; a file uses the stride of the task's step
+    count, its metadata's, so a trial that ends early keeps fewer)."""
+    stride = summary_stride(steps) if stride is None else stride
+    if stride < 1:
+        raise ValueError(f"expected a stride >= 1, got {stride}")
+    kept = list(range(0, steps + 1, stride))
+    return kept if kept[-1] == steps else [*kept, steps]
 
 
 class TrialSummaryRecord(Model):
@@ -80,12 +121,15 @@ class TrialMetadata(Model):
     trial: TrialSpec
     dt: float = Field(gt=0)
     steps: int = Field(ge=0, description="control steps the task asks for")
-    state_names: list[str]
-    action_names: list[str]
+    state_names: list[Name] = Field(max_length=MAX_DIM)
+    action_names: list[Name] = Field(max_length=MAX_DIM)
+    record: Literal["steps", "summary"] = Field("steps", description="the file's kind (ExperimentSpec.record)")
+    stride: int = Field(1, ge=1, le=2**31, description="a summary file's state stride (steps: 1)")
 
     def to_mcap(self) -> dict[str, str]:
-        """The metadata as MCAP's ``dict[str, str]``."""
-        return {
+        """The metadata as MCAP's ``dict[str, str]`` (a steps file writes no ``record``/``stride``, as before)."""
+        kind = {"record": self.record, "stride": str(self.stride)} if self.record == "summary" else {}
+        return kind | {
             "schema_version": str(self.schema_version),
             "experiment_id": self.experiment_id,
             "trial_index": str(self.trial_index),
@@ -122,6 +166,8 @@ class TrialMetadata(Model):
             "steps": int(data["steps"]),
             "state_names": json.loads(data["state_names"]),
             "action_names": json.loads(data["action_names"]),
+            "record": data.get("record", "steps"),
+            "stride": int(data.get("stride", "1")),
         })
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
+from annotated_types import MaxLen
 from pydantic import (
     Field,
     StrictFloat,
@@ -34,9 +35,10 @@ from schemas.algorithms import (
     BOConfig,
     RandomSearchConfig,
 )
-from schemas.base import Model, check_name
+from schemas.base import MAX_DIM, Matrix, Model, Name, Vector, check_name
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCPolicySpec, MetaGPMPCConfig
+from schemas.magnitudes import check_magnitudes
 from schemas.policy_params import REQUIRED_KEYS, PilcoParams
 from schemas.robots import RobotConfig
 
@@ -47,7 +49,8 @@ MAX_ROBOT_VARIANTS = 32
 
 #: One robot variant: parameters of the spec's robot config and the values that replace them there
 #: (numbers only: a bool or a string is refused, not read as one).
-RobotVariant = dict[Annotated[str, StringConstraints(min_length=1, max_length=64)], StrictFloat | StrictInt]
+RobotVariant = Annotated[dict[Annotated[str, StringConstraints(min_length=1, max_length=64)], StrictFloat | StrictInt],
+                         MaxLen(MAX_DIM)]
 
 
 class TaskConfig(Model):
@@ -87,11 +90,14 @@ class RandomPolicySpec(Model):
 
 
 class LinearPolicySpec(Model):
-    """``u = sat(W (s - s_ref) + b)``; ``s_ref`` is the task target (angle errors wrapped) or zero."""
+    """``u = sat(W (s - s_ref) + b)``; ``s_ref`` is the task target (angle errors wrapped) or zero.
+
+    Each gain and offset is finite and within ``+-MAX_PARAM`` (1e6, :mod:`schemas.magnitudes`).
+    """
 
     kind: Literal["linear"] = "linear"
-    weights: list[list[float]] = Field(description="U x S gain matrix")
-    bias: list[float] | None = None
+    weights: Matrix = Field(description="U x S gain matrix")
+    bias: Vector | None = None
     reference: Literal["target", "zero"] = "target"
     saturation: Literal["clip", "sin"] = "clip"
 
@@ -103,6 +109,8 @@ class LinearPolicySpec(Model):
             raise ValueError(f"bias must have {len(self.weights)} entries (one per action)")
         if not all(math.isfinite(v) for r in self.weights for v in r):
             raise ValueError("weights must be finite")
+        check_magnitudes(self.weights, "weights")
+        check_magnitudes(self.bias or [], "bias")
         return self
 
 
@@ -137,7 +145,8 @@ class PilcoPolicySpec(Model):
 
 
 class GaitPolicySpec(Model):
-    """The biped's finite-state-machine gait controller with its 8 parameters (see robots/biped)."""
+    """The biped's finite-state-machine gait controller with its 8 parameters (see robots/biped), each
+    finite and within ``+-MAX_PARAM`` (1e6, :mod:`schemas.magnitudes`)."""
 
     kind: Literal["gait"] = "gait"
     params: list[float] = Field(min_length=GAIT_PARAMS, max_length=GAIT_PARAMS)
@@ -147,6 +156,7 @@ class GaitPolicySpec(Model):
     def _finite(cls, v: list[float]) -> list[float]:
         if not all(math.isfinite(x) for x in v):
             raise ValueError("gait parameters must be finite")
+        check_magnitudes(v, "params")
         return v
 
 
@@ -183,8 +193,8 @@ class ModelSource(Model):
     model artifact its learner ships moves the name to that newest one.
     """
 
-    save_as: str | None = Field(None, description="register this experiment's model artifacts under this name")
-    meta: str | None = Field(None, description="start from the model registered under this name")
+    save_as: Name | None = Field(None, description="register this experiment's model artifacts under this name")
+    meta: Name | None = Field(None, description="start from the model registered under this name")
 
     @field_validator("save_as", "meta")
     @classmethod
@@ -235,11 +245,15 @@ def _check_variant(robot: RobotConfig, i: int, overrides: Mapping[str, float | i
         raise ValueError("; ".join(lines)) from None
 
 
+#: Algorithms whose learner reads every step of the trial files (``record: summary`` is refused for them).
+STEP_DATA_ALGORITHMS = ("pilco", "gpmpc", "gpmpc_meta")
+
+
 class ExperimentSpec(Model):
     """Everything the orchestrator needs to run one experiment."""
 
     schema_version: Literal[1] = 1
-    name: str
+    name: Name
     robot: RobotConfig
     task: TaskConfig
     algorithm: AlgorithmConfig
@@ -253,6 +267,11 @@ class ExperimentSpec(Model):
                     "(e.g. {pole_mass: 0.4, pole_length: 0.6}; {} is robot itself); a trial names its "
                     "entry by index (TrialSpec.variant)")
     model: ModelSource | None = Field(None, description="named model artifacts: register them, or start from one")
+    record: Literal["steps", "summary"] = Field(
+        "steps", description="what each trial's file holds: every step (MCAP, the default), or a summary: the "
+                             "result, the descriptor and every k-th state (at most schemas.records."
+                             "MAX_SUMMARY_STATES), for maps of 10^4-10^5 trials; strategies that learn from "
+                             "the steps (pilco, gpmpc, gpmpc_meta) refuse it")
 
     @field_validator("name")
     @classmethod
@@ -276,6 +295,10 @@ class ExperimentSpec(Model):
         if isinstance(alg, MetaGPMPCConfig) and from_model and alg.mode == "independent":
             raise ValueError("model.meta: the independent baseline learns each configuration from scratch; start from "
                              "a named model with mode meta (or aggregated)")
+        if self.record == "summary" and alg.kind in STEP_DATA_ALGORITHMS:
+            raise ValueError(f"record 'summary' keeps no steps, but algorithm {alg.kind!r} learns from the trials' "
+                             "steps (its dynamics data); use record 'steps' (the default), or a strategy that reads "
+                             "only the trial results (random, bo, map_elites, ite)")
         for i, overrides in enumerate(self.robot_variants or ()):
             _check_variant(self.robot, i, overrides)
         return self

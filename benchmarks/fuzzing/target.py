@@ -13,7 +13,9 @@ from typing import Any
 
 import zenoh
 from hypothesis import strategies as st
+from pydantic import BaseModel
 
+from benchmarks.fuzzing.bounds import SLOW, bounded
 from benchmarks.fuzzing.payloads import Payload, mutated, spec_docs
 from orchestrator.client.bus import call, query
 from robots.cards import spec_from_data
@@ -31,7 +33,7 @@ from schemas.messages import (
     TrialResult,
     WorkerDescriptor,
 )
-from schemas.specs import RandomPolicySpec, TrialSpec
+from schemas.specs import ExperimentSpec, RandomPolicySpec, TrialSpec
 
 #: The refusal codes a bad request may get: anything else is a failure of the promise.
 REFUSAL_CODES = frozenset({"invalid", "not_found", "stale_lease", "conflict", "too_large", "busy", "unreadable",
@@ -42,7 +44,30 @@ LEASE_TIMEOUT_S = 70.0
 
 FUZZ_SIM = WorkerDescriptor(worker_id="fuzz-sim", role="sim", robot="cartpole", host="fuzz", pid=1)
 FUZZ_LEARNER = WorkerDescriptor(worker_id="fuzz-learner", role="learner", host="fuzz", pid=2)
-MCAP = b"fuzz: not a real MCAP file, the orchestrator keeps it as it is"
+
+
+def _trial_file(total_cost: float, steps: int) -> bytes:
+    """A real trial file whose records agree with a result of ``total_cost`` over ``steps`` (the orchestrator
+    checks a completion's file against its result before it stores it)."""
+    import numpy as np
+
+    from schemas.messages import RolloutJob
+    from schemas.robots import CartPoleConfig
+    from schemas.specs import TaskConfig
+    from workers.recording import Trajectory, write_trial_mcap
+
+    rng = np.random.default_rng(0)
+    result = TrialResult(total_cost=total_cost, success=False, steps=steps, interaction_s=0.1 * steps)
+    traj = Trajectory(states=rng.standard_normal((steps + 1, 4)), actions=rng.standard_normal((steps, 1)),
+                      costs=np.full(steps, total_cost / steps), times=np.arange(steps + 1) * 0.1, result=result,
+                      dt=0.1)
+    job = RolloutJob(experiment_id="fuzz", trial_index=0, robot=CartPoleConfig(), trial=TrialSpec(
+        policy=RandomPolicySpec(), seed=0), task=TaskConfig(name="balance", duration_s=0.1 * steps))
+    return write_trial_mcap(job, traj)
+
+
+#: The home trial's file (a result of 1.0 over 5 steps) and the example completion's (12.5 over 10 steps).
+HOME_MCAP, MCAP = _trial_file(1.0, 5), _trial_file(12.5, 10)
 MODEL = b"fuzz: not a real safetensors file, the orchestrator keeps it as it is"
 
 
@@ -144,7 +169,7 @@ class Target:
             raise RuntimeError(f"no rollout of the home experiment was queued (got {rollout})")
         self._call(COMPLETE, Completion(lease_id=rollout.lease_id, worker_id=FUZZ_SIM.worker_id, outcome="done",
                                         result=TrialResult(total_cost=1.0, success=False, steps=5, interaction_s=0.5),
-                                        mcap_b64=_b64(MCAP)))
+                                        mcap_b64=_b64(HOME_MCAP)))
         self.home_trial = rollout.job.trial_index
         return self
 
@@ -383,13 +408,20 @@ def reopen_problems(data_dir: Path) -> list[str]:
     return problems
 
 
+def request_model(name: str, variant: str) -> type[BaseModel]:
+    """The model an example request of endpoint ``name`` validates as (a bare submit is a spec)."""
+    return ExperimentSpec if name == "submit" and variant.startswith("bare") else ENDPOINTS[name].request
+
+
 def fuzz_one(target: Target, draw: Callable[[st.SearchStrategy[Any]], Any], name: str | None = None) -> Answer:
     """Draw one fuzz message (an endpoint unless ``name`` is given, one of its examples, a mutation of it),
     send it and return the answer; ``draw`` is Hypothesis's ``data.draw``."""
     if name is None:
         name = draw(st.sampled_from(list(ENDPOINTS)))
     variant = draw(st.sampled_from(target.variants(name)))
-    payload = draw(mutated(target.example(name, variant)))
+    doc = target.example(name, variant)
+    at_a_bound = draw(st.integers(0, 4)) == 0  # a fifth of the messages: one field at its bound or just beyond
+    payload = draw(bounded(request_model(name, variant), doc, SLOW) if at_a_bound else mutated(doc))
     answer = target.send(name, payload)
     target.observe(name, variant, answer)
     return answer

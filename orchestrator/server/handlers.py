@@ -70,7 +70,7 @@ class Call:
         query: The query (a parked lease request keeps it, to answer later).
         identity: The identity its key names (``""`` for an endpoint whose key names none).
         polls: The daemon's parked long polls.
-        incoming: A completion's trial file, received and synced by the daemon's file receiver.
+        incoming: A completion's trial file, received and synced by the daemon's receiver.
     """
 
     query: zenoh.Query
@@ -92,8 +92,7 @@ def status(engine: Engine, call: Call, req: StatusRequest) -> StatusReply:
 
 
 def trials(engine: Engine, call: Call, req: TrialsRequest) -> TrialsReply:
-    reads = engine.queries
-    return TrialsReply(trials=reads.trial_records(req.experiment_id), proposals=reads.proposals(req.experiment_id))
+    return engine.queries.trials_page(req)
 
 
 def cancel(engine: Engine, call: Call, req: CancelRequest) -> StatusReply:

@@ -4,12 +4,15 @@
 strategy named by the spec's ``algorithm.kind``, gives it the trial records and a
 :class:`~workers.learner.strategies.TrialData` accessor that fetches recorded MCAP files and stored model
 artifacts (a named model the experiment starts from, ``job.base_model``) from the orchestrator on
-demand, and completes the lease with the strategy's proposal. A strategy that
+demand, and completes the lease with the strategy's proposal; a trial the strategy quarantined (a record or file that
+breaks the contract, :mod:`workers.learner.strategies.screening`) is logged as a warning. A strategy that
 raises becomes a failed, retryable completion carrying the reason. Each proposal's predictions and
 diagnostics also go to the experiment's Rerun recording (:mod:`orchestrator.telemetry.learner`; saved
 under ``--data-dir``, live to ``--rerun-url``), best effort; what is drawn is read from the proposal
 alone (for BO, the ``slices`` of its :class:`~schemas.predictions.BOPredictions`, the posterior slices
-through the incumbent).
+through the incumbent). Damage recovery's pictures (the behaviour map of ``map_elites``, the prior,
+posterior and trials of ``ite``) are drawn by :mod:`workers.learner.damage_view` from the proposal's
+archive and the named map.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 
+from orchestrator.client.pages import all_trials
 from orchestrator.telemetry.learner import DiagnosticsTable, log_proposal
 from orchestrator.telemetry.monitor import Monitor, safe_name
 from schemas.endpoints import TRIAL_DATA, TRIALS
@@ -34,6 +38,7 @@ from schemas.messages import (
     TrialsRequest,
 )
 from workers.cache import ArtifactCache
+from workers.learner.damage_view import DamageViews
 from workers.learner.strategies import TrialData, get_strategy
 from workers.runtime import Handler, JobContext, OrchestratorLink, model_fetcher
 from workers.shell import Service, run_service, service_parser
@@ -84,10 +89,13 @@ class TrialHistory:
 
 
 def trials_fetcher(client: OrchestratorLink) -> Callable[[str], list[TrialRecord]]:
-    """``fetch(experiment_id) -> records``: every trial record of an experiment from the orchestrator."""
+    """``fetch(experiment_id) -> records``: every trial record of an experiment from the orchestrator, paged."""
+    def call(req: TrialsRequest) -> TrialsReply:
+        reply: TrialsReply = client.call(TRIALS, req, timeout=30.0)
+        return reply
+
     def fetch(experiment_id: str) -> list[TrialRecord]:
-        reply: TrialsReply = client.call(TRIALS, TrialsRequest(experiment_id=experiment_id), timeout=30.0)
-        return reply.trials
+        return all_trials(call, experiment_id)
 
     return fetch
 
@@ -96,6 +104,7 @@ def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink], mon
                   history: TrialHistory | None = None) -> Handler:
     history = history or TrialHistory(lambda exp_id: trials_fetcher(client_of())(exp_id))
     table = DiagnosticsTable()
+    damage = DamageViews()
 
     def handle(lease: Lease, ctx: JobContext) -> Completion:
         job = lease.job
@@ -114,8 +123,12 @@ def learn_handler(worker_id: str, client_of: Callable[[], OrchestratorLink], mon
             return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="failed", retryable=False,
                               failure_reason=str(e))
         proposal.diagnostics.setdefault("learn_wall_s", time.perf_counter() - t0)
+        if proposal.diagnostics.get("quarantined_trials"):
+            log.warning("%s iteration %d: %d trial(s) quarantined, learned without them: %s", job.experiment_id,
+                        job.iteration, int(proposal.diagnostics["quarantined_trials"]), proposal.message)
         if monitor is not None:
             log_proposal(monitor, job, proposal, table)
+            damage.log(monitor, job, proposal, data)
         log.info("%s iteration %d: %d trial(s) proposed in %.2f s%s", job.experiment_id, job.iteration,
                  len(proposal.trials), time.perf_counter() - t0, f" ({proposal.message})" if proposal.message else "")
         return Completion(lease_id=lease.lease_id, worker_id=worker_id, outcome="done", proposal=proposal)
