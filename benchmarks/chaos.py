@@ -13,8 +13,9 @@ orchestrator and checks:
 * every trial's MCAP file has the size and sha256 recorded at commit (``gplab orchestrator --check``);
 * a SIGSTOP of a worker holding a lease requeues it within lease TTL + 0.5 s (p99; measured from the
   SIGSTOP to the orchestrator's "requeued" event for that worker), over the stops during which the
-  orchestrator could requeue: it was not down (a restart starts every TTL afresh, since deadlines are
-  monotonic) and its disk not full (a requeue is a commit too). The figure over all stops is beside it;
+  orchestrator was up and its disk not full; the figure over all stops is beside it (a restarted
+  orchestrator keeps each silent lease's deadline and a full disk no longer holds requeues, so both should
+  meet the target; a worker stopped just before the orchestrator died still gets the restart's grace);
 * all ``--faults`` faults were injected before the experiments ended.
 
 Faults include **oversize messages**: a burst of requests at once, one just over the message bound
@@ -479,9 +480,8 @@ def main() -> int:
         "faults_injected": len(faults), "faults_by_kind": kinds, "wall_s": round(wall, 1),
         "checks": checks,
         "requeue_after_sigstop_s": requeue,
-        # a restarted orchestrator starts every lease's TTL afresh (deadlines are monotonic, so it cannot know
-        # how long a lease was silent before it died), and a full disk holds every commit, a requeue too:
-        # the stops during which neither happened are reported beside
+        # the stops during which the orchestrator was up and its disk had space, beside the figure over all stops
+        # (a lease renewed until a restart gets the restart's grace: its worker may simply not have reconnected)
         "requeue_after_sigstop_orchestrator_able_s": requeue_up,
         "stops_without_a_requeue": not_requeued,
         "oversize": oversize_figures(chaos.oversize),
