@@ -6,6 +6,10 @@ Modules, by topic:
 * ``blueprint_check``: does every view of a Rerun blueprint show something on its timeline (``empty_views``).
 * ``engine``: the engine on a real SQLite file driven by hand (``Clock``, ``open_engine``, ``tx``, the
   ``SIM``/``SIM2``/``LEARN`` workers, ``propose``, ``result``, GP-MPC model proposals with ``learn``).
+* ``ite_jobs``: hand-made ITE learn jobs on a 5 x 5 map of the biped's duty factors (``hand_map``, ``setup``,
+  ``job``, ``ran``, ``gait``).
+* ``map_elites_jobs``: hand-made map_elites learn jobs on a toy walker (``spec``, ``fake_sim``, ``run``, ``Store``,
+  ``job``, ``loop``).
 * ``mc``: Monte Carlo checks of the numerics (``sample``, ``assert_mean``, ``assert_cov``).
 * ``mpc_models``: GP-MPC's shared test problems: a linear model with a known answer (``LIN``, ``WALL``,
   ``Upward``, ...) and random GP models over the NumPy pass's cases (``random_model``, ``random_setup``, ``CASES``).

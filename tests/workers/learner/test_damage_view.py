@@ -23,10 +23,10 @@ from orchestrator.telemetry.blueprint import (
 from orchestrator.telemetry.damage import EMPTY, VIRIDIS, colors, heat_map, niche_cell
 from orchestrator.telemetry.monitor import Monitor, recording_files
 from schemas.messages import Proposal, TrialRecord
+from tests.helpers import ite_jobs as ite_t
+from tests.helpers import map_elites_jobs as me_t
 from tests.helpers.blueprint_check import empty_views
 from tests.helpers.rrd import Row, read_rows
-from tests.workers.learner.strategies import test_ite_strategy as ite_t
-from tests.workers.learner.strategies import test_map_elites_strategy as me_t
 from workers.algorithms import qd
 from workers.learner.damage_view import DamageViews, ite_picture
 from workers.learner.strategies import get_strategy

@@ -10,8 +10,8 @@ import matplotlib.colors as mcolors
 import numpy as np
 
 from schemas.messages import ExperimentStatus, Proposal
-from tests.workers.learner.strategies import test_ite_strategy as ite_t
-from tests.workers.learner.strategies import test_map_elites_strategy as me_t
+from tests.helpers import ite_jobs as ite_t
+from tests.helpers import map_elites_jobs as me_t
 from workers.model_artifacts import archive_from_bytes, archive_to_bytes
 from workers.monitoring.report import build_report
 from workers.monitoring.report_damage import damage_report
