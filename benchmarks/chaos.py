@@ -189,7 +189,8 @@ class Injector:
         self.log: list[dict[str, Any]] = []
         self.oversize: list[dict[str, Any]] = []  # each oversize request: label, answer code, seconds
         self.stops: list[tuple[float, float, str]] = []  # (SIGSTOP, SIGCONT, worker id)
-        self.blocked: list[tuple[float, float]] = []  # orchestrator killed .. restarted, disk filled .. freed
+        # (from, to, kind): orchestrator killed .. restarted, disk filled .. freed
+        self.blocked: list[tuple[float, float, str]] = []
         self.busy: set[str] = set()
         self.lock = threading.Lock()
         self.threads: list[threading.Thread] = []
@@ -236,7 +237,7 @@ class Injector:
                 time.sleep(hold)
                 self.procs.start(target)
                 with self.lock:
-                    self.blocked.append((t, time.time() + 1.0))  # + its start-up
+                    self.blocked.append((t, time.time() + 1.0, "restart"))  # + its start-up
             elif kind == "stop_worker":
                 held = f"chaos-{target}" in busy_workers(self.lab)
                 self.procs.signal(target, signal.SIGSTOP)
@@ -260,7 +261,7 @@ class Injector:
                 time.sleep(hold)
                 filler.unlink(missing_ok=True)
                 with self.lock:
-                    self.blocked.append((t, time.time() + 1.0))  # + the orchestrator's probe for space (1 s)
+                    self.blocked.append((t, time.time() + 1.0, "disk_full"))  # + the probe for space (1 s)
         finally:
             with self.lock:
                 self.busy.discard(target)
@@ -298,11 +299,11 @@ class Injector:
 
 
 def requeue_latencies(stops: list[tuple[float, float, str]], requeued: list[tuple[float, str]],
-                      blocked: list[tuple[float, float]]) -> tuple[list[tuple[float, bool]], int]:
+                      blocked: list[tuple[float, float, str]]) -> tuple[list[tuple[float, list[str]]], int]:
     """Per SIGSTOP of a busy worker: seconds to the first requeue of a lease of that worker while it was
-    stopped (up to 1 s after its SIGCONT), and whether the orchestrator could not requeue at some moment in
-    between (``blocked``: killed and not yet restarted, or its disk full). Also the number of stops with no
-    requeue in that window (the worker had finished its trial between the status read and the SIGSTOP)."""
+    stopped (up to 1 s after its SIGCONT), and what held the orchestrator at some moment in between
+    (``blocked``: ``restart``, killed and not yet restarted; ``disk_full``; none: ``[]``). Also the number of
+    stops with no requeue in that window (the worker had finished its trial between the status read and the SIGSTOP)."""
     out, none = [], 0
     for t, until, wid in stops:
         after = [r for r, msg in requeued if t <= r <= until + 1.0 and wid in msg]
@@ -310,7 +311,7 @@ def requeue_latencies(stops: list[tuple[float, float, str]], requeued: list[tupl
             none += 1
             continue
         r = min(after)
-        out.append((r - t, any(k <= r and back >= t for k, back in blocked)))
+        out.append((r - t, sorted({kind for k, back, kind in blocked if k <= r and back >= t})))
     return out, none
 
 
@@ -470,6 +471,9 @@ def main() -> int:
         strict["faults"] = sorted(chaos.log[len(first):], key=lambda f: f["t"])
     requeue = percentiles([x for x, _ in lat], args.ttl + 0.5)
     requeue_up = percentiles([x for x, blocked in lat if not blocked], args.ttl + 0.5)
+    by_cause = {cause: percentiles([x for x, blocked in lat if blocked == want], args.ttl + 0.5)
+                for cause, want in (("none", []), ("disk_full", ["disk_full"]), ("restart", ["restart"]),
+                                    ("both", ["disk_full", "restart"]))}
     kinds: dict[str, int] = {}
     for f in faults:
         kinds[f["kind"]] = kinds.get(f["kind"], 0) + 1
@@ -483,6 +487,8 @@ def main() -> int:
         # the stops during which the orchestrator was up and its disk had space, beside the figure over all stops
         # (a lease renewed until a restart gets the restart's grace: its worker may simply not have reconnected)
         "requeue_after_sigstop_orchestrator_able_s": requeue_up,
+        "requeue_after_sigstop_by_what_held_the_orchestrator_s": by_cause,
+        "requeues_after_sigstop": [{"s": round(x, 3), "during": blocked} for x, blocked in lat],
         "stops_without_a_requeue": not_requeued,
         "oversize": oversize_figures(chaos.oversize),
         "strict_phase": strict,
