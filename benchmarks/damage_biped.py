@@ -57,10 +57,8 @@ import multiprocessing
 import os
 import platform
 import shutil
-import statistics
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -71,6 +69,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.damage_metrics import (  # noqa: E402
+    NEW_STARTS,
+    TARGETS,
+    WALKS_NEEDED,
+    best_by_performance,
+    eval_seeds,
+    ite_targets,
+    map_curve,
+    method_figures,
+    trials_to_recover,
+    walk_check,
+)
+from benchmarks.damage_samplers import BusySampler, LoadSampler, cpu_seconds  # noqa: E402
 from benchmarks.harness import Platform  # noqa: E402
 from benchmarks.provenance import commit  # noqa: E402
 from robots.cards import load_spec, spec_from_data  # noqa: E402
@@ -90,104 +101,10 @@ METHODS = ("ite", "bo", "random_niches", "undamaged_best")
 MAP_EXAMPLE = ROOT / "examples" / "biped-map-elites.yaml"
 ITE_EXAMPLE = ROOT / "examples" / "biped-ite-weak-knee.yaml"
 BO_EXAMPLE = ROOT / "examples" / "biped-bo-gait.yaml"
-NEW_STARTS = 5
-WALKS_NEEDED = 4
-EVAL_SEED_BASE = 20_000  # the platform's trial seeds are 63-bit hashes
 RANDOM_SEED_BASE = 30_000
 REFERENCE_SEED_BASE = 40_000
 REFERENCE_CANDIDATES = 10
-TARGETS = {"map_filled_niches": 300, "map_build_minutes": 60.0, "lab_over_raw_rate": 0.8,
-           "ite_seeds_recovered_within_10_of_10": 9, "ite_median_trials": 5, "ite_recovered_speed_ratio": 0.7}
 
-
-# ---------------------------------------------------------------- pure metrics (tests/test_damage_biped_metrics.py)
-
-def eval_seeds(seed: int) -> list[int]:
-    """Trial seeds of the 5 fresh starts that judge recovery for adaptation seed ``seed``."""
-    return [EVAL_SEED_BASE + NEW_STARTS * seed + k for k in range(NEW_STARTS)]
-
-
-def walk_check(outcomes: Sequence[tuple[bool, float]]) -> dict[str, Any]:
-    """One gait from the fresh starts: ``outcomes`` are ``(walked, speed m/s)`` per start.
-
-    Returns:
-        ``walks`` (starts walked from), ``recovered`` (``walks >= 4``), ``robust_speed_m_s`` (mean speed, a start
-        it did not walk from counted 0).
-    """
-    if not outcomes:
-        raise ValueError("walk_check needs the outcome of at least one start")
-    walks = sum(1 for w, _ in outcomes if w)
-    robust = float(np.mean([max(v, 0.0) if w else 0.0 for w, v in outcomes]))
-    return {"walks": walks, "recovered": walks >= WALKS_NEEDED, "robust_speed_m_s": round(robust, 4)}
-
-
-def trials_to_recover(checks: Sequence[dict[str, Any]]) -> tuple[int | None, float | None]:
-    """``(trials, robust speed)`` at the first check that recovered (checks in order of ``trials``), or
-    ``(None, None)``."""
-    for c in sorted(checks, key=lambda c: c["trials"]):
-        if c["recovered"]:
-            return int(c["trials"]), float(c["robust_speed_m_s"])
-    return None, None
-
-
-def method_figures(runs: Sequence[dict[str, Any]], reference_speed: dict[int, float], within: int = 10
-                   ) -> dict[str, Any]:
-    """One method on one damage over its seeds: ``runs`` hold ``seed``, ``trials_to_recover`` (None: never),
-    ``recovered_speed_m_s``; ``reference_speed`` the undamaged best gait's robust speed per seed.
-
-    A seed that never recovered counts as never in the median (``None`` when half or more never did).
-    """
-    if not runs:
-        raise ValueError("method_figures needs at least one run")
-    trials = [r["trials_to_recover"] for r in runs]
-    ranked = sorted(float("inf") if t is None else float(t) for t in trials)
-    med = statistics.median(ranked)
-    ratios = [r["recovered_speed_m_s"] / reference_speed[r["seed"]] for r in runs
-              if r["trials_to_recover"] is not None and reference_speed.get(r["seed"], 0.0) > 0]
-    return {"seeds": len(runs), "recovered": sum(t is not None for t in trials),
-            "recovered_within": sum(t is not None and t <= within for t in trials), "within": within,
-            "trials_to_recover": trials, "median_trials": None if med == float("inf") else med,
-            "speed_ratios": [round(v, 4) for v in ratios],
-            "median_speed_ratio": round(float(statistics.median(ratios)), 4) if ratios else None}
-
-
-def ite_targets(by_damage: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The ITE targets per damage and over all, hit or miss: ``by_damage[d]`` is :func:`method_figures` of ITE.
-
-    Within 10 trials in >= 9 of 10 seeds (the same fraction, rounded up, with another number of seeds), median
-    <= 5 trials, median recovered speed ratio >= 0.7.
-    """
-    out: dict[str, Any] = {}
-    for d, f in by_damage.items():
-        need = -(-TARGETS["ite_seeds_recovered_within_10_of_10"] * f["seeds"] // 10)
-        out[d] = {"within_10": f["recovered_within"] >= need, "need_within_10": need,
-                  "median_le_5": f["median_trials"] is not None and f["median_trials"] <= TARGETS["ite_median_trials"],
-                  "speed_ge_70pct": (f["median_speed_ratio"] is not None
-                                     and f["median_speed_ratio"] >= TARGETS["ite_recovered_speed_ratio"])}
-    keys = ("within_10", "median_le_5", "speed_ge_70pct")
-    out["all"] = {k: bool(out) and all(v[k] for v in out.values()) for k in keys}
-    return out
-
-
-def map_curve(diagnostics: Sequence[dict[str, float]]) -> list[dict[str, float | None]]:
-    """Filled niches, QD-score and best performance against evaluations, from a map's proposals' diagnostics
-    in order (proposals without ``evaluations`` left out)."""
-    return [{"evaluations": int(d["evaluations"]), "filled_niches": int(d["filled_niches"]),
-             "qd_score": round(d["qd_score"], 3),
-             "best_performance": round(d["best_performance"], 4) if "best_performance" in d else None}
-            for d in diagnostics if "evaluations" in d and "filled_niches" in d]
-
-
-def busy_fraction(samples: Sequence[dict[str, bool]]) -> dict[str, float]:
-    """Per worker the fraction of samples (``{worker: busy}``) in which it was busy, over the samples that saw it."""
-    seen: dict[str, list[bool]] = {}
-    for s in samples:
-        for w, b in s.items():
-            seen.setdefault(w, []).append(b)
-    return {w: round(sum(v) / len(v), 4) for w, v in sorted(seen.items())}
-
-
-# ---------------------------------------------------------------- simulation in this process
 
 def _job(robot: dict[str, Any], duration: float, params: Sequence[float], seed: int) -> RolloutJob:
     return RolloutJob.model_validate(dict(
@@ -263,49 +180,6 @@ def recovery(checker: Checker, best_after: Sequence[Sequence[float] | None]) -> 
             break
     t, speed = trials_to_recover(checks)
     return {"trials": len(best_after), "trials_to_recover": t, "recovered_speed_m_s": speed, "checks": checks}
-
-
-def best_by_performance(perf: Sequence[float], params: Sequence[Sequence[float]]) -> list[list[float]]:
-    """The gait of the highest performance after each trial (the first on ties)."""
-    out, best = [], -float("inf")
-    cur: list[float] = []
-    for p, x in zip(perf, params, strict=True):
-        if p > best:
-            best, cur = p, list(x)
-        out.append(cur)
-    return out
-
-
-# ---------------------------------------------------------------- the platform
-
-class BusySampler:
-    """``lab.workers()`` every second on a daemon thread: which sim workers are busy."""
-
-    def __init__(self, lab: Any, prefix: str = "bench-biped-") -> None:
-        self.lab, self.prefix, self.samples = lab, prefix, []  # type: ignore[var-annotated]
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.wait(1.0):
-            try:
-                ws = self.lab.workers()
-            except Exception:
-                continue
-            self.samples.append({w.descriptor.worker_id: bool(w.busy) for w in ws
-                                 if w.alive and w.descriptor.worker_id.startswith(self.prefix)})
-
-    def stop(self) -> dict[str, float]:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-        return busy_fraction(self.samples)
-
-
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU seconds of a process (Linux ``/proc``)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def best_elite(archive: Any) -> tuple[int, np.ndarray, np.ndarray, float]:
@@ -462,25 +336,6 @@ def adapt_damage(lab: Any, dname: str, damage: dict[str, float], seeds: list[int
     return {"damage": damage, "figures": figures, "reference_speed_m_s": reference, "runs": runs,
             "wall_s": round(time.perf_counter() - t0, 1), "simulated_in_benchmark": simulated,
             "loadavg_before": [round(v, 2) for v in load0], "loadavg_after": [round(v, 2) for v in os.getloadavg()]}
-
-
-class LoadSampler:
-    """``os.getloadavg()`` every 10 s on a daemon thread."""
-
-    def __init__(self) -> None:
-        self.samples = [os.getloadavg()]
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.wait(10.0):
-            self.samples.append(os.getloadavg())
-
-    def summary(self) -> dict[str, Any]:
-        one = [s[0] for s in [*self.samples, os.getloadavg()]]
-        return {"load1_mean": round(float(np.mean(one)), 2), "load1_min": round(min(one), 2),
-                "load1_max": round(max(one), 2), "samples": len(one), "period_s": 10.0}
 
 
 def main() -> int:

@@ -9,6 +9,7 @@ This package imports nothing else of gplab; every other package depends on it. M
 * ``gpmpc``: GP-MPC's and meta-RL's algorithm configs and the controller spec a trial runs;
 * ``qd``: quality diversity's algorithm configs (``map_elites``, the behaviour map; ``ite``, damage recovery);
 * ``policy_params``: a PILCO policy's parameters (RBF network or linear), shapes and values checked;
+* ``biped``: the biped's config and its damage fields (re-exported by ``robots``).
 * ``robots``: each robot's config model and facts (state and action names, angle dimensions, tasks);
 * ``messages``: what crosses the bus (leases, jobs, completions, proposals, status);
 * ``predictions``: what a proposal predicted, a union on ``kind`` (trajectories, plans, latents, searches);

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from benchmarks.damage_biped import (
+from benchmarks.damage_metrics import (
     best_by_performance,
     busy_fraction,
     eval_seeds,
