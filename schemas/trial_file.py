@@ -125,31 +125,22 @@ def _check_records(reader: Any, result: TrialResult | None, same_summary: bool) 
                 return [f"metadata {METADATA_NAME}: cannot be read ({type(e).__name__}: {e})"]
     if meta is None:
         return [f"no {METADATA_NAME!r} metadata record (what the trial ran)"]
-    steps: dict[int, StepRecord] = {}
-    samples: dict[int, SampleRecord] = {}
+    summary_file = meta.record == "summary"
+    data_topic, data_model = (SAMPLE_TOPIC, SampleRecord) if summary_file else (STEP_TOPIC, StepRecord)
+    records: dict[int, Any] = {}  # the data topic's records by step: samples of a summary file, else steps
     summaries: list[TrialSummaryRecord] = []
-    data_topic = SAMPLE_TOPIC if meta.record == "summary" else STEP_TOPIC
     for n, (_, channel, message) in enumerate(reader.iter_messages(log_time_order=False)):
         if len(reasons) >= MAX_REASONS:
             break
-        if channel.topic == SAMPLE_TOPIC and data_topic == SAMPLE_TOPIC:
+        if channel.topic == data_topic:
             try:
-                sample = SampleRecord.model_validate_json(message.data)
+                record = data_model.model_validate_json(message.data)
             except ValidationError as e:
-                reasons.append(_invalid(f"{SAMPLE_TOPIC} record {n} (step {_step_number(message.data)})", e))
+                reasons.append(_invalid(f"{data_topic} record {n} (step {_step_number(message.data)})", e))
                 continue
-            if sample.step in samples:
-                reasons.append(f"{SAMPLE_TOPIC} record {n}: step {sample.step} appears twice")
-            samples[sample.step] = sample
-        elif channel.topic == STEP_TOPIC and data_topic == STEP_TOPIC:
-            try:
-                step = StepRecord.model_validate_json(message.data)
-            except ValidationError as e:
-                reasons.append(_invalid(f"{STEP_TOPIC} record {n} (step {_step_number(message.data)})", e))
-                continue
-            if step.step in steps:
-                reasons.append(f"{STEP_TOPIC} record {n}: step {step.step} appears twice")
-            steps[step.step] = step
+            if record.step in records:
+                reasons.append(f"{data_topic} record {n}: step {record.step} appears twice")
+            records[record.step] = record
         elif channel.topic == SUMMARY_TOPIC:
             try:
                 summaries.append(TrialSummaryRecord.model_validate_json(message.data))
@@ -160,9 +151,9 @@ def _check_records(reader: Any, result: TrialResult | None, same_summary: bool) 
                            f"({data_topic}, {SUMMARY_TOPIC})")
     if reasons:
         return reasons
-    if meta.record == "summary":
-        return _check_samples(meta, samples, summaries, result, same_summary)[:MAX_REASONS]
-    return _check_consistency(meta, steps, summaries, result, same_summary)[:MAX_REASONS]
+    if summary_file:
+        return _check_samples(meta, records, summaries, result, same_summary)[:MAX_REASONS]
+    return _check_consistency(meta, records, summaries, result, same_summary)[:MAX_REASONS]
 
 
 def _check_summary(meta: TrialMetadata, summaries: list[TrialSummaryRecord], result: TrialResult | None,
