@@ -5,7 +5,8 @@ orchestrator and the learner read), :mod:`robots.base` (the :class:`~robots.base
 sim worker drives), :mod:`robots.registry` (robot classes by name: :func:`~robots.registry.make_robot`),
 :mod:`robots.envs` (Gymnasium environments ``gplab/CartPole-v0``, ``gplab/Arm-v0``, ``gplab/Biped-v0``);
 packages :mod:`robots.cartpole`, :mod:`robots.arm`, :mod:`robots.biped`, each with ``card``, ``model``,
-``task`` and ``robot`` modules (and the biped's ``gait``).
+``task`` and ``robot`` modules (and the biped's ``gait``), and :mod:`robots.user` (a lab's own robot: an MJCF file
+or a Gymnasium environment named in a spec, its card from the config).
 
 Importing this package imports nothing heavy (no MuJoCo, torch or Gymnasium). It registers the Gymnasium
 environments when Gymnasium is already imported (``import gymnasium, robots``); :mod:`robots.envs` registers

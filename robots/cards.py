@@ -132,6 +132,8 @@ def spec_problems(spec: ExperimentSpec) -> list[str]:
         card = card_for(spec.robot)
     except ValidationError as e:
         return [f"robot.{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" for err in e.errors()]
+    except SpecError as e:  # a lab robot's card that does not fit its model or its tasks (robots.user.cards)
+        return str(e).splitlines()
     out: list[str] = []
     if spec.task.name not in card.task_names:
         out.append(f"task.name: task {spec.task.name!r} is not available on {name}; expected one of {card.task_names}")

@@ -11,6 +11,7 @@ This package imports nothing else of gplab; every other package depends on it. M
 * ``policy_params``: a PILCO policy's parameters (RBF network or linear), shapes and values checked;
 * ``biped``: the biped's config and its damage fields (re-exported by ``robots``).
 * ``robots``: each robot's config model and facts (state and action names, angle dimensions, tasks);
+* ``user_robots``: a lab's own robot: an MJCF file or a Gymnasium environment, with its card as data;
 * ``messages``: what crosses the bus (leases, jobs, completions, proposals, status);
 * ``predictions``: what a proposal predicted, a union on ``kind`` (trajectories, plans, latents, searches);
 * ``endpoints``: the typed endpoint table (queryable -> request model, reply model);

@@ -26,6 +26,9 @@ from schemas.biped import HIP_LOCK_RANGE as HIP_LOCK_RANGE
 from schemas.biped import KNEE_LOCK_RANGE as KNEE_LOCK_RANGE
 from schemas.biped import MAX_STRENGTH as MAX_STRENGTH
 from schemas.biped import BipedConfig as BipedConfig
+from schemas.gpmpc import StateConstraint
+from schemas.user_robots import GymRobotConfig as GymRobotConfig
+from schemas.user_robots import MjcfRobotConfig as MjcfRobotConfig
 
 
 class CartPoleConfig(Model):
@@ -77,8 +80,9 @@ class ArmConfig(Model):
         return self
 
 
-#: The robots whose configs the contract knows by name; any other name is a :class:`CustomRobotConfig`.
-BUILTIN_ROBOTS = ("cartpole", "arm", "biped")
+#: The robots whose configs the contract knows by name (the three built in, a lab's MJCF file, a Gymnasium
+#: environment: :mod:`schemas.user_robots`); any other name is a :class:`CustomRobotConfig` (a plug-in's robot).
+BUILTIN_ROBOTS = ("cartpole", "arm", "biped", "mjcf", "gym")
 
 
 class CustomRobotConfig(Model):
@@ -119,7 +123,8 @@ def _robot_tag(value: Any) -> str:
 #: A robot config in a spec or a job: one of the built-in robots by ``name``, else a custom robot.
 RobotConfig = Annotated[
     Annotated[CartPoleConfig, Tag("cartpole")] | Annotated[ArmConfig, Tag("arm")]
-    | Annotated[BipedConfig, Tag("biped")] | Annotated[CustomRobotConfig, Tag("custom")],
+    | Annotated[BipedConfig, Tag("biped")] | Annotated[MjcfRobotConfig, Tag("mjcf")]
+    | Annotated[GymRobotConfig, Tag("gym")] | Annotated[CustomRobotConfig, Tag("custom")],
     Discriminator(_robot_tag),
 ]
 
@@ -192,7 +197,15 @@ class ProgressSuccess(Model):
     distance: float = Field(gt=0)
 
 
-SuccessTest = Annotated[DistanceSuccess | ProgressSuccess, Field(discriminator="kind")]
+class ReturnSuccess(Model):
+    """Success when the trial's return (its negated total cost: a Gymnasium environment's summed reward) is at
+    least ``above``."""
+
+    kind: Literal["return"] = "return"
+    above: float = Field(ge=-1e12, le=1e12)
+
+
+SuccessTest = Annotated[DistanceSuccess | ProgressSuccess | ReturnSuccess, Field(discriminator="kind")]
 
 
 class TaskCard(Model):
@@ -204,6 +217,10 @@ class TaskCard(Model):
     start: StartDistribution | None = None
     success: SuccessTest
     cost: SaturatingCostCard | None = None
+    constraints: list[StateConstraint] = Field(
+        default_factory=list, max_length=64,
+        description="linear state constraints of the task (coeffs in state order): a trial that breaks one ends "
+                    "there as a violation; GP-MPC plans under them")
 
 
 class WallCard(Model):
@@ -294,6 +311,10 @@ class RobotCard(Model):
                 _check_cost(t.name, t.cost, len(names))
             if isinstance(t.success, ProgressSuccess) and t.success.state not in known:
                 raise ValueError(f"task {t.name}: success names unknown state {t.success.state!r}")
+            for i, c in enumerate(t.constraints):
+                if len(c.coeffs) != len(names):
+                    raise ValueError(f"task {t.name}: constraints[{i}] has {len(c.coeffs)} coefficients; the state "
+                                     f"has {len(names)}")
         for w in self.walls:
             if not {w.state, w.rate} <= known:
                 raise ValueError(f"wall {w.task_field}: unknown states {sorted({w.state, w.rate} - known)}")

@@ -56,7 +56,9 @@ RobotVariant = Annotated[dict[Annotated[str, StringConstraints(min_length=1, max
 class TaskConfig(Model):
     """The task on the robot: which one, how long a trial lasts, and the cost width."""
 
-    name: Literal["swingup", "balance", "reach", "walk"]
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z][A-Za-z0-9_]*$",
+                      description="one of the robot's tasks (its card's: swingup, balance, reach, walk, or a lab "
+                                  "robot's own)")
     duration_s: float = Field(3.0, gt=0, le=600, description="seconds of interaction per trial")
     cost_width: float = Field(0.25, gt=0, le=10, description="width of the saturating cost, m")
     wall_x: float | None = Field(

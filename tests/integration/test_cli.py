@@ -52,7 +52,7 @@ def test_cli_refusals_are_readable(stack: str, tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: bad\nrobot: {name: cartpole}\ntask: {name: fly}\nalgorithm: {kind: bo, bounds: [[0, 1]]}\n")
     r = gplab("submit", str(bad), "--connect", stack)
-    assert r.returncode == 2 and "task.name" in r.stderr and "'balance', 'reach' or 'walk'" in r.stderr
+    assert r.returncode == 2 and "task.name" in r.stderr and "expected one of ('swingup', 'balance')" in r.stderr
     r = gplab("status", "no-such-0001-xyz", "--connect", stack)
     assert r.returncode == 2 and "no experiment" in r.stderr
     r = gplab("status", "--connect", f"tcp/127.0.0.1:{free_port()}", timeout=30)

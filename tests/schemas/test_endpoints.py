@@ -31,7 +31,7 @@ def test_requests_and_replies_round_trip() -> None:
 
 def test_refusals_name_the_field() -> None:
     with pytest.raises(SpecError, match=r"task\.name"):
-        SUBMIT.decode_request(b'{"name": "x", "robot": {"name": "cartpole"}, "task": {"name": "fly"},'
+        SUBMIT.decode_request(b'{"name": "x", "robot": {"name": "cartpole"}, "task": {"name": "fly!"},'
                               b' "algorithm": {"kind": "random", "bounds": [[0, 1]]}}')
     with pytest.raises(SpecError, match="experiment_id"):
         parse(StatusRequest, b'{"experiment_id": 5}')

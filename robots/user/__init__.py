@@ -1,0 +1,5 @@
+"""A lab's own robots: an MJCF file or a Gymnasium environment named in a spec, with its card as data.
+
+Modules: :mod:`robots.user.cards` (the :class:`~schemas.robots.RobotCard` of an ``mjcf`` or ``gym`` config,
+import-light: the standard library's XML parser checks the card's names against the model).
+"""
