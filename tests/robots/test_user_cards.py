@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from pydantic import ValidationError
@@ -83,3 +84,26 @@ def test_task_names_unknown_states_are_refused() -> None:
         mjcf_card(MjcfRobotConfig(tasks=[UserTask(name="swingup", target={"knee": 1.0})]))
     with pytest.raises(ValidationError, match="either target and weights or task_map"):
         UserTask(target={"x": 1.0}, task_map=[[1.0]], task_target=[0.0])
+
+
+def test_card_task_evaluates_the_cost_the_planner_plans_with() -> None:
+    from robots.user.task import CardTask
+    from schemas.specs import TaskConfig
+
+    cfg = MjcfRobotConfig(tasks=[UserTask(name="swingup", target={"hinge": math.pi}, weights={"hinge": 1.0,
+                                                                                              "hinge_dot": 0.1},
+                                          constraints=[{"coeffs": {"hinge_dot": 1.0}, "upper": 8.0}])])
+    card = mjcf_card(cfg)
+    task = CardTask(TaskConfig(name="swingup", cost_width=0.4), card, cfg.tasks[0].target, card.dt)
+    planner = saturating_cost(card, "swingup", 0.4)
+    rng = np.random.default_rng(3)
+    states = rng.normal(0.0, 3.0, size=(50, 2))
+    got = task.costs(states)
+    want = [float(planner(torch.tensor(s, dtype=torch.float64))) for s in states]
+    assert np.allclose(got, want, atol=1e-12)
+    assert task.violated(np.array([0.0, 8.5])) and not task.violated(np.array([0.0, 7.9]))
+    assert np.allclose(task.target, [math.pi, 0.0])
+    upright = np.tile([math.pi, 0.0], (12, 1))
+    assert task.success(upright) and not task.success(upright[:5])
+    with pytest.raises(ValueError, match=r"\(\.\.\., 2\)"):
+        task.distances(np.zeros(3))
