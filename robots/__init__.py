@@ -2,7 +2,8 @@
 
 Modules: :mod:`robots.cards` (the robot cards by name and the robot checks of a spec: import-light, what the
 orchestrator and the learner read), :mod:`robots.base` (the :class:`~robots.base.Robot` and task interfaces a
-sim worker drives), :mod:`robots.registry` (robot classes by name: :func:`~robots.registry.make_robot`),
+sim worker drives), :mod:`robots.plugins` (the robots of installed packages: the ``gplab.robots`` entry points,
+found on first need), :mod:`robots.registry` (robot classes by name: :func:`~robots.registry.make_robot`),
 :mod:`robots.envs` (Gymnasium environments ``gplab/CartPole-v0``, ``gplab/Arm-v0``, ``gplab/Biped-v0``);
 packages :mod:`robots.cartpole`, :mod:`robots.arm`, :mod:`robots.biped`, each with ``card``, ``model``,
 ``task`` and ``robot`` modules (and the biped's ``gait``), and :mod:`robots.user` (a lab's own robot: an MJCF file

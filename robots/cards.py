@@ -5,7 +5,8 @@ path, the SDK and CLI before they send a spec, the launcher, the learner's strat
 above :mod:`schemas`. Each robot is a :class:`RobotEntry`: its name, its config model, the function that
 builds its :class:`~schemas.robots.RobotCard` from a config (``robots/<name>/card.py``) and where its
 simulation class lives (a ``module:Class`` string, imported only by :mod:`robots.registry`). This module and
-the card modules import no MuJoCo, torch or Gymnasium.
+the card modules import no MuJoCo, torch or Gymnasium. The robots of installed packages (the ``gplab.robots``
+entry points, :mod:`robots.plugins`) join the first time an unknown name is looked up or the names are listed.
 
 :func:`check_spec` refuses a spec that does not fit its robot's card, one line per bad field: an unknown
 robot, a task the robot lacks, a wall on a robot without a track, search bounds that do not match the
@@ -36,7 +37,7 @@ from schemas.base import Model
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
 from schemas.qd import IteConfig, MapElitesConfig
-from schemas.robots import ArmConfig, BipedConfig, CartPoleConfig, RobotCard
+from schemas.robots import BUILTIN_ROBOTS, ArmConfig, BipedConfig, CartPoleConfig, RobotCard
 from schemas.specs import ExperimentSpec
 
 
@@ -81,21 +82,52 @@ def unregister_card(name: str) -> None:
     _ENTRIES.pop(name, None)
 
 
-def robot_names() -> tuple[str, ...]:
-    """Names of every robot with a card, sorted."""
+def builtin_names() -> tuple[str, ...]:
+    """The names a plug-in may not take: the robots of the package and the lab's own (``mjcf``, ``gym``)."""
+    return BUILTIN_ROBOTS
+
+
+def registered_names() -> tuple[str, ...]:
+    """Names of the robots registered so far, sorted, without looking for plug-ins."""
     return tuple(sorted(_ENTRIES))
+
+
+def _plugins() -> None:
+    from robots import plugins  # imports this module: loaded on first need, not at import
+
+    plugins.load()
+
+
+def robot_names() -> tuple[str, ...]:
+    """Names of every robot with a card (the installed packages' ``gplab.robots`` plug-ins included), sorted."""
+    _plugins()
+    return tuple(sorted(_ENTRIES))
+
+
+def known(name: str) -> bool:
+    """Whether robot ``name`` has a card (looking for plug-ins the first time a name is not known)."""
+    if name not in _ENTRIES:
+        _plugins()
+    return name in _ENTRIES
+
+
+def unknown_robot(name: str) -> str:
+    """The refusal of robot ``name``: unknown, with the known names and why its plug-in was left out if it was."""
+    from robots import plugins
+
+    why = plugins.problem_line(name)
+    return f"unknown robot {name!r}; expected one of {robot_names()}" + (f" ({why})" if why else "")
 
 
 def entry(name: str) -> RobotEntry:
     """The entry of robot ``name``.
 
     Raises:
-        KeyError: with the known names, if there is no such robot.
+        KeyError: with the known names (and a left-out plug-in's reason), if there is no such robot.
     """
-    try:
-        return _ENTRIES[name]
-    except KeyError:
-        raise KeyError(f"unknown robot {name!r}; expected one of {robot_names()}") from None
+    if not known(name):
+        raise KeyError(unknown_robot(name))
+    return _ENTRIES[name]
 
 
 def robot_config(config: Any) -> Any:
@@ -126,8 +158,8 @@ def default_card(name: str) -> RobotCard:
 def spec_problems(spec: ExperimentSpec) -> list[str]:
     """What in ``spec`` does not fit its robot's card, one ``field: message`` line per problem (none: it fits)."""
     name = spec.robot.name
-    if name not in _ENTRIES:
-        return [f"robot.name: unknown robot {name!r}; expected one of {robot_names()}"]
+    if not known(name):
+        return [f"robot.name: {unknown_robot(name)}"]
     try:
         card = card_for(spec.robot)
     except ValidationError as e:
@@ -226,8 +258,8 @@ def _unknown_robot(read: Callable[[], Any]) -> str | None:
         return None
     robot = data.get("robot") if isinstance(data, dict) else None
     name = robot.get("name") if isinstance(robot, dict) else None
-    if isinstance(name, str) and name not in _ENTRIES:
-        return f"robot.name: unknown robot {name!r}; expected one of {robot_names()}"
+    if isinstance(name, str) and not known(name):
+        return f"robot.name: {unknown_robot(name)}"
     return None
 
 

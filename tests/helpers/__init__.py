@@ -14,6 +14,8 @@ Modules, by topic:
 * ``mpc_models``: GP-MPC's shared test problems: a linear model with a known answer (``LIN``, ``WALL``,
   ``Upward``, ...) and random GP models over the NumPy pass's cases (``random_model``, ``random_setup``, ``CASES``).
 * ``pilco_loop``: PILCO on real rollouts without the platform (``FakeData``, ``Loop``).
+* ``plugin_dist``: a real installed distribution outside the repository bringing a robot through the
+  ``gplab.robots`` entry points (``write_dist``, ``write_pendulum``, ``on_path``).
 * ``ports``: a free loopback port (``free_port``).
 * ``procs``: real orchestrator, worker and learner processes (``ProcGroup``, ``wait_ready``), the ``gplab``
   CLI as a child, and the checkout they run from (``ROOT``).

@@ -1,6 +1,8 @@
 """The sim worker process: one simulated robot serving rollout jobs (steps 3-4 of the loop).
 
-``gplab worker --robot cartpole --connect tcp/HOST:7447`` runs :func:`main`: it joins the lab as a
+``gplab worker --robot cartpole --connect tcp/HOST:7447`` runs :func:`main` (``--robot gym:ENV_ID`` and
+``--robot-card FILE`` name a lab's own robot, checked before anything connects: :mod:`workers.sim.options`,
+which also says which robot name a worker serves): it joins the lab as a
 Zenoh client (waiting for the router, reconnecting after a restart), leases rollout jobs for its
 robot, runs each in MuJoCo with :func:`workers.sim.rollout.run_rollout`, records the trial's MCAP
 file in memory and completes the lease with the result plus the file's bytes. No shared filesystem
@@ -34,6 +36,7 @@ from workers.monitoring.sim import TrialStream
 from workers.recording import write_trial_mcap
 from workers.runtime import Handler, JobContext, OrchestratorLink, model_fetcher
 from workers.shell import Service, run_service, service_parser
+from workers.sim.options import WorkerRobot, worker_robot
 from workers.sim.policies import PolicyContext
 from workers.sim.rollout import StepCallback, run_rollout
 
@@ -136,7 +139,14 @@ def rollout_handler(worker_id: str, realtime: float = 0.0, monitor: Monitor | No
 
 def build_parser() -> argparse.ArgumentParser:
     ap = service_parser("gplab worker", "run a simulated robot worker", "worker")
-    ap.add_argument("--robot", required=True, help="robot this worker simulates (e.g. cartpole)")
+    which = ap.add_mutually_exclusive_group(required=True)
+    which.add_argument("--robot", help="robot this worker simulates: a robot's name (cartpole, arm, biped, mjcf, "
+                       "gym, an installed plug-in's), or gym:ENV_ID for a Gymnasium worker (the environment is made "
+                       "once at start; one that cannot be is refused)")
+    which.add_argument("--robot-card", metavar="FILE",
+                       help="a YAML or JSON file holding a robot config (a spec's robot: section, e.g. {name: mjcf, "
+                       "model: arm.xml, ...}); the robot is built once per task before joining, and the worker "
+                       "serves the config's name (mjcf, gym, ...): each job carries its own model or env")
     ap.add_argument("--realtime", type=float, nargs="?", const=1.0,
                     default=float(os.environ.get("GPLAB_REALTIME", "0")),
                     help="pace the simulation at this multiple of real time (bare flag: 1, each control step "
@@ -145,22 +155,21 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def known_robot(name: str) -> int | None:
-    """``None`` when ``name`` is a registered robot, else the refusal's exit code (and its reason on stderr)."""
-    from robots.registry import robot_names
-
-    if name in robot_names():
+def refused(robot: WorkerRobot) -> int | None:
+    """``None`` when the worker can serve ``robot``, else the refusal's exit code (and its reason on stderr)."""
+    if robot.refusal is None:
         return None
-    print(f"gplab worker: unknown robot {name!r}; available: {', '.join(robot_names())}", file=sys.stderr)
+    print(f"gplab worker: {robot.refusal}", file=sys.stderr)
     return ExitCode.REFUSED
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    robot = worker_robot(args.robot, args.robot_card)
 
     def handler_of(worker_id: str, client: OrchestratorLink, monitor: Monitor) -> Handler:
         return rollout_handler(worker_id, args.realtime, monitor, ModelCache(model_fetcher(client)))
 
-    return run_service(Service("gplab worker", "worker", "sim", handler_of, id_prefix=args.robot,
-                               part_of=lambda worker_id: f"worker-{safe_name(worker_id)}", robot=args.robot,
-                               prepare=lambda: known_robot(args.robot)), args)
+    return run_service(Service("gplab worker", "worker", "sim", handler_of, id_prefix=robot.name or "worker",
+                               part_of=lambda worker_id: f"worker-{safe_name(worker_id)}", robot=robot.name,
+                               prepare=lambda: refused(robot)), args)
