@@ -10,7 +10,8 @@ entry points, :mod:`robots.plugins`) join the first time an unknown name is look
 
 :func:`check_spec` refuses a spec that does not fit its robot's card, one line per bad field: an unknown
 robot, a task the robot lacks, a wall on a robot without a track, search bounds that do not match the
-policy layout (``S * U`` gains, or the gait's 8 parameters), constraint rows of the wrong length, and a
+policy layout (``S * U`` gains, or the gait's 8 parameters), PILCO or GP-MPC on a task without a cost model
+(a ``cost: reward`` task: :func:`cost_model_line`), constraint rows of the wrong length, and a
 quality-diversity spec (``map_elites``, ``ite``) on a robot without a behaviour descriptor or the gait policy, on
 a task the learner cannot score (one with a cost model instead of its own score), with a grid of too many niches,
 or an ``ite`` spec that names no map (``model.meta``).
@@ -32,12 +33,12 @@ from robots.arm.card import card as arm_card
 from robots.biped.card import card as biped_card
 from robots.cartpole.card import card as cartpole_card
 from schemas import specs
-from schemas.algorithms import BOConfig, RandomSearchConfig
+from schemas.algorithms import BOConfig, PilcoConfig, RandomSearchConfig
 from schemas.base import Model
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
 from schemas.qd import IteConfig, MapElitesConfig
-from schemas.robots import BUILTIN_ROBOTS, ArmConfig, BipedConfig, CartPoleConfig, RobotCard
+from schemas.robots import BUILTIN_ROBOTS, ArmConfig, BipedConfig, CartPoleConfig, ReturnSuccess, RobotCard
 from schemas.specs import ExperimentSpec
 
 
@@ -184,6 +185,9 @@ def spec_problems(spec: ExperimentSpec) -> list[str]:
                 what = f"the {layout.kind} controller has" if layout.params else f"a linear policy on {name} has"
                 out.append(f"algorithm.bounds: algorithm.bounds has {len(alg.bounds)} entries; {what} {want} "
                            "parameters")
+    if (isinstance(alg, PilcoConfig | GPMPCConfig | MetaGPMPCConfig) and spec.task.name in card.task_names
+            and card.task(spec.task.name).cost is None):
+        out.append(f"algorithm.kind: {cost_model_line(card, spec.task.name, alg.kind)}")
     if isinstance(alg, GPMPCConfig | MetaGPMPCConfig):
         for i, c in enumerate(alg.constraints):
             if len(c.coeffs) != card.state_dim:
@@ -193,6 +197,15 @@ def spec_problems(spec: ExperimentSpec) -> list[str]:
     if isinstance(alg, MapElitesConfig | IteConfig):
         out.extend(_qd_problems(spec, alg, card))
     return out
+
+
+def cost_model_line(card: RobotCard, task: str, method: str) -> str:
+    """Why ``method`` (``pilco``, ``gpmpc``, ``gpmpc_meta``) cannot plan task ``task`` of ``card``: it has no cost
+    model (a ``cost: reward`` task, the biped's walk)."""
+    score = ("the environment's reward (cost: reward)" if isinstance(card.task(task).success, ReturnSuccess)
+             else "the task's own score")
+    return (f"{method} plans on a cost model; task {task!r} of {card.name} has none (its trials are scored by "
+            f"{score}): use bo or random, which need only a trial's return")
 
 
 #: Most niches of a map_elites grid and most descriptor dimensions it spans (``workers.algorithms.qd.MAX_NICHES``,

@@ -6,14 +6,22 @@ every control step. Everything comes from the robot's card (:mod:`robots.cards`)
 start and a saturating cost (PILCO's ``lossSat`` as data) is one these methods can plan; the cost's linear
 maps become the torch :class:`~workers.algorithms.costs.SaturatingCost` (or, for GP-MPC with ``cost:
 quadratic``, the :class:`~workers.algorithms.costs.QuadraticCost` on the same maps, :func:`planning_cost`).
-A task's wall (``task.wall_x`` on a card with a wall) is a linear state constraint (:func:`wall_constraints`):
-GP-MPC plans under it, PILCO pays a penalty on the probability of breaking it (:func:`task_cost`).
+A task's wall (``task.wall_x`` on a card with a wall) and the linear state constraints of its card
+(``TaskCard.constraints``, a user robot's task) are its constraints (:func:`task_constraints`): GP-MPC plans under
+them, PILCO pays a penalty on the probability of breaking each (:func:`task_cost`). A task that starts from an
+environment's own reset (``start: reset``, no Gaussian on the card) starts, for the planners, from a Gaussian fitted
+to the observed first states of the experiment's trials (:func:`start_distribution`); the planners only plan once
+trials have run (their first trials are random rollouts), so there always are some. A task without a cost model
+(``cost: reward``, the biped's walk) is refused to them (:func:`model_problem`; at submit by
+:func:`robots.cards.spec_problems`): BO and random search, which need only a trial's return, run on it.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from robots import cards
@@ -28,10 +36,15 @@ DTYPE = torch.float64
 Tensor = torch.Tensor
 
 
+#: Smallest standard deviation of a start fitted to the trials' first states, per state dimension (the fit of a
+#: single trial, or of resets that always give the same state, stays a proper Gaussian).
+START_STD_FLOOR = 1e-2
+
+
 def plannable(card: RobotCard, task: str) -> bool:
-    """Whether the model-based methods can plan task ``task`` of ``card``: it has a Gaussian start and a cost."""
-    t = card.task(task)
-    return t.start is not None and t.cost is not None
+    """Whether the model-based methods can plan task ``task`` of ``card``: it has a cost model (its start is the
+    card's Gaussian, or one fitted to the trials' first states)."""
+    return card.task(task).cost is not None
 
 
 def model_robots() -> list[str]:
@@ -45,9 +58,9 @@ def model_robots() -> list[str]:
 
 def model_problem(card: RobotCard, task: str, method: str) -> str | None:
     """Why ``method`` (``pilco``, ``gpmpc``) cannot plan task ``task`` of ``card``, or ``None`` when it can."""
-    if task in card.task_names and plannable(card, task):
-        return None
-    return f"{method} knows no model of robot {card.name!r}; known: {model_robots()}"
+    if task not in card.task_names:
+        return f"{method}: task {task!r} is not available on {card.name}; expected one of {card.task_names}"
+    return None if plannable(card, task) else cards.cost_model_line(card, task, method)
 
 
 def initial(card: RobotCard, task: str) -> tuple[Tensor, Tensor]:
@@ -61,6 +74,32 @@ def initial(card: RobotCard, task: str) -> tuple[Tensor, Tensor]:
         raise KeyError(f"task {task!r} of {card.name} has no Gaussian start")
     mean, std = vectors
     return torch.tensor(mean, dtype=DTYPE), torch.diag(torch.tensor(std, dtype=DTYPE) ** 2)
+
+
+def start_distribution(card: RobotCard, task: str, first_states: Sequence[Sequence[float]] | np.ndarray = ()
+                       ) -> tuple[Tensor, Tensor]:
+    """The start the planners predict from, ``(m0 (S,), s0 (S, S))``: the card's Gaussian (:func:`initial`), or for
+    a task that starts from an environment's reset a diagonal Gaussian fitted to ``first_states``, the observed
+    first states of the experiment's trials: their mean (a circular mean on angle dimensions) and variance, each
+    standard deviation at least :data:`START_STD_FLOOR`.
+
+    Raises:
+        ValueError: a reset start and no first states (no trial has run: the planners propose random trials
+            first), or first states that are not ``(N, S)`` and finite.
+    """
+    if card.task(task).start is not None:
+        return initial(card, task)
+    x = np.asarray(first_states, dtype=np.float64)
+    if x.ndim != 2 or x.shape[0] == 0 or x.shape[1] != card.state_dim or not np.isfinite(x).all():
+        raise ValueError(f"task {task!r} of {card.name} starts from the environment's reset: fitting its start needs "
+                         f"the (N, {card.state_dim}) first states of trials that ran, got shape {x.shape}")
+    mean = x.mean(axis=0)
+    dev = x - mean
+    for a in card.angle_indices:  # circular mean, deviations wrapped to (-pi, pi]
+        mean[a] = math.atan2(float(np.sin(x[:, a]).mean()), float(np.cos(x[:, a]).mean()))
+        dev[:, a] = math.pi - np.mod(math.pi - (x[:, a] - mean[a]), 2.0 * math.pi)
+    var = np.maximum((dev**2).mean(axis=0), START_STD_FLOOR**2)
+    return torch.tensor(mean, dtype=DTYPE), torch.diag(torch.tensor(var, dtype=DTYPE))
 
 
 def saturating_cost(card: RobotCard, task: str, width: float) -> SaturatingCost:
@@ -119,15 +158,22 @@ def wall_constraints(card: RobotCard, task: TaskConfig) -> list[StateConstraint]
     return [StateConstraint(coeffs=coeffs, upper=side * task.wall_x)]
 
 
+def task_constraints(card: RobotCard, task: TaskConfig) -> list[StateConstraint]:
+    """The task's linear state constraints: its card's (``TaskCard.constraints``), then its wall's
+    (:func:`wall_constraints`)."""
+    return [*card.task(task.name).constraints, *wall_constraints(card, task)]
+
+
 def task_cost(card: RobotCard, task: TaskConfig, width: float, wall_penalty: float = 0.0) -> ExpectedCost:
-    """The task's saturating cost; with ``wall_penalty > 0`` and a wall, plus ``wall_penalty`` times the
-    probability of being beyond it (PILCO's way to respect the wall, as its comparison in the GP-MPC paper)."""
-    base = saturating_cost(card, task.name, width)
-    walls = wall_constraints(card, task)
-    if wall_penalty <= 0 or not walls:
-        return base
-    (c,) = walls
-    return ConstraintPenalty(base, torch.tensor(c.coeffs, dtype=DTYPE), c.upper, wall_penalty)
+    """The task's saturating cost; with ``wall_penalty > 0``, plus ``wall_penalty`` times the probability of
+    breaking each of its constraints (:func:`task_constraints`: the wall, the card's), PILCO's way to respect the
+    wall, as its comparison in the GP-MPC paper."""
+    cost: SaturatingCost | ConstraintPenalty = saturating_cost(card, task.name, width)
+    if wall_penalty <= 0:
+        return cost
+    for c in task_constraints(card, task):
+        cost = ConstraintPenalty(cost, torch.tensor(c.coeffs, dtype=DTYPE), c.upper, wall_penalty)
+    return cost
 
 
 def planning_constraint(constraints: Sequence[StateConstraint], state_dim: int) -> LinearConstraint | None:

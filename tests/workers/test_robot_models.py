@@ -91,10 +91,11 @@ def test_the_wall_is_the_card_wall_and_the_biped_has_no_model() -> None:
     assert (left.coeffs, left.upper) == ([-1.0, 0.0, 0.0, 0.0], 0.7)  # x >= -0.7
     assert (right.coeffs, right.upper) == ([1.0, 0.0, 0.0, 0.0], 0.5)  # x <= 0.5
     assert wall_constraints(card, TaskConfig(name="swingup")) == []
-    assert model_robots() == ["arm", "cartpole"]
+    assert {"arm", "cartpole"} <= set(model_robots()) and "biped" not in model_robots()
     assert model_problem(card, "swingup", "pilco") is None
     assert model_problem(card_for(BipedConfig()), "walk", "pilco") == (
-        "pilco knows no model of robot 'biped'; known: ['arm', 'cartpole']")
+        "pilco plans on a cost model; task 'walk' of biped has none (its trials are scored by the task's own score): "
+        "use bo or random, which need only a trial's return")
 
 
 @pytest.mark.parametrize("config", [CartPoleConfig(pole_length=0.5), ArmConfig()])

@@ -279,11 +279,11 @@ class ConstraintPenalty:
     is smooth in ``(m, s)`` (a floor on the variance keeps it so for a near-certain state).
 
     Attributes:
-        base: the task cost (``expected(m, s)``, ``__call__(x)``).
+        base: the task cost (``expected(m, s)``, ``__call__(x)``), or a penalised one (one penalty per constraint).
         a: ``(S,)`` constraint row; b: its bound; weight: the penalty for a broken constraint.
     """
 
-    base: SaturatingCost
+    base: SaturatingCost | ConstraintPenalty
     a: Tensor
     b: float
     weight: float = 1.0

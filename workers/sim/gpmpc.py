@@ -259,5 +259,6 @@ def build_gpmpc_policy(spec: Any, robot: Robot, rng: np.random.Generator, contex
         controller.guide = torch.minimum(torch.maximum(guide, controller.u_low), controller.u_high)
     noise = robot.noise_std
     obs_var = torch.full((robot.state_dim,), noise**2, dtype=DTYPE) if noise > 0 else None
-    start = initial(robot.card, robot.task_config.name)[0]
+    task = robot.task_config.name  # a reset start (no Gaussian on the card): step 0 is planned when it comes
+    start = initial(robot.card, task)[0] if robot.card.task(task).start is not None else None
     return GPMPCPolicy(controller, obs_var, latent, rti=spec.rti, start=start)

@@ -226,13 +226,15 @@ def _saturating_batch(cost: SaturatingCost, m: Tensor, s: Tensor, mz: Tensor | N
 def _cost_batch(cost: ExpectedCost, angles: tuple[int, ...], m: Tensor, s: Tensor, mz: Tensor,
                 sz: Tensor) -> Tensor:
     """``E[c(x)]`` per batch row; ``(mz, sz)`` is the state's trig joint over ``angles``."""
-    base, penalty = cost, None
-    if isinstance(cost, ConstraintPenalty):
-        base, penalty = cost.base, cost
+    base: object = cost
+    penalties: list[ConstraintPenalty] = []
+    while isinstance(base, ConstraintPenalty):  # one penalty per constraint, nested
+        penalties.append(base)
+        base = base.base
     if type(base) is SaturatingCost:
         joint = base.state_map is None and base.angle_idx == angles
         out = _saturating_batch(base, m, s, mz if joint else None, sz if joint else None)
-        if penalty is not None:
+        for penalty in penalties:
             a = penalty.a.to(m.dtype)
             var = (s @ a @ a).clamp_min(penalty.min_var)
             out = out + penalty.weight * 0.5 * torch.erfc(-(m @ a - penalty.b) / torch.sqrt(2.0 * var))

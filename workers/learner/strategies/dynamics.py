@@ -9,6 +9,7 @@ crosses the bus once), builds the training set
 points); the fit's hyperparameters and per-output marginal likelihoods go into the proposal's
 diagnostics. :func:`heldout_nlpd` scores the model the planner used in the newest GP-MPC trial on that trial's
 transitions, which it had not seen: the stored artifact the trial named, fetched back from the orchestrator.
+:func:`start_of` is the start the planners predict from: the card's, or one fitted to the trials' first states.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from workers.learner.strategies import screening
 from workers.learner.strategies.base import StrategyError, TrialData
 from workers.learner.strategies.seeding import stream_seed
 from workers.model_artifacts import model_from_bytes
+from workers.robot_models import start_distribution
 
 DTYPE = torch.float64
 Tensor = torch.Tensor
@@ -101,6 +103,19 @@ def trajectories(job: LearnJob, trials: Sequence[TrialRecord], data: TrialData) 
             xs.append(torch.as_tensor(states, dtype=DTYPE))
             us.append(torch.as_tensor(actions, dtype=DTYPE))
     return xs, us
+
+
+def start_of(job: LearnJob, robot: RobotCard, usable: Sequence[TrialRecord], data: TrialData) -> tuple[Tensor, Tensor]:
+    """The start the planners predict from (:func:`workers.robot_models.start_distribution`): the card's Gaussian,
+    or for a task that starts from an environment's reset one fitted to the first states of ``usable`` trials."""
+    task = job.spec.task.name
+    if robot.task(task).start is not None:
+        return start_distribution(robot, task)
+    firsts = [states[0] for states, _ in (trajectory(job.experiment_id, t, data) for t in usable) if len(states)]
+    try:
+        return start_distribution(robot, task, np.array(firsts, dtype=np.float64).reshape(-1, robot.state_dim))
+    except ValueError as e:
+        raise StrategyError(str(e)) from None
 
 
 def fit_dynamics(job: LearnJob, robot: RobotCard, usable: Sequence[TrialRecord], data: TrialData, config: GPTrainConfig,

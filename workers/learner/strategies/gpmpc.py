@@ -13,11 +13,13 @@ paper starts from one random trial). Every later learn job:
    the proposal (``Proposal.model_b64``; the orchestrator stores it) and is named by the trial's
    :class:`~schemas.gpmpc.GPMPCPolicySpec` (iteration, sha256, size);
 3. proposes one trial whose controller plans at every control step on the worker under the control
-   bounds and the state constraints: the spec's ``constraints`` plus the task's wall (``task.wall_x``),
+   bounds and the state constraints: the spec's ``constraints`` plus the task's (its card's linear state
+   constraints and its wall, ``task.wall_x``),
    in ``constraint_mode`` ``chance`` (each constraint holds with probability ``1 - delta`` under the
    predicted Gaussian), ``mean`` or ``none``; the worker conditions the GP on each new transition
    during the trial without refitting;
-4. reports, as the proposal's predictions, the first plan from the start distribution (the open-loop
+4. reports, as the proposal's predictions, the first plan from the start distribution (the card's, or for a
+   ``start: reset`` task one fitted to the trials' first states; the open-loop
    tube over the horizon the worker will start from) with its expected cost.
 
 Randomness comes only from generators seeded from ``(spec.seed, iteration)``.
@@ -39,11 +41,11 @@ from schemas.specs import TrialSpec
 from workers.algorithms.gp.dynamics import GPTrainConfig
 from workers.algorithms.mpc import MPCOptions, MPCSolution, solve_mpc
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
-from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics, heldout_nlpd
+from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics, heldout_nlpd, start_of
 from workers.learner.strategies.observations import is_usable
 from workers.learner.strategies.seeding import random_first, stream_seed, trial_seeds
 from workers.model_artifacts import model_ref, model_to_bytes
-from workers.robot_models import initial, model_problem, planning_constraint, planning_cost, wall_constraints
+from workers.robot_models import model_problem, planning_constraint, planning_cost, task_constraints
 
 DTYPE = torch.float64
 
@@ -82,8 +84,8 @@ class GPMPCStrategy(Strategy[GPMPCConfig]):
         scored = heldout_nlpd(job, robot, usable, data, dyn)  # the model the newest trial planned with
         blob = model_to_bytes(dyn, robot.state_dim, robot.angle_indices)
         width = config.cost_width if config.cost_width is not None else job.spec.task.cost_width
-        constraints = [*config.constraints, *wall_constraints(robot, job.spec.task)]
-        m0, s0 = initial(robot, job.spec.task.name)
+        constraints = [*config.constraints, *task_constraints(robot, job.spec.task)]
+        m0, s0 = start_of(job, robot, usable, data)
         cost = planning_cost(robot, job.spec.task.name, config.cost, width)
         low = torch.as_tensor(robot.action_low, dtype=DTYPE)
         high = torch.as_tensor(robot.action_high, dtype=DTYPE)

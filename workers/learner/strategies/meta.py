@@ -52,7 +52,7 @@ from workers.learner.strategies.gpmpc import first_window, plan_report, whole_tr
 from workers.learner.strategies.observations import is_usable
 from workers.learner.strategies.seeding import stream_seed, trial_seeds
 from workers.model_artifacts import LatentLayout, bundle_to_bytes, model_from_bytes, model_ref
-from workers.robot_models import initial, model_problem, planning_constraint, saturating_cost, wall_constraints
+from workers.robot_models import initial, model_problem, planning_constraint, saturating_cost, task_constraints
 
 DTYPE = torch.float64
 Tensor = torch.Tensor
@@ -112,8 +112,12 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
         Raises:
             StrategyError: the robot has no model entry, or there is data to learn from and no accessor.
         """
-        if (problem := model_problem(card_for(job.spec.robot), job.spec.task.name, "gpmpc_meta")) is not None:
+        card = card_for(job.spec.robot)
+        if (problem := model_problem(card, job.spec.task.name, "gpmpc_meta")) is not None:
             raise StrategyError(problem)
+        if card.task(job.spec.task.name).start is None:
+            raise StrategyError(f"gpmpc_meta plans every configuration from the card's start; task "
+                                f"{job.spec.task.name!r} of {card.name} starts from the environment's reset")
         cfg = Configs.of(job)
         todo = [p for p, done in enumerate(cfg.solved) if not (config.stop_when_solved and done)]
         if not todo or job.remaining_trials == 0:
@@ -175,7 +179,7 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
         blob = bundle_to_bytes(models, robot0.state_dim, robot0.angle_indices, layout)
         ref = model_ref(blob, job.iteration)
         width = config.cost_width if config.cost_width is not None else job.spec.task.cost_width
-        constraints = [*config.constraints, *wall_constraints(robot0, job.spec.task)]
+        constraints = [*config.constraints, *task_constraints(robot0, job.spec.task)]
         seeds = trial_seeds(job.spec.seed, job.iteration, len(todo))
         trials, first = [], None
         for p, seed in zip(todo, seeds, strict=True):

@@ -4,9 +4,11 @@ Iteration 0 proposes ``initial_random_trials`` random-action rollouts. Every lat
 
 1. fits the GP dynamics model on every usable trial's MCAP file
    (:func:`workers.learner.strategies.dynamics.fit_dynamics`, shared with GP-MPC);
-2. builds the task's cost in closed form; with a wall on the track (``task.wall_x``) the cost also
-   charges :data:`WALL_PENALTY` times the predicted probability of being beyond it, which is how PILCO
-   is made to respect the wall in the GP-MPC paper's comparison;
+2. builds the task's cost in closed form; for each of the task's constraints (a wall on the track,
+   ``task.wall_x``; the card's linear state constraints) the cost also charges :data:`WALL_PENALTY` times the
+   predicted probability of breaking it, which is how PILCO is made to respect the wall in the GP-MPC paper's
+   comparison; the start is the card's Gaussian, or for a ``start: reset`` task one fitted to the trials'
+   first states (:func:`~workers.learner.strategies.dynamics.start_of`);
 3. starts from the policy of the latest PILCO trial (or a fresh :meth:`RBFPolicy.initial` /
    :meth:`LinearPolicy.initial`) and minimises the predicted cost ``J`` over the horizon with L-BFGS
    (:func:`workers.algorithms.pilco.policy_search.optimise_policy`); with ``fresh_starts`` it first screens that warm
@@ -19,7 +21,7 @@ Iteration 0 proposes ``initial_random_trials`` random-action rollouts. Every lat
    predicted state trajectory (mean and covariance per step) so that the real rollout can be held
    against it.
 
-The robot-specific pieces (initial state distribution, cost) come from the robot's card through
+The robot-specific pieces (initial state distribution, cost, constraints) come from the robot's card through
 :mod:`workers.robot_models`. Randomness comes only from
 generators seeded from ``(spec.seed, iteration)``: the same job always gets the same proposal (on the
 same thread count).
@@ -44,10 +46,10 @@ from workers.algorithms.gp.dynamics import GPTrainConfig
 from workers.algorithms.pilco.policies import LinearPolicy, Policy, RBFPolicy, policy_from_params
 from workers.algorithms.pilco.policy_search import PolicyOptResult, fresh_starts, optimise_policy
 from workers.learner.strategies.base import Strategy, StrategyError, TrialData
-from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics
+from workers.learner.strategies.dynamics import fit_diagnostics, fit_dynamics, start_of
 from workers.learner.strategies.observations import is_usable
 from workers.learner.strategies.seeding import random_first, stream_seed, trial_seeds
-from workers.robot_models import initial, model_problem, task_cost
+from workers.robot_models import model_problem, task_cost
 
 DTYPE = torch.float64
 Tensor = torch.Tensor
@@ -124,7 +126,7 @@ class PilcoStrategy(Strategy[PilcoConfig]):
         dyn, n_trials = fit_dynamics(job, robot, usable, data, gp_config, "pilco.gp")
         t_gp = time.perf_counter()
 
-        m0, s0 = initial(robot, job.spec.task.name)
+        m0, s0 = start_of(job, robot, usable, data)
         width = config.cost_width if config.cost_width is not None else job.spec.task.cost_width
         cost = task_cost(robot, job.spec.task, width, wall_penalty=WALL_PENALTY)
         dt = robot.dt

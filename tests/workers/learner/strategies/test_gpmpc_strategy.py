@@ -150,11 +150,11 @@ def test_no_wall_no_constraint_and_mode_none_drops_it() -> None:
     assert isinstance(spec, GPMPCPolicySpec) and spec.mode == "none" and len(spec.constraints) == 1
 
 
-def test_other_robots_are_refused_with_the_known_ones() -> None:
+def test_a_task_without_a_cost_model_is_refused() -> None:
     spec = ExperimentSpec.model_validate({"name": "b", "robot": {"name": "biped"}, "task": {"name": "walk"},
                                           "algorithm": {"kind": "gpmpc"}})
     job = LearnJob(experiment_id="e", iteration=0, spec=spec, trials=[], remaining_trials=3)
-    with pytest.raises(StrategyError, match=r"known: \['arm', 'cartpole'\]"):
+    with pytest.raises(StrategyError, match=r"^gpmpc plans on a cost model; task 'walk' of biped has none"):
         get_strategy("gpmpc").propose(job)
 
 

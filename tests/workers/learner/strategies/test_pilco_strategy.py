@@ -205,7 +205,7 @@ def test_pilco_refuses_a_robot_it_has_no_model_of() -> None:
         "name": "pilco-biped", "robot": {"name": "biped"}, "task": {"name": "walk", "duration_s": 1.0},
         "algorithm": {"kind": "pilco"}, "budget": {"max_trials": 3}, "seed": 0})
     job = LearnJob(experiment_id="x", iteration=0, spec=spec, trials=[], remaining_trials=3)
-    with pytest.raises(StrategyError, match=r"pilco knows no model of robot 'biped'; known: \['arm', 'cartpole'\]"):
+    with pytest.raises(StrategyError, match=r"pilco plans on a cost model; task 'walk' of biped has none"):
         get_strategy("pilco").propose(job)
 
 
