@@ -178,14 +178,16 @@ class Robot(abc.ABC):
     name: ClassVar[str]
     #: The pydantic config model of this robot.
     config_type: ClassVar[type[Any]]
+    # The four below are set on the class from the card of the default config; a robot whose facts depend on its
+    # config (a lab's own: robots.user) sets them again on the instance from its card.
     #: Task names this robot supports (from the card of the default config).
-    tasks: ClassVar[tuple[str, ...]]
+    tasks: tuple[str, ...]
     #: One name per state dimension (from the card).
-    state_names: ClassVar[tuple[str, ...]]
+    state_names: tuple[str, ...]
     #: One name per action dimension (from the card).
-    action_names: ClassVar[tuple[str, ...]]
+    action_names: tuple[str, ...]
     #: State dimensions that are angles (errors on them wrap to ``(-pi, pi]``; from the card).
-    angle_indices: ClassVar[tuple[int, ...]]
+    angle_indices: tuple[int, ...]
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -387,6 +389,11 @@ class Robot(abc.ABC):
     def descriptor(self) -> list[float] | None:
         """The behaviour descriptor of the trial since :meth:`reset` (names and box: the card's ``descriptor``),
         or ``None``: the robot has none (the default) or nothing was simulated yet."""
+        return None
+
+    def frame(self) -> np.ndarray | None:
+        """A ``(H, W, 3)`` ``uint8`` picture of the robot now, for a robot whose model has no geometry to stream
+        (a Gymnasium environment's ``rgb_array`` frame); ``None`` (the default): its geometry is streamed."""
         return None
 
     def _observe(self, state: np.ndarray | None = None) -> np.ndarray:

@@ -30,13 +30,14 @@ from pydantic import ValidationError
 from robots.arm.card import card as arm_card
 from robots.biped.card import card as biped_card
 from robots.cartpole.card import card as cartpole_card
+from robots.user.cards import gym_card
 from schemas import specs
 from schemas.algorithms import BOConfig, RandomSearchConfig
 from schemas.base import Model
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
 from schemas.qd import IteConfig, MapElitesConfig
-from schemas.robots import ArmConfig, BipedConfig, CartPoleConfig, RobotCard
+from schemas.robots import ArmConfig, BipedConfig, CartPoleConfig, GymRobotConfig, RobotCard
 from schemas.specs import ExperimentSpec
 
 
@@ -61,6 +62,7 @@ _ENTRIES: dict[str, RobotEntry] = {e.name: e for e in (
     RobotEntry("cartpole", CartPoleConfig, cartpole_card, "robots.cartpole.robot:CartPole"),
     RobotEntry("arm", ArmConfig, arm_card, "robots.arm.robot:Arm"),
     RobotEntry("biped", BipedConfig, biped_card, "robots.biped.robot:Biped"),
+    RobotEntry("gym", GymRobotConfig, gym_card, "robots.user.gym:GymRobot"),
 )}
 
 

@@ -32,7 +32,7 @@ from schemas.robots import (
     StateDim,
     TaskCard,
 )
-from schemas.user_robots import GymRobotConfig, MjcfRobotConfig, UserTask
+from schemas.user_robots import GymRobotConfig, MjcfRobotConfig, UserStart, UserTask
 
 #: The MJCF elements under ``<actuator>`` that are actuators.
 _ACTUATORS = ("general", "motor", "position", "velocity", "intvelocity", "damper", "cylinder", "muscle", "adhesion",
@@ -147,10 +147,17 @@ def gym_card(config: GymRobotConfig) -> RobotCard:
         missing = [f for f in ("states", "actions", "dt") if getattr(config, f) is None]
         raise SpecError(f"robot.{missing[0]}: the card of {config.env_id} leaves out {', '.join(missing)}; load the "
                         "spec with gplab (which reads them from the environment) or give them")
+    # A Gymnasium environment starts where its reset puts it: a task that leaves start out starts there, one that
+    # gives a Gaussian is refused (an environment cannot in general be put in a given state).
+    gaussian = [t.name for t in config.tasks if isinstance(t.start, UserStart) and (t.start.mean or t.start.std)]
+    if gaussian:
+        raise SpecError("\n".join(f"robot.tasks.{n}.start: a gym robot starts from its environment's reset; write "
+                                   "start: reset (or leave start out)" for n in gaussian))
+    tasks = [t if t.start == "reset" else t.model_copy(update={"start": "reset"}) for t in config.tasks]
     states = [StateDim(name=s.name, angle=s.angle) for s in config.states]
     actions = [ActionDim(name=a.name, low=a.low, high=a.high) for a in config.actions]
     label = "gym_" + "".join(c if c.isalnum() else "_" for c in config.env_id)[:59]
-    return _card(label, states, actions, config.dt, config.noise_std, config.tasks)
+    return _card(label, states, actions, config.dt, config.noise_std, tasks)
 
 
 def _card(name: str, states: list[StateDim], actions: list[ActionDim], dt: float, noise: float,

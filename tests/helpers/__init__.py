@@ -6,6 +6,8 @@ Modules, by topic:
 * ``blueprint_check``: does every view of a Rerun blueprint show something on its timeline (``empty_views``).
 * ``engine``: the engine on a real SQLite file driven by hand (``Clock``, ``open_engine``, ``tx``, the
   ``SIM``/``SIM2``/``LEARN`` workers, ``propose``, ``result``, GP-MPC model proposals with ``learn``).
+* ``gym_envs``: small Gymnasium environments for the gym robot (``PointEnv``: NaN observations, unbounded
+  actions, no control period, rgb frames; ``register_point``).
 * ``ite_jobs``: hand-made ITE learn jobs on a 5 x 5 map of the biped's duty factors (``hand_map``, ``setup``,
   ``job``, ``ran``, ``gait``).
 * ``map_elites_jobs``: hand-made map_elites learn jobs on a toy walker (``spec``, ``fake_sim``, ``run``, ``Store``,

@@ -106,9 +106,19 @@ def test_actions_are_clipped_to_bounds(name: str, task: str) -> None:
     np.testing.assert_array_equal(rollout(robot, 0, huge), rollout(robot, 0, at_bound))
     robot.reset(np.random.default_rng(0))
     robot.step(robot.action_low * 50.0)
-    np.testing.assert_array_equal(robot.data.ctrl, robot.action_low)
+    np.testing.assert_array_equal(applied(robot), robot.action_low)
     np.testing.assert_array_equal(robot.clip_action(robot.action_high * 3), robot.action_high)
-    np.testing.assert_allclose(robot.model.actuator_ctrlrange, np.column_stack([robot.action_low, robot.action_high]))
+    if robot.model.nu:
+        np.testing.assert_allclose(robot.model.actuator_ctrlrange,
+                                   np.column_stack([robot.action_low, robot.action_high]))
+
+
+def applied(robot: Robot) -> np.ndarray:
+    """The action the physics got: MuJoCo's ``ctrl``, or the one a robot without actuators in its model (a
+    Gymnasium environment that is not MuJoCo's) sent to its environment."""
+    if robot.model.nu:
+        return np.asarray(robot.data.ctrl)
+    return np.asarray(robot.last_action)  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize(("name", "task"), CASES)

@@ -118,5 +118,11 @@ def test_every_registered_robot_has_drawable_geometry(name: str) -> None:
     cls = get_robot(name)
     robot = cls(cls.config_type(), TaskConfig(name=cls.tasks[0]))
     scene = GeomScene(robot.model)
-    assert scene.geoms and scene.dynamic
+    if robot.model.ngeom == 0:  # a Gymnasium environment that is not MuJoCo's: its frames instead
+        robot.reset(np.random.default_rng(0))
+        frame = robot.frame()
+        assert frame is not None and frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+        assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 1  # a picture, not a blank
+    else:
+        assert scene.geoms and scene.dynamic
     assert default_card(name).state_names == tuple(robot.state_names)  # one list of facts, read by the layout
