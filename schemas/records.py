@@ -13,13 +13,21 @@ topic / record      model                       content
 ``/trial/summary``  :class:`TrialSummaryRecord` once, at ``t_T``: the :class:`TrialResult` (JSON)
 metadata ``gplab``  :class:`TrialMetadata`      experiment id, trial index, schema version, robot /
                                                 task / trial spec (each value a string)
+metadata            :class:`CardRecord`         ``gplab.robot_card``: the robot's card (JSON) and, for
+                                                a robot given as a model file, its ``model_sha256``
 ==================  ==========================  ================================================
 
 Messages are JSON with JSON-Schema channels generated from these models, so files open in Foxglove.
 A file is of one of two kinds (``ExperimentSpec.record``): ``steps`` (the default: every step) or ``summary``
 (the result with its descriptor and the sampled states, for maps of 10^4-10^5 trials); a summary file says so
 in its metadata (``record: summary`` and its ``stride``), and a file without the key is a steps file.
-Log times are nanoseconds of simulated time since the start of the trial.
+Publish times are nanoseconds of simulated time since the start of the trial (:func:`sim_ns` of the record's
+``t``; the summary's is ``T dt``). Log times are on the wall clock: the trial's wall-clock start (ns since the
+Unix epoch, when the rollout began) plus the publish time. So a file opens in Foxglove (which plays log time) at
+the date the trial ran, its log times are monotonic, and their intervals are the simulation's control periods
+(not the worker's pace, which may be many times real time); a reader that needs sim time takes the publish time
+or the payload's ``step`` and ``t``. A file written before log times were on the wall clock has log time equal to
+publish time (a start of 0), and one written before the card record has none: both are still read and accepted.
 """
 
 from __future__ import annotations
@@ -32,7 +40,7 @@ from pydantic import Field
 from schemas.base import MAX_DIM, Ident, Model, Name
 from schemas.magnitudes import InfoValue, StateValue, StepCost
 from schemas.messages import TrialResult
-from schemas.robots import RobotConfig
+from schemas.robots import RobotCard, RobotConfig
 from schemas.specs import TaskConfig, TrialSpec
 
 #: Topic of the per-step records.
@@ -45,8 +53,19 @@ SAMPLE_TOPIC = "/trial/sample"
 MAX_SUMMARY_STATES = 26
 #: Name of the MCAP metadata record describing the trial.
 METADATA_NAME = "gplab"
+#: Name of the MCAP metadata record holding the robot's card (:class:`CardRecord`).
+CARD_NAME = "gplab.robot_card"
 #: MCAP profile of gplab trial files (free-form; no ROS semantics).
 MCAP_PROFILE = "gplab"
+#: The earliest wall-clock start a trial file's log times may have: 2020-01-01T00:00:00Z (ns since the epoch).
+MIN_WALL_START_NS = 1_577_836_800 * 10**9
+#: The latest: 2100-01-01T00:00:00Z (a later start is a broken clock, not a trial).
+MAX_WALL_START_NS = 4_102_444_800 * 10**9
+
+
+def sim_ns(seconds: float) -> int:
+    """Simulated time (s) to an MCAP publish time (integer ns)."""
+    return round(seconds * 1e9)
 
 
 class StepRecord(Model):
@@ -169,6 +188,30 @@ class TrialMetadata(Model):
             "record": data.get("record", "steps"),
             "stride": int(data.get("stride", "1")),
         })
+
+
+class CardRecord(Model):
+    """The robot a trial ran on, stored as the MCAP metadata record :data:`CARD_NAME`: its card (what the lab knew
+    of it: names, bounds, tasks) and, for a robot given as a model file, the SHA-256 of the model's bytes."""
+
+    card: RobotCard
+    model_sha256: str | None = Field(None, pattern=r"^[0-9a-f]{64}$",
+                                     description="SHA-256 (hex) of the robot's model file, if it was given as one")
+
+    def to_mcap(self) -> dict[str, str]:
+        """The record as MCAP's ``dict[str, str]``: ``card`` (JSON) and, when there is one, ``model_sha256``."""
+        sha = {"model_sha256": self.model_sha256} if self.model_sha256 is not None else {}
+        return {"card": self.card.model_dump_json()} | sha
+
+    @classmethod
+    def from_mcap(cls, data: dict[str, str]) -> CardRecord:
+        """Parse the record written by :meth:`to_mcap`.
+
+        Raises:
+            KeyError: if ``card`` is missing.
+            pydantic.ValidationError: if the card or the hash does not validate.
+        """
+        return cls.model_validate({"card": json.loads(data["card"]), "model_sha256": data.get("model_sha256")})
 
 
 def json_schema(model: type[Model]) -> bytes:

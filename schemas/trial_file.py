@@ -22,6 +22,14 @@ instead of steps: it passes when its stride is the one of the task's step count
 (:func:`~schemas.records.summary_stride`), its samples are exactly the states
 :func:`~schemas.records.summary_steps` keeps of ``T = result.steps`` (each once, of the state dimension, at
 ``t = k dt``), and its one summary agrees as above (it has no step costs to sum).
+
+Times. Every record's publish time is its simulated time (:func:`~schemas.records.sim_ns` of its ``t``; the
+summary's is not before the last record's) and its log time is the file's one wall-clock start plus it: the
+start is the same for every record, and lies in 2020-2100 (:data:`~schemas.records.MIN_WALL_START_NS`) or is 0
+(a file written before log times were on the wall clock). So log times are monotonic dates and the intervals
+are the simulation's. The ``gplab.robot_card`` record (:class:`~schemas.records.CardRecord`), where a file has
+one (a file written before it was recorded has none), must parse and describe the metadata's robot: the same
+state and action names and control period, and the model hash the robot config carries, if any.
 """
 
 from __future__ import annotations
@@ -36,14 +44,19 @@ from pydantic import ValidationError
 
 from schemas.messages import TrialResult
 from schemas.records import (
+    CARD_NAME,
+    MAX_WALL_START_NS,
     METADATA_NAME,
+    MIN_WALL_START_NS,
     SAMPLE_TOPIC,
     STEP_TOPIC,
     SUMMARY_TOPIC,
+    CardRecord,
     SampleRecord,
     StepRecord,
     TrialMetadata,
     TrialSummaryRecord,
+    sim_ns,
     summary_steps,
     summary_stride,
 )
@@ -115,6 +128,7 @@ def check_trial_file(data: bytes, result: TrialResult | None, *, same_summary: b
 def _check_records(reader: Any, result: TrialResult | None, same_summary: bool) -> list[str]:
     reasons: list[str] = []
     meta: TrialMetadata | None = None
+    card: dict[str, str] | None = None
     for record in reader.iter_metadata():
         if record.name == METADATA_NAME:
             try:
@@ -123,8 +137,14 @@ def _check_records(reader: Any, result: TrialResult | None, same_summary: bool) 
                 return [_invalid(f"metadata {METADATA_NAME}", e)]
             except (KeyError, ValueError) as e:
                 return [f"metadata {METADATA_NAME}: cannot be read ({type(e).__name__}: {e})"]
+        elif record.name == CARD_NAME:
+            card = dict(record.metadata)
     if meta is None:
         return [f"no {METADATA_NAME!r} metadata record (what the trial ran)"]
+    if card is not None and (problem := _card_problem(meta, card)) is not None:
+        return [problem]
+    starts: set[int] = set()  # log time - publish time of every message: one wall-clock start per file
+    last_ns = summary_ns = 0  # the latest publish time of a data record; the summary's may not be before it
     summary_file = meta.record == "summary"
     data_topic, data_model = (SAMPLE_TOPIC, SampleRecord) if summary_file else (STEP_TOPIC, StepRecord)
     records: dict[int, Any] = {}  # the data topic's records by step: samples of a summary file, else steps
@@ -132,6 +152,7 @@ def _check_records(reader: Any, result: TrialResult | None, same_summary: bool) 
     for n, (_, channel, message) in enumerate(reader.iter_messages(log_time_order=False)):
         if len(reasons) >= MAX_REASONS:
             break
+        starts.add(message.log_time - message.publish_time)
         if channel.topic == data_topic:
             try:
                 record = data_model.model_validate_json(message.data)
@@ -141,19 +162,59 @@ def _check_records(reader: Any, result: TrialResult | None, same_summary: bool) 
             if record.step in records:
                 reasons.append(f"{data_topic} record {n}: step {record.step} appears twice")
             records[record.step] = record
+            if message.publish_time != sim_ns(record.t):
+                reasons.append(f"{data_topic} record {n} (step {record.step}): publish time {message.publish_time} "
+                               f"ns, its t is {record.t!r} s (publish times are sim time)")
+            last_ns = max(last_ns, message.publish_time)
         elif channel.topic == SUMMARY_TOPIC:
             try:
                 summaries.append(TrialSummaryRecord.model_validate_json(message.data))
             except ValidationError as e:
                 reasons.append(_invalid(f"{SUMMARY_TOPIC} record {n}", e))
+            summary_ns = message.publish_time
         else:
             reasons.append(f"record {n}: topic {channel.topic!r} is not one of a {meta.record} trial file's "
                            f"({data_topic}, {SUMMARY_TOPIC})")
+    if summaries and summary_ns < last_ns:
+        reasons.append(f"{SUMMARY_TOPIC}: publish time {summary_ns} ns, before the last record's ({last_ns} ns)")
+    reasons += _start_problems(starts)
     if reasons:
-        return reasons
+        return reasons[:MAX_REASONS]
     if summary_file:
         return _check_samples(meta, records, summaries, result, same_summary)[:MAX_REASONS]
     return _check_consistency(meta, records, summaries, result, same_summary)[:MAX_REASONS]
+
+
+def _start_problems(starts: set[int]) -> list[str]:
+    """What is wrong with a file's wall-clock starts (log time minus publish time of each message)."""
+    if len(starts) > 1:
+        return [f"log times: {len(starts)} different wall-clock starts (log time - publish time), a file has one "
+                f"(first {sorted(starts)[:2]})"]
+    start = next(iter(starts), 0)
+    if start != 0 and not MIN_WALL_START_NS <= start < MAX_WALL_START_NS:
+        return [f"log times: the wall-clock start {start} ns is not a date in 2020-2100 (log time = the trial's "
+                "wall-clock start + sim time)"]
+    return []
+
+
+def _card_problem(meta: TrialMetadata, raw: dict[str, str]) -> str | None:
+    """Why the ``gplab.robot_card`` record does not describe the metadata's robot (``None``: it does)."""
+    try:
+        record = CardRecord.from_mcap(raw)
+    except ValidationError as e:
+        return _invalid(f"metadata {CARD_NAME}", e)
+    except (KeyError, ValueError) as e:
+        return f"metadata {CARD_NAME}: cannot be read ({type(e).__name__}: {e})"
+    card = record.card
+    if list(card.state_names) != meta.state_names or list(card.action_names) != meta.action_names:
+        return (f"metadata {CARD_NAME}: the card's states {list(card.state_names)} and actions "
+                f"{list(card.action_names)} are not the metadata's {meta.state_names} and {meta.action_names}")
+    if not math.isclose(card.dt, meta.dt, rel_tol=1e-12):
+        return f"metadata {CARD_NAME}: the card's dt {card.dt!r} is not the metadata's {meta.dt!r}"
+    sha = getattr(meta.robot, "sha256", None)
+    if sha is not None and record.model_sha256 != sha:
+        return f"metadata {CARD_NAME}: model_sha256 {record.model_sha256!r}, the robot config's model is {sha!r}"
+    return None
 
 
 def _check_summary(meta: TrialMetadata, summaries: list[TrialSummaryRecord], result: TrialResult | None,

@@ -22,8 +22,9 @@ Modules, by topic:
 * ``stub``: a scripted orchestrator on real Zenoh for the client tests (``Stub``) and the records it serves.
 * ``tls``: certificates from ``gplab certs`` and shipped configs rewritten for a test (``make_certs``,
   ``templated``).
-* ``trial_files``: real trial files from the real recorder (``rollout_file``, ``sized_file``, ``file_for``) and
-  poisoned ones (``poisoned``).
+* ``trial_files``: real trial files from the real recorder (``rollout_file``, ``sized_file``, ``file_for``),
+  poisoned ones (``poisoned``), ones rewritten with other times or metadata (``rewritten``) and as the recorder
+  wrote them before wall-clock log times (``legacy``).
 * ``toy_loop``: the strategies' in-memory trial loop on a toy objective (``Toy``, ``run_loop``, ``make_job``).
 
 What the benchmarks share with the tests (the fuzzer, the network-namespace hosts and their link emulator)

@@ -5,7 +5,9 @@ trajectory of at least some bytes whose result agrees with its records (what the
 :func:`file_for` one that agrees with a given result;
 :func:`poisoned` writes a trajectory's file with the real :class:`~workers.recording.TrialRecorder` but with
 one field of one ``/trial/step`` record replaced by raw JSON text (``Infinity``, ``1e308``): what a hostile
-or broken worker could send, and what a store written before the check may hold.
+or broken worker could send, and what a store written before the check may hold. :func:`rewritten` copies a
+file's records into a new file with other log or publish times or metadata records, and :func:`legacy` gives the
+file as the recorder wrote it before log times were on the wall clock (log time = sim time, no card record).
 """
 
 from __future__ import annotations
@@ -13,11 +15,15 @@ from __future__ import annotations
 import base64
 import io
 import json
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
 
 from schemas.messages import RolloutJob, TrialResult
-from schemas.records import TrialSummaryRecord
+from schemas.records import CARD_NAME, MCAP_PROFILE, TrialSummaryRecord
 from schemas.robots import CartPoleConfig
 from schemas.specs import RandomPolicySpec, TaskConfig, TrialSpec
 from workers.recording import Trajectory, TrialRecorder, metadata_for_job, step_records, write_trial_mcap
@@ -112,3 +118,36 @@ def poisoned(job: RolloutJob, traj: Trajectory, step: int | set[int], field: str
                                             result=traj.result), traj.steps * traj.dt)
     recorder.finish()
     return buffer.getvalue()
+
+
+def rewritten(data: bytes, *, log_time: Callable[[int, Any], int] | None = None,
+              publish_time: Callable[[int, Any], int] | None = None,
+              metadata: Callable[[dict[str, dict[str, str]]], dict[str, dict[str, str]]] | None = None) -> bytes:
+    """A finished trial file's records in a new file: message ``n``'s log and publish times are
+    ``log_time(n, message)`` and ``publish_time(n, message)`` (default: unchanged), the metadata records
+    ``metadata(records by name)`` (default: unchanged)."""
+    reader = make_reader(io.BytesIO(data))
+    summary = reader.get_summary()
+    assert summary is not None, "rewritten() takes a finished file"
+    records = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    out = io.BytesIO()
+    writer = Writer(out, compression=CompressionType.ZSTD)
+    writer.start(profile=MCAP_PROFILE, library="gplab")
+    for name, values in (metadata(records) if metadata is not None else records).items():
+        writer.add_metadata(name, values)
+    schemas = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
+    channels = {cid: writer.register_channel(c.topic, c.message_encoding, schemas[c.schema_id])
+                for cid, c in summary.channels.items()}
+    for n, (_, channel, message) in enumerate(reader.iter_messages(log_time_order=False)):
+        writer.add_message(channels[channel.id], data=message.data, sequence=message.sequence,
+                           log_time=log_time(n, message) if log_time is not None else message.log_time,
+                           publish_time=publish_time(n, message) if publish_time is not None else message.publish_time)
+    writer.finish()  # type: ignore[no-untyped-call]
+    return out.getvalue()
+
+
+def legacy(data: bytes) -> bytes:
+    """The file as the recorder wrote it before log times were on the wall clock: log time = publish time (sim
+    time), no ``gplab.robot_card`` record."""
+    return rewritten(data, log_time=lambda _, m: int(m.publish_time),
+                     metadata=lambda records: {k: v for k, v in records.items() if k != CARD_NAME})

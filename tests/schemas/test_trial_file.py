@@ -7,14 +7,15 @@ import json
 import pytest
 from pydantic import ValidationError
 
+from robots.cards import default_card
 from schemas.errors import SpecError
 from schemas.magnitudes import MAX_PARAM, MAX_STEP_COST, MAX_TRIAL_COST
 from schemas.messages import TrialResult
 from schemas.policy_params import LinearPolicyParams
-from schemas.records import StepRecord
+from schemas.records import CARD_NAME, MIN_WALL_START_NS, StepRecord
 from schemas.specs import GaitPolicySpec, LinearPolicySpec, parse_spec
 from schemas.trial_file import MAX_REASONS, check_trial_file
-from tests.helpers.trial_files import poisoned, rollout_file, sized_file
+from tests.helpers.trial_files import legacy, poisoned, rewritten, rollout_file, sized_file
 
 
 def _spec(kind: str, bounds: list[list[float]]) -> str:
@@ -101,3 +102,44 @@ def test_unreadable_and_unfinished_files_are_refused_and_reasons_are_bounded():
     assert traj.steps > MAX_REASONS
     every = poisoned(job, traj, set(range(1, traj.steps + 1)), "cost", "Infinity")
     assert len(check_trial_file(every, traj.result)) == MAX_REASONS  # the first ones, not one per record
+
+
+def test_log_times_must_be_one_wall_clock_start_plus_sim_time():
+    """Each record's publish time is its sim time, its log time the file's one start plus it, a date in 2020-2100
+    (or 0: a file from before wall-clock log times, which passes)."""
+    _, traj, data = rollout_file(seed=6)
+    assert check_trial_file(legacy(data), traj.result) == []
+    assert check_trial_file(rewritten(data, log_time=lambda _, m: MIN_WALL_START_NS + m.publish_time),
+                            traj.result) == []
+    jumped = rewritten(data, log_time=lambda n, m: m.log_time + (10**9 if n == 4 else 0))  # one record 1 s late
+    assert any("2 different wall-clock starts" in r for r in check_trial_file(jumped, traj.result))
+    for start in (10**9, 157_766_400 * 10**9, 4_200_000_000 * 10**9):  # 1970, 1975, 2103
+        old = rewritten(data, log_time=lambda _, m, s=start: s + m.publish_time)
+        assert any(f"the wall-clock start {start} ns is not a date in 2020-2100" in r
+                   for r in check_trial_file(old, traj.result)), start
+    shifted = rewritten(data, publish_time=lambda n, m: m.publish_time + (1 if n == 3 else 0),
+                        log_time=lambda n, m: m.log_time + (1 if n == 3 else 0))
+    assert any("/trial/step record 3 (step 3): publish time 300000001 ns, its t is 0.30000000000000004 s" in r
+               for r in check_trial_file(shifted, traj.result))
+    early = rewritten(data, publish_time=lambda n, m: 0 if n == traj.steps + 1 else m.publish_time,
+                      log_time=lambda n, m: m.log_time - (m.publish_time if n == traj.steps + 1 else 0))
+    assert any("/trial/summary: publish time 0 ns, before the last record's" in r
+               for r in check_trial_file(early, traj.result))
+
+
+def test_a_card_record_must_describe_the_metadatas_robot():
+    _, traj, data = rollout_file(seed=7)
+
+    def with_card(card: dict[str, str]):
+        return rewritten(data, metadata=lambda records: records | {CARD_NAME: card})
+
+    assert check_trial_file(with_card({"card": default_card("cartpole").model_dump_json()}), traj.result) == []
+    arm = check_trial_file(with_card({"card": default_card("arm").model_dump_json()}), traj.result)
+    assert len(arm) == 1 and arm[0].startswith(f"metadata {CARD_NAME}: the card's states ['q1', "), arm
+    fast = default_card("cartpole").model_copy(update={"dt": 0.01})
+    assert check_trial_file(with_card({"card": fast.model_dump_json()}), traj.result) == [
+        f"metadata {CARD_NAME}: the card's dt 0.01 is not the metadata's 0.1"]
+    bad_hash = {"card": default_card("cartpole").model_dump_json(), "model_sha256": "not-hex"}
+    assert "model_sha256" in check_trial_file(with_card(bad_hash), traj.result)[0]
+    assert "cannot be read" in check_trial_file(with_card({"card": "{"}), traj.result)[0]
+    assert "cannot be read (KeyError" in check_trial_file(with_card({}), traj.result)[0]

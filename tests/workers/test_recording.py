@@ -1,26 +1,35 @@
-"""MCAP recording: round trip of a real rollout, the file as the mcap library sees it, recovery."""
+"""MCAP recording: round trip of a real rollout, the file as the mcap library sees it (wall-clock log times, sim-time
+publish times, the robot's card), byte determinism for a given start, files from before wall-clock log times,
+recovery."""
 
 from __future__ import annotations
 
+import base64
 import io
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from schemas.messages import RolloutJob
+from robots.cards import card_for
+from schemas.messages import Lease, RolloutJob
 from schemas.records import (
+    CARD_NAME,
     METADATA_NAME,
     STEP_TOPIC,
     SUMMARY_TOPIC,
+    CardRecord,
     StepRecord,
     TrialMetadata,
     TrialSummaryRecord,
 )
 from schemas.robots import CartPoleConfig
 from schemas.specs import LinearPolicySpec, RandomPolicySpec, TaskConfig, TrialSpec
+from schemas.trial_file import check_trial_file
+from tests.helpers.trial_files import legacy
 from workers.recording import (
     TrialRecorder,
     metadata_for_job,
@@ -28,7 +37,12 @@ from workers.recording import (
     step_records,
     write_trial_mcap,
 )
+from workers.runtime import JobContext
 from workers.sim.rollout import run_rollout
+from workers.sim.service import rollout_handler
+
+#: 2026-01-01T00:00:00Z in ns: a wall-clock start the tests pass in.
+START_NS = 1_767_225_600 * 10**9
 
 
 def make_job(noise: float = 0.02) -> RolloutJob:
@@ -80,14 +94,15 @@ def test_file_as_the_mcap_library_reads_it(recorded) -> None:
         assert json.loads(schema.data)["type"] == "object"
     assert json.loads(summary.schemas[topics[STEP_TOPIC].schema_id].data) == StepRecord.model_json_schema()
 
-    steps = [(m.log_time, json.loads(m.data)) for _, _, m in reader.iter_messages(topics=[STEP_TOPIC])]
+    steps = [(m.publish_time, json.loads(m.data)) for _, _, m in reader.iter_messages(topics=[STEP_TOPIC])]
     assert len(steps) == traj.steps + 1
-    assert [t for t, _ in steps] == [round(k * 0.1 * 1e9) for k in range(traj.steps + 1)]
+    assert [t for t, _ in steps] == [round(k * 0.1 * 1e9) for k in range(traj.steps + 1)]  # sim time, ns
     assert steps[0][1]["cost"] is None and steps[-1][1]["action"] is None
     assert steps[3][1]["state"] == traj.states[3].tolist()
 
     (_, _, last), = reader.iter_messages(topics=[SUMMARY_TOPIC])
-    assert last.log_time == round(traj.steps * 0.1 * 1e9)
+    assert last.publish_time == round(traj.steps * 0.1 * 1e9)
+    assert last.log_time == traj.wall_start_ns + last.publish_time
     rec = TrialSummaryRecord.model_validate_json(last.data)
     assert rec.result == traj.result and rec.experiment_id == job.experiment_id
 
@@ -96,6 +111,76 @@ def test_file_as_the_mcap_library_reads_it(recorded) -> None:
     assert json.loads(meta.metadata["trial"])["seed"] == 123
     assert meta.metadata["robot_name"] == "cartpole" and meta.metadata["task_name"] == "swingup"
     assert TrialMetadata.from_mcap(dict(meta.metadata)) == metadata_for_job(job)
+    (card,) = [m for m in reader.iter_metadata() if m.name == CARD_NAME]
+    assert set(card.metadata) == {"card"}  # a built-in robot: no model file, no hash
+    assert json.loads(card.metadata["card"]) == card_for(job.robot).model_dump(mode="json")
+
+
+def test_the_workers_file_has_wall_clock_log_times_and_sim_time_publish_times() -> None:
+    """The file the sim worker sends (its handler, a real rollout): log times are dates within a minute of now, a
+    control period apart; publish times are the steps' sim time; the card comes back with it."""
+    job = make_job()
+    lease = Lease(lease_id="l-1", job_id=1, attempt=1, ttl_s=5.0, job=job)
+    before = time.time_ns()
+    done = rollout_handler("w-1")(lease, JobContext(lease))
+    assert done.outcome == "done" and done.mcap_b64 is not None
+    data = base64.b64decode(done.mcap_b64)
+    reader = make_reader(io.BytesIO(data))
+    messages = [m for _, _, m in reader.iter_messages(log_time_order=False)]
+    steps = [json.loads(m.data)["step"] for m in messages[:-1]]
+    assert steps == list(range(len(messages) - 1)) and len(steps) == 21
+    assert [m.publish_time for m in messages] == [round(k * 0.1 * 1e9) for k in [*steps, steps[-1]]]
+    start = messages[0].log_time
+    assert before <= start <= time.time_ns() and abs(start - time.time_ns()) < 60 * 10**9
+    assert time.gmtime(start / 1e9).tm_year >= 2026
+    assert [m.log_time - m.publish_time for m in messages] == [start] * len(messages)
+    back = read_trial_mcap(data)
+    assert back.wall_start_ns == start and back.trajectory.wall_start_ns == start
+    assert back.card == card_for(job.robot) and back.model_sha256 is None
+    np.testing.assert_allclose(back.trajectory.times, np.arange(21) * 0.1)  # the trajectory keeps sim time
+    assert check_trial_file(data, done.result) == []
+
+
+def test_the_same_trial_and_start_give_the_same_bytes(recorded) -> None:
+    job, traj, data = recorded
+    pinned = write_trial_mcap(job, traj, start_ns=START_NS)
+    assert pinned == write_trial_mcap(job, traj, start_ns=START_NS)  # byte-deterministic for a given start
+    assert data == write_trial_mcap(job, traj)  # the rollout's own stamp, again
+    later = write_trial_mcap(job, traj, start_ns=START_NS + 10**9)
+    assert later != pinned and len(later) == len(pinned)
+    a, b = read_trial_mcap(pinned), read_trial_mcap(later)
+    assert (a.wall_start_ns, b.wall_start_ns) == (START_NS, START_NS + 10**9)
+    np.testing.assert_array_equal(a.trajectory.states, b.trajectory.states)
+    np.testing.assert_array_equal(a.trajectory.times, b.trajectory.times)
+
+
+def test_a_model_hash_is_recorded_with_the_card(recorded) -> None:
+    job, traj, _ = recorded
+    sha = "0123456789abcdef" * 4
+    buffer = io.BytesIO()
+    recorder = TrialRecorder(buffer, metadata_for_job(job), start_ns=START_NS,
+                             card=CardRecord(card=card_for(job.robot), model_sha256=sha))
+    for r in step_records(traj):
+        recorder.add_step(r)
+    recorder.finish()
+    back = read_trial_mcap(buffer.getvalue())
+    assert back.model_sha256 == sha and back.card == card_for(job.robot)
+    assert back.card_record is not None and back.card_record.to_mcap()["model_sha256"] == sha
+
+
+def test_a_file_from_before_wall_clock_log_times_still_reads(recorded) -> None:
+    """Log time = sim time and no card record (what the recorder wrote before): the same trajectory, no wall
+    start, no card, and the check accepts it (a store written before keeps its trials)."""
+    job, traj, data = recorded
+    old = legacy(data)
+    reader = make_reader(io.BytesIO(old))
+    assert all(m.log_time == m.publish_time for _, _, m in reader.iter_messages())
+    assert [m.name for m in reader.iter_metadata()] == [METADATA_NAME]
+    back = read_trial_mcap(old)
+    assert not back.recovered and back.wall_start_ns is None and back.card is None and back.model_sha256 is None
+    np.testing.assert_array_equal(back.trajectory.states, traj.states)
+    assert back.result == traj.result and back.info == metadata_for_job(job)
+    assert check_trial_file(old, traj.result) == []
 
 
 def test_unfinished_file_is_recovered(recorded) -> None:
@@ -108,7 +193,8 @@ def test_unfinished_file_is_recovered(recorded) -> None:
     recorder.flush()  # the worker died here: no summary, no footer
     back = read_trial_mcap(buffer.getvalue())
     assert back.recovered and back.result is None
-    assert back.info == metadata_for_job(job)
+    assert back.info == metadata_for_job(job) and back.card == card_for(job.robot)
+    assert back.wall_start_ns == recorder.start_ns
     np.testing.assert_array_equal(back.trajectory.states, traj.states[:12])
     np.testing.assert_array_equal(back.trajectory.actions, traj.actions[:11])
     np.testing.assert_array_equal(back.trajectory.costs, traj.costs[:11])

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from pydantic import ValidationError
 
@@ -77,7 +78,10 @@ def test_a_biped_summary_file_holds_the_result_descriptor_and_sampled_states() -
 def test_a_summary_file_cut_short_recovers_its_samples() -> None:
     _, small = _trial("summary", duration_s=2.0)
     whole = read_trial_mcap(small)
-    cut = read_trial_mcap(small[: len(small) * 2 // 3])  # the one chunk survives, the summary section does not
+    summary = make_reader(io.BytesIO(small)).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) == 1
+    end = summary.chunk_indexes[0].chunk_start_offset + summary.chunk_indexes[0].chunk_length
+    cut = read_trial_mcap(small[:end])  # the one chunk survives, the summary section does not
     assert cut.recovered and cut.record == "summary" and cut.info == whole.info
     np.testing.assert_array_equal(cut.trajectory.states, whole.trajectory.states)
     assert read_trial_mcap(small[:200]).trajectory.states.shape[0] == 0  # only the metadata: no state

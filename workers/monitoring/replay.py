@@ -9,7 +9,9 @@ timelines match the live recording. The recording id is the trial's experiment i
 experiment's other ``.rrd`` files, or sent to the same viewer, the replay merges into it. A GP-MPC
 trial's step scalars (``latency_ms``, ``compute_ms``, ``plan_ms``) and its wall come back too: its tab
 shows the measured state beside the wall and the time per step, but no planned tubes (the trial file
-keeps the scalars of each step, not its plan).
+keeps the scalars of each step, not its plan). Sim time drives the timelines (the records' ``t``, the files'
+publish times); the file's wall-clock start and its robot card (with a model file's hash) are reported, and a
+card that differs from the one the robot's config gives today is warned about (the robot changed since).
 
     gplab replay data/experiments/ID/trials/00003.mcap [--out trial-3.rrd] [--rerun-url URL]
 
@@ -22,11 +24,13 @@ import argparse
 import logging
 import os
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from orchestrator.client.shell import ExitCode, Settings
 from orchestrator.telemetry.monitor import Monitor
+from robots.cards import card_for
 from robots.registry import make_robot
 from schemas.gpmpc import GPMPCPolicySpec
 from workers.monitoring.sim import TrialStream
@@ -55,6 +59,10 @@ def replay_trial(source: bytes | str | os.PathLike[str], monitor: Monitor, *, po
     info, data = recorded.info, recorded.trajectory
     if info is None:
         raise ValueError("the MCAP file has no valid gplab metadata record (robot, task); cannot replay it")
+    if recorded.card is not None and recorded.card != card_for(info.robot):
+        log.warning("%s trial %d: the recorded robot card differs from the one %s's config gives now (the robot "
+                    "changed since the trial ran); replaying with today's", info.experiment_id, info.trial_index,
+                    info.robot.name)
     robot = make_robot(info.robot, info.task)
     stream = TrialStream(monitor, info.experiment_id, info.trial_index, pose_every=pose_every)
     if isinstance(info.trial.policy, GPMPCPolicySpec):
@@ -74,6 +82,18 @@ def replay_trial(source: bytes | str | os.PathLike[str], monitor: Monitor, *, po
             stream.on_info(k, StepInfo(dict(data.step_info[k])))
     stream.finish()
     return recorded
+
+
+def recorded_line(recorded: RecordedTrial) -> str:
+    """One line on when and on which robot a trial ran, as its file recorded it."""
+    start = recorded.wall_start_ns
+    when = (time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(start / 1e9)) if start is not None
+            else "an unknown time (a file from before wall-clock log times)")
+    card = recorded.card
+    robot = (f"{card.name} (states {', '.join(card.state_names)}; actions {', '.join(card.action_names)})"
+             if card is not None else "a robot whose card the file does not hold")
+    sha = f", model sha256 {recorded.model_sha256}" if recorded.model_sha256 else ""
+    return f"ran {when} on {robot}{sha}"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -110,6 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     where = ", ".join(([str(out)] if out else []) + ([url] if url else []))
     print(f"replayed {data.info.experiment_id} trial {data.info.trial_index} ({len(data.trajectory.times)} steps) "
           f"to {where}")
+    print(recorded_line(data))
     return ExitCode.OK
 
 

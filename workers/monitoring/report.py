@@ -45,6 +45,7 @@ from schemas.predictions import BOPredictions, BOSlices, LatentEmbeddings, Laten
 from workers.monitoring.report_damage import damage_report
 from workers.monitoring.report_trials import (
     TrialScore,
+    robot_markdown,
     score_trials,
     step_time_stats,
     success_figure,
@@ -229,6 +230,10 @@ def build_report(status: ExperimentStatus, trials: Sequence[TrialRecord], propos
     rep.data["success_by_trial"] = [{"trial": s.index, "lab": s.lab, "paper": s.paper, "violated": s.violated,
                                      "window": s.window} for s in scored.scores]
     rep.data["step_ms"] = step_time_stats(scored.step_ms)
+    rep.data["robot_card"] = scored.card.model_dump(mode="json") if scored.card is not None else None
+    rep.data["model_sha256"] = scored.model_sha256
+    rep.data["robot_lines"] = robot_markdown(scored)
+    recorded_names = scored.card.state_names if scored.card is not None else _state_names(status.robot)
     pair = latest_prediction(trials, proposals)
     if pair is not None:
         p, t = pair
@@ -239,7 +244,7 @@ def build_report(status: ExperimentStatus, trials: Sequence[TrialRecord], propos
         pred = predicted_trajectory(predicted)
         assert pred is not None
         means, stds = pred
-        names = predicted.state_names or list(_state_names(status.robot))
+        names = predicted.state_names or list(recorded_names)
         names = names if len(names) == means.shape[1] else [f"s{i}" for i in range(means.shape[1])]
         figures["prediction"] = prediction_figure(t.index, td.times, td.states, means, stds, predicted.dt,
                                                   names)
@@ -249,7 +254,7 @@ def build_report(status: ExperimentStatus, trials: Sequence[TrialRecord], propos
     if with_slices:
         latest = max(with_slices, key=lambda pair: pair[0])[1]
         assert latest.slices is not None
-        state = _state_names(status.robot)
+        state = recorded_names
         names = [f"gain on {n}" for n in state] if len(state) == len(latest.slices.dims) else []
         acq = {"qlognei": "log NEI", "ucb": "UCB"}.get(str(latest.acquisition), "acquisition")
         figures["bo_slices"] = slices_figure(latest.slices, names, acq)
@@ -284,7 +289,7 @@ def summary_markdown(status: ExperimentStatus, trials: Sequence[TrialRecord], re
              f"- **algorithm / robot**: {status.algorithm} on {status.robot}",
              f"- **trials**: {status.trials_done} done of {status.max_trials}, {status.trials_failed} failed, "
              f"{wins} successful, {hits} violated a constraint; {status.interaction_s:.1f} s of interaction",
-             f"- **best total cost**: {best}"]
+             f"- **best total cost**: {best}", *(rep.data.get("robot_lines") or [])]
     scores = [TrialScore(d["trial"], d["lab"], d["paper"], d["violated"], d["window"])
               for d in rep.data.get("success_by_trial", [])]
     lines += success_markdown(scores, rep.data.get("step_ms", {})) if scores else []

@@ -13,11 +13,15 @@ every finished trial's file and draws :func:`success_figure`. A trial succeeds
 A trial that hit the wall or failed succeeds by neither. A GP-MPC trial's file keeps its step scalars
 (``StepRecord.info``); :func:`step_time_stats` gives the percentiles of those in
 :data:`~orchestrator.telemetry.blueprint.STEP_MS` it has (``latency_ms`` and ``compute_ms`` come with the
-real-time controller, ``plan_ms`` with every one).
+real-time controller, ``plan_ms`` with every one). Each file also says which robot the trial ran on (its card,
+and for a robot given as a model file the model's hash) and when (its log times are on the wall clock): the
+report tests success by the recorded card (the robot need not be registered where the report runs) and
+:func:`robot_markdown` gives the robot and the dates the trials ran.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -29,6 +33,7 @@ from orchestrator.telemetry.blueprint import STEP_MS
 from robots.cards import card_for
 from schemas.gpmpc import GPMPCPolicySpec
 from schemas.messages import TrialRecord
+from schemas.robots import RobotCard
 from workers.monitoring.curves import percentiles
 from workers.monitoring.success import has_step_test, trial_success
 from workers.recording import read_trial_mcap
@@ -59,10 +64,16 @@ class TrialScore:
 
 @dataclass
 class TrialScores:
-    """What :func:`score_trials` read: each finished trial's score and the GP-MPC trials' step scalars."""
+    """What :func:`score_trials` read: each finished trial's score and the GP-MPC trials' step scalars; the robot's
+    card and model hash as the first file that has a card recorded them; the earliest and latest wall-clock
+    starts of the trials (ns since the epoch; ``None``: no file says, all written before wall-clock log times)."""
 
     scores: list[TrialScore] = field(default_factory=list)
     step_ms: dict[str, list[float]] = field(default_factory=lambda: {name: [] for name in STEP_MS})
+    card: RobotCard | None = None
+    model_sha256: str | None = None
+    first_ns: int | None = None
+    last_ns: int | None = None
 
 
 def score_trials(trials: Sequence[TrialRecord], fetch: Callable[[int], bytes]) -> TrialScores:
@@ -73,10 +84,15 @@ def score_trials(trials: Sequence[TrialRecord], fetch: Callable[[int], bytes]) -
             continue
         recorded = read_trial_mcap(fetch(t.index))
         info, traj = recorded.info, recorded.trajectory
+        if out.card is None and recorded.card is not None:
+            out.card, out.model_sha256 = recorded.card, recorded.model_sha256
+        if (start := recorded.wall_start_ns) is not None:
+            out.first_ns = start if out.first_ns is None else min(out.first_ns, start)
+            out.last_ns = start if out.last_ns is None else max(out.last_ns, start)
         paper: bool | None = None
         window = 0
         if info is not None and recorded.record == "steps":  # a summary file has no steps to test the paper's way
-            card = card_for(info.robot)
+            card = recorded.card or card_for(info.robot)  # the card the trial ran with (older files: the package's)
             if has_step_test(card, info.task.name):
                 test = card.task(info.task.name).success
                 window = int(getattr(test, "steps", 0))
@@ -88,6 +104,21 @@ def score_trials(trials: Sequence[TrialRecord], fetch: Callable[[int], bytes]) -
                 values = [s.get(name) for s in traj.step_info]
                 out.step_ms[name] += [float(v) for v in values if isinstance(v, int | float) and np.isfinite(v)]
     return out
+
+
+def robot_markdown(scored: TrialScores) -> list[str]:
+    """The summary's lines on the robot the trial files recorded (card, model hash) and when the trials ran."""
+    lines: list[str] = []
+    if scored.card is not None:
+        c = scored.card
+        sha = f"; model sha256 {scored.model_sha256}" if scored.model_sha256 else ""
+        lines.append(f"- **robot card** (recorded): {c.name}, states {', '.join(c.state_names)}; actions "
+                     f"{', '.join(c.action_names)}; dt {c.dt:g} s{sha}")
+    if scored.first_ns is not None and scored.last_ns is not None:
+        def day(ns: int) -> str:
+            return time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(ns / 1e9))
+        lines.append(f"- **ran**: trials started {day(scored.first_ns)} to {day(scored.last_ns)} (wall clock)")
+    return lines
 
 
 def step_time_stats(step_ms: dict[str, list[float]]) -> dict[str, dict[str, float]]:

@@ -109,7 +109,7 @@ def run_rollout(job: RolloutJob, should_stop: Callable[[], bool] | None = None, 
     if prepare is not None:  # before the trial (not paced): the first step's preparation
         prepare(None)
     period = robot.dt / realtime if realtime > 0 else 0.0
-    start = time.perf_counter()
+    start, wall_start = time.perf_counter(), time.time_ns()  # the wall start: the trial file's log time of step 0
     for k in range(horizon):
         if should_stop is not None and should_stop():
             failure, cancelled = CANCELLED, True
@@ -168,4 +168,5 @@ def run_rollout(job: RolloutJob, should_stop: Callable[[], bool] | None = None, 
         state_names=tuple(robot.state_names),
         cancelled=cancelled,
         step_info=infos[:done] if reporting is not None else None,
+        wall_start_ns=wall_start,
     )

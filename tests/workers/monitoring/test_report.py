@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
+from robots.cards import card_for
 from schemas.gpmpc import GPMPCPolicySpec, ModelRef
 from schemas.messages import ExperimentStatus, Proposal, RolloutJob, TrialRecord, TrialResult
 from schemas.predictions import BOPredictions, BOSlices, PolicyPrediction
@@ -82,6 +84,14 @@ def test_report_matches_the_records(tmp_path: Path) -> None:
                                                    lines["mean − 2σ"]["y"], strict=True))
     md = (tmp_path / "summary.md").read_text()
     assert "# gplab report: rep" in md and "![cost](cost.png)" in md and "| 3 | 1 | failed | - |  |" in md
+    # the robot as the files recorded it, and when the finished trials ran (their files' wall-clock starts)
+    assert data["robot_card"] == card_for(CartPoleConfig()).model_dump(mode="json") and data["model_sha256"] is None
+    assert ("- **robot card** (recorded): cartpole, states x, x_dot, theta, theta_dot; actions force; dt 0.1 s\n"
+            in md)
+    starts = [read_trial_mcap(files[t.index]).wall_start_ns for t in done]
+    assert all(s is not None and abs(s - time.time_ns()) < 60 * 10**9 for s in starts), starts
+    day = [time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(s / 1e9)) for s in (min(starts), max(starts))]
+    assert f"- **ran**: trials started {day[0]} to {day[1]} (wall clock)\n" in md
 
 
 def test_report_without_predictions(tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ from schemas.messages import RolloutJob
 from schemas.robots import CartPoleConfig
 from schemas.specs import RandomPolicySpec, TaskConfig, TrialSpec
 from tests.helpers.rrd import Row, read_rows, recording_ids, scalars
+from tests.helpers.trial_files import legacy
 from workers.monitoring.replay import main as replay_main
 from workers.monitoring.replay import replay_trial
 from workers.monitoring.sim import TrialStream
@@ -98,10 +99,17 @@ def test_replay_from_mcap_matches_the_live_stream(tmp_path: Path) -> None:
 def test_replay_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     j = job(index=2, duration=0.5)
     mcap = tmp_path / "2.mcap"
-    mcap.write_bytes(write_trial_mcap(j, run_rollout(j)))
+    data = write_trial_mcap(j, run_rollout(j), start_ns=1_767_225_600 * 10**9)  # 2026-01-01T00:00:00Z
+    mcap.write_bytes(data)
     assert replay_main([str(mcap)]) == 0  # default: next to the MCAP file
-    assert "replayed exp-s trial 2 (6 steps)" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "replayed exp-s trial 2 (6 steps)" in out
+    assert "ran 2026-01-01 00:00:00 UTC on cartpole (states x, x_dot, theta, theta_dot; actions force)\n" in out
     assert f"/{state_path('theta', 2, 'actual')}" in read_rows(tmp_path / "2.rrd")
+    mcap.write_bytes(legacy(data))  # a file from before wall-clock log times and the card record
+    assert replay_main([str(mcap)]) == 0
+    assert ("ran an unknown time (a file from before wall-clock log times) on a robot whose card the file does "
+            "not hold") in capsys.readouterr().out
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file")
     assert replay_main([str(tmp_path / "junk.mcap"), "--out", str(tmp_path / "x.rrd")]) == 2
 
