@@ -75,8 +75,9 @@ class UserTask(Model):
 
     The saturating cost is ``1 - exp(-|y - y*|^2 / (2 width^2))`` (``width``: the spec's ``task.cost_width``) with
     ``y`` either the weighted state (``target`` and ``weights`` by state name; an angle enters as its sine and
-    cosine, so the cost wraps) or ``task_map`` times ``[s, sin s_a, cos s_a]`` (``a``: the angle states in order;
-    rows of ``S + 2 A`` numbers) against ``task_target``.
+    cosine, so the cost wraps) or ``task_map`` times ``[r, sin r_a, cos r_a]`` against ``task_target``, where
+    ``r = state_map s`` (``r = s`` without one), ``a`` are the angles of ``r`` in order (``map_angles``; without
+    it the state's angles), each angle's sine and cosine interleaved, so rows have ``R + 2 A`` numbers.
     """
 
     name: UserName = "task"
@@ -90,8 +91,12 @@ class UserTask(Model):
                                           description="target state by name (a name left out: 0)")
     weights: dict[UserName, Annotated[float, Field(ge=0, le=1e6)]] | None = Field(
         None, max_length=MAX_DIM, description="weight of each state in the cost (None: 1 on every state)")
-    task_map: Matrix | None = Field(None, description="instead of target and weights: y = task_map [s, sin, cos]")
+    task_map: Matrix | None = Field(None, description="instead of target and weights: y = task_map [r, sin, cos]")
     task_target: Vector | None = None
+    state_map: Matrix | None = Field(None, description="with task_map: r = state_map s first (None: r = s), e.g. "
+                                                       "a child joint's absolute angle q1 + q2")
+    map_angles: Annotated[list[int], Field(max_length=MAX_DIM)] | None = Field(
+        None, description="with state_map: the entries of r that are angles (None: the state's angles)")
     success: UserSuccess = Field(default_factory=UserSuccess)
     constraints: list[NamedConstraint] = Field(default_factory=list, max_length=MAX_USER_CONSTRAINTS)
 
@@ -99,13 +104,15 @@ class UserTask(Model):
     def _one_cost(self) -> UserTask:
         if (self.task_map is None) != (self.task_target is None):
             raise ValueError(f"task {self.name}: task_map and task_target go together")
+        if (self.state_map is not None or self.map_angles is not None) and self.task_map is None:
+            raise ValueError(f"task {self.name}: state_map and map_angles come with a task_map")
         if self.task_map is not None and (self.target or self.weights is not None):
             raise ValueError(f"task {self.name}: give either target and weights or task_map and task_target")
         if self.cost == "reward" and (self.target or self.task_map is not None):
             raise ValueError(f"task {self.name}: cost: reward takes no target or task_map")
         if self.success.return_above is not None and self.cost != "reward":
             raise ValueError(f"task {self.name}: success.return_above is for cost: reward tasks")
-        for m in (self.task_map or []) + [self.task_target or []]:
+        for m in (self.task_map or []) + (self.state_map or []) + [self.task_target or []]:
             finite_json(m, f"task {self.name}: task_map")
         return self
 

@@ -19,6 +19,8 @@ import math
 import xml.etree.ElementTree as ET
 from functools import lru_cache
 
+from pydantic import ValidationError
+
 from schemas.errors import SpecError
 from schemas.gpmpc import StateConstraint
 from schemas.robots import (
@@ -160,8 +162,11 @@ def _card(name: str, states: list[StateDim], actions: list[ActionDim], dt: float
     if problems:
         raise SpecError("\n".join(problems))
     cards = [_task_card(t, states, dt) for t in tasks]
-    return RobotCard(name=name, states=states, actions=actions, dt=dt, noise_std=noise, tasks=cards,
-                     display=DisplayHints(track=None, eye=(0.0, -3.0, 1.0), target=(0.0, 0.0, 0.5)))
+    try:
+        return RobotCard(name=name, states=states, actions=actions, dt=dt, noise_std=noise, tasks=cards,
+                         display=DisplayHints(track=None, eye=(0.0, -3.0, 1.0), target=(0.0, 0.0, 0.5)))
+    except ValidationError as e:  # the card's own checks: a task map of the wrong width, a constraint's length
+        raise SpecError("\n".join(f"robot.{err['msg'].removeprefix('Value error, ')}" for err in e.errors())) from None
 
 
 def _task_problems(task: UserTask, names: list[str]) -> list[str]:
@@ -197,7 +202,12 @@ def _task_card(task: UserTask, states: list[StateDim], dt: float) -> TaskCard:
 def _cost(task: UserTask, states: list[StateDim]) -> SaturatingCostCard:
     angles = [i for i, s in enumerate(states) if s.angle]
     if task.task_map is not None and task.task_target is not None:
-        return SaturatingCostCard(angles=angles, task_map=task.task_map, target=task.task_target)
+        mapped = angles if task.map_angles is None else task.map_angles
+        try:
+            return SaturatingCostCard(state_map=task.state_map, angles=mapped, task_map=task.task_map,
+                                      target=task.task_target)
+        except ValueError as e:
+            raise SpecError(f"robot.tasks.{task.name}.task_map: {e}") from None
     n = len(states)
     width = n + 2 * len(angles)
     rows: list[list[float]] = []

@@ -107,3 +107,25 @@ def test_card_task_evaluates_the_cost_the_planner_plans_with() -> None:
     assert task.success(upright) and not task.success(upright[:5])
     with pytest.raises(ValueError, match=r"\(\.\.\., 2\)"):
         task.distances(np.zeros(3))
+
+
+def test_a_task_map_through_a_state_map_places_a_double_pendulum_tip() -> None:
+    # Relative hinge angles q1, q2 (0 hanging): r = [q1, q1 + q2], tip = (l sin r0 + l sin r1, -l cos r0 - l cos r1).
+    l = 0.5
+    task = UserTask(name="swingup", state_map=[[1, 0, 0, 0], [1, 1, 0, 0]], map_angles=[0, 1],
+                    task_map=[[0, 0, l, 0, l, 0], [0, 0, 0, -l, 0, -l]], task_target=[0.0, 2 * l])
+    two = DEFAULT_MJCF.replace('<site name="tip" pos="0 0 -0.5"/>', '''<body pos="0 0 -0.5">
+        <joint name="elbow" type="hinge" axis="0 1 0"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.02" mass="1"/></body>''').replace(
+        '</actuator>', '<motor name="m2" joint="elbow" ctrlrange="-2 2"/></actuator>')
+    cfg = MjcfRobotConfig(xml=two, joints=["hinge", "elbow"], angles=["hinge", "elbow"],
+                          actuators=[{"name": "motor"}, {"name": "m2"}], tasks=[task])
+    card = mjcf_card(cfg)
+    cost = saturating_cost(card, "swingup", 0.5)
+    upright = torch.tensor([math.pi, 0.0, 0.0, 0.0], dtype=torch.float64)  # both links up: the tip at (0, 1)
+    assert float(cost(upright)) == pytest.approx(0.0, abs=1e-12)
+    folded = torch.tensor([math.pi, math.pi, 0.0, 0.0], dtype=torch.float64)  # second link back down: tip at (0, 0)
+    assert float(cost(folded)) == pytest.approx(1 - math.exp(-1.0 / (2 * 0.25)), abs=1e-12)
+    bad = task.model_copy(update={"task_map": [[0.0, 1.0]]})
+    with pytest.raises(SpecError, match="task_map must be 2 x 6"):
+        mjcf_card(cfg.model_copy(update={"tasks": [bad]}))
