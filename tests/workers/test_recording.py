@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from robots.cards import card_for
-from schemas.messages import Lease, RolloutJob
+from robots import cards
+from robots.cards import RobotEntry, card_for, register_card, robot_names
+from robots.user.cards import mjcf_card
+from schemas.messages import Lease, RolloutJob, TrialResult
 from schemas.records import (
     CARD_NAME,
     METADATA_NAME,
@@ -26,11 +28,13 @@ from schemas.records import (
     TrialMetadata,
     TrialSummaryRecord,
 )
-from schemas.robots import CartPoleConfig
+from schemas.robots import CartPoleConfig, MjcfRobotConfig
 from schemas.specs import LinearPolicySpec, RandomPolicySpec, TaskConfig, TrialSpec
 from schemas.trial_file import check_trial_file
-from tests.helpers.trial_files import legacy
+from schemas.user_robots import sha256_text
+from tests.helpers.trial_files import legacy, rewritten
 from workers.recording import (
+    Trajectory,
     TrialRecorder,
     metadata_for_job,
     read_trial_mcap,
@@ -166,6 +170,35 @@ def test_a_model_hash_is_recorded_with_the_card(recorded) -> None:
     back = read_trial_mcap(buffer.getvalue())
     assert back.model_sha256 == sha and back.card == card_for(job.robot)
     assert back.card_record is not None and back.card_record.to_mcap()["model_sha256"] == sha
+
+
+def test_an_mjcf_robots_file_records_its_card_and_the_models_hash() -> None:
+    """A robot given as an MJCF file (the config's embedded pendulum model): the file holds the card its config
+    gives and the SHA-256 of the model's text; the check refuses a card record with another hash."""
+    ours = "mjcf" not in robot_names()  # the mjcf robot's entry, where the package does not list it yet
+    if ours:
+        register_card(RobotEntry("mjcf", MjcfRobotConfig, mjcf_card, "robots.user.mjcf:MjcfRobot"))
+    try:
+        config = MjcfRobotConfig()
+        assert config.xml is not None and config.sha256 == sha256_text(config.xml)
+        job = RolloutJob(experiment_id="own", trial_index=0, robot=config, task=TaskConfig(name="swingup",
+                         duration_s=0.2), trial=TrialSpec(policy=RandomPolicySpec(), seed=0))
+        rng = np.random.default_rng(0)
+        costs = rng.random(4)
+        result = TrialResult(total_cost=float(costs.sum()), success=False, steps=4, interaction_s=0.2)
+        traj = Trajectory(states=rng.standard_normal((5, 2)), actions=rng.standard_normal((4, 1)), costs=costs,
+                          times=np.arange(5) * 0.05, result=result, dt=0.05)
+        data = write_trial_mcap(job, traj)
+        back = read_trial_mcap(data)
+        assert back.model_sha256 == config.sha256 and back.card == mjcf_card(config)
+        assert back.card is not None and back.card.state_names == ("hinge", "hinge_dot")
+        assert check_trial_file(data, result) == []
+        other = rewritten(data, metadata=lambda r: r | {CARD_NAME: r[CARD_NAME] | {"model_sha256": "f" * 64}})
+        assert check_trial_file(other, result) == [
+            f"metadata {CARD_NAME}: model_sha256 {'f' * 64!r}, the robot config's model is {config.sha256!r}"]
+    finally:
+        if ours:
+            cards.unregister_card("mjcf")
 
 
 def test_a_file_from_before_wall_clock_log_times_still_reads(recorded) -> None:
