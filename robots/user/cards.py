@@ -19,6 +19,8 @@ import math
 import xml.etree.ElementTree as ET
 from functools import lru_cache
 
+from pydantic import ValidationError
+
 from schemas.errors import SpecError
 from schemas.gpmpc import StateConstraint
 from schemas.robots import (
@@ -32,7 +34,7 @@ from schemas.robots import (
     StateDim,
     TaskCard,
 )
-from schemas.user_robots import GymRobotConfig, MjcfRobotConfig, UserTask
+from schemas.user_robots import GymRobotConfig, MjcfRobotConfig, UserStart, UserTask
 
 #: The MJCF elements under ``<actuator>`` that are actuators.
 _ACTUATORS = ("general", "motor", "position", "velocity", "intvelocity", "damper", "cylinder", "muscle", "adhesion",
@@ -147,10 +149,17 @@ def gym_card(config: GymRobotConfig) -> RobotCard:
         missing = [f for f in ("states", "actions", "dt") if getattr(config, f) is None]
         raise SpecError(f"robot.{missing[0]}: the card of {config.env_id} leaves out {', '.join(missing)}; load the "
                         "spec with gplab (which reads them from the environment) or give them")
+    # A Gymnasium environment starts where its reset puts it: a task that leaves start out starts there, one that
+    # gives a Gaussian is refused (an environment cannot in general be put in a given state).
+    gaussian = [t.name for t in config.tasks if isinstance(t.start, UserStart) and (t.start.mean or t.start.std)]
+    if gaussian:
+        raise SpecError("\n".join(f"robot.tasks.{n}.start: a gym robot starts from its environment's reset; write "
+                                   "start: reset (or leave start out)" for n in gaussian))
+    tasks = [t if t.start == "reset" else t.model_copy(update={"start": "reset"}) for t in config.tasks]
     states = [StateDim(name=s.name, angle=s.angle) for s in config.states]
     actions = [ActionDim(name=a.name, low=a.low, high=a.high) for a in config.actions]
     label = "gym_" + "".join(c if c.isalnum() else "_" for c in config.env_id)[:59]
-    return _card(label, states, actions, config.dt, config.noise_std, config.tasks)
+    return _card(label, states, actions, config.dt, config.noise_std, tasks)
 
 
 def _card(name: str, states: list[StateDim], actions: list[ActionDim], dt: float, noise: float,
@@ -160,8 +169,11 @@ def _card(name: str, states: list[StateDim], actions: list[ActionDim], dt: float
     if problems:
         raise SpecError("\n".join(problems))
     cards = [_task_card(t, states, dt) for t in tasks]
-    return RobotCard(name=name, states=states, actions=actions, dt=dt, noise_std=noise, tasks=cards,
-                     display=DisplayHints(track=None, eye=(0.0, -3.0, 1.0), target=(0.0, 0.0, 0.5)))
+    try:
+        return RobotCard(name=name, states=states, actions=actions, dt=dt, noise_std=noise, tasks=cards,
+                         display=DisplayHints(track=None, eye=(0.0, -3.0, 1.0), target=(0.0, 0.0, 0.5)))
+    except ValidationError as e:  # the card's own checks: a task map of the wrong width, a constraint's length
+        raise SpecError("\n".join(f"robot.{err['msg'].removeprefix('Value error, ')}" for err in e.errors())) from None
 
 
 def _task_problems(task: UserTask, names: list[str]) -> list[str]:
@@ -197,7 +209,12 @@ def _task_card(task: UserTask, states: list[StateDim], dt: float) -> TaskCard:
 def _cost(task: UserTask, states: list[StateDim]) -> SaturatingCostCard:
     angles = [i for i, s in enumerate(states) if s.angle]
     if task.task_map is not None and task.task_target is not None:
-        return SaturatingCostCard(angles=angles, task_map=task.task_map, target=task.task_target)
+        mapped = angles if task.map_angles is None else task.map_angles
+        try:
+            return SaturatingCostCard(state_map=task.state_map, angles=mapped, task_map=task.task_map,
+                                      target=task.task_target)
+        except ValueError as e:
+            raise SpecError(f"robot.tasks.{task.name}.task_map: {e}") from None
     n = len(states)
     width = n + 2 * len(angles)
     rows: list[list[float]] = []
