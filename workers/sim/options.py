@@ -30,7 +30,7 @@ from pydantic import TypeAdapter, ValidationError
 
 from robots import cards
 from schemas.errors import SpecError
-from schemas.robots import RobotConfig
+from schemas.robots import GymRobotConfig, RobotConfig
 from schemas.specs import TaskConfig
 
 _ROBOT_CONFIG: TypeAdapter[Any] = TypeAdapter(RobotConfig)
@@ -109,12 +109,17 @@ def read_card(path: Path) -> Any:
         raise SpecError(f"{path}: a robot card is a mapping with the robot's name (name: mjcf, gym, ...)")
     from robots.user.loading import complete_robot
 
-    data = complete_robot(data, path.parent)
+    data = complete_robot({"robot": data}, path.parent)["robot"]  # an MJCF model file read into the config
     try:
-        return _ROBOT_CONFIG.validate_python(data)
+        config = _ROBOT_CONFIG.validate_python(data)
     except ValidationError as e:
         raise SpecError("\n".join(f"robot.{'.'.join(str(p) for p in err['loc'][1:])}: {err['msg']}"
                                   for err in e.errors())) from None
+    if isinstance(config, GymRobotConfig) and not config.complete:  # the facts the card leaves to the environment
+        from robots.user.gym_facts import complete_config
+
+        config = complete_config(config)
+    return config
 
 
 def _from_card(path: Path) -> WorkerRobot:
