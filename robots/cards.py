@@ -198,6 +198,11 @@ def spec_problems(spec: ExperimentSpec) -> list[str]:
     if (isinstance(alg, PilcoConfig | GPMPCConfig | MetaGPMPCConfig) and spec.task.name in card.task_names
             and card.task(spec.task.name).cost is None):
         out.append(f"algorithm.kind: {cost_model_line(card, spec.task.name, alg.kind)}")
+    elif (isinstance(alg, MetaGPMPCConfig) and spec.task.name in card.task_names
+          and card.task(spec.task.name).start is None):
+        out.append(f"algorithm.kind: gpmpc_meta plans every configuration from the card's start; task "
+                   f"{spec.task.name!r} of {card.name} starts from the environment's reset (pilco and gpmpc fit "
+                   "one to the trials' first states)")
     if isinstance(alg, GPMPCConfig | MetaGPMPCConfig):
         for i, c in enumerate(alg.constraints):
             if len(c.coeffs) != card.state_dim:

@@ -12,10 +12,13 @@ from pathlib import Path
 import pytest
 
 from orchestrator.client.shell import ExitCode
+from schemas.messages import Lease, RolloutJob
+from schemas.specs import RandomPolicySpec, TaskConfig, TrialSpec
 from schemas.user_robots import GymRobotConfig, MjcfRobotConfig
 from tests.helpers.procs import ROOT
+from workers.runtime import JobContext
 from workers.sim.options import worker_robot
-from workers.sim.service import build_parser
+from workers.sim.service import build_parser, rollout_handler
 
 PENDULUM = """<mujoco model="pendulum">
   <worldbody><body name="pole" pos="0 0 1">
@@ -82,3 +85,16 @@ def test_the_help_names_the_options() -> None:
     assert "the worker serves the config's name (mjcf, gym, ...)" in text
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--robot", "cartpole", "--robot-card", "x.yaml"])
+
+
+def test_a_gym_worker_fails_a_job_whose_environment_it_cannot_make_for_good() -> None:
+    robot = GymRobotConfig.model_validate({
+        "name": "gym", "env_id": "NoSuchEnv-v9", "dt": 0.05, "states": [{"name": "a"}],
+        "actions": [{"name": "u", "low": -1.0, "high": 1.0}], "tasks": [{"name": "t", "start": "reset",
+                                                                      "cost": "reward"}]})
+    job = RolloutJob(experiment_id="e", trial_index=0, robot=robot, task=TaskConfig(name="t", duration_s=0.5),
+                     trial=TrialSpec(policy=RandomPolicySpec(), seed=0))
+    lease = Lease(lease_id="l-1", job_id=1, attempt=1, ttl_s=5.0, job=job)
+    done = rollout_handler("w-1")(lease, JobContext(lease))
+    assert done.outcome == "failed" and not done.retryable
+    assert done.failure_reason is not None and "NoSuchEnv-v9" in done.failure_reason

@@ -117,7 +117,8 @@ class MetaGPMPCStrategy(Strategy[MetaGPMPCConfig]):
             raise StrategyError(problem)
         if card.task(job.spec.task.name).start is None:
             raise StrategyError(f"gpmpc_meta plans every configuration from the card's start; task "
-                                f"{job.spec.task.name!r} of {card.name} starts from the environment's reset")
+                                f"{job.spec.task.name!r} of {card.name} starts from the environment's reset (pilco "
+                                "and gpmpc fit one to the trials' first states)")
         cfg = Configs.of(job)
         todo = [p for p, done in enumerate(cfg.solved) if not (config.stop_when_solved and done)]
         if not todo or job.remaining_trials == 0:

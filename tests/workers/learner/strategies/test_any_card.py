@@ -157,3 +157,10 @@ def test_a_card_start_is_used_as_it_is() -> None:
         cost=SaturatingCostCard(angles=[], task_map=[[1.0]], target=[0.0]), success=HOLD)])
     m0, s0 = start_distribution(card, "t", [[9.0]])  # the trials' first states do not matter
     assert m0.tolist() == [0.5] and float(s0[0, 0]) == pytest.approx(0.04, rel=1e-12)
+
+
+def test_gpmpc_meta_is_refused_a_reset_start_at_submit() -> None:
+    with pytest.raises(SpecError, match=r"algorithm\.kind: gpmpc_meta plans every configuration from the card's "
+                                        r"start; task 'swingup' of gym_Pendulum_v1 starts from the environment's "
+                                        r"reset"):
+        spec(PENDULUM_GYM, {"kind": "gpmpc_meta"})
