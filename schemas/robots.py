@@ -247,13 +247,16 @@ class PolicyCard(Model):
 
 class DisplayHints(Model):
     """How the robot is shown: the state dimensions plotted (all when empty), their y ranges, the body the 3-D
-    camera follows (``None``: a fixed camera), the eye position relative to the look target and that target."""
+    camera follows (``None``: a fixed camera), the eye position relative to the look target and that target;
+    ``frames``: the robot is drawn as pictures of it (a Gymnasium environment's ``rgb_array`` frames) instead of
+    its MuJoCo geometry."""
 
     plotted: list[Name] = Field(default_factory=list, max_length=MAX_DIM)
     ranges: dict[Name, tuple[float, float]] = Field(default_factory=dict, max_length=MAX_DIM)
     track: str | None = Field(None, max_length=MAX_NAME)
     eye: tuple[float, float, float] = (0.0, -3.0, 1.0)
     target: tuple[float, float, float] = (0.0, 0.0, 0.3)
+    frames: bool = False
 
 
 #: Most dimensions of a behaviour descriptor (:class:`DescriptorCard`, ``TrialResult.descriptor``).

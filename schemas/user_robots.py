@@ -226,7 +226,7 @@ class GymActionDim(Model):
 #: What ``{name: gym}`` with no ``env_id`` is: Pendulum-v1's facts and swing-up task.
 _PENDULUM: dict[str, Any] = {
     "states": [{"name": "cos_theta"}, {"name": "sin_theta"}, {"name": "theta_dot"}],
-    "actions": [{"name": "torque", "low": -2.0, "high": 2.0}], "dt": 0.05,
+    "actions": [{"name": "torque", "low": -2.0, "high": 2.0}], "dt": 0.05, "frames": True,
 }
 
 
@@ -247,6 +247,9 @@ class GymRobotConfig(Model):
         description="one name and bounds per action dimension (None: read from the environment's action space)")
     dt: float | None = Field(None, gt=0.0001, le=10.0, description="seconds per step (None: read from the env)")
     noise_std: float = Field(0.0, ge=0, le=1.0, description="measurement noise std added to each observation")
+    frames: bool | None = Field(
+        None, description="Rerun shows the environment's rgb_array frames instead of MuJoCo geometry (None: the "
+                          "loader sets it, true for an environment that is not MuJoCo's and draws frames)")
     tasks: list[UserTask] = Field(
         default_factory=lambda: [UserTask(name="task", start="reset", cost="reward")], min_length=1,
         max_length=MAX_USER_TASKS)

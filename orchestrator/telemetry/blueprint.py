@@ -17,6 +17,8 @@ entity                              from        what
 ==================================  ==========  ===============================================
 ``world/robot/<geom>``              sim worker  MuJoCo geoms: shape (static) and pose per step
 ``world/label``                     sim worker  the newest trial's number above the robot (static)
+``frame``                           sim worker  a robot without geometry (a Gymnasium environment's ``rgb_array``
+                                                frames): a JPEG picture every ``frame_every_s`` of sim time
 ``state/<dim>/trial_<n>_actual``    sim worker  observed state per step
 ``action/<name>/trial_<n>``         sim worker  applied action per step
 ``step_cost/trial_<n>``             sim worker  cost per step
@@ -71,6 +73,7 @@ DIAGNOSTICS = "learner/diagnostics"
 DIAGNOSTICS_TABLE = "learner/diagnostics_table"
 LAB_STATUS = "lab/status"
 LABEL = "world/label"
+FRAME = "frame"
 BO_SLICES = "bo/slice"
 PLAN = "plan"
 LATENTS = "learner/latents"
@@ -223,8 +226,10 @@ def _steps_tab(spec: ExperimentSpec) -> rrb.Container:
     eye = rrb.EyeControls3D(kind="Orbital", position=(x + ex, y + ey, z + ez), look_target=show.target,
                             eye_up=(0.0, 0.0, 1.0),
                             tracking_entity=f"/{ROBOT}/{part(show.track)}" if show.track else None)
-    robot = rrb.Spatial3DView(origin=f"/{WORLD}", name="robot: the newest trial (label above it)",
-                              eye_controls=eye, line_grid=rrb.LineGrid3D(visible=True, spacing=0.5))
+    robot: rrb.View = rrb.Spatial3DView(origin=f"/{WORLD}", name="robot: the newest trial (label above it)",
+                                        eye_controls=eye, line_grid=rrb.LineGrid3D(visible=True, spacing=0.5))
+    if show.frames:  # a Gymnasium environment without MuJoCo geometry: its own pictures
+        robot = rrb.Spatial2DView(origin=f"/{FRAME}", name="robot: the environment's frames (the newest trial)")
     column = rrb.Vertical(
         rrb.TimeSeriesView(origin="/step_cost", name="cost per step (one colour per trial)",
                            plot_legend=_legend(few, "LeftBottom")),

@@ -13,21 +13,30 @@ the action and the cost) into lists. Every ``flush_s`` seconds of wall time, and
 trial, the buffered steps go to the process's :class:`~orchestrator.telemetry.monitor.Monitor` as one batch:
 one column chunk per entity, built once on the monitor's file thread and sent to every sink.
 ``pose_every`` decimates the geometry (every n-th step).
+
+Pictures. A robot without geometry to stream (a Gymnasium environment that is not MuJoCo's) gives ``frame()``, an
+RGB picture of it: every ``frame_every_s`` seconds of sim time the stream takes one, shrunk to at most
+:data:`MAX_FRAME_PX` pixels a side (the simulation thread only copies it), and the monitor's thread encodes it as a
+JPEG logged at ``frame`` (:data:`~orchestrator.telemetry.blueprint.FRAME`) on the trial's timelines.
 """
 
 from __future__ import annotations
 
+import io
 import logging
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol
 
 import numpy as np
 import rerun as rr
+from PIL import Image
 from rerun.chunk import Chunk
 
 from orchestrator.telemetry.blueprint import (
     ACTUAL,
+    FRAME,
     LABEL,
     PERIOD_PATH,
     SIM_TIME,
@@ -48,6 +57,10 @@ from orchestrator.telemetry.shapes import Pose, ShapeScene
 
 log = logging.getLogger("gplab.monitor.sim")
 _warned: list[bool] = []
+#: Longest side (pixels) of a logged picture of the robot; larger frames are shrunk by an integer stride.
+MAX_FRAME_PX = 256
+#: JPEG quality of the logged pictures.
+JPEG_QUALITY = 80
 
 
 #: ``poses(data) -> ((G, 3) positions, (G, 3, 3) rotations)`` of the moving geoms in a simulator state (copies).
@@ -87,15 +100,18 @@ class TrialStream:
         trial_index: The ``trial`` timeline value of every row.
         pose_every: Log the geometry every this many steps.
         flush_s: Longest wall time a step waits before it is handed over.
+        frame_every_s: Sim time between two pictures of a robot that gives them (0: none).
     """
 
     def __init__(self, monitor: Monitor, experiment_id: str, trial_index: int, *, pose_every: int = 1,
-                 flush_s: float = 0.25) -> None:
+                 flush_s: float = 0.25, frame_every_s: float = 0.2) -> None:
         self.monitor = monitor
         self.experiment_id = experiment_id
         self.trial = trial_index
         self.pose_every = max(1, pose_every)
         self.flush_s = flush_s
+        self.frame_every_s = frame_every_s
+        self._next_frame = 0.0
         self.scene: ShapeScene | None = None
         self._read_poses: PoseReader | None = None
         self.state_names: tuple[str, ...] = ()
@@ -126,6 +142,8 @@ class TrialStream:
         self._info_steps: list[int] = []
         self._step_ms: dict[str, list[float]] = {name: [] for name in STEP_MS}
         self._plans: list[PlanStep] = []
+        self._picture_t: list[float] = []
+        self._pictures: list[np.ndarray] = []
 
     # ------------------------------------------------------------------ feeding
     def bind(self, robot: Any) -> None:
@@ -172,6 +190,24 @@ class TrialStream:
             self._pos.append(pos)
             self._rot.append(rot)
         self._maybe_flush()
+
+    def picture(self, t: float, rgb: np.ndarray) -> None:
+        """A ``(H, W, 3)`` ``uint8`` picture of the robot at time ``t`` (shrunk here, encoded when handed over)."""
+        a = np.asarray(rgb)
+        if a.ndim != 3 or a.shape[2] != 3:
+            raise ValueError(f"a picture must be (H, W, 3) RGB, got shape {a.shape}")
+        stride = max(1, math.ceil(max(a.shape[:2]) / MAX_FRAME_PX))
+        self._picture_t.append(t)
+        self._pictures.append(np.ascontiguousarray(a[::stride, ::stride], dtype=np.uint8))
+
+    def _maybe_picture(self, robot: Any, t: float) -> None:
+        frame = getattr(robot, "frame", None)
+        if self.frame_every_s <= 0 or frame is None or t + 1e-9 < self._next_frame:
+            return
+        self._next_frame = t + self.frame_every_s
+        rgb = frame()
+        if rgb is not None:
+            self.picture(t, rgb)
 
     def action(self, t: float, action: np.ndarray) -> None:
         """The action applied from time ``t``."""
@@ -240,6 +276,7 @@ class TrialStream:
             self.action(k * dt, action)
             self.cost((k + 1) * dt, cost)
             self.state(k + 1, (k + 1) * dt, state, robot.data)
+            self._maybe_picture(robot, (k + 1) * dt)
         except Exception as e:
             self.failed = True
             _warn_once("rerun trial stream of %s trial %d disabled: %s", self.experiment_id, self.trial, e)
@@ -267,7 +304,7 @@ class TrialStream:
     def flush(self) -> None:
         """Hand the buffered steps to the monitor as one batch of column chunks."""
         self._last_flush = time.monotonic()
-        if not (self._state_t or self._action_t or self._cost_t):
+        if not (self._state_t or self._action_t or self._cost_t or self._picture_t):
             return
         trial, scene = self.trial, self.scene
         names, action_names = self.state_names, self.action_names
@@ -279,6 +316,7 @@ class TrialStream:
         info_t = np.asarray(self._info_steps, dtype=np.float64) * dt
         step_ms = {name: np.asarray(v, dtype=np.float64) for name, v in self._step_ms.items()}
         plans, limits = self._plans, dict(self.limits)
+        picture_t, pictures = np.asarray(self._picture_t), self._pictures
         period = None
         if len(info_t) and not self._period_logged and dt > 0:
             self._period_logged = True
@@ -312,6 +350,9 @@ class TrialStream:
                     out.append(series(step_ms_path(name, trial), index(info_t[have]), values[have]))
             if period is not None:
                 out.append(series(PERIOD_PATH, index(period), np.full(2, 1000.0 * dt)))
+            if pictures:
+                out.append(Chunk.from_columns(FRAME, indexes=index(picture_t), columns=rr.EncodedImage.columns(
+                    blob=[_jpeg(p) for p in pictures], media_type=["image/jpeg"] * len(pictures))))
             return out
 
         if plans and dt > 0:
@@ -347,6 +388,12 @@ class TrialStream:
     @staticmethod
     def _stack(rows: list[np.ndarray], *shape: int) -> np.ndarray:
         return np.stack(rows) if rows else np.empty((0, *shape))
+
+
+def _jpeg(rgb: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(rgb, mode="RGB").save(buf, format="JPEG", quality=JPEG_QUALITY)
+    return buf.getvalue()
 
 
 #: The colours of the step scalars' series (one colour per scalar, every trial alike).

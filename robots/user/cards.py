@@ -159,11 +159,11 @@ def gym_card(config: GymRobotConfig) -> RobotCard:
     states = [StateDim(name=s.name, angle=s.angle) for s in config.states]
     actions = [ActionDim(name=a.name, low=a.low, high=a.high) for a in config.actions]
     label = "gym_" + "".join(c if c.isalnum() else "_" for c in config.env_id)[:59]
-    return _card(label, states, actions, config.dt, config.noise_std, tasks)
+    return _card(label, states, actions, config.dt, config.noise_std, tasks, frames=bool(config.frames))
 
 
 def _card(name: str, states: list[StateDim], actions: list[ActionDim], dt: float, noise: float,
-          tasks: list[UserTask]) -> RobotCard:
+          tasks: list[UserTask], frames: bool = False) -> RobotCard:
     names = [s.name for s in states]
     problems = [p for t in tasks for p in _task_problems(t, names)]
     if problems:
@@ -171,7 +171,7 @@ def _card(name: str, states: list[StateDim], actions: list[ActionDim], dt: float
     cards = [_task_card(t, states, dt) for t in tasks]
     try:
         return RobotCard(name=name, states=states, actions=actions, dt=dt, noise_std=noise, tasks=cards,
-                         display=DisplayHints(track=None, eye=(0.0, -3.0, 1.0), target=(0.0, 0.0, 0.5)))
+                         display=DisplayHints(track=None, eye=(0.0, -3.0, 1.0), target=(0.0, 0.0, 0.5), frames=frames))
     except ValidationError as e:  # the card's own checks: a task map of the wrong width, a constraint's length
         raise SpecError("\n".join(f"robot.{err['msg'].removeprefix('Value error, ')}" for err in e.errors())) from None
 

@@ -20,9 +20,9 @@ generator, then :meth:`GymRobot.step` once per control step.
   :class:`~robots.base.SimulationDiverged`, which the rollout turns into a failed trial.
 * **What Rerun shows.** A ``gymnasium[mujoco]`` environment's ``MjModel``/``MjData`` are :attr:`model` and
   :attr:`data`, so the worker streams its geometry like a built-in robot's. Any other environment gets an empty
-  MuJoCo world (no geoms, its timestep the card's ``dt``) and, where it renders ``rgb_array`` frames,
-  :meth:`GymRobot.frame` gives the current picture, which the trial stream logs as an image
-  (:class:`workers.monitoring.sim.TrialStream`).
+  MuJoCo world (no geoms, its timestep the card's ``dt``) and, where its card says ``frames`` (the loader sets
+  it for an environment that draws ``rgb_array`` frames), :meth:`GymRobot.frame` gives the current picture,
+  which the trial stream logs as an image (:class:`orchestrator.telemetry.trial.TrialStream`).
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ class GymRobot(Robot):
         native, native_data = getattr(unwrapped, "model", None), getattr(unwrapped, "data", None)
         #: Whether the environment is a MuJoCo one (its model and data are this robot's).
         self.mujoco_env = isinstance(native, mujoco.MjModel) and isinstance(native_data, mujoco.MjData)
-        if not self.mujoco_env and "rgb_array" in (self.env.metadata.get("render_modes") or ()):
+        if card.display.frames and not self.mujoco_env:
             self.env.close()  # again, able to draw its frames (drawn only when frame() is called)
             self.env = make_env(config.env_id, config.kwargs, render_mode="rgb_array")
         obs_space, act_space = box_spaces(self.env, config.env_id)

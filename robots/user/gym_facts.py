@@ -15,7 +15,8 @@ bounds); an environment whose control period cannot be read (``env.unwrapped.dt`
 card must give ``dt``.
 
 The facts filled in: ``states`` named ``obs_0``, ``obs_1``, ... (none an angle); ``actions`` named ``act_0``, ...
-(``action`` for a one-dimensional action) with the action space's bounds; ``dt``.
+(``action`` for a one-dimensional action) with the action space's bounds; ``dt``; ``frames`` (Rerun shows the
+environment's ``rgb_array`` frames: it draws them and is not a MuJoCo environment, whose geometry is streamed).
 """
 
 from __future__ import annotations
@@ -102,6 +103,19 @@ def env_dt(env: gymnasium.Env[Any, Any]) -> float | None:
     return None
 
 
+def is_mujoco(env: gymnasium.Env[Any, Any]) -> bool:
+    """Whether ``env`` is a MuJoCo environment (its unwrapped env holds an ``MjModel`` and an ``MjData``), checked
+    by type name so that this module imports no MuJoCo."""
+    model, data = getattr(env.unwrapped, "model", None), getattr(env.unwrapped, "data", None)
+    return type(model).__name__ == "MjModel" and type(data).__name__ == "MjData"
+
+
+def draws_frames(env: gymnasium.Env[Any, Any]) -> bool:
+    """Whether Rerun should show ``env`` as its ``rgb_array`` frames: it renders them and is not MuJoCo's (whose
+    geometry the worker streams instead)."""
+    return not is_mujoco(env) and "rgb_array" in (env.metadata.get("render_modes") or ())
+
+
 def facts_problems(config: GymRobotConfig, env: gymnasium.Env[Any, Any]) -> list[str]:
     """What in ``config``'s card does not fit ``env`` (sizes of the given ``states`` and ``actions``), one line
     each; the spaces must be Boxes (:func:`box_spaces`)."""
@@ -142,6 +156,7 @@ def complete_config(config: GymRobotConfig) -> GymRobotConfig:
                 actions = [GymActionDim(name=n, low=float(lo), high=float(hi))
                            for n, lo, hi in zip(names, low, high, strict=True)]
         dt = config.dt if config.dt is not None else env_dt(env)
+        frames = config.frames if config.frames is not None else draws_frames(env)
         if dt is None:
             problems.append(f"robot.dt: {config.env_id} tells no control period (no env.unwrapped.dt, no "
                             "render_fps); give dt (seconds per step) in the card")
@@ -149,7 +164,7 @@ def complete_config(config: GymRobotConfig) -> GymRobotConfig:
         env.close()
     if problems:
         raise SpecError("\n".join(problems))
-    return config.model_copy(update={"states": states, "actions": actions, "dt": dt})
+    return config.model_copy(update={"states": states, "actions": actions, "dt": dt, "frames": frames})
 
 
 def check_env(env_id: str, kwargs: dict[str, Any] | None = None) -> str | None:

@@ -20,7 +20,7 @@ DRAWS: dict[type, tuple[str, ...] | None] = {
     rrb.BarChartView: ("BarChart:",),
     rrb.TextDocumentView: ("TextDocument:",),
     rrb.TextLogView: ("TextLog:",),
-    rrb.Spatial2DView: ("LineStrips2D:", "Points2D:"),
+    rrb.Spatial2DView: ("LineStrips2D:", "Points2D:", "EncodedImage:", "Image:"),
     rrb.Spatial3DView: None,
 }
 
