@@ -381,6 +381,12 @@ class Robot(abc.ABC):
         self._last_obs = obs
         return obs, cost, self.terminated
 
+    @property
+    def end_reason(self) -> str | None:
+        """What ended the trial early, as ``TrialResult.ended`` says it: ``"terminated"`` after a terminal state
+        (a Gymnasium robot also says ``"truncated"``), ``None`` while it runs or after a violation."""
+        return "terminated" if self.terminated and not self.violated else None
+
     def _after_step(self) -> None:
         """Called after each simulated control step, with :attr:`data` at the reached state: a robot that
         reports a behaviour descriptor logs what it needs here (the biped: its foot contacts). Default: nothing."""

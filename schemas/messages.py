@@ -71,6 +71,10 @@ class TrialResult(Model):
     failure_reason: Text | None = None
     violated: bool = Field(False, description="the trial hit a state constraint of the task (the wall) and ended")
     violation_step: int | None = Field(None, ge=1, description="the control step that reached the violation")
+    ended: Literal["terminated", "truncated"] | None = Field(
+        None, description="what ended the trial before its last step, other than a violation or a failure: a "
+                          "terminal state (the biped fell; a Gymnasium environment's terminated) or a Gymnasium "
+                          "environment's truncation (its time limit); None: it ran all its steps")
     descriptor: list[DescriptorValue] | None = Field(
         None, max_length=MAX_DESCRIPTOR_DIMS,
         description="the trial's behaviour descriptor, computed by the worker (names and box: the robot card's "

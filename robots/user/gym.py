@@ -208,6 +208,11 @@ class GymRobot(Robot):
         self._last_obs = seen
         return seen, cost, self.terminated
 
+    @property
+    def end_reason(self) -> str | None:
+        """``"terminated"`` or ``"truncated"`` (the environment's), ``None`` while it runs or after a violation."""
+        return self.ended if self.ended in ("terminated", "truncated") else None
+
     def _checked(self, obs: Any, where: str) -> np.ndarray:
         s = np.asarray(obs, dtype=np.float64).reshape(-1)
         if s.shape != (self.state_dim,):

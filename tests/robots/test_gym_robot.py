@@ -65,6 +65,7 @@ def test_truncation_ends_the_trial() -> None:
                      trial=TrialSpec(policy=RandomPolicySpec(), seed=3))
     traj = run_rollout(job)
     assert traj.result.steps == 5 and traj.result.failure_reason is None  # 40 steps asked, the env's limit is 5
+    assert traj.result.ended == "truncated" and not traj.result.violated
     robot = make_robot(cfg, job.task)
     robot.reset(trial_generators(3)[0])
     for a in traj.actions:
@@ -81,7 +82,19 @@ def test_a_constraint_of_the_card_ends_the_trial_as_a_violation() -> None:
     traj = run_rollout(job)
     r = traj.result
     assert r.violated and r.violation_step is not None and r.steps == r.violation_step < 50 and not r.success
+    assert r.ended is None  # a violation says so itself
     assert traj.states[r.steps, 0] > 0.05 >= traj.states[r.steps - 1, 0]  # the cart passed x = 0.05 there
+
+
+def test_a_terminated_episode_says_so_in_the_result() -> None:
+    push = {"kind": "linear", "weights": [[0, 0, 0, 0]], "bias": [3.0]}
+    job = RolloutJob(experiment_id="g", trial_index=0, robot=gym("InvertedPendulum-v5", REWARD),
+                     task=TaskConfig(name="task", duration_s=2.0), trial=TrialSpec(policy=push, seed=1))
+    r = run_rollout(job).result
+    assert r.ended == "terminated" and r.steps < 50 and not r.violated and r.total_cost == -(r.steps - 1)
+    hold = {"kind": "linear", "weights": [[1.45, 10.8, -0.8, 2.1]]}  # a balancing feedback
+    r = run_rollout(job.model_copy(update={"trial": TrialSpec(policy=hold, seed=1)})).result
+    assert r.ended is None and r.steps == 50 and r.total_cost == -50 and r.success  # return 50 >= 20
 
 
 def test_noise_is_drawn_from_the_trial_and_only_on_the_observation() -> None:

@@ -151,7 +151,7 @@ def test_the_same_trial_and_start_give_the_same_bytes(recorded) -> None:
     assert pinned == write_trial_mcap(job, traj, start_ns=START_NS)  # byte-deterministic for a given start
     assert data == write_trial_mcap(job, traj)  # the rollout's own stamp, again
     later = write_trial_mcap(job, traj, start_ns=START_NS + 10**9)
-    assert later != pinned and len(later) == len(pinned)
+    assert later != pinned and abs(len(later) - len(pinned)) < 64  # only times differ (ZSTD: a few bytes either way)
     a, b = read_trial_mcap(pinned), read_trial_mcap(later)
     assert (a.wall_start_ns, b.wall_start_ns) == (START_NS, START_NS + 10**9)
     np.testing.assert_array_equal(a.trajectory.states, b.trajectory.states)

@@ -29,6 +29,10 @@ Violations. A step whose true state breaks a hard constraint of the task (the ca
 not a success, and the steps it cut off are charged at the task's maximum step cost (added to the
 violating step's cost), so an aborted trial never looks cheaper than a finished one.
 
+Early ends. A trial that reaches a terminal state before its last step (the biped fell; a Gymnasium
+environment's ``terminated``, or its ``truncated`` time limit) stops there; ``result.ended`` says which
+(``robots.base.Robot.end_reason``).
+
 Failures. A non-finite action or an unstable simulation ends the trial early with a failed result
 (``failure_reason`` set, ``success = False``) rather than an exception; the arrays hold the steps done
 before it. ``should_stop`` returning true abandons the trial the same way (reason ``"cancelled"``).
@@ -39,6 +43,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Literal
 
 import numpy as np
 
@@ -105,6 +110,7 @@ def run_rollout(job: RolloutJob, should_stop: Callable[[], bool] | None = None, 
     costs = np.empty(horizon)
     states[0] = state = robot.reset(robot_rng)
     done, failure, cancelled, violation_step = 0, None, False, None
+    ended: Literal["terminated", "truncated"] | None = None
     prepare = policy.prepare if isinstance(policy, PreparingPolicy) else None
     if prepare is not None:  # before the trial (not paced): the first step's preparation
         prepare(None)
@@ -140,6 +146,8 @@ def run_rollout(job: RolloutJob, should_stop: Callable[[], bool] | None = None, 
         if on_step is not None:
             on_step(robot, k, state, action, cost)
         if terminated:  # e.g. the biped fell: the fall is in the cost, the rest is not simulated
+            reason = robot.end_reason if done < horizon else None
+            ended = "truncated" if reason == "truncated" else "terminated" if reason == "terminated" else None
             break
         due = start + (k + 1) * period
         if prepare is not None and k + 1 < horizon:  # the rest of the control period: prepare the next step
@@ -156,6 +164,7 @@ def run_rollout(job: RolloutJob, should_stop: Callable[[], bool] | None = None, 
         failure_reason=failure,
         violated=violation_step is not None,
         violation_step=violation_step,
+        ended=ended,
         descriptor=robot.descriptor(),
     )
     return Trajectory(
