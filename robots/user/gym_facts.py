@@ -3,7 +3,8 @@
 Where it sits: before anything runs (step 1 of the loop). A spec names ``robot: {name: gym, env_id: ...}``
 and may leave out the observation's names, the action bounds and the control period; the spec loader
 (:mod:`robots.user.loading`) calls :func:`complete_config` to make the environment once and fill them in, so the
-orchestrator only ever receives a complete config (:func:`robots.user.cards.gym_card` refuses an incomplete one).
+orchestrator only ever receives a complete config (:func:`robots.user.cards.gym_card` refuses an incomplete one);
+:func:`complete_robot_data` is that step on the spec's raw ``robot`` section.
 The worker's ``--robot gym:ENV`` option calls :func:`check_env` to refuse an environment it cannot make before it
 joins the lab, and :class:`robots.user.gym.GymRobot` makes its environment with :func:`make_env`.
 
@@ -25,6 +26,7 @@ import contextlib
 import io
 import math
 import warnings
+from pathlib import Path
 from typing import Any
 
 import gymnasium
@@ -165,6 +167,29 @@ def complete_config(config: GymRobotConfig) -> GymRobotConfig:
     if problems:
         raise SpecError("\n".join(problems))
     return config.model_copy(update={"states": states, "actions": actions, "dt": dt, "frames": frames})
+
+
+#: The facts :func:`complete_robot_data` fills in when a spec leaves them out.
+FACTS = ("states", "actions", "dt", "frames")
+
+
+def complete_robot_data(robot: dict[str, Any], base: Path | None = None) -> dict[str, Any]:
+    """A spec's raw ``robot`` section (``name: gym``) with the facts it leaves out (:data:`FACTS`) read from its
+    environment (:func:`complete_config`): the spec loader's step for a gym robot (``base``, the spec's folder, is
+    not used: an environment is named, not a file). A section with every fact, or without ``env_id`` (Pendulum-v1,
+    whose facts the schema holds), is returned as it is, and so is one the schema refuses (it then says why).
+
+    Raises:
+        SpecError: the environment cannot give the facts (see :func:`complete_config`).
+    """
+    if "env_id" not in robot or all(robot.get(f) is not None for f in FACTS):
+        return robot
+    try:
+        config = GymRobotConfig.model_validate(robot)
+    except ValueError:  # pydantic's ValidationError: the schema names the field when the spec is validated
+        return robot
+    full = complete_config(config).model_dump(mode="json", include=set(FACTS))
+    return {**robot, **{f: full[f] for f in FACTS if robot.get(f) is None}}
 
 
 def check_env(env_id: str, kwargs: dict[str, Any] | None = None) -> str | None:

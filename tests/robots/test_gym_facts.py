@@ -7,7 +7,7 @@ import pytest
 
 from robots.cards import spec_problems
 from robots.user.cards import gym_card
-from robots.user.gym_facts import check_env, complete_config, make_env
+from robots.user.gym_facts import check_env, complete_config, complete_robot_data, make_env
 from schemas.errors import SpecError
 from schemas.specs import parse_spec
 from schemas.user_robots import GymActionDim, GymRobotConfig, GymStateDim
@@ -94,3 +94,21 @@ def test_a_gaussian_start_is_refused_on_a_gym_card() -> None:
                                    "start: reset (or leave start out)"]
     card = gym_card(GymRobotConfig.model_validate({"tasks": [{"name": "up", "target": {"cos_theta": 1}}]}))
     assert card.task("up").start is None  # left out: the environment's reset
+
+
+def test_a_spec_section_is_completed_from_its_environment() -> None:
+    raw = {"name": "gym", "env_id": "InvertedPendulum-v5", "tasks": [{"name": "task", "start": "reset",
+                                                                      "cost": "reward"}]}
+    done = complete_robot_data(raw)
+    assert done["states"] == [{"name": f"obs_{i}", "angle": False} for i in range(4)]
+    assert done["actions"] == [{"name": "action", "low": -3.0, "high": 3.0}]
+    assert done["dt"] == pytest.approx(0.04) and done["frames"] is False and done["tasks"] == raw["tasks"]
+    assert GymRobotConfig.model_validate(done).complete
+    assert complete_robot_data(done) is done  # complete: the environment is not made again
+    assert complete_robot_data({"name": "gym"}) == {"name": "gym"}  # Pendulum-v1: the schema has its facts
+    point = complete_robot_data({"name": "gym", "env_id": register_point("drawn")})
+    assert point["frames"] is True  # not MuJoCo's, draws rgb_array frames
+    with pytest.raises(SpecError, match="Discrete"):
+        complete_robot_data({"name": "gym", "env_id": "CartPole-v1"})
+    bad = {"name": "gym", "env_id": "Pendulum-v1", "noise_std": -1}
+    assert complete_robot_data(bad) is bad  # the schema refuses it, naming the field
