@@ -178,14 +178,16 @@ class Robot(abc.ABC):
     name: ClassVar[str]
     #: The pydantic config model of this robot.
     config_type: ClassVar[type[Any]]
-    #: Task names this robot supports (from the card of the default config).
-    tasks: ClassVar[tuple[str, ...]]
+    # The card's facts: on the class those of the default config, on an instance those of its own config (the
+    # same for a built-in robot; an ``mjcf`` robot's names and tasks are its config's).
+    #: Task names this robot supports (from the card).
+    tasks: tuple[str, ...]
     #: One name per state dimension (from the card).
-    state_names: ClassVar[tuple[str, ...]]
+    state_names: tuple[str, ...]
     #: One name per action dimension (from the card).
-    action_names: ClassVar[tuple[str, ...]]
+    action_names: tuple[str, ...]
     #: State dimensions that are angles (errors on them wrap to ``(-pi, pi]``; from the card).
-    angle_indices: ClassVar[tuple[int, ...]]
+    angle_indices: tuple[int, ...]
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -195,21 +197,26 @@ class Robot(abc.ABC):
                 facts.task_names, facts.state_names, facts.action_names, facts.angle_indices)
 
     def __init__(self, config: Any, task_config: TaskConfig) -> None:
+        #: The card of this robot's config (its facts as data: layout, bounds, tasks, costs, walls).
+        self.card: RobotCard = self.make_card(config)
+        card = self.card
+        self.tasks, self.state_names, self.action_names, self.angle_indices = (
+            card.task_names, card.state_names, card.action_names, card.angle_indices)
         if task_config.name not in self.tasks:
             raise ValueError(f"task {task_config.name!r} is not available on {self.name}; "
                              f"expected one of {self.tasks}")
         self.config = config
         self.task_config = task_config
-        #: The card of this robot's config (its facts as data: layout, bounds, tasks, costs, walls).
-        self.card: RobotCard = self.make_card(config)
         self.model = self._build_model()
         self.data = mujoco.MjData(self.model)
         self.task = self._make_task(task_config)
-        low, high = self.model.actuator_ctrlrange[:, 0], self.model.actuator_ctrlrange[:, 1]
-        self._low = np.array(low, dtype=np.float64)
-        self._high = np.array(high, dtype=np.float64)
-        if len(low) != len(self.action_names):
-            raise AssertionError(f"{self.name}: the model has {len(low)} actuators, its facts name "
+        #: ``(U,)`` the ``data.ctrl`` slot of each action (the card's order; other actuators stay 0).
+        self._ctrl = self._actuator_ids()
+        # The card's bounds (the built-in robots': their models' ctrlrange; a user's may be tighter).
+        self._low = np.array(card.action_low, dtype=np.float64)
+        self._high = np.array(card.action_high, dtype=np.float64)
+        if len(self._ctrl) != len(self.action_names):
+            raise AssertionError(f"{self.name}: the model drives {len(self._ctrl)} actuators, its facts name "
                                  f"{len(self.action_names)} actions")
         self._rng: np.random.Generator | None = None
         self._last_obs: np.ndarray | None = None
@@ -241,6 +248,10 @@ class Robot(abc.ABC):
     def _write_state(self, state: np.ndarray) -> None:
         """Set :attr:`data` to the ``(S,)`` state (``qpos``/``qvel``), without forward kinematics."""
 
+    def _actuator_ids(self) -> np.ndarray:
+        """``(U,)`` the actuator of each action, in the card's order. The default: every actuator, in order."""
+        return np.arange(self.model.nu)
+
     # ---------------------------------------------------------------------------------- geometry
 
     @property
@@ -251,11 +262,11 @@ class Robot(abc.ABC):
     @property
     def action_dim(self) -> int:
         """Number of action dimensions ``U``."""
-        return int(self.model.nu)
+        return len(self._ctrl)
 
     @property
     def action_low(self) -> np.ndarray:
-        """``(U,)`` lower action bounds (the actuators' ``ctrlrange``)."""
+        """``(U,)`` lower action bounds (the card's; the built-in robots': the actuators' ``ctrlrange``)."""
         return self._low.copy()
 
     @property
@@ -357,7 +368,7 @@ class Robot(abc.ABC):
         if self.terminated:
             self._last_obs = self._observe()
             return self._last_obs, 0.0, True
-        self.data.ctrl[:] = ctrl
+        self.data.ctrl[self._ctrl] = ctrl
         before = [int(self.data.warning[w].number) for w in _BAD_WARNINGS]
         for _ in range(self.substeps):
             mujoco.mj_step(self.model, self.data)

@@ -14,7 +14,9 @@ quality-diversity spec (``map_elites``, ``ite``) on a robot without a behaviour 
 a task the learner cannot score (one with a cost model instead of its own score), with a grid of too many niches,
 or an ``ite`` spec that names no map (``model.meta``).
 :func:`spec_from_data`, :func:`parse_spec` and :func:`load_spec` are :mod:`schemas.specs`' loaders followed
-by that check: what the examples, the tests and the clients load specs with.
+by that check: what the examples, the tests and the clients load specs with. Before the schema sees a spec they
+complete its robot section from the lab's files (:mod:`robots.user.loading`: an MJCF model file is read into the
+spec, relative to the spec file's folder).
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ from pydantic import ValidationError
 from robots.arm.card import card as arm_card
 from robots.biped.card import card as biped_card
 from robots.cartpole.card import card as cartpole_card
+from robots.user.cards import mjcf_card
+from robots.user.loading import complete_robot
 from schemas import specs
 from schemas.algorithms import BOConfig, RandomSearchConfig
 from schemas.base import Model
@@ -38,6 +42,7 @@ from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
 from schemas.qd import IteConfig, MapElitesConfig
 from schemas.robots import ArmConfig, BipedConfig, CartPoleConfig, RobotCard
 from schemas.specs import ExperimentSpec
+from schemas.user_robots import MjcfRobotConfig
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,7 @@ _ENTRIES: dict[str, RobotEntry] = {e.name: e for e in (
     RobotEntry("cartpole", CartPoleConfig, cartpole_card, "robots.cartpole.robot:CartPole"),
     RobotEntry("arm", ArmConfig, arm_card, "robots.arm.robot:Arm"),
     RobotEntry("biped", BipedConfig, biped_card, "robots.biped.robot:Biped"),
+    RobotEntry("mjcf", MjcfRobotConfig, mjcf_card, "robots.user.mjcf:MjcfRobot"),
 )}
 
 
@@ -242,16 +248,44 @@ def _checked(load: Callable[[], ExperimentSpec], read: Callable[[], Any]) -> Exp
     return check_spec(spec)
 
 
-def spec_from_data(data: Any) -> ExperimentSpec:
-    """:func:`schemas.specs.spec_from_data`, then :func:`check_spec` (an unknown robot is named either way)."""
-    return _checked(lambda: specs.spec_from_data(data), lambda: data)
+def _yaml(text: str | bytes) -> Any:
+    """The data of YAML or JSON ``text`` (:func:`schemas.specs.parse_spec`'s refusal when it is neither)."""
+    try:
+        return yaml.safe_load(text)
+    except (yaml.YAMLError, RecursionError, ValueError) as e:  # nesting too deep, a number of > 4300 digits
+        raise SpecError(f"spec is not valid YAML/JSON: {e}") from None
 
 
-def parse_spec(text: str | bytes) -> ExperimentSpec:
-    """:func:`schemas.specs.parse_spec` (YAML or JSON text), then :func:`check_spec`."""
-    return _checked(lambda: specs.parse_spec(text), lambda: yaml.safe_load(text))
+def _completed(data: Any, base: str | Path | None) -> Any:
+    """``data`` with its robot section completed (:func:`~robots.user.loading.complete_robot`), a refusal worded
+    like the spec checks'."""
+    try:
+        return complete_robot(data, base)
+    except SpecError as e:
+        raise SpecError(f"invalid experiment spec:\n{e}") from None
+
+
+def spec_from_data(data: Any, base: str | Path | None = None) -> ExperimentSpec:
+    """:func:`schemas.specs.spec_from_data`, then :func:`check_spec` (an unknown robot is named either way).
+
+    The robot section is completed first (:func:`robots.user.loading.complete_robot`: an ``mjcf`` robot's model
+    file is read into it, relative to ``base``, the current directory when ``None``).
+    """
+    return _checked(lambda: specs.spec_from_data(_completed(data, base)), lambda: data)
+
+
+def parse_spec(text: str | bytes, base: str | Path | None = None) -> ExperimentSpec:
+    """:func:`schemas.specs.parse_spec` (YAML or JSON text), then :func:`check_spec`; files the robot section names
+    are relative to ``base`` (``None``: the current directory)."""
+    return _checked(lambda: specs.spec_from_data(_completed(_yaml(text), base)), lambda: yaml.safe_load(text))
 
 
 def load_spec(path: str | Path) -> ExperimentSpec:
-    """:func:`schemas.specs.load_spec` (a YAML or JSON file), then :func:`check_spec`."""
-    return _checked(lambda: specs.load_spec(path), lambda: yaml.safe_load(Path(path).read_text(encoding="utf-8")))
+    """:func:`schemas.specs.load_spec` (a YAML or JSON file), then :func:`check_spec`; files the robot section names
+    (an MJCF model) are relative to the spec file's folder."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise SpecError(f"cannot read spec {p}: {e.strerror}") from None
+    return parse_spec(text, p.parent)

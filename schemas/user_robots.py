@@ -169,6 +169,8 @@ class MjcfRobotConfig(Model):
     @model_validator(mode="before")
     @classmethod
     def _hash(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("model") is not None and "xml" not in data:
+            data = {**data, "xml": None}  # a file not read yet (the loader reads it), never the default pendulum
         if isinstance(data, dict) and isinstance(data.get("xml"), str) and data.get("sha256") is None:
             data = {**data, "sha256": sha256_text(data["xml"])}
         return data

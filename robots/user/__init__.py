@@ -3,5 +3,8 @@
 Modules: :mod:`robots.user.cards` (the :class:`~schemas.robots.RobotCard` of an ``mjcf`` or ``gym`` config,
 import-light: the standard library's XML parser checks the card's names against the model) and
 :mod:`robots.user.task` (:class:`~robots.user.task.CardTask`: the card's start, saturating cost, success and
-constraints in NumPy, the task half of both robots).
+constraints in NumPy, the task half of both robots), :mod:`robots.user.mjcf` (:class:`~robots.user.mjcf.MjcfRobot`:
+the MJCF text compiled by MuJoCo, the card's joints and actuators checked and mapped by name) and
+:mod:`robots.user.loading` (import-light: a spec's ``robot.model`` file read into ``robot.xml`` before the spec is
+sent, one completion step per robot).
 """

@@ -112,6 +112,13 @@ def mjcf_problems(config: MjcfRobotConfig) -> list[str]:
             out.append(f"robot.actuators: actuator {a.name!r} has no ctrlrange in the model; give low and high")
         elif a.low is not None and a.high is not None and not a.low < a.high:
             out.append(f"robot.actuators: actuator {a.name!r}: low {a.low} must be below high {a.high}")
+    for t in config.tasks:  # a model has no reward and no reset of its own: the card gives both
+        if t.cost == "reward":
+            out.append(f"robot.tasks.{t.name}.cost: an MJCF model has no reward of its own; give a target and "
+                       "weights (the saturating cost) or a task_map")
+        if t.start == "reset":
+            out.append(f"robot.tasks.{t.name}.start: start: reset is a Gymnasium environment's own reset; an MJCF "
+                       "robot's task gives its start as mean and std by state name")
     return out
 
 

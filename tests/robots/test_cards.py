@@ -61,7 +61,7 @@ def test_the_cards_import_nothing_heavy(modules: str) -> None:
         (BASE.replace("kind: random,", "kind: random, policy: gait,"),
          "algorithm.policy: 'gait' needs the biped, not cartpole"),
         (BASE.replace("name: cartpole", "name: unicycle"),
-         "robot.name: unknown robot 'unicycle'; expected one of ('arm', 'biped', 'cartpole')"),
+         f"robot.name: unknown robot 'unicycle'; expected one of {robot_names()}"),
     ],
 )
 def test_spec_problems_one_line_per_field(text: str, line: str) -> None:
