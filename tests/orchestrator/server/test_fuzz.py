@@ -50,13 +50,13 @@ from benchmarks.fuzzing import (
 from orchestrator.client.bus import Client, wait_ready
 from orchestrator.server.daemon import Orchestrator
 from orchestrator.server.limits import Limits
-from robots.cards import default_card, parse_spec, spec_from_data
+from robots.cards import default_card, parse_spec, robot_names, spec_from_data
 from schemas.endpoints import ENDPOINTS, SUBMIT
 from schemas.errors import SpecError
 from schemas.messages import LearnJob, ModelsReply, Proposal, SubmitRequest, TrialResult
 from schemas.predictions import BOPredictions, FirstPlan, LatentPlan, PolicyPrediction, SearchPredictions
 from schemas.records import StepRecord, TrialMetadata, TrialSummaryRecord
-from schemas.robots import BUILTIN_ROBOTS, RobotCard
+from schemas.robots import RobotCard
 from schemas.specs import ExperimentSpec
 from tests.helpers.ports import free_port
 
@@ -157,8 +157,10 @@ DOCUMENTS: list[tuple[type[Any], dict[str, Any]]] = [
     (TrialMetadata, {"experiment_id": "e-1", "trial_index": 0, "robot": {"name": "cartpole"},
                      "task": {"name": "balance"}, "trial": {"policy": {"kind": "random"}, "seed": 1}, "dt": 0.1,
                      "steps": 10, "state_names": ["x", "v"], "action_names": ["u"]}),
-    *[(RobotCard, default_card(name).model_dump(mode="json")) for name in BUILTIN_ROBOTS],
+    *[(RobotCard, default_card(name).model_dump(mode="json")) for name in robot_names()],
     (RobotCard, {**default_card("cartpole").model_dump(mode="json"), "display": {"plotted": ["x"]}}),
+    (RobotCard, {**(mjcf := default_card("mjcf").model_dump(mode="json")),  # a task with a state constraint
+                 "tasks": [{**mjcf["tasks"][0], "constraints": [{"coeffs": [1.0, 0.0], "upper": 3.0}]}]}),
     (LearnJob, {"experiment_id": "e-1", "iteration": 1, "spec": spec_docs()["random"], "remaining_trials": 3,
                 "trials": [{"index": 0, "state": "done", "spec": {"policy": {"kind": "random"}, "seed": 0}}]}),
     (ModelsReply, {"models": [{"name": "m", "experiment_id": "e-1", "iteration": 1, "sha256": "0" * 64, "size": 1,
