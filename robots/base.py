@@ -178,8 +178,8 @@ class Robot(abc.ABC):
     name: ClassVar[str]
     #: The pydantic config model of this robot.
     config_type: ClassVar[type[Any]]
-    # The card's facts: on the class those of the default config, on an instance those of its own config (the
-    # same for a built-in robot; an ``mjcf`` robot's names and tasks are its config's).
+    # The four below are set on the class from the card of the default config, and again on each instance from the
+    # card of its own config (the same for a built-in robot; a lab's own robot's, robots.user, are its config's).
     #: Task names this robot supports (from the card).
     tasks: tuple[str, ...]
     #: One name per state dimension (from the card).
@@ -390,6 +390,12 @@ class Robot(abc.ABC):
         self._last_obs = obs
         return obs, cost, self.terminated
 
+    @property
+    def end_reason(self) -> str | None:
+        """What ended the trial early, as ``TrialResult.ended`` says it: ``"terminated"`` after a terminal state
+        (a Gymnasium robot also says ``"truncated"``), ``None`` while it runs or after a violation."""
+        return "terminated" if self.terminated and not self.violated else None
+
     def _after_step(self) -> None:
         """Called after each simulated control step, with :attr:`data` at the reached state: a robot that
         reports a behaviour descriptor logs what it needs here (the biped: its foot contacts). Default: nothing."""
@@ -398,6 +404,11 @@ class Robot(abc.ABC):
     def descriptor(self) -> list[float] | None:
         """The behaviour descriptor of the trial since :meth:`reset` (names and box: the card's ``descriptor``),
         or ``None``: the robot has none (the default) or nothing was simulated yet."""
+        return None
+
+    def frame(self) -> np.ndarray | None:
+        """A ``(H, W, 3)`` ``uint8`` picture of the robot now, for a robot whose model has no geometry to stream
+        (a Gymnasium environment's ``rgb_array`` frame); ``None`` (the default): its geometry is streamed."""
         return None
 
     def _observe(self, state: np.ndarray | None = None) -> np.ndarray:

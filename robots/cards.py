@@ -32,7 +32,7 @@ from pydantic import ValidationError
 from robots.arm.card import card as arm_card
 from robots.biped.card import card as biped_card
 from robots.cartpole.card import card as cartpole_card
-from robots.user.cards import mjcf_card
+from robots.user.cards import gym_card, mjcf_card
 from robots.user.loading import complete_robot
 from schemas import specs
 from schemas.algorithms import BOConfig, RandomSearchConfig
@@ -40,7 +40,7 @@ from schemas.base import Model
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCConfig, MetaGPMPCConfig
 from schemas.qd import IteConfig, MapElitesConfig
-from schemas.robots import ArmConfig, BipedConfig, CartPoleConfig, RobotCard
+from schemas.robots import ArmConfig, BipedConfig, CartPoleConfig, GymRobotConfig, RobotCard
 from schemas.specs import ExperimentSpec
 from schemas.user_robots import MjcfRobotConfig
 
@@ -67,6 +67,7 @@ _ENTRIES: dict[str, RobotEntry] = {e.name: e for e in (
     RobotEntry("arm", ArmConfig, arm_card, "robots.arm.robot:Arm"),
     RobotEntry("biped", BipedConfig, biped_card, "robots.biped.robot:Biped"),
     RobotEntry("mjcf", MjcfRobotConfig, mjcf_card, "robots.user.mjcf:MjcfRobot"),
+    RobotEntry("gym", GymRobotConfig, gym_card, "robots.user.gym:GymRobot"),
 )}
 
 
