@@ -101,7 +101,7 @@ def test_a_process_with_the_package_on_its_path_rolls_the_plugin_out(tmp_path: P
 
 
 @pytest.mark.parametrize(("robot", "line"), [
-    ("lab_int", "'lab_noclass', 'lab_pendulum') (plug-in robot 'lab_int': lab_broken.card:NUMBER is a int"),
+    ("lab_int", "gplab worker: unknown robot 'lab_int'; expected one of ("),
     ("lab_noclass", "gplab worker: robot 'lab_noclass': its simulation class lab_broken.nosuch:Robot does not load: "
                     "ModuleNotFoundError: No module named 'lab_broken.nosuch'"),
 ])
@@ -111,4 +111,6 @@ def test_the_worker_refuses_a_plugin_it_cannot_run(tmp_path: Path, robot: str, l
                           "--data-dir", str(tmp_path)], cwd=tmp_path, env=env, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == ExitCode.REFUSED, out.stderr
-    assert line in out.stderr and "gplab worker: " in out.stderr
+    assert line in out.stderr, out.stderr
+    if robot == "lab_int":  # the plug-in's reason follows the known names
+        assert "'lab_pendulum', 'mjcf') (plug-in robot 'lab_int': lab_broken.card:NUMBER is a int" in out.stderr

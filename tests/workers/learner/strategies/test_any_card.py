@@ -164,3 +164,22 @@ def test_gpmpc_meta_is_refused_a_reset_start_at_submit() -> None:
                                         r"start; task 'swingup' of gym_Pendulum_v1 starts from the environment's "
                                         r"reset"):
         spec(PENDULUM_GYM, {"kind": "gpmpc_meta"})
+
+
+@pytest.mark.parametrize("algorithm", [
+    {"kind": "pilco", "n_basis": 3, "optimiser_iters": 2, "gp_iters": 5, "gp_restarts": 1},
+    {"kind": "gpmpc", "horizon": 3, "gp_iters": 5, "gp_restarts": 1, "max_iters": 3, "guide_iters": 0},
+])
+def test_the_planners_propose_for_an_mjcf_card_from_its_gaussian_start(algorithm: dict[str, Any]) -> None:
+    s = spec({"name": "mjcf"}, algorithm)  # the embedded pendulum: hinge, hinge_dot; swing-up from hanging
+    p, _ = learn(s)
+    (trial,) = p.trials
+    assert isinstance(trial.policy, PilcoPolicySpec | GPMPCPolicySpec)
+    assert p.predictions.state_names == ["hinge", "hinge_dot"]
+    np.testing.assert_array_equal(p.predictions.means[0], [0.0, 0.0])  # the card's start, not the trials'
+    np.testing.assert_allclose(np.array(p.predictions.covs[0]), np.diag([0.01, 0.01]), rtol=1e-12)
+    bo = spec({"name": "mjcf"}, {"kind": "bo", "bounds": [[-3, 3]] * 2, "batch_size": 2})
+    job = LearnJob(experiment_id="any", iteration=0, spec=bo, trials=[], parallelism=2, remaining_trials=6)
+    proposed = get_strategy("bo").propose(job).trials
+    assert proposed and all(isinstance(t.policy, LinearPolicySpec) and np.shape(t.policy.weights) == (1, 2)
+                            for t in proposed)
