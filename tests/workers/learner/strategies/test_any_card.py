@@ -24,6 +24,7 @@ from schemas.specs import ExperimentSpec, LinearPolicySpec, PilcoPolicySpec, Ran
 from tests.helpers.pilco_loop import FakeData
 from workers.algorithms.costs import ConstraintPenalty
 from workers.learner.strategies import get_strategy
+from workers.learner.strategies.dynamics import clear_trajectory_cache
 from workers.recording import Trajectory, write_trial_mcap
 from workers.robot_models import START_STD_FLOOR, saturating_cost, start_distribution, task_constraints, task_cost
 
@@ -66,6 +67,7 @@ def fake_trials(s: ExperimentSpec, n: int, data: FakeData) -> tuple[list[TrialRe
 
 
 def learn(s: ExperimentSpec, n: int = 2) -> tuple[Any, np.ndarray]:
+    clear_trajectory_cache()  # the files of experiment "any" differ from test to test
     data = FakeData()
     trials, firsts = fake_trials(s, n, data)
     job = LearnJob(experiment_id="any", iteration=1, spec=s, trials=trials, remaining_trials=4)
