@@ -26,6 +26,7 @@ import zenoh
 from orchestrator.client.bus import Client
 from orchestrator.client.pages import all_proposals, all_trials, pages
 from robots.cards import check_spec, load_spec
+from robots.user.loading import preflight
 from schemas import keys
 from schemas.endpoints import CANCEL, MODEL_DATA, MODELS, STATUS, SUBMIT, TRIAL_DATA, TRIALS, WORKERS, parse
 from schemas.errors import GplabError
@@ -96,10 +97,12 @@ class Lab:
         is retried with the same id, so a submit whose reply was lost never creates a second experiment.
 
         Raises:
-            SpecError: the spec was refused (the message names each offending field).
+            SpecError: the spec was refused (the message names each offending field; for a robot whose simulator
+                alone can judge its card, an MJCF model, built first: :func:`robots.user.loading.preflight`).
             UnavailableError: still no answer after ``retries`` more tries.
         """
         spec = load_spec(spec) if not isinstance(spec, ExperimentSpec) else check_spec(spec)  # refused before sending
+        spec = preflight(spec)  # an MJCF model MuJoCo cannot compile, too (in a child process: no MuJoCo here)
         req = SubmitRequest(spec=spec, request_id=f"submit-{uuid.uuid4().hex}")
         for attempt in range(retries + 1):
             try:

@@ -10,19 +10,35 @@ Where it sits: the first step of loading a spec (:func:`robots.cards.load_spec`,
   ``robot.model:`` line: a file that is not there (with the path it was looked for at), one over
   :data:`~schemas.user_robots.MAX_MJCF_CHARS` bytes (from its size, before it is read), one that is not UTF-8.
 
+* ``gym`` (``robots.user.gym_facts:complete_robot_data``): the facts a gym card leaves out, read from the
+  environment. A step given as a ``"module:function"`` string is imported when a spec of its robot is loaded, the
+  way :mod:`robots.registry` imports a robot class: loading a spec of another robot imports no Gymnasium.
+
 So the spec on the wire carries the model; a worker on another host needs no copy, and checks the text against its
 hash when it parses the job. ``robot_variants`` override numbers only (``dt``, ``noise_std``, ...), never the
 model, so they need nothing here. Like :mod:`robots.cards` this imports only the standard library (pathlib) and
-the schemas; whether MuJoCo compiles the text is the robot's own check (:mod:`robots.user.mjcf`).
+the schemas.
+
+:func:`preflight` is the submit's last check, for robots whose simulator alone can judge a card (:data:`PREFLIGHT`:
+``mjcf``, whose text only MuJoCo compiles): it builds the robot in a child process
+(``python -m robots.user.preflight``), so the SDK and the CLI, which import no MuJoCo, refuse a model that does not
+compile before anything is stored. Where MuJoCo is not installed it checks nothing (the worker refuses such a trial:
+failed, not retried, with MuJoCo's reason).
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
+import os
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from schemas.errors import SpecError
+from schemas.specs import ExperimentSpec
 from schemas.user_robots import MAX_MJCF_CHARS
 
 #: ``complete(robot, base) -> robot``: a robot section (raw data) with what the lab's files or environment add.
@@ -70,10 +86,20 @@ def read_mjcf(robot: dict[str, Any], base: Path) -> dict[str, Any]:
     return {**robot, "xml": text}
 
 
-#: The per-robot completion step by robot name: the one place a robot's section gets what lies outside the spec.
-COMPLETERS: dict[str, Completer] = {
+#: The per-robot completion step by robot name: the one place a robot's section gets what lies outside the spec
+#: (a function, or ``"module:function"`` imported when a spec of that robot is loaded).
+COMPLETERS: dict[str, Completer | str] = {
     "mjcf": read_mjcf,
+    "gym": "robots.user.gym_facts:complete_robot_data",
 }
+
+
+def _step(name: str) -> Completer | None:
+    step = COMPLETERS.get(name)
+    if isinstance(step, str):
+        module, _, func = step.partition(":")
+        step = COMPLETERS[name] = getattr(importlib.import_module(module), func)
+    return step
 
 
 def complete_robot(data: Any, base: str | Path | None = None) -> Any:
@@ -90,7 +116,43 @@ def complete_robot(data: Any, base: str | Path | None = None) -> Any:
     """
     robot = data.get("robot") if isinstance(data, dict) else None
     name = robot.get("name") if isinstance(robot, dict) else None
-    step = COMPLETERS.get(name) if isinstance(name, str) else None
+    step = _step(name) if isinstance(name, str) else None
     if step is None or not isinstance(robot, dict):
         return data
     return {**data, "robot": step(robot, Path.cwd() if base is None else Path(base))}
+
+
+#: Robots whose simulator must build the robot at submit (:func:`preflight`), and the module that has it.
+PREFLIGHT: dict[str, str] = {"mjcf": "mujoco"}
+#: Longest a pre-flight build may take (s): importing the simulator and compiling a model of a few hundred bodies.
+PREFLIGHT_TIMEOUT_S = 60.0
+
+
+def preflight(spec: ExperimentSpec, timeout: float = PREFLIGHT_TIMEOUT_S) -> ExperimentSpec:
+    """Refuse ``spec`` unless its robots build (see the module docstring); other robots pass unchecked.
+
+    Returns:
+        ``spec``, unchanged.
+
+    Raises:
+        SpecError: ``invalid experiment spec:`` and one line per problem (MuJoCo's compile error, a joint of the
+            wrong type, bounds outside ``ctrlrange``), or the check itself failed or took longer than ``timeout``.
+    """
+    needs = PREFLIGHT.get(spec.robot.name)
+    if needs is None or importlib.util.find_spec(needs) is None:
+        return spec
+    root = str(Path(__file__).resolve().parents[2])  # the folder holding robots/: the child imports this code
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+    try:
+        done = subprocess.run([sys.executable, "-m", "robots.user.preflight"], input=spec.model_dump_json(),
+                              capture_output=True, text=True, timeout=timeout, env=env, check=False)
+    except subprocess.TimeoutExpired:
+        raise SpecError(f"invalid experiment spec:\nrobot: building the {spec.robot.name} robot took over "
+                        f"{timeout:.0f} s") from None
+    if done.returncode == 0:
+        return spec
+    lines = done.stdout.strip().splitlines() if done.returncode == 1 else []
+    if not lines:
+        tail = " ".join((done.stderr or done.stdout).split()[-40:])
+        lines = [f"robot: the {spec.robot.name} robot could not be built (exit {done.returncode}): {tail}"]
+    raise SpecError("invalid experiment spec:\n" + "\n".join(lines))

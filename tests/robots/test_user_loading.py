@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
 
 from robots.cards import load_spec, parse_spec, spec_from_data
-from robots.user.loading import COMPLETERS, complete_robot
+from robots.user.loading import COMPLETERS, complete_robot, preflight
 from schemas.errors import SpecError
 from schemas.specs import parse_spec as schema_parse_spec
 from schemas.user_robots import DEFAULT_MJCF, MAX_MJCF_CHARS, MjcfRobotConfig, sha256_text
@@ -119,7 +120,30 @@ def test_a_spec_not_loaded_through_gplab_is_refused_never_run_on_the_default_mod
 
 
 def test_one_completion_step_per_robot() -> None:
-    assert set(COMPLETERS) >= {"mjcf"}
+    assert set(COMPLETERS) >= {"mjcf", "gym"}
     data = {"robot": {"name": "cartpole"}, "name": "x"}
     assert complete_robot(data) is data and complete_robot("not a mapping") == "not a mapping"
     assert complete_robot({"robot": {"name": "mjcf"}}) == {"robot": {"name": "mjcf"}}  # the embedded pendulum
+
+
+def test_preflight_builds_the_robot_where_mujoco_lives_and_says_why_not(tmp_path: Path) -> None:
+    spec = load_spec(write(tmp_path))
+    began, load = time.monotonic(), os.getloadavg()
+    assert preflight(spec) is spec
+    print(f"preflight of a good model: {time.monotonic() - began:.2f} s (load {load})")
+    # The names fit (the card's check passes), but the motor drives a joint that is not there: MuJoCo's to say.
+    write(tmp_path, text=DEFAULT_MJCF.replace('joint="hinge" ctrlrange', 'joint="nowhere" ctrlrange'))
+    broken = load_spec(tmp_path / "spec.yaml")
+    with pytest.raises(SpecError) as e:
+        preflight(broken)
+    head, line = str(e.value).splitlines()
+    assert head == "invalid experiment spec:"
+    assert line.startswith("robot.xml: MuJoCo cannot compile the model models/pendulum.xml: ") and "nowhere" in line
+    # Each robot variant is built too, and a refusal of one names it.
+    from robots.user.preflight import problems
+
+    varied = broken.model_copy(update={"robot_variants": [{"dt": 0.02}]})
+    assert [p.split(":")[0] for p in problems(varied)] == ["robot.xml", "robot_variants[0]"]
+    cartpole = parse_spec("name: c\nrobot: {name: cartpole}\ntask: {name: balance}\n"
+                          "algorithm: {kind: random, bounds: [[0,1],[0,1],[0,1],[0,1]]}\n")
+    assert preflight(cartpole, timeout=0.0) is cartpole  # no child for a built-in robot

@@ -26,6 +26,7 @@ from schemas.messages import (
     WorkerStatus,
 )
 from schemas.specs import RandomPolicySpec, TrialSpec
+from schemas.user_robots import DEFAULT_MJCF
 from tests.helpers.procs import ROOT
 from tests.helpers.stub import EXP, Stub, event, named, status, trial
 
@@ -58,6 +59,18 @@ def test_a_bad_spec_file_is_refused_before_anything_is_sent(lab: tuple[Stub, Lab
     bad.write_text("name: x\nrobot: {name: toaster}\n")
     with pytest.raises(SpecError, match="robot"):
         lb.submit(bad)
+    assert s.seen == []
+
+
+def test_an_mjcf_model_that_does_not_compile_is_refused_before_anything_is_sent(lab: tuple[Stub, Lab],
+                                                                               tmp_path: Path) -> None:
+    s, lb = lab
+    (tmp_path / "rig.xml").write_text(DEFAULT_MJCF.replace('joint="hinge" ctrlrange', 'joint="nowhere" ctrlrange'))
+    spec = tmp_path / "rig.yaml"
+    spec.write_text("name: own\nrobot: {name: mjcf, model: rig.xml}\ntask: {name: swingup}\n"
+                    "algorithm: {kind: random, bounds: [[-1, 1], [-1, 1]]}\n")
+    with pytest.raises(SpecError, match=r"robot.xml: MuJoCo cannot compile the model rig.xml: .*nowhere"):
+        lb.submit(spec)  # the card's names match the model: only MuJoCo finds the motor's joint missing
     assert s.seen == []
 
 
