@@ -7,6 +7,8 @@ constraints in NumPy, the task half of both robots), :mod:`robots.user.gym_facts
 facts read from it: what a ``gym`` card leaves out, and the refusals of an environment that cannot serve),
 :mod:`robots.user.gym` (:class:`~robots.user.gym.GymRobot`: the environment stepped as a lab robot),
 :mod:`robots.user.mjcf` (:class:`~robots.user.mjcf.MjcfRobot`: the MJCF text compiled by MuJoCo, the card's joints
-and actuators checked and mapped by name) and :mod:`robots.user.loading` (import-light: a spec's ``robot.model``
-file read into ``robot.xml`` before the spec is sent, one completion step per robot).
+and actuators checked and mapped by name), :mod:`robots.user.loading` (import-light: a spec's ``robot.model`` file
+read into ``robot.xml`` before the spec is sent, one completion step per robot, the pre-flight build) and
+:mod:`robots.user.preflight` (``python -m robots.user.preflight``: the child process that builds a spec's robots
+where MuJoCo lives, so the SDK refuses a model that does not compile).
 """
