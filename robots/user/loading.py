@@ -9,6 +9,9 @@ Where it sits: the first step of loading a spec (:func:`robots.cards.load_spec`,
   spec file's folder (the current directory for a spec given as text or data). Refused, with a
   ``robot.model:`` line: a file that is not there (with the path it was looked for at), one over
   :data:`~schemas.user_robots.MAX_MJCF_CHARS` bytes (from its size, before it is read), one that is not UTF-8.
+* ``gym`` (:func:`read_gym`): ``robot: {name: gym, env_id: ...}`` that leaves out ``states``, ``actions``, ``dt``
+  or ``frames`` gets them from the environment, made once here (:mod:`robots.user.gym_facts`); an environment
+  that cannot be made, or has a space that is not a one-dimensional ``Box``, is refused with the reason.
 
 So the spec on the wire carries the model; a worker on another host needs no copy, and checks the text against its
 hash when it parses the job. ``robot_variants`` override numbers only (``dt``, ``noise_std``, ...), never the
@@ -18,6 +21,7 @@ the schemas; whether MuJoCo compiles the text is the robot's own check (:mod:`ro
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -70,9 +74,23 @@ def read_mjcf(robot: dict[str, Any], base: Path) -> dict[str, Any]:
     return {**robot, "xml": text}
 
 
+def read_gym(robot: dict[str, Any], base: Path) -> dict[str, Any]:
+    """``robot`` (``name: gym``) with the facts it leaves out (states, actions, dt, frames) read from its
+    environment (:func:`robots.user.gym_facts.complete_robot_data`). Gymnasium is imported by name, and only for a
+    gym robot that leaves a fact out, so this module and the cards stay import-light.
+
+    Raises:
+        SpecError: the environment cannot be made or cannot give the facts (one line each, naming the field).
+    """
+    facts = importlib.import_module("robots.user.gym_facts")
+    out: dict[str, Any] = facts.complete_robot_data(robot, base)
+    return out
+
+
 #: The per-robot completion step by robot name: the one place a robot's section gets what lies outside the spec.
 COMPLETERS: dict[str, Completer] = {
     "mjcf": read_mjcf,
+    "gym": read_gym,
 }
 
 

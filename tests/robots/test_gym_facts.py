@@ -5,6 +5,7 @@ from __future__ import annotations
 import gymnasium
 import pytest
 
+from robots.cards import parse_spec as load_checked
 from robots.cards import spec_problems
 from robots.user.cards import gym_card
 from robots.user.gym_facts import check_env, complete_config, complete_robot_data, make_env
@@ -112,3 +113,16 @@ def test_a_spec_section_is_completed_from_its_environment() -> None:
         complete_robot_data({"name": "gym", "env_id": "CartPole-v1"})
     bad = {"name": "gym", "env_id": "Pendulum-v1", "noise_std": -1}
     assert complete_robot_data(bad) is bad  # the schema refuses it, naming the field
+
+
+def test_the_spec_loader_completes_a_gym_robot_and_refuses_one_it_cannot_make() -> None:
+    text = ("name: g\nrobot: {name: gym, env_id: InvertedPendulum-v5}\ntask: {name: task}\n"
+            "algorithm: {kind: random, bounds: [[-1, 1], [-1, 1], [-1, 1], [-1, 1]]}\n")
+    spec = load_checked(text)
+    robot = spec.robot
+    assert isinstance(robot, GymRobotConfig) and robot.complete and robot.frames is False
+    assert [s.name for s in robot.states or []] == ["obs_0", "obs_1", "obs_2", "obs_3"]
+    with pytest.raises(SpecError) as e:
+        load_checked(text.replace("InvertedPendulum-v5", "CartPole-v1"))
+    assert str(e.value).splitlines() == ["invalid experiment spec:", "robot.env_id: CartPole-v1's action space is "
+                                         "Discrete (Discrete(2)); a gym robot takes Box observation and action spaces"]
