@@ -59,6 +59,9 @@ from schemas.messages import (
 log = logging.getLogger("gplab.orchestrator")
 
 SWITCH_INTERVAL_S = 0.0002
+#: While the disk is full or the reserve not held: how often the daemon looks for space (a ``statvfs``; the
+#: reserve's write only once there is room). Space may come back for well under a second between two fills.
+PROBE_S = 0.1
 
 
 class Orchestrator:
@@ -103,30 +106,36 @@ class Orchestrator:
                 log.debug("rerun warm-up took %.3f s", time.perf_counter() - t0)
             except Exception as e:  # best effort, like all monitoring
                 log.debug("rerun warm-up failed: %s", e)
+        self._thread = threading.Thread(target=self._run, name="gplab-engine", daemon=True)
+        #: The bytes of the requests between their arrival and their answer (``Limits.max_inflight_bytes``).
+        self.inflight = InFlight(self.limits.max_inflight_bytes)
+        #: Every request reaches the inbox through it, decoded (a completion's trial file already durable).
+        self.receiver = Receiver(artifacts, self.inbox, self.limits.max_inbox, self._stop, self.inflight,
+                                 lambda: self.engine.storage_full)
+        self._crashed: BaseException | None = None
+        self._next_sweep = time.monotonic() + 60.0
+        self._storage_logged = False
+        self._expire_retry_at = 0.0  # after an expiry that could not commit: when to try again
+        self._next_probe = 0.0
+        # The queryables last, once everything their callbacks use exists: a query that came in between (a
+        # client retrying through a restart) hit a missing receiver, got no reply and read "nothing serves it".
         self.session = zenoh.open(router_config(self.listen, zenoh_config, acl_file))
         self._decls: list[Any] = []
         for ep in keys.ORCH_ENDPOINTS:
             self._decls.append(self.session.declare_queryable(keys.orch_served(lab, ep), self._enqueue(ep)))
         self._decls.append(self.session.liveliness().declare_subscriber(
             keys.alive_all(lab), self._on_liveliness, history=True))
-        self._thread = threading.Thread(target=self._run, name="gplab-engine", daemon=True)
-        #: The bytes of the requests between their arrival and their answer (``Limits.max_inflight_bytes``).
-        self.inflight = InFlight(self.limits.max_inflight_bytes)
-        #: Every request reaches the inbox through it, decoded (a completion's trial file already durable).
-        self.receiver = Receiver(artifacts, self.inbox, self.limits.max_inbox, self._stop, self.inflight)
-        self._crashed: BaseException | None = None
-        self._next_sweep = time.monotonic() + 60.0
-        self._storage_logged = False
-        self._expire_retry_at = 0.0  # after an expiry that could not commit: when to try again
-        self._next_probe = 0.0
         for exp_id, reason in self.engine.quarantined:
             log.error("experiment %s quarantined: %s", exp_id, reason)
 
     def _start(self, artifacts: ArtifactStore, synchronous: str, lease_ttl_s: float) -> tuple[Store, Engine]:
         """Open the database and start the engine, whose start-up recovery commits; on a full disk, once more
         in the reserve's space (the lab then starts in the storage-full state: a restart during a full disk is
-        no crash)."""
-        for last in (False, True):
+        no crash). With no reserve to release (it went to a requeue before a restart on the same full disk),
+        wait for space, looking every :data:`PROBE_S`, hold the reserve again, and start then: exiting would
+        leave the lab without an orchestrator until someone restarts it."""
+        waited = released = False
+        while True:
             store: Store | None = None
             try:
                 store = Store(self.data_dir / "gplab.db", synchronous)
@@ -137,16 +146,25 @@ class Orchestrator:
                     log.info("removed %d received trial file(s) of completions that were never committed",
                              len(removed))
                 engine = Engine(store, artifacts, lease_ttl_s=lease_ttl_s, limits=self.limits, roles=self.roles)
-                engine.storage_full = last
+                engine.storage_full = released  # started in the reserve's space
                 return store, engine
             except Exception as e:
                 if store is not None:
                     store.close()
-                full = disk_full(e) or (isinstance(e, sqlite3.OperationalError) and "disk I/O error" in str(e))
-                if last or not (full and self.reserve.release()):
+                if not (disk_full(e) or (isinstance(e, sqlite3.OperationalError) and "disk I/O error" in str(e))):
                     raise
-            log.warning("the data disk is full: released its reserve (%d bytes) to start", self.reserve.size)
-        raise AssertionError("unreachable")
+            if not released and self.reserve.release():
+                released = True
+                log.warning("the data disk is full: released its reserve (%d bytes) to start", self.reserve.size)
+                continue
+            if not waited:
+                waited = True
+                log.error("the data disk (%s) is full and its reserve is spent: the orchestrator starts when "
+                          "space returns", self.data_dir)
+            while not (artifacts.has_space(self.reserve.size + (1 << 20)) and self.reserve.hold()):
+                time.sleep(PROBE_S)
+            released = False
+            log.info("the data disk has space again: starting")
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Orchestrator:
@@ -239,18 +257,23 @@ class Orchestrator:
         self.polls.reply_empty()
 
     def _watch_storage(self) -> None:
-        """Log a full disk once; while it lasts, probe for space every second and resume by itself."""
-        if not self.engine.storage_full:
+        """Log a full disk once; while it lasts, or while the reserve is not held, look for space every
+        :data:`PROBE_S`: hold the reserve again as soon as there is room for it (a disk that fills again
+        right after it frees then finds the reserve held), and resume leasing."""
+        full = self.engine.storage_full
+        if not full and self.reserve.held:
             return
         now = time.monotonic()
-        if not self._storage_logged:
+        if full and not self._storage_logged:
             self._storage_logged = True
-            self._next_probe = now + 1.0
+            self._next_probe = now + PROBE_S
             log.error("the data disk (%s) is full: completions are refused 'storage full' and nothing is leased "
                       "until space returns", self.data_dir)
         elif now >= self._next_probe:
-            self._next_probe = now + 1.0
-            if self.engine.artifacts.has_space(self.reserve.size + (1 << 20)) and self.reserve.hold():
+            self._next_probe = now + PROBE_S
+            if not self.engine.artifacts.has_space(self.reserve.size + (1 << 20)) or not self.reserve.hold():
+                return
+            if full:
                 self.engine.storage_full = self._storage_logged = False
                 log.info("the data disk has space again: leasing resumes")
 
@@ -271,6 +294,8 @@ class Orchestrator:
         dl = self.engine.next_deadline()
         if dl is not None:
             times.append(max(dl, self._expire_retry_at))
+        if self.engine.storage_full or not self.reserve.held:  # the next look for space
+            times.append(self._next_probe)
         return max(0.0, min(times) - now) + 0.001 if times else 0.5
 
     def _expire(self) -> None:

@@ -333,7 +333,7 @@ class Engine:
         size: int | None = None
         digest: str | None = None
         if incoming is not None:
-            path = self._write(lambda: self.artifacts.adopt_trial(job.experiment_id, idx, incoming))
+            path = self._write(lambda: self.artifacts.adopt_trial(job.experiment_id, idx, incoming), fresh=False)
             size, digest = incoming.size, incoming.sha256
         elif c.mcap_b64 is not None:
             data = codec.decode_b64(c.mcap_b64, "mcap_b64")
@@ -366,8 +366,14 @@ class Engine:
             self.models.artifact_stored(exp_id, self.ledger.spec(exp_id), iteration, digest, len(data), self.clock())
         return p.model_copy(update={"model_b64": None})
 
-    def _write(self, write: Callable[[], Path]) -> Path:
-        """Run a durable file write (before the commit); a full disk becomes :class:`StorageFullError`."""
+    def _write(self, write: Callable[[], Path], fresh: bool = True) -> Path:
+        """Run a durable file write (before the commit); a full disk becomes :class:`StorageFullError`.
+
+        While the disk is full a ``fresh`` write (new bytes; not the rename of a received file) is refused
+        without trying: the space it could find is the reserve's, freed for requeues."""
+        if fresh and self.storage_full:
+            raise StorageFullError("the orchestrator's disk is full: nothing was stored; retry when space returns "
+                                   "(leasing is paused until then)")
         try:
             return write()
         except OSError as e:

@@ -9,7 +9,8 @@ parsed requests of bounded size: a request that does not decode is refused here 
 never reaches the engine. A completion that carries a trial file has its MCAP's records checked
 (:mod:`orchestrator.server.trial_check`: a file that fails is refused here with the record and field
 named, and nothing is written), written under ``incoming/`` and made durable with one sync per batch
-(:meth:`ArtifactStore.receive`) before it goes to the engine as a :class:`Prepared`; the engine only
+(:meth:`ArtifactStore.receive`; not while the disk is full: the space a file could find then is the
+disk reserve's) before it goes to the engine as a :class:`Prepared`; the engine only
 renames the file into place in the burst that commits its trial. A file this stage cannot take (bad
 base64, over the bound, a full disk) goes to the engine without its file, which refuses it or writes the
 file itself with the reasons it always gives.
@@ -23,6 +24,7 @@ import functools
 import logging
 import queue
 import threading
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
@@ -131,9 +133,12 @@ class Receiver:
     """The receiver thread between the queryables and the engine's inbox."""
 
     def __init__(self, artifacts: ArtifactStore, inbox: queue.Queue[tuple[str, Any]], max_inbox: int,
-                 stop: threading.Event, inflight: InFlight) -> None:
+                 stop: threading.Event, inflight: InFlight, full: Callable[[], bool] = lambda: False) -> None:
         self.artifacts, self.inbox, self.max_inbox, self.stop = artifacts, inbox, max_inbox, stop
         self.inflight = inflight
+        #: Whether the data disk is full: then no trial file is written here (the space it could find is the
+        #: disk reserve's, freed for requeues); the engine refuses the completion "storage full".
+        self.full = full
         self.arriving: queue.Queue[Arrival | tuple[Arrival, Future[Any]]] = queue.Queue(max_inbox)
         self.pool = DecodePool()
         self.refused_busy = 0
@@ -268,7 +273,7 @@ class Receiver:
                 continue
             blobs.append(data)
             owners.append(prepared)
-        if blobs:
+        if blobs and not self.full():
             try:
                 received = self.artifacts.receive(blobs)
             except Exception as e:
@@ -276,7 +281,7 @@ class Receiver:
             else:
                 for prepared, inc in zip(owners, received, strict=True):
                     prepared.incoming = inc
-            ready += owners
+        ready += owners  # a file not received goes with its completion: the engine writes it or refuses it
         for prepared in ready:
             try:
                 self.inbox.put_nowait((prepared.endpoint, prepared))

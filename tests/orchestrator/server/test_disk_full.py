@@ -20,13 +20,15 @@ import pytest
 
 from orchestrator.client.bus import Client, wait_ready
 from orchestrator.server.daemon import Orchestrator
-from schemas.endpoints import COMPLETE, LEASE, STATUS, SUBMIT, TRIALS
+from schemas.endpoints import COMPLETE, LEASE, RENEW, STATUS, SUBMIT, TRIALS
 from schemas.errors import StorageFullError
 from schemas.messages import (
     Completion,
     Lease,
     LeaseRequest,
     Proposal,
+    RenewRequest,
+    RolloutJob,
     StatusRequest,
     SubmitRequest,
     TrialsRequest,
@@ -40,6 +42,8 @@ from workers.runtime import JobContext, LeaseLoop
 pytestmark = pytest.mark.integration
 #: A real trial file of 600 kB (the orchestrator checks a file's records before it stores it) and its result.
 BIG_RESULT, BIG_FILE = sized_file(600_000)
+#: A trial file that fits in the disk reserve's space (1 MiB).
+SMALL_RESULT, SMALL_FILE = sized_file(100_000)
 
 
 @pytest.fixture
@@ -55,11 +59,12 @@ def small_disk() -> Iterator[Path]:
         mnt.rmdir()
 
 
-def fill(mnt: Path, leave: int) -> Path:
-    """Fill the disk but ``leave`` bytes."""
+def fill(mnt: Path, leave: int, name: str = "filler") -> Path:
+    """Fill the disk but ``leave`` bytes (or until it is full: the orchestrator may write meanwhile)."""
     st = os.statvfs(mnt)
-    filler = mnt / "filler"
-    filler.write_bytes(b"\0" * max(0, st.f_bavail * st.f_frsize - leave))
+    filler = mnt / name
+    with contextlib.suppress(OSError), open(filler, "wb") as f:
+        f.write(b"\0" * max(0, st.f_bavail * st.f_frsize - leave))
     return filler
 
 
@@ -300,6 +305,132 @@ def test_an_orchestrator_restarted_on_a_full_disk_starts_and_resumes(small_disk:
             time.sleep(0.2)
         assert not c.call(STATUS, StatusRequest()).storage_full and orch.reserve.held and orch.crashed is None
         assert len(orch.engine.index.leases) == 1
+    finally:
+        c.close()
+        orch.close()
+
+
+def test_two_full_disks_in_a_row_each_requeue_a_silent_lease_on_time(small_disk: Path, endpoint: str) -> None:
+    """The reserve is held again as soon as space returns, and kept for requeues while it is out: the disk fills,
+    a silent lease is requeued in the reserve's space, a completion whose trial file would take what is left of
+    that space is refused "storage full" (its lease kept); space returns for only 0.3 s (as between two full
+    disks of the chaos soak) and the disk fills again; a second lease, renewed until then, goes silent and is
+    requeued on time too, in the reserve held again in between (before, the daemon looked for space once a
+    second, so the second requeue waited for space)."""
+    data = small_disk / "data"
+    ttl = 1.0
+    orch = Orchestrator(data, listen=[endpoint], lease_ttl_s=ttl, monitor=False).start()
+    c = Client.connect(endpoint, timeout=10.0)
+    renewing = threading.Event()
+    renewer: threading.Thread | None = None
+    try:
+        wait_ready(c.session, c.lab)
+        exp = c.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 2}))).experiment_id
+        learn = c.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease
+        assert learn is not None
+        two = [TrialSpec(policy=RandomPolicySpec(), seed=k) for k in range(2)]
+        c.call(COMPLETE, Completion(lease_id=learn.lease_id, worker_id=LEARN.worker_id, outcome="done",
+                                    proposal=Proposal(iteration=0, trials=two)))
+        first_leased = time.monotonic()
+        first = c.call(LEASE, LeaseRequest(worker=SIM, wait_s=0)).lease  # its worker stops at once
+        second = c.call(LEASE, LeaseRequest(worker=SIM2, wait_s=0)).lease  # renewed until the second full disk
+        assert first is not None and second is not None and orch.reserve.held
+        assert isinstance(first.job, RolloutJob) and isinstance(second.job, RolloutJob)
+        trial_of = {first.lease_id: first.job.trial_index, second.lease_id: second.job.trial_index}
+        last_renewal = [time.monotonic()]
+
+        def renew() -> None:
+            while renewing.is_set():
+                sent = time.monotonic()
+                with contextlib.suppress(StorageFullError):  # refused, yet the deadline in memory is extended
+                    c.call(RENEW, RenewRequest(lease_id=second.lease_id, worker_id=SIM2.worker_id))
+                last_renewal[0] = sent
+                time.sleep(ttl / 3)
+
+        renewing.set()
+        renewer = threading.Thread(target=renew, daemon=True)
+        renewer.start()
+
+        def requeued_within(trial_idx: int, since: float) -> float:
+            """Seconds from ``since`` until the trial is queued again (or past the target when it is not)."""
+            while time.monotonic() < since + ttl + 3.0:
+                with contextlib.suppress(StorageFullError):  # a read in a burst the full disk rolled back
+                    if c.call(TRIALS, TrialsRequest(experiment_id=exp)).trials[trial_idx].state == "queued":
+                        return time.monotonic() - since
+                time.sleep(0.05)
+            return float("inf")
+
+        filler = fill(small_disk, leave=0)
+        waited = requeued_within(trial_of[first.lease_id], since=first_leased)
+        assert waited < ttl + 0.5, waited  # in the reserve's space
+        assert orch.engine.storage_full and not orch.reserve.held
+        small = Completion(lease_id=second.lease_id, worker_id=SIM2.worker_id, outcome="done", result=SMALL_RESULT,
+                           mcap_b64=base64.b64encode(SMALL_FILE).decode())
+        with pytest.raises(StorageFullError):  # its file would take the space the reserve freed: refused, still leased
+            c.call(COMPLETE, small)
+        filler.unlink()  # space returns, briefly
+        time.sleep(0.3)
+        filler = fill(small_disk, leave=0)  # full again
+        held_again = orch.reserve.held
+        renewing.clear()
+        renewer.join(10)
+        assert held_again, "the reserve was not held again while there was space"
+        waited = requeued_within(trial_of[second.lease_id], since=last_renewal[0])
+        assert waited < ttl + 0.5, waited  # in the reserve held again in between
+        assert filler.exists() and orch.crashed is None
+    finally:
+        renewing.clear()
+        if renewer is not None:
+            renewer.join(10)
+        c.close()
+        orch.close()
+
+
+def test_an_orchestrator_restarted_on_a_full_disk_with_its_reserve_spent_starts_when_space_returns(
+        small_disk: Path, endpoint: str) -> None:
+    """An orchestrator whose reserve went to a requeue is killed while the disk is still full: the next one has
+    no reserve to release for its start-up commit. It waits for space (it used to exit, and in the chaos soak the
+    lab stayed down until the next restart) and starts once space returns, its reserve held again."""
+    data = small_disk / "data"
+    orch = Orchestrator(data, listen=[endpoint], lease_ttl_s=0.5, monitor=False).start()
+    c = Client.connect(endpoint, timeout=10.0)
+    try:
+        wait_ready(c.session, c.lab)
+        c.call(SUBMIT, SubmitRequest(spec=make_spec(budget={"max_trials": 1})))
+        assert c.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease is not None  # never renewed
+        filler = fill(small_disk, leave=0)
+        deadline = time.monotonic() + 10
+        while orch.reserve.held and time.monotonic() < deadline:  # the expiry commits in the reserve's space
+            time.sleep(0.05)
+        assert not orch.reserve.held
+    finally:
+        c.close()
+        orch.close()
+    rest = fill(small_disk, leave=0, name="rest")  # what the requeue left of the reserve's space goes too
+    started: list[Orchestrator] = []
+    failed: list[BaseException] = []
+
+    def start() -> None:
+        try:
+            started.append(Orchestrator(data, listen=[endpoint], monitor=False).start())
+        except BaseException as e:
+            failed.append(e)
+
+    starter = threading.Thread(target=start, daemon=True)
+    starter.start()
+    starter.join(2.0)
+    assert not failed, failed  # it did not give up on the full disk
+    assert starter.is_alive()  # it waits for space
+    filler.unlink()
+    rest.unlink()
+    starter.join(20)
+    assert started and not failed, failed
+    orch = started[0]
+    c = Client.connect(endpoint, timeout=10.0)
+    try:
+        wait_ready(c.session, c.lab)
+        assert not c.call(STATUS, StatusRequest()).storage_full and orch.reserve.held and orch.crashed is None
+        assert c.call(LEASE, LeaseRequest(worker=LEARN, wait_s=0)).lease is not None  # the requeued learn job
     finally:
         c.close()
         orch.close()
