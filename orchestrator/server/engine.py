@@ -95,12 +95,15 @@ class Engine:
         with store.transaction():
             #: Experiments set aside at start-up because their rows could not be read (id, reason).
             self.quarantined = startup.quarantine_unreadable(store, self.queries, clock)
-            deadlines = startup.lease_deadlines(store, boot or startup.boot_id(), clock(), monotonic(), lease_ttl_s,
+            started = monotonic()
+            deadlines = startup.lease_deadlines(store, boot or startup.boot_id(), clock(), started, lease_ttl_s,
                                                 restart_grace_s)
             #: Worker presence, rows and identities.
             self.workers = WorkerRegistry(store, self.limits, clock, startup.resume(store), roles)
             self.workers.expire_workers()
         self.ledger.rebuild_index(deadlines)
+        for live in self.ledger.index.leases.values():  # renewed until the restart: the grace, for now
+            live.graced = live.deadline >= started + restart_grace_s
 
     @property
     def index(self) -> Index:
@@ -260,9 +263,12 @@ class Engine:
         overdue = self.ledger.index.overdue(self.ledger.monotonic())
         for lid in overdue:
             job = self.store.job_by_lease(lid)
+            live = self.ledger.index.leases.get(lid)
             assert job is not None
-            course.fail_attempt(self.ledger, job, f"lease expired (no renewal from {job.worker_id} for "
-                                f"{self.lease_ttl_s:g} s)", retryable=True)
+            why = (f"no renewal from {job.worker_id} since the orchestrator restarted: its restart grace of "
+                   f"{self.ledger.restart_grace_s:g} s ran out" if live is not None and live.graced else
+                   f"no renewal from {job.worker_id} for {self.lease_ttl_s:g} s")
+            course.fail_attempt(self.ledger, job, f"lease expired ({why})", retryable=True)
         return len(overdue)
 
     def next_deadline(self) -> float | None:
@@ -271,8 +277,17 @@ class Engine:
 
     # ------------------------------------------------------------------ workers
     def worker_alive(self, worker_id: str, identity: str | None = None) -> None:
-        """A worker's liveliness token appeared (see :meth:`WorkerRegistry.worker_alive`)."""
-        self.workers.worker_alive(worker_id, identity)
+        """A worker's liveliness token appeared (see :meth:`WorkerRegistry.worker_alive`). A lease of it still
+        in its restart grace then lives the TTL from now: its worker is back on the bus and renews within a
+        third of it, as always; one that has stopped since is requeued at the TTL, not at the grace's end."""
+        if not self.workers.worker_alive(worker_id, identity):
+            return
+        until = self.ledger.monotonic() + self.lease_ttl_s
+        for live in self.ledger.index.leases.values():
+            if live.graced and live.worker_id == worker_id and live.holder in (None, identity):
+                live.deadline, live.graced = min(live.deadline, until), False
+                self.store.renew_job(live.job_id, self.clock() + (live.deadline - self.ledger.monotonic()),
+                                     live.deadline)
 
     def worker_lost(self, worker_id: str, identity: str | None = None) -> int:
         """Requeue every lease of a worker whose liveliness token disappeared; returns how many. A token

@@ -43,6 +43,10 @@ class LiveLease:
     worker_id: str
     deadline: float
     holder: str | None = None  # the bus identity that took it
+    #: Its deadline is the restart grace (:mod:`~orchestrator.server.startup`): not renewed since the orchestrator
+    #: started. Its worker's liveliness token coming back holds it to the TTL from then (:meth:`Engine.worker_alive
+    #: <orchestrator.server.engine.Engine.worker_alive>`).
+    graced: bool = field(default=False, compare=False)
 
 
 @dataclass

@@ -66,6 +66,9 @@ class Ledger:
         fresh = self.monotonic() + self.restart_grace_s
         idx = Index.rebuild(self.store, lambda job: known.get(job.lease_id or "", fresh))
         idx.passes, idx.floor = self.index.passes, self.index.floor
+        for lid, live in idx.leases.items():  # still in its restart grace: kept too
+            old_lease = self.index.leases.get(lid)
+            live.graced = old_lease is not None and old_lease.graced
         for exp_id, stats in idx.stats.items():  # what the learner has seen: in memory only, kept too
             old = self.index.stats.get(exp_id)
             if old is not None:
@@ -142,6 +145,7 @@ class Ledger:
         commit fails (a full disk) still holds (a rebuilt index keeps known deadlines); the database keeps
         the wall-clock deadline for people to read and the monotonic one for a restart."""
         live.deadline = self.monotonic() + self.lease_ttl_s
+        live.graced = False
         self.store.renew_job(live.job_id, self.clock() + self.lease_ttl_s, live.deadline)
 
     def bind_holder(self, job_id: int, identity: str, live: LiveLease | None = None) -> None:

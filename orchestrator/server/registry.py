@@ -75,12 +75,13 @@ class WorkerRegistry:
         """Who is alive and busy now, holding ``leases`` (the index's live leases)."""
         return self.presence.census(leases)
 
-    def worker_alive(self, worker_id: str, identity: str | None = None) -> None:
+    def worker_alive(self, worker_id: str, identity: str | None = None) -> bool:
         """A worker's liveliness token appeared (under ``identity``'s key: heeded only if that identity
-        registered the worker id, or nobody did yet)."""
+        registered the worker id, or nobody did yet); returns whether it was heeded."""
         if self._foreign_token(worker_id, identity):
-            return
+            return False
         self._set_alive(worker_id, True)
+        return True
 
     def worker_lost(self, worker_id: str, identity: str | None, leases: Mapping[str, LiveLease]) -> list[str]:
         """A worker's liveliness token disappeared: the ids of its ``leases`` (the index's live leases), for the

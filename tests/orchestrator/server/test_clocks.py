@@ -10,9 +10,11 @@ import pytest
 from orchestrator.server.artifacts import ArtifactStore
 from orchestrator.server.engine import Engine
 from orchestrator.server.store import Store
-from schemas.messages import LeaseRequest, RenewRequest
+from schemas.messages import LeaseRequest, RenewRequest, WorkerDescriptor
 from tests.helpers.engine import SIM, SIM2, Clock, propose, tx
 from tests.helpers.specs import make_spec
+
+SIM3 = WorkerDescriptor(worker_id="sim-3", role="sim", robot="cartpole")
 
 
 def engines(tmp: Path) -> tuple[Engine, Clock, Clock]:
@@ -117,3 +119,44 @@ def test_a_short_restart_keeps_each_deadline_and_a_reboot_gives_every_lease_the_
     mono.t = 10.0  # the host rebooted: its monotonic clock starts again, the stored deadlines count for nothing
     e = restartable(tmp_path, wall, mono, "boot-2")
     assert e.index.leases[healthy].deadline == 15.0 and e.store.meta("boot_id") == "boot-2"
+
+
+def test_a_worker_back_on_the_bus_after_a_restart_is_held_to_the_ttl_not_the_grace(tmp_path: Path) -> None:
+    """Three leases renewed until the orchestrator stops (each gets the restart grace, to 58.0 s). Two workers'
+    liveliness tokens come back at 53.5 s: from then each lease lives the TTL, so the one that renews is kept and
+    the one that stopped after it reconnected is requeued at 56.5 s, not at the grace's end; the third, whose
+    worker never came back, is requeued when the grace runs out, and its requeue says so."""
+    wall, mono = Clock(), Clock()
+    mono.t = 50.0
+    e = restartable(tmp_path, wall, mono, "boot-1")
+    tx(e, e.submit, make_spec(budget={"max_trials": 3}))
+    propose(e, 3)
+    workers = (SIM, SIM2, SIM3)
+    ids = [tx(e, e.lease, LeaseRequest(worker=w)).lease_id for w in workers]
+    for step in (1.0, 1.0, 0.5):  # all three renew until 52.5 s
+        mono.t += step
+        for w, lid in zip(workers, ids, strict=True):
+            tx(e, e.renew, RenewRequest(lease_id=lid, worker_id=w.worker_id))
+    e.store.close()
+    mono.t += 0.5  # 53.0: back after half a second
+    e = restartable(tmp_path, wall, mono, "boot-1")
+    healthy, stopped, gone = ids
+    assert {e.index.leases[lid].deadline for lid in ids} == {58.0}
+    mono.t += 0.5  # 53.5: two workers reconnect; the third does not
+    tx(e, e.worker_alive, SIM.worker_id)
+    tx(e, e.worker_alive, SIM2.worker_id)
+    assert [e.index.leases[lid].deadline for lid in (healthy, stopped, gone)] == [56.5, 56.5, 58.0]
+    mono.t += 0.5  # 54.0: the healthy one renews; the other has stopped
+    tx(e, e.renew, RenewRequest(lease_id=healthy, worker_id=SIM.worker_id))
+    mono.t += 2.4  # 56.4
+    assert tx(e, e.expire_leases) == 0
+    tx(e, e.renew, RenewRequest(lease_id=healthy, worker_id=SIM.worker_id))
+    mono.t += 0.2  # 56.6: the stopped worker's lease went at the TTL from its reconnection
+    e.take_events()
+    assert tx(e, e.expire_leases) == 1 and set(e.index.leases) == {healthy, gone}
+    (ev,) = e.take_events()
+    assert ev.kind == "requeued" and f"no renewal from {SIM2.worker_id} for 3 s" in (ev.message or "")
+    mono.t += 1.5  # 58.1: the grace of the one that never came back has run out
+    assert tx(e, e.expire_leases) == 1 and set(e.index.leases) == {healthy}
+    (ev,) = e.take_events()
+    assert "since the orchestrator restarted: its restart grace of 5 s ran out" in (ev.message or ""), ev.message
