@@ -13,14 +13,16 @@ orchestrator and checks:
 * every trial's MCAP file has the size and sha256 recorded at commit (``gplab orchestrator --check``);
 * a SIGSTOP of a worker holding a lease requeues it within lease TTL + 0.5 s (p99; measured from the
   SIGSTOP to the orchestrator's "requeued" event for that worker), over the stops during which the
-  orchestrator was up and its disk not full; the figure over all stops is beside it (a restarted
-  orchestrator keeps each silent lease's deadline and a full disk no longer holds requeues, so both should
-  meet the target; a worker stopped just before the orchestrator died still gets the restart's grace);
+  orchestrator was up and its disk not full; beside it the figure over all stops and per cause (a full disk
+  no longer holds requeues; a lease live across a restart whose worker never came back waits out the restart
+  grace, and a worker stopped while the orchestrator was down cannot be requeued before it is back: a restart
+  counts from the kill until the orchestrator answers again);
 * all ``--faults`` faults were injected before the experiments ended.
 
 Faults include **oversize messages**: a burst of requests at once, one just over the message bound
 and two large malformed ones under it (18 MB, the size that once held the engine for seconds), each of
-which must be refused with a clear code while the lab goes on (their answers are counted by code).
+which must be refused with a clear code while the lab goes on (their answers are counted by code; those
+sent while the orchestrator was down or starting are counted apart: nothing served them).
 A second phase then runs a **strict experiment** (``max_attempts: 1``, ``--strict-trials`` trials) under
 full disks and oversize messages only: a finished result must survive every "retry" refusal, so every
 trial of it must end ``done`` -- one attempt spent on a full disk or a stalled engine fails it for good.
@@ -59,22 +61,20 @@ from chaos_checks import (  # noqa: E402
     requeue_latencies,
     verify,
 )
+from chaos_specs import oversize_payloads, specs, strict_spec  # noqa: E402
 from harness import free_port  # noqa: E402
 
 from orchestrator.client.bus import Client, query  # noqa: E402
 from orchestrator.client.sdk import Lab  # noqa: E402
-from robots.cards import spec_from_data  # noqa: E402
 from schemas import keys  # noqa: E402
-from schemas.endpoints import COMPLETE, SUBMIT, parse  # noqa: E402
+from schemas.endpoints import parse  # noqa: E402
 from schemas.errors import GplabError, UnavailableError  # noqa: E402
-from schemas.messages import MAX_MESSAGE_BYTES, ProgressEvent  # noqa: E402
+from schemas.messages import ProgressEvent  # noqa: E402
 
 FAULTS = {"kill_worker": 3, "kill_learner": 1, "kill_orchestrator": 1, "stop_worker": 3, "disk_full": 1,
           "oversize": 1}
 #: The faults of the strict phase (``max_attempts: 1``): none of them may cost a trial its one attempt.
 STRICT_FAULTS = {"disk_full": 1, "oversize": 1}
-#: The size of the large malformed requests of an oversize burst (under the message bound).
-BIG_BYTES = 18 * 1024 * 1024
 
 
 class Lab3:
@@ -146,34 +146,6 @@ class Events:
                 self.requeued.append((time.time(), ev.message))
 
 
-def specs(trials: int, seed: int) -> list[Any]:
-    out = []
-    for k, n in enumerate((trials - 2 * (trials // 3), trials // 3, trials // 3)):
-        out.append(spec_from_data({
-            "name": f"chaos-{k}", "robot": {"name": "cartpole"}, "task": {"name": "balance", "duration_s": 1.0},
-            "algorithm": {"kind": "random", "bounds": [[-20, 20]] * 4, "batch_size": 4},
-            "budget": {"max_trials": n}, "seed": seed + k, "max_attempts": 20}))
-    return out
-
-
-def strict_spec(trials: int, seed: int) -> Any:
-    """The strict phase's experiment: one attempt per trial, so a lost finished result shows as a failed trial."""
-    return spec_from_data({
-        "name": "chaos-strict", "robot": {"name": "cartpole"}, "task": {"name": "balance", "duration_s": 1.0},
-        "algorithm": {"kind": "random", "bounds": [[-20, 20]] * 4, "batch_size": 4},
-        "budget": {"max_trials": trials}, "seed": seed + 100, "max_attempts": 1})
-
-
-def oversize_payloads() -> list[tuple[str, str, bytes]]:
-    """(label, endpoint, payload) of one oversize burst: one just over the message bound, two large malformed
-    ones under it (a submit whose spec is one long string, a completion of a forged lease)."""
-    pad = b"x" * BIG_BYTES
-    return [("submit over the bound", SUBMIT.name, b'{"spec": "' + b"x" * (MAX_MESSAGE_BYTES + 1) + b'"}'),
-            ("submit 18 MB malformed", SUBMIT.name, b'{"spec": "' + pad + b'"}'),
-            ("completion 18 MB forged", COMPLETE.name,
-             b'{"lease_id": "forged", "worker_id": "chaos-forger", "mcap_b64": "' + pad + b'"}')]
-
-
 def busy_workers(lab: Lab | None) -> list[str]:
     if lab is None:
         return []
@@ -240,8 +212,10 @@ class Injector:
                 self.procs.kill(target)
                 time.sleep(hold)
                 self.procs.start(target)
+                back = self._answered()  # it is back when it answers (start-up and reconnection: seconds)
+                entry["down_s"] = round(back - t, 2)
                 with self.lock:
-                    self.blocked.append((t, time.time() + 1.0, "restart"))  # + its start-up
+                    self.blocked.append((t, back, "restart"))
             elif kind == "stop_worker":
                 held = f"chaos-{target}" in busy_workers(self.lab)
                 self.procs.signal(target, signal.SIGSTOP)
@@ -265,30 +239,41 @@ class Injector:
                 time.sleep(hold)
                 filler.unlink(missing_ok=True)
                 with self.lock:
-                    self.blocked.append((t, time.time() + 1.0, "disk_full"))  # + the probe for space (1 s)
+                    self.blocked.append((t, time.time() + 0.1, "disk_full"))  # + the look for space (0.1 s)
         finally:
             with self.lock:
                 self.busy.discard(target)
                 self.log.append(entry)
+
+    def _answered(self, limit_s: float = 60.0) -> float:
+        """The wall time the orchestrator first answers a status call after a restart (at most ``limit_s``)."""
+        give_up = time.monotonic() + limit_s
+        while time.monotonic() < give_up:
+            with contextlib.suppress(Exception):
+                self.lab.status()
+                break
+            time.sleep(0.05)
+        return time.time()
 
     def _oversize(self) -> dict[str, str]:
         """Send one oversize burst at once (a thread per request) and record each answer's code."""
         got: dict[str, str] = {}
 
         def send(label: str, endpoint: str, payload: bytes) -> None:
-            t0 = time.monotonic()
+            t0, sent = time.monotonic(), time.time()
             try:
                 query(self.lab.client.session, keys.orch(self.lab.client.lab, endpoint), payload, timeout=15.0)
-                code = "accepted"
+                code, why = "accepted", ""
             except UnavailableError as e:  # no answer in time: the stall this fault looks for
-                code = "no_answer" if "within" in str(e) else e.code
+                code, why = "no_answer" if "within" in str(e) else e.code, str(e)
             except GplabError as e:
-                code = e.code
+                code, why = e.code, str(e)
             except Exception as e:  # the session itself failed: as bad as no answer
-                code = f"error: {type(e).__name__}"
+                code, why = f"error: {type(e).__name__}", str(e)
             got[label] = code
             with self.lock:
-                self.oversize.append({"label": label, "code": code, "s": round(time.monotonic() - t0, 3)})
+                self.oversize.append({"label": label, "code": code, "s": round(time.monotonic() - t0, 3),
+                                      "t": round(sent, 3), "message": why[:160]})
 
         senders = [threading.Thread(target=send, args=p, daemon=True) for p in oversize_payloads()]
         for th in senders:
@@ -385,6 +370,7 @@ def main() -> int:
             submit(lab, spec)
             if mnt is not None:  # the disk fills at least once while the strict experiment runs
                 chaos.inject("disk_full")
+            chaos.inject("oversize")  # and one oversize burst at least, with the orchestrator up
             n = len(chaos.threads) + 10 ** 6  # faults until the experiment ends
             run_until_ended(lab, chaos, rng, n, args.strict_gap, time.monotonic() + args.timeout)
             chaos.join()
@@ -424,7 +410,7 @@ def main() -> int:
         "requeue_after_sigstop_by_what_held_the_orchestrator_s": by_cause,
         "requeues_after_sigstop": [{"s": round(x, 3), "during": blocked} for x, blocked in lat],
         "stops_without_a_requeue": not_requeued,
-        "oversize": oversize_figures(chaos.oversize),
+        "oversize": oversize_figures(chaos.oversize, chaos.blocked),
         "strict_phase": strict,
         "most_faults_at_once": most_at_once(faults),
         "faults": faults,

@@ -1,6 +1,7 @@
 """The chaos soak's checks (:mod:`chaos`): requeue latencies after each SIGSTOP and what held the orchestrator
-meanwhile, the most faults at once, percentiles against a target, the oversize bursts' answers, and the checks on
-the stopped orchestrator's data dir (every experiment done, nothing lost or counted twice, ``--check`` clean).
+meanwhile, the most faults at once, percentiles against a target, the oversize bursts' answers (apart: those sent
+while the orchestrator was down or starting), and the checks on the stopped orchestrator's data dir (every
+experiment done, nothing lost or counted twice, ``--check`` clean).
 """
 
 from __future__ import annotations
@@ -12,25 +13,37 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Answers an oversize request may get: a refusal with one of these codes (or a timeout, counted apart).
-OVERSIZE_CODES = frozenset({"invalid", "too_large", "busy", "unavailable", "storage_full"})
+#: Answers an oversize request sent while the orchestrator is up may get: a refusal with one of these codes.
+#: Not ``unavailable``: the client says that when nothing answered at all, i.e. no orchestrator was serving.
+OVERSIZE_CODES = frozenset({"invalid", "too_large", "busy", "storage_full"})
+#: What the orchestrator's requeue says of a lease whose deadline was the restart grace (the lease was live
+#: across a restart and its worker never came back: :meth:`orchestrator.server.engine.Engine.expire_leases`).
+RESTART_GRACE = "since the orchestrator restarted"
 
 
 def requeue_latencies(stops: list[tuple[float, float, str]], requeued: list[tuple[float, str]],
-                      blocked: list[tuple[float, float, str]]) -> tuple[list[tuple[float, list[str]]], int]:
+                      blocked: list[tuple[float, float, str]]
+                      ) -> tuple[list[tuple[float, list[str]]], dict[str, int]]:
     """Per SIGSTOP of a busy worker: seconds to the first requeue of a lease of that worker while it was
     stopped (up to 1 s after its SIGCONT), and what held the orchestrator at some moment in between
-    (``blocked``: ``restart``, killed and not yet restarted; ``disk_full``; none: ``[]``). Also the number of
-    stops with no requeue in that window (the worker had finished its trial between the status read and the SIGSTOP)."""
-    out, none = [], 0
+    (``blocked``: ``restart``, killed and not yet answering again; ``disk_full``; none: ``[]``); a requeue that
+    says the restart grace ran out counts as ``restart`` too (the lease was live across a restart). Also the
+    stops with no requeue in that window, by whether a restart overlapped them (``restart``: the grace outlived
+    the stop and the resumed worker renewed; ``none``: the worker had finished its trial between the status read
+    and the SIGSTOP)."""
+    out: list[tuple[float, list[str]]] = []
+    missed = {"restart": 0, "none": 0}
     for t, until, wid in stops:
-        after = [r for r, msg in requeued if t <= r <= until + 1.0 and wid in msg]
+        after = [(r, msg) for r, msg in requeued if t <= r <= until + 1.0 and wid in msg]
         if not after:
-            none += 1
+            missed["restart" if any(k <= until and back >= t for k, back, kind in blocked
+                                    if kind == "restart") else "none"] += 1
             continue
-        r = min(after)
-        out.append((r - t, sorted({kind for k, back, kind in blocked if k <= r and back >= t})))
-    return out, none
+        r, msg = min(after)
+        held = {kind for k, back, kind in blocked if k <= r and back >= t} | ({"restart"} if RESTART_GRACE in msg
+                                                                             else set())
+        out.append((r - t, sorted(held)))
+    return out, missed
 
 
 def most_at_once(faults: list[dict[str, Any]]) -> int:
@@ -51,16 +64,23 @@ def percentiles(xs: list[float], target: float) -> dict[str, Any]:
             "target_p99": target, "met": p99 is None or p99 <= target}
 
 
-def oversize_figures(answers: list[dict[str, Any]]) -> dict[str, Any]:
-    """The oversize requests' answers by label and code; ``all_refused``: each got a clear refusal in time."""
-    by: dict[str, dict[str, int]] = {}
+def oversize_figures(answers: list[dict[str, Any]], blocked: list[tuple[float, float, str]]) -> dict[str, Any]:
+    """The oversize requests' answers by label and code: those sent while the orchestrator was up, and apart those
+    that overlapped a restart (killed until it answered again: nothing served them, which says nothing of the
+    message). ``all_refused``: each request sent while it was up got a clear refusal (a code of
+    :data:`OVERSIZE_CODES`)."""
+    def down(a: dict[str, Any]) -> bool:
+        return any(k <= a["t"] + a["s"] and back >= a["t"] for k, back, kind in blocked if kind == "restart")
+
+    by: dict[str, dict[str, dict[str, int]]] = {"orchestrator_up": {}, "during_a_restart": {}}
     for a in answers:
-        by.setdefault(a["label"], {}).setdefault(a["code"], 0)
-        by[a["label"]][a["code"]] += 1
-    secs = sorted(a["s"] for a in answers)
-    return {"requests": len(answers), "answers": by,
-            "answer_s": {"p50": secs[len(secs) // 2], "max": secs[-1]} if secs else None,
-            "all_refused": all(a["code"] in OVERSIZE_CODES for a in answers)}
+        codes = by["during_a_restart" if down(a) else "orchestrator_up"].setdefault(a["label"], {})
+        codes[a["code"]] = codes.get(a["code"], 0) + 1
+    up = [a for a in answers if not down(a)]
+    secs = sorted(a["s"] for a in up)
+    return {"requests": len(answers), "requests_while_up": len(up), "answers": by,
+            "answer_s_while_up": {"p50": secs[len(secs) // 2], "max": secs[-1]} if secs else None,
+            "all_refused": all(a["code"] in OVERSIZE_CODES for a in up)}
 
 
 def verify(data: Path, budgets: dict[str, int]) -> dict[str, Any]:

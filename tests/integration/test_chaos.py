@@ -29,5 +29,5 @@ def test_short_chaos_soak(tmp_path: Path) -> None:
     assert strict["checks"] == {"state": "done", "trials_done": 12, "budget": 12}, strict
     if res["settings"]["data_dir_on_tmpfs"]:  # as root: the disk filled during the strict phase
         assert strict["faults_by_kind"].get("disk_full", 0) >= 1, strict["faults_by_kind"]
-    assert res["oversize"]["requests"] >= 3 and res["oversize"]["all_refused"], res["oversize"]
+    assert res["oversize"]["requests_while_up"] >= 3 and res["oversize"]["all_refused"], res["oversize"]
     assert res["passed"] and run.returncode == 0, run.stderr[-3000:]
