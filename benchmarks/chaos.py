@@ -63,6 +63,7 @@ from chaos_checks import (  # noqa: E402
 )
 from chaos_specs import oversize_payloads, specs, strict_spec  # noqa: E402
 from harness import free_port  # noqa: E402
+from provenance import commit  # noqa: E402
 
 from orchestrator.client.bus import Client, query  # noqa: E402
 from orchestrator.client.sdk import Lab  # noqa: E402
@@ -399,6 +400,7 @@ def main() -> int:
         kinds[f["kind"]] = kinds.get(f["kind"], 0) + 1
     res: dict[str, Any] = {
         "benchmark": "chaos",
+        "code_commit": commit(ROOT),
         "settings": {"faults": args.faults, "trials": args.trials, "seed": args.seed, "workers": args.workers,
                      "learners": args.learners, "lease_ttl_s": args.ttl, "data_dir_on_tmpfs": mnt is not None},
         "faults_injected": len(faults), "faults_by_kind": kinds, "wall_s": round(wall, 1),

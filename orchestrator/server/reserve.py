@@ -5,8 +5,11 @@ commit to its write-ahead log, so on a full disk even a small update cannot comm
 that requeues overdue leases (step 3 of the loop: a worker that stopped renewing) fails for a full disk,
 the daemon releases the reserve and commits the requeue in the space it frees, so a stopped worker's job
 goes back to the queue at its lease's deadline, not when someone frees space. While the disk is full
-nothing new is submitted or leased, so the reserve goes to requeues, renewals and small completions; the
-daemon holds it again when space returns, before it resumes leasing.
+nothing new is submitted or leased and no trial or model file is written, so the reserve goes to requeues,
+renewals and completions whose file was received before; while it is not held the daemon looks for space
+every 0.1 s and holds it again as soon as there is room (a disk that fills again a moment after it freed
+then finds it held), before it resumes leasing. A restart on a full disk commits its start-up in the
+reserve's space, or, with the reserve already spent, waits for space.
 """
 
 from __future__ import annotations
