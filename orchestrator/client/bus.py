@@ -27,6 +27,10 @@ from schemas.errors import GplabError, UnavailableError, error_from_code
 from schemas.keys import DEFAULT_ENDPOINT
 from schemas.messages import ErrorReply, StatusRequest
 
+#: How often a waiting client tries the router again (Zenoh's ``connect/retry``): from 0.25 s, doubling up to 1 s.
+#: Zenoh's default (1 s doubling up to 4 s) let a worker come back up to 4 s after a restarted orchestrator
+#: was up again, close to the 5 s restart grace its leases get.
+RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2.0}
 #: The error payload Zenoh itself answers a query with when its timeout passes without a final reply.
 ZENOH_TIMEOUT = b"Timeout"
 
@@ -223,7 +227,8 @@ def client_config(connect: list[str], wait_forever: bool = False, config_file: s
     """A client of the orchestrator's router.
 
     With ``wait_forever`` (workers, learners) the session waits for the router and reconnects after
-    it restarts; without it (SDK, CLI) opening fails at once when no router answers.
+    it restarts, trying every :data:`RECONNECT` period; without it (SDK, CLI) opening fails at once when
+    no router answers.
     ``config_file`` (or ``GPLAB_ZENOH_CONFIG``) is a Zenoh JSON5 file to start from (TLS, auth).
     """
     conf = base_config(config_file)
@@ -233,6 +238,8 @@ def client_config(connect: list[str], wait_forever: bool = False, config_file: s
     if wait_forever:
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/exit_on_failure", "false")
+        if json.loads(conf.get_json("connect/retry")) is None:  # a config file's own retry settings win
+            conf.insert_json5("connect/retry", json.dumps(RECONNECT))
     return conf
 
 

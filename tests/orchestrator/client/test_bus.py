@@ -130,3 +130,24 @@ def test_presence_token_is_seen_by_a_liveliness_subscriber(stub: tuple[Stub, Cli
         sub.undeclare()
     assert seen[0] == ("gplab/default/alive/anonymous/worker-7", zenoh.SampleKind.PUT)
     assert seen[1] == ("gplab/default/alive/anonymous/worker-7", zenoh.SampleKind.DELETE)
+
+
+def test_a_waiting_client_is_back_within_a_second_of_its_router_s_return(endpoint: str) -> None:
+    """A worker's session (``wait_forever``) tries its router again every second at most: after the router was
+    away for 3.5 s (a restarted orchestrator), a call answers within about a second of its return. With Zenoh's
+    default (1 s doubling up to 4 s: tries at 1, 3 and 7 s) it came back 3.5 s after the router did."""
+    s = Stub(endpoint)
+    s.answers["status"] = lambda _: (encode(StatusReply(experiments=[])), None)
+    w = Client(open_client(endpoint, wait_forever=True), timeout=1.0)
+    try:
+        wait_ready(w.session, w.lab)
+        s.close()
+        time.sleep(3.5)
+        s = Stub(endpoint)
+        s.answers["status"] = lambda _: (encode(StatusReply(experiments=[])), None)
+        back = time.monotonic()
+        wait_ready(w.session, w.lab, timeout=15.0)
+        assert time.monotonic() - back < 2.0
+    finally:
+        w.close()
+        s.close()
