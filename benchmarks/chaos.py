@@ -390,9 +390,12 @@ def main() -> int:
     if strict:
         strict["checks"] = checks["experiments"].get("chaos-strict")
         strict["faults"] = sorted(chaos.log[len(first):], key=lambda f: f["t"])
-    requeue = percentiles([x for x, _ in lat], args.ttl + 0.5)
+    # a stop that overlapped a restart and saw no requeue before its SIGCONT + 1 s is a miss (its lease waited
+    # out the restart grace); one that saw none and no restart caught a worker that had just finished its trial
+    requeue = percentiles([x for x, _ in lat], args.ttl + 0.5, not_requeued["restart"])
     requeue_up = percentiles([x for x, blocked in lat if not blocked], args.ttl + 0.5)
-    by_cause = {cause: percentiles([x for x, blocked in lat if blocked == want], args.ttl + 0.5)
+    by_cause = {cause: percentiles([x for x, blocked in lat if blocked == want], args.ttl + 0.5,
+                                   not_requeued["restart"] if cause == "restart" else 0)
                 for cause, want in (("none", []), ("disk_full", ["disk_full"]), ("restart", ["restart"]),
                                     ("both", ["disk_full", "restart"]))}
     kinds: dict[str, int] = {}
@@ -406,6 +409,7 @@ def main() -> int:
         "faults_injected": len(faults), "faults_by_kind": kinds, "wall_s": round(wall, 1),
         "checks": checks,
         "requeue_after_sigstop_s": requeue,
+        "requeue_after_sigstop_requeued_only_s": percentiles([x for x, _ in lat], args.ttl + 0.5),
         # the stops during which the orchestrator was up and its disk had space, beside the figure over all stops
         # (a lease renewed until a restart gets the restart's grace: its worker may simply not have reconnected)
         "requeue_after_sigstop_orchestrator_able_s": requeue_up,

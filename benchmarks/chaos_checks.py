@@ -56,12 +56,19 @@ def most_at_once(faults: list[dict[str, Any]]) -> int:
     return most
 
 
-def percentiles(xs: list[float], target: float) -> dict[str, Any]:
-    xs = sorted(xs)
+def percentiles(xs: list[float], target: float, missed: int = 0) -> dict[str, Any]:
+    """p50, p99 and max of ``xs`` against a p99 ``target``; ``missed`` more samples count as beyond any figure
+    (stops not requeued before their SIGCONT + 1 s: a percentile that falls on one reads ``None``, and misses)."""
+    xs = sorted(xs) + [float("inf")] * missed
+    p50 = xs[len(xs) // 2] if xs else None
     p99 = xs[min(len(xs) - 1, int(len(xs) * 0.99))] if xs else None
-    return {"n": len(xs), "p50": round(xs[len(xs) // 2], 3) if xs else None,
-            "p99": round(p99, 3) if p99 is not None else None, "max": round(xs[-1], 3) if xs else None,
-            "target_p99": target, "met": p99 is None or p99 <= target}
+    top = xs[-1] if xs else None
+
+    def shown(v: float | None) -> float | None:
+        return round(v, 3) if v is not None and v != float("inf") else None
+
+    return {"n": len(xs), "not_requeued_in_window": missed, "p50": shown(p50), "p99": shown(p99),
+            "max": shown(top), "target_p99": target, "met": p99 is None or p99 <= target}
 
 
 def oversize_figures(answers: list[dict[str, Any]], blocked: list[tuple[float, float, str]]) -> dict[str, Any]:
