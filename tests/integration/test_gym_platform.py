@@ -1,10 +1,12 @@
 """The README's Gymnasium example through the real platform: an orchestrator, a ``--robot gym`` worker and a
 learner as processes run ``examples/invertedpendulum-gym-bo.yaml`` (BO on InvertedPendulum-v5's own reward) to
 its first success; each trial's cost is minus its return, the trial files hold the environment's episodes (the
-same trial seed, the same episode) and the Rerun recording has the environment's MuJoCo geometry."""
+same trial seed, the same episode) and the Rerun recording has the environment's MuJoCo geometry; a Pendulum-v1
+experiment's recording has the environment's frames, drawn by the worker process."""
 
 from __future__ import annotations
 
+import io
 import os
 import time
 from collections.abc import Iterator
@@ -12,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from orchestrator.client.sdk import Lab
-from orchestrator.telemetry.blueprint import ROBOT
+from orchestrator.telemetry.blueprint import FRAME, ROBOT
 from orchestrator.telemetry.monitor import recording_files
-from robots.cards import load_spec
+from robots.cards import load_spec, parse_spec
 from robots.registry import make_robot
 from tests.helpers.procs import ROOT, ProcGroup, wait_ready
 from tests.helpers.rrd import read_rows
@@ -66,3 +69,23 @@ def test_the_gymnasium_example_runs_to_a_balanced_pole(tmp_path: Path, endpoint:
     rows = read_rows(*recording_files(data, exp.id))
     assert any(p.startswith(f"/{ROBOT}/") for p in rows)  # the environment's MuJoCo geoms, from the worker
     print(f"gym example: {len(trials)} trials to success, {time.monotonic() - began:.1f} s, load {load}")
+
+
+def test_a_pendulum_worker_streams_the_environments_frames(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:
+    data = tmp_path / "data"
+    group.orchestrator(endpoint, data)
+    wait_ready(endpoint)
+    group.worker(endpoint, "gym1", robot="gym")
+    group.learner(endpoint)
+    spec = parse_spec("name: pendulum-frames\nrobot: {name: gym}\ntask: {name: swingup, duration_s: 1.0}\n"
+                      "algorithm: {kind: random, bounds: [[-1, 1], [-1, 1], [-1, 1]], batch_size: 2}\n"
+                      "budget: {max_trials: 2}\nseed: 1\n")
+    with Lab.connect(endpoint) as lab:
+        exp = lab.submit(spec)
+        final = exp.wait(timeout=90, poll_s=0.5)
+        assert final.state == "done", group.logs()
+    rows = read_rows(*recording_files(data, exp.id))
+    frames = [r for r in rows.get(f"/{FRAME}", []) if not r.static and r.values.get("EncodedImage:blob")]
+    assert sorted({r.times["trial"] for r in frames}) == [0, 1] and len(frames) == 2 * 5  # 5 a second per trial
+    picture = np.asarray(Image.open(io.BytesIO(bytes(frames[0].values["EncodedImage:blob"][0]))))
+    assert picture.shape == (250, 250, 3) and len(np.unique(picture.reshape(-1, 3) // 32, axis=0)) > 1
