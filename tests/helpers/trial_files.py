@@ -69,6 +69,10 @@ def sized_file(min_bytes: int = 0, experiment_id: str = "exp-sized", seed: int =
         steps = max(steps + 1, int(steps * 1.1 * min_bytes / len(data)))
 
 
+#: The wall-clock start of every :func:`file_for` file (2025-01-01T00:00:00Z), so that files compare byte for byte.
+FIXED_START_NS = 1_735_689_600 * 10**9
+
+
 def file_for(result: TrialResult, seed: int = 0, experiment_id: str = "exp-any") -> bytes:
     """A synthetic cart-pole trial file whose records agree with ``result`` (its steps, its total cost spread
     evenly over them); ``seed`` draws the states, so two seeds give two different files."""
@@ -82,7 +86,7 @@ def file_for(result: TrialResult, seed: int = 0, experiment_id: str = "exp-any")
     job = RolloutJob(experiment_id=experiment_id, trial_index=0, robot=CartPoleConfig(dt=dt),
                      task=TaskConfig(name="balance", duration_s=max(n, 1) * dt),
                      trial=TrialSpec(policy=RandomPolicySpec(), seed=seed))
-    return write_trial_mcap(job, traj)
+    return write_trial_mcap(job, traj, start_ns=FIXED_START_NS)  # a fixed date: the same arguments, the same bytes
 
 
 def b64(data: bytes) -> str:
