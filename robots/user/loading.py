@@ -9,10 +9,9 @@ Where it sits: the first step of loading a spec (:func:`robots.cards.load_spec`,
   spec file's folder (the current directory for a spec given as text or data). Refused, with a
   ``robot.model:`` line: a file that is not there (with the path it was looked for at), one over
   :data:`~schemas.user_robots.MAX_MJCF_CHARS` bytes (from its size, before it is read), one that is not UTF-8.
-
-* ``gym`` (``robots.user.gym_facts:complete_robot_data``): the facts a gym card leaves out, read from the
-  environment. A step given as a ``"module:function"`` string is imported when a spec of its robot is loaded, the
-  way :mod:`robots.registry` imports a robot class: loading a spec of another robot imports no Gymnasium.
+* ``gym`` (:func:`read_gym`): ``robot: {name: gym, env_id: ...}`` that leaves out ``states``, ``actions``, ``dt``
+  or ``frames`` gets them from the environment, made once here (:mod:`robots.user.gym_facts`); an environment
+  that cannot be made, or has a space that is not a one-dimensional ``Box``, is refused with the reason.
 
 So the spec on the wire carries the model; a worker on another host needs no copy, and checks the text against its
 hash when it parses the job. ``robot_variants`` override numbers only (``dt``, ``noise_std``, ...), never the
@@ -86,20 +85,24 @@ def read_mjcf(robot: dict[str, Any], base: Path) -> dict[str, Any]:
     return {**robot, "xml": text}
 
 
-#: The per-robot completion step by robot name: the one place a robot's section gets what lies outside the spec
-#: (a function, or ``"module:function"`` imported when a spec of that robot is loaded).
-COMPLETERS: dict[str, Completer | str] = {
+def read_gym(robot: dict[str, Any], base: Path) -> dict[str, Any]:
+    """``robot`` (``name: gym``) with the facts it leaves out (states, actions, dt, frames) read from its
+    environment (:func:`robots.user.gym_facts.complete_robot_data`). Gymnasium is imported by name, and only for a
+    gym robot that leaves a fact out, so this module and the cards stay import-light.
+
+    Raises:
+        SpecError: the environment cannot be made or cannot give the facts (one line each, naming the field).
+    """
+    facts = importlib.import_module("robots.user.gym_facts")
+    out: dict[str, Any] = facts.complete_robot_data(robot, base)
+    return out
+
+
+#: The per-robot completion step by robot name: the one place a robot's section gets what lies outside the spec.
+COMPLETERS: dict[str, Completer] = {
     "mjcf": read_mjcf,
-    "gym": "robots.user.gym_facts:complete_robot_data",
+    "gym": read_gym,
 }
-
-
-def _step(name: str) -> Completer | None:
-    step = COMPLETERS.get(name)
-    if isinstance(step, str):
-        module, _, func = step.partition(":")
-        step = COMPLETERS[name] = getattr(importlib.import_module(module), func)
-    return step
 
 
 def complete_robot(data: Any, base: str | Path | None = None) -> Any:
@@ -116,7 +119,7 @@ def complete_robot(data: Any, base: str | Path | None = None) -> Any:
     """
     robot = data.get("robot") if isinstance(data, dict) else None
     name = robot.get("name") if isinstance(robot, dict) else None
-    step = _step(name) if isinstance(name, str) else None
+    step = COMPLETERS.get(name) if isinstance(name, str) else None
     if step is None or not isinstance(robot, dict):
         return data
     return {**data, "robot": step(robot, Path.cwd() if base is None else Path(base))}
