@@ -195,7 +195,7 @@ class CardRecord(Model):
     of it: names, bounds, tasks) and, for a robot given as a model file, the SHA-256 of the model's bytes."""
 
     card: RobotCard
-    model_sha256: str | None = Field(None, pattern=r"^[0-9a-f]{64}$",
+    model_sha256: str | None = Field(None, max_length=64, pattern=r"^[0-9a-f]{64}$",
                                      description="SHA-256 (hex) of the robot's model file, if it was given as one")
 
     def to_mcap(self) -> dict[str, str]:
