@@ -26,7 +26,7 @@ def test_gpmpc_runs_a_reset_start_task_end_to_end() -> None:
         "algorithm": {"kind": "gpmpc", "horizon": 5, "gp_iters": 10, "gp_restarts": 1, "max_iters": 5,
                       "guide_iters": 0, "rti": True},
         "budget": {"max_trials": 2}, "seed": 1})
-    data, trials = FakeData(), []
+    data, trials = FakeData(), list[TrialRecord]()
     for it in range(2):
         job = LearnJob(experiment_id="gpmpc-reset", iteration=it, spec=s, trials=trials, remaining_trials=2 - it)
         p = get_strategy("gpmpc").propose(job, data.accessor)
