@@ -229,6 +229,8 @@ class GymActionDim(Model):
 _PENDULUM: dict[str, Any] = {
     "states": [{"name": "cos_theta"}, {"name": "sin_theta"}, {"name": "theta_dot"}],
     "actions": [{"name": "torque", "low": -2.0, "high": 2.0}], "dt": 0.05, "frames": True,
+    # Its reset: theta ~ U[-pi, pi] (cos and sin: mean 0, std 1/sqrt 2), theta_dot ~ U[-1, 1] (std 1/sqrt 3).
+    "reset_start": {"std": {"cos_theta": 0.5**0.5, "sin_theta": 0.5**0.5, "theta_dot": (1 / 3) ** 0.5}},
 }
 
 
@@ -247,7 +249,14 @@ class GymRobotConfig(Model):
     actions: list[GymActionDim] | None = Field(
         None, max_length=MAX_DIM,
         description="one name and bounds per action dimension (None: read from the environment's action space)")
-    dt: float | None = Field(None, gt=0.0001, le=10.0, description="seconds per step (None: read from the env)")
+    dt: float | None = Field(None, gt=0.0001, le=10.0,
+                             description="seconds per control step (None: the env's step times repeat)")
+    repeat: int = Field(1, ge=1, le=100, description="environment steps per control step: the action is held and "
+                                                     "the rewards summed (frame skip, like MuJoCo's substeps)")
+    reset_start: UserStart | None = Field(
+        None, description="a Gaussian moment fit of the environment's reset by state name (None: the loader draws "
+                          "256 seeded resets): where PILCO and GP-MPC start planning a start: reset task; the worker "
+                          "always starts from the reset itself")
     noise_std: float = Field(0.0, ge=0, le=1.0, description="measurement noise std added to each observation")
     frames: bool | None = Field(
         None, description="Rerun shows the environment's rgb_array frames instead of MuJoCo geometry (None: the "

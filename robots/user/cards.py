@@ -166,16 +166,20 @@ def gym_card(config: GymRobotConfig) -> RobotCard:
     states = [StateDim(name=s.name, angle=s.angle) for s in config.states]
     actions = [ActionDim(name=a.name, low=a.low, high=a.high) for a in config.actions]
     label = "gym_" + "".join(c if c.isalnum() else "_" for c in config.env_id)[:59]
-    return _card(label, states, actions, config.dt, config.noise_std, tasks, frames=bool(config.frames))
+    return _card(label, states, actions, config.dt, config.noise_std, tasks, frames=bool(config.frames),
+                 reset_start=config.reset_start)
 
 
 def _card(name: str, states: list[StateDim], actions: list[ActionDim], dt: float, noise: float,
-          tasks: list[UserTask], frames: bool = False) -> RobotCard:
+          tasks: list[UserTask], frames: bool = False, reset_start: UserStart | None = None) -> RobotCard:
     names = [s.name for s in states]
     problems = [p for t in tasks for p in _task_problems(t, names)]
+    unknown = sorted((set(reset_start.mean) | set(reset_start.std)) - set(names)) if reset_start else []
+    if unknown:
+        problems.append(f"robot.reset_start: unknown states {unknown}; the states are {names}")
     if problems:
         raise SpecError("\n".join(problems))
-    cards = [_task_card(t, states, dt) for t in tasks]
+    cards = [_task_card(t, states, dt, reset_start) for t in tasks]
     try:
         return RobotCard(name=name, states=states, actions=actions, dt=dt, noise_std=noise, tasks=cards,
                          display=DisplayHints(track=None, eye=(0.0, -3.0, 1.0), target=(0.0, 0.0, 0.5), frames=frames))
@@ -197,9 +201,11 @@ def _task_problems(task: UserTask, names: list[str]) -> list[str]:
     return out
 
 
-def _task_card(task: UserTask, states: list[StateDim], dt: float) -> TaskCard:
+def _task_card(task: UserTask, states: list[StateDim], dt: float, reset_start: UserStart | None) -> TaskCard:
     names = [s.name for s in states]
-    start = None if isinstance(task.start, str) else StartDistribution(mean=task.start.mean, std=task.start.std)
+    # A reset start plans from the environment's reset as a Gaussian moment fit, when the config carries one.
+    given = (reset_start if task.start == "reset" else None) if isinstance(task.start, str) else task.start
+    start = None if given is None else StartDistribution(mean=given.mean, std=given.std)
     constraints = [StateConstraint(coeffs=[c.coeffs.get(n, 0.0) for n in names], upper=c.upper)
                    for c in task.constraints]
     if task.cost == "reward":

@@ -135,9 +135,9 @@ class GymRobot(Robot):
 
     @property
     def substeps(self) -> int:
-        """Physics steps per control step: a MuJoCo environment's ``frame_skip``, else 1."""
+        """Physics steps per control step: a MuJoCo environment's ``frame_skip`` (else 1) times ``repeat``."""
         skip = getattr(self.env.unwrapped, "frame_skip", 1) if self.mujoco_env else 1
-        return int(skip)
+        return int(skip) * int(self.config.repeat)
 
     # -------------------------------------------------------------------------------------- simulation
 
@@ -192,10 +192,15 @@ class GymRobot(Robot):
             self._last_obs = self._observe(self._state)
             return self._last_obs, 0.0, True
         self.last_action = ctrl
-        obs, reward, terminated, truncated, _ = self.env.step(ctrl.astype(self._act_space.dtype))
-        state = self._checked(obs, "step")
-        if not np.isfinite(float(reward)):
-            raise SimulationDiverged(f"{self.config.env_id} returned a non-finite reward {reward}")
+        reward, terminated, truncated = 0.0, False, False
+        for _ in range(self.config.repeat):  # frame skip: the action held, the rewards summed
+            obs, r, terminated, truncated, _ = self.env.step(ctrl.astype(self._act_space.dtype))
+            state = self._checked(obs, "step")
+            if not np.isfinite(float(r)):
+                raise SimulationDiverged(f"{self.config.env_id} returned a non-finite reward {r}")
+            reward += float(r)
+            if terminated or truncated:
+                break
         self._state = state
         seen = self._observe(state)
         prev = self._last_obs if self._last_obs is not None else seen

@@ -16,7 +16,9 @@ bounds); an environment whose control period cannot be read (``env.unwrapped.dt`
 card must give ``dt``.
 
 The facts filled in: ``states`` named ``obs_0``, ``obs_1``, ... (none an angle); ``actions`` named ``act_0``, ...
-(``action`` for a one-dimensional action) with the action space's bounds; ``dt``; ``frames`` (Rerun shows the
+(``action`` for a one-dimensional action) with the action space's bounds; ``dt`` (the environment's step times
+``repeat``); ``reset_start``, a Gaussian moment fit of :data:`RESETS` seeded resets (:func:`reset_fit`: where the
+planners start a ``start: reset`` task); ``frames`` (Rerun shows the
 environment's ``rgb_array`` frames: it draws them and is not a MuJoCo environment, whose geometry is streamed).
 """
 
@@ -34,7 +36,7 @@ import numpy as np
 from gymnasium import spaces
 
 from schemas.errors import SpecError
-from schemas.user_robots import GymActionDim, GymRobotConfig, GymStateDim
+from schemas.user_robots import GymActionDim, GymRobotConfig, GymStateDim, UserStart
 
 
 def make_env(env_id: str, kwargs: dict[str, Any] | None = None, render_mode: str | None = None) -> gymnasium.Env[
@@ -157,8 +159,12 @@ def complete_config(config: GymRobotConfig) -> GymRobotConfig:
                 names = ["action"] if act.shape[0] == 1 else [f"act_{i}" for i in range(act.shape[0])]
                 actions = [GymActionDim(name=n, low=float(lo), high=float(hi))
                            for n, lo, hi in zip(names, low, high, strict=True)]
-        dt = config.dt if config.dt is not None else env_dt(env)
+        step_dt = env_dt(env)
+        dt = config.dt if config.dt is not None else None if step_dt is None else step_dt * config.repeat
         frames = config.frames if config.frames is not None else draws_frames(env)
+        reset = config.reset_start
+        if reset is None and not problems:
+            reset = reset_fit(env, [s.name for s in states])
         if dt is None:
             problems.append(f"robot.dt: {config.env_id} tells no control period (no env.unwrapped.dt, no "
                             "render_fps); give dt (seconds per step) in the card")
@@ -166,11 +172,28 @@ def complete_config(config: GymRobotConfig) -> GymRobotConfig:
         env.close()
     if problems:
         raise SpecError("\n".join(problems))
-    return config.model_copy(update={"states": states, "actions": actions, "dt": dt, "frames": frames})
+    return config.model_copy(update={"states": states, "actions": actions, "dt": dt, "frames": frames,
+                                     "reset_start": reset})
+
+
+#: Seeded resets :func:`reset_fit` draws.
+RESETS = 256
+
+
+def reset_fit(env: gymnasium.Env[Any, Any], names: list[str], resets: int = RESETS) -> UserStart:
+    """The Gaussian moment fit of ``env``'s reset (first observations of seeds ``0 .. resets - 1``) by state name:
+    where the planning methods start a ``start: reset`` task. Means and stds are rounded to 6 digits (the same env
+    gives the same card on every host); a dimension the reset does not vary has std 0."""
+    first = np.array([np.asarray(env.reset(seed=k)[0], dtype=np.float64).reshape(-1) for k in range(resets)])
+    if not np.all(np.isfinite(first)):
+        raise SpecError("robot.env_id: the environment's reset gave a non-finite observation")
+    mean, std = first.mean(axis=0), first.std(axis=0)
+    return UserStart(mean={n: round(float(m), 6) for n, m in zip(names, mean, strict=True) if round(float(m), 6)},
+                     std={n: round(float(v), 6) for n, v in zip(names, std, strict=True)})
 
 
 #: The facts :func:`complete_robot_data` fills in when a spec leaves them out.
-FACTS = ("states", "actions", "dt", "frames")
+FACTS = ("states", "actions", "dt", "frames", "reset_start")
 
 
 def complete_robot_data(robot: dict[str, Any], base: Path | None = None) -> dict[str, Any]:

@@ -94,7 +94,11 @@ def test_a_gaussian_start_is_refused_on_a_gym_card() -> None:
     assert spec_problems(spec) == ["robot.tasks.up.start: a gym robot starts from its environment's reset; write "
                                    "start: reset (or leave start out)"]
     card = gym_card(GymRobotConfig.model_validate({"tasks": [{"name": "up", "target": {"cos_theta": 1}}]}))
-    assert card.task("up").start is None  # left out: the environment's reset
+    start = card.task("up").start  # left out: the environment's reset, planned from its moment fit
+    assert start is not None and start.std["theta_dot"] == pytest.approx((1 / 3) ** 0.5)
+    bare = GymRobotConfig.model_validate({"env_id": "Pendulum-v1", "states": [{"name": "c"}, {"name": "s"},
+                                          {"name": "w"}], "actions": [{"name": "u", "low": -2, "high": 2}], "dt": 0.05})
+    assert gym_card(bare).task("task").start is None  # no fit (a spec not loaded by gplab): fitted from trials
 
 
 def test_a_spec_section_is_completed_from_its_environment() -> None:

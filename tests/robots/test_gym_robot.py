@@ -133,3 +133,28 @@ def test_the_card_must_fit_the_environment() -> None:
             {"name": "u", "low": -1, "high": 1}], dt=0.04), TaskConfig(name="task"))
     with pytest.raises(ValueError, match="not available"):
         GymRobot(GymRobotConfig(), TaskConfig(name="task"))
+
+
+def test_repeat_holds_the_action_and_sums_the_rewards() -> None:
+    once = GymRobot(gym("Pendulum-v1", REWARD), TaskConfig(name="task", duration_s=1.0))
+    twice = GymRobot(gym("Pendulum-v1", REWARD, repeat=2), TaskConfig(name="task", duration_s=1.0))
+    assert twice.dt == pytest.approx(2 * once.dt) == pytest.approx(0.1) and twice.steps == 10
+    np.testing.assert_array_equal(once.reset(np.random.default_rng(4)), twice.reset(np.random.default_rng(4)))
+    a = np.array([1.5])
+    first, second = once.step(a), once.step(a)
+    both = twice.step(a)
+    np.testing.assert_array_equal(both[0], second[0])  # the state after two environment steps
+    assert both[1] == pytest.approx(first[1] + second[1], abs=1e-12)  # the rewards of both, as one cost
+
+
+def test_the_planning_start_of_a_reset_is_its_moment_fit() -> None:
+    from robots.cards import card_for
+
+    cfg = gym("Pendulum-v1", UserTask(name="swingup", start="reset", target={"obs_0": 1.0}, weights={"obs_0": 1.0}))
+    assert cfg.reset_start is not None
+    mean, std = card_for(cfg).start_vectors("swingup")  # type: ignore[misc]
+    # theta ~ U[-pi, pi], theta_dot ~ U[-1, 1]: cos and sin have std 1/sqrt(2), the rate 1/sqrt(3) (256 resets).
+    assert np.allclose(std, [0.5**0.5, 0.5**0.5, (1 / 3) ** 0.5], atol=0.06)
+    assert np.allclose(mean, 0.0, atol=0.15)  # the standard error of 256 draws is about 0.04
+    assert gym("Pendulum-v1", UserTask(name="swingup", start="reset", target={"obs_0": 1.0}, weights={"obs_0": 1.0})
+               ) == cfg  # the same resets on every host: the same card

@@ -68,7 +68,8 @@ def test_the_model_text_is_hash_checked_and_bounded() -> None:
 def test_gym_card_defaults_and_missing_facts() -> None:
     card = gym_card(GymRobotConfig())  # Pendulum-v1 with its facts
     assert card.state_names == ("cos_theta", "sin_theta", "theta_dot") and card.dt == 0.05
-    assert card.task("swingup").start is None  # the environment's own reset
+    start = card.task("swingup").start  # the environment's own reset, planned from its moment fit
+    assert start is not None and start.std["cos_theta"] == pytest.approx(0.5**0.5)
     other = GymRobotConfig(env_id="InvertedPendulum-v5")
     assert other.tasks[0].cost == "reward" and not other.complete
     with pytest.raises(SpecError, match="leaves out states, actions, dt"):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from robots.cards import card_for, spec_from_data
+from robots.cards import card_for, check_spec, spec_from_data
 from schemas.errors import SpecError
 from schemas.gpmpc import GPMPCPolicySpec, StateConstraint
 from schemas.messages import LearnJob, RolloutJob, TrialRecord, TrialResult
@@ -30,16 +30,25 @@ from workers.robot_models import START_STD_FLOOR, saturating_cost, start_distrib
 
 HOLD = DistanceSuccess(radius=0.1, steps=1)
 PUSH = [ActionDim(name="u", low=-1, high=1)]
-PENDULUM_GYM: dict[str, Any] = {"name": "gym"}  # Pendulum-v1's facts, swing-up from the environment's reset
-CONSTRAINED = {"name": "gym", "tasks": [{
+#: Pendulum-v1 with its facts given and no moment fit of its reset (a spec not loaded by gplab, which draws one):
+#: the planners fit the start to the trials' first states.
+PENDULUM_GYM: dict[str, Any] = {
+    "name": "gym", "env_id": "Pendulum-v1", "dt": 0.05, "frames": False,
+    "states": [{"name": "cos_theta"}, {"name": "sin_theta"}, {"name": "theta_dot"}],
+    "actions": [{"name": "torque", "low": -2.0, "high": 2.0}],
+    "tasks": [{"name": "swingup", "start": "reset", "target": {"cos_theta": 1.0, "sin_theta": 0.0},
+               "weights": {"cos_theta": 1.0, "sin_theta": 1.0}}]}
+CONSTRAINED = {**PENDULUM_GYM, "tasks": [{
     "name": "swingup", "start": "reset", "target": {"cos_theta": 1.0, "sin_theta": 0.0},
     "weights": {"cos_theta": 1.0, "sin_theta": 1.0},
     "constraints": [{"coeffs": {"theta_dot": 1.0}, "upper": 6.0}, {"coeffs": {"theta_dot": -1.0}, "upper": 6.0}]}]}
 
 
 def spec(robot: dict[str, Any], algorithm: dict[str, Any], duration_s: float = 0.5) -> ExperimentSpec:
-    return spec_from_data({"name": "any", "robot": robot, "task": {"name": "swingup", "duration_s": duration_s},
-                           "algorithm": algorithm, "budget": {"max_trials": 6}, "seed": 3})
+    """The spec as a client that does not use gplab's loader sends it (no reset fit drawn), checked as at submit."""
+    return check_spec(ExperimentSpec.model_validate({
+        "name": "any", "robot": robot, "task": {"name": "swingup", "duration_s": duration_s},
+        "algorithm": algorithm, "budget": {"max_trials": 6}, "seed": 3}))
 
 
 def fake_trials(s: ExperimentSpec, n: int, data: FakeData) -> tuple[list[TrialRecord], np.ndarray]:
@@ -185,3 +194,16 @@ def test_the_planners_propose_for_an_mjcf_card_from_its_gaussian_start(algorithm
     proposed = get_strategy("bo").propose(job).trials
     assert proposed and all(isinstance(t.policy, LinearPolicySpec) and np.shape(t.policy.weights) == (1, 2)
                             for t in proposed)
+
+
+def test_a_loaded_gym_spec_plans_from_the_moment_fit_of_its_reset() -> None:
+    s = spec_from_data({"name": "any", "robot": {**PENDULUM_GYM, "frames": None},
+                        "task": {"name": "swingup", "duration_s": 0.5}, "budget": {"max_trials": 6}, "seed": 3,
+                        "algorithm": {"kind": "pilco", "n_basis": 3, "optimiser_iters": 2, "gp_iters": 5,
+                                      "gp_restarts": 1}})
+    start = card_for(s.robot).task("swingup").start
+    assert start is not None and start.std["theta_dot"] == pytest.approx((1 / 3) ** 0.5, abs=0.05)
+    p, _ = learn(s, 3)
+    m0 = card_for(s.robot).start_vectors("swingup")
+    assert m0 is not None
+    np.testing.assert_allclose(p.predictions.means[0], m0[0], rtol=0, atol=1e-12)  # not the trials' first states
