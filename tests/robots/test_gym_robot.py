@@ -158,3 +158,21 @@ def test_the_planning_start_of_a_reset_is_its_moment_fit() -> None:
     assert np.allclose(mean, 0.0, atol=0.15)  # the standard error of 256 draws is about 0.04
     assert gym("Pendulum-v1", UserTask(name="swingup", start="reset", target={"obs_0": 1.0}, weights={"obs_0": 1.0})
                ) == cfg  # the same resets on every host: the same card
+
+
+def test_a_fall_on_a_saturating_task_is_charged_the_steps_it_cut_off() -> None:
+    balance = UserTask(name="balance", start="reset", target={}, weights={"obs_0": 1.0, "obs_1": 4.0})
+    push = {"kind": "linear", "weights": [[0, 0, 0, 0]], "bias": [3.0]}
+    job = RolloutJob(experiment_id="g", trial_index=0, robot=gym("InvertedPendulum-v5", balance),
+                     task=TaskConfig(name="balance", duration_s=2.0, cost_width=0.5),
+                     trial=TrialSpec(policy=push, seed=1))
+    traj = run_rollout(job)
+    r = traj.result
+    assert r.ended == "terminated" and r.steps < 50
+    robot = make_robot(job.robot, job.task)
+    seen = traj.states[1: r.steps + 1]
+    state_costs = robot.task.costs(seen)  # type: ignore[attr-defined]
+    # The steps the fall cut off cost 1 each (the saturating cost's most), added to the last step's cost.
+    assert r.total_cost == pytest.approx(float(state_costs.sum()) + (50 - r.steps), abs=1e-9)
+    assert traj.costs[-1] == pytest.approx(float(state_costs[-1]) + (50 - r.steps), abs=1e-9)
+    assert r.total_cost > 50 - r.steps  # never cheaper than holding on at any cost below 1

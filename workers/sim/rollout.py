@@ -31,7 +31,9 @@ violating step's cost), so an aborted trial never looks cheaper than a finished 
 
 Early ends. A trial that reaches a terminal state before its last step (the biped fell; a Gymnasium
 environment's ``terminated``, or its ``truncated`` time limit) stops there; ``result.ended`` says which
-(``robots.base.Robot.end_reason``).
+(``robots.base.Robot.end_reason``). An environment's ``terminated`` on a task with a saturating cost (a pole that
+fell) charges the steps it cut off at the maximum step cost, as a violation does; a task that scores itself (the
+biped's fall penalty, a reward) and a truncation charge nothing more.
 
 Failures. A non-finite action or an unstable simulation ends the trial early with a failed result
 (``failure_reason`` set, ``success = False``) rather than an exception; the arrays hold the steps done
@@ -148,6 +150,10 @@ def run_rollout(job: RolloutJob, should_stop: Callable[[], bool] | None = None, 
         if terminated:  # e.g. the biped fell: the fall is in the cost, the rest is not simulated
             reason = robot.end_reason if done < horizon else None
             ended = "truncated" if reason == "truncated" else "terminated" if reason == "terminated" else None
+            if ended == "terminated" and robot.card.task(robot.task.name).cost is not None:
+                # An environment's own end (a fallen pole) on a saturating-cost task: the steps it cut off cost
+                # the most a step can, as a violation's do, so that ending early never pays.
+                costs[k] += (horizon - done) * robot.task.max_step_cost
             break
         due = start + (k + 1) * period
         if prepare is not None and k + 1 < horizon:  # the rest of the control period: prepare the next step
