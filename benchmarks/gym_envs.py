@@ -18,8 +18,9 @@ run, started fresh), with specs whose robot is a lab's own (``robot: {name: gym,
   solved, hit or miss.
 * ``inverted_pendulum``: GP-MPC on Gymnasium's ``InvertedPendulum-v5`` (MuJoCo) keeping the cart within a
   constraint ``x <= 0.2`` m while balancing: violations per 100 trials and the per-trial balance rate.
-* ``bo``: BO of linear state feedback on ``InvertedPendulum-v5``'s own reward (``cost: reward``) against random
-  search at an equal budget: the best return found and the trials to a return of 95 % of the most.
+* ``bo``, ``bo_signed``: BO of linear state feedback on ``InvertedPendulum-v5``'s own reward (``cost: reward``)
+  against random search at an equal budget, on a symmetric box of gains and on the example's signed box: the best
+  return found and the trials to a return of 95 % of the most (75 steps of 0.04 s).
 
 Seeds 0-4 chose the settings; ``--seed-offset 5`` runs the held-out seeds (give it its own ``--results``).
 
@@ -56,7 +57,7 @@ from robots.cards import spec_from_data  # noqa: E402
 from schemas.specs import ExperimentSpec  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "gym_envs.json"
-CASES = ("pendulum", "double_pendulum", "inverted_pendulum", "bo")
+CASES = ("pendulum", "double_pendulum", "inverted_pendulum", "bo", "bo_signed")
 NOISE = 0.01
 
 PENDULUM_ALGORITHM: dict[str, Any] = {"kind": "pilco", "policy": "rbf", "n_basis": 30, "initial_random_trials": 1,
@@ -66,8 +67,10 @@ DOUBLE_ALGORITHM: dict[str, Any] = {"kind": "pilco", "policy": "rbf", "n_basis":
 GPMPC_ALGORITHM: dict[str, Any] = {"kind": "gpmpc", "horizon": 10, "horizon_mode": "fixed", "rti": True,
                                    "constraint_mode": "chance", "delta": 0.05, "sparse_points": 300,
                                    "initial_random_trials": 1, "max_iters": 3}
-#: The linear feedback's box on InvertedPendulum-v5 (gains on x, theta, x_dot, theta_dot).
-BO_BOUNDS = [[-5.0, 5.0], [-30.0, 30.0], [-5.0, 5.0], [-10.0, 10.0]]
+#: The linear feedback's box on InvertedPendulum-v5 (gains on x, theta, x_dot, theta_dot): ``bo`` a symmetric box,
+#: ``bo_signed`` the example's (examples/invertedpendulum-gym-bo.yaml: the signs that push the cart under the pole).
+BO_BOXES = {"bo": [[-5.0, 5.0], [-30.0, 30.0], [-5.0, 5.0], [-10.0, 10.0]],
+            "bo_signed": [[-2.0, 2.0], [0.0, 20.0], [-2.0, 2.0], [0.0, 5.0]]}
 
 
 def double_pendulum_xml() -> str:
@@ -124,7 +127,7 @@ def double_pendulum_spec(seed: int, trials: int, model: Path) -> ExperimentSpec:
         "seed": seed})
 
 
-def inverted_spec(seed: int, trials: int, kind: str) -> ExperimentSpec:
+def inverted_spec(seed: int, trials: int, kind: str, box: list[list[float]] | None = None) -> ExperimentSpec:
     robot: dict[str, Any] = {"name": "gym", "env_id": "InvertedPendulum-v5",
                              "noise_std": NOISE if kind == "gpmpc" else 0.0,
                              "states": [{"name": "x"}, {"name": "theta", "angle": True}, {"name": "x_dot"},
@@ -137,8 +140,8 @@ def inverted_spec(seed: int, trials: int, kind: str) -> ExperimentSpec:
         task = {"name": "balance", "duration_s": 3.0, "cost_width": 0.5}
     else:
         robot["tasks"] = [{"name": "task", "start": "reset", "cost": "reward", "success": {"return_above": 70.0}}]
-        algorithm = ({"kind": "bo", "bounds": BO_BOUNDS, "initial_trials": 4, "batch_size": 1} if kind == "bo"
-                     else {"kind": "random", "bounds": BO_BOUNDS, "policy": "linear"})
+        algorithm = ({"kind": "bo", "bounds": box, "initial_trials": 4, "batch_size": 1} if kind == "bo"
+                     else {"kind": "random", "bounds": box, "policy": "linear"})
         task = {"name": "task", "duration_s": 3.0}
     return spec_from_data({"name": f"bench-inverted-{kind}-{seed}", "robot": robot, "task": task,
                            "algorithm": algorithm, "budget": {"max_trials": trials, "stop_on_success": False},
@@ -240,11 +243,12 @@ def run_case(case: str, seeds: range, args: argparse.Namespace) -> dict[str, Any
         runs = run_platform("gym", [inverted_spec(s, args.trials, "gpmpc") for s in seeds], args.timeout)
         res = {"per_seed": runs, "summary": gpmpc_summary(runs),
                "settings": {"algorithm": GPMPC_ALGORITHM, "constraint": "x <= 0.2 m", "duration_s": 3.0}}
-    elif case == "bo":
-        runs = {m: run_platform("gym", [inverted_spec(s, args.bo_trials, m) for s in seeds], args.timeout)
+    elif case in BO_BOXES:
+        box = BO_BOXES[case]
+        runs = {m: run_platform("gym", [inverted_spec(s, args.bo_trials, m, box) for s in seeds], args.timeout)
                 for m in ("bo", "random")}
         res = {"per_seed": runs, "summary": {m: bo_summary(r, 0.95 * 75) for m, r in runs.items()},
-               "settings": {"bounds": BO_BOUNDS, "budget": args.bo_trials, "duration_s": 3.0,
+               "settings": {"bounds": box, "budget": args.bo_trials, "duration_s": 3.0,
                             "max_return": 75, "note": "a return of 1 per step alive, 75 steps of 0.04 s"}}
     else:
         raise SystemExit(f"unknown case {case!r}; expected some of {', '.join(CASES)}")
