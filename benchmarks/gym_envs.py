@@ -57,6 +57,8 @@ from robots.cards import spec_from_data  # noqa: E402
 from schemas.specs import ExperimentSpec  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "gym_envs.json"
+#: Control steps of an InvertedPendulum-v5 trial (3 s of 0.04 s): a trial that lasts them kept the pole up.
+INVERTED_STEPS = 75
 CASES = ("pendulum", "double_pendulum", "inverted_pendulum", "bo", "bo_signed")
 NOISE = 0.01
 
@@ -211,6 +213,9 @@ def gpmpc_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return {"trials": len(rows), "violations": sum(r["violated"] for r in rows),
             "violations_per_100_trials": round(100.0 * sum(r["violated"] for r in rows) / max(1, len(rows)), 1),
             "balance_rate_after_trial_1": round(sum(r["success"] for r in model) / max(1, len(model)), 3),
+            "full_trial_rate_after_trial_1": round(sum(r["failure"] is None and not r["violated"]
+                                                       and r["steps"] == INVERTED_STEPS for r in model)
+                                                   / max(1, len(model)), 3),
             "failures": sum(r["failure"] is not None for r in rows)}
 
 
