@@ -12,7 +12,6 @@ figures, the map fetched through the SDK.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -34,13 +33,6 @@ pytestmark = pytest.mark.integration
 
 DURATION = 0.6
 BATCH = 6
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def spec(name: str, robot: dict[str, object], algorithm: dict[str, object], model: dict[str, str],

@@ -4,7 +4,6 @@ fetches it and plans with it at every control step, and the wall ends a trial as
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -23,13 +22,6 @@ from workers.recording import read_trial_mcap
 pytestmark = pytest.mark.integration
 
 STEPS = 10
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def test_small_gpmpc_experiment_with_a_wall(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:

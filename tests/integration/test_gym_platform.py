@@ -9,7 +9,6 @@ from __future__ import annotations
 import io
 import os
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -29,13 +28,6 @@ from workers.sim.rollout import trial_generators
 pytestmark = pytest.mark.integration
 
 EXAMPLE = ROOT / "examples" / "invertedpendulum-gym-bo.yaml"
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def test_the_gymnasium_example_runs_to_a_balanced_pole(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:

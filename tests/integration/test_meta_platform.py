@@ -10,7 +10,6 @@ them.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -33,13 +32,6 @@ pytestmark = pytest.mark.integration
 STEPS = 10
 ALGORITHM = {"kind": "gpmpc_meta", "horizon": 5, "inducing_points": 20, "train_iters": 40, "mc_samples": 2,
              "guide_iters": 3, "guide_restarts": 1, "latent_update_every": 4}
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def spec(name: str, variants: list[dict[str, float]], model: dict[str, str], trials: int) -> object:

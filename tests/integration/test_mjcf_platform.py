@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -78,13 +77,6 @@ seed: 4
 """
 
 EXAMPLE = ROOT / "examples" / "double-pendulum-pilco.yaml"
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def test_pilco_on_a_robot_card_and_an_mjcf_file_outside_the_package(tmp_path: Path, endpoint: str,

@@ -39,13 +39,6 @@ def gplab(*args: str, env: dict[str, str] | None = None, timeout: float = 120) -
 
 
 @pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
-
-
-@pytest.fixture
 def hung_viewer() -> Iterator[str]:
     """Accepts TCP connections (kernel backlog) and never answers."""
     with socket.socket() as s:

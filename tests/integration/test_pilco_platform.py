@@ -8,7 +8,6 @@ benchmark and the viewers hold against the recorded rollout.
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -28,13 +27,6 @@ from workers.recording import read_trial_mcap
 pytestmark = pytest.mark.integration
 
 STEPS = 10
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def start(group: ProcGroup, endpoint: str, data: Path, robot: str) -> None:

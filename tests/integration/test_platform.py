@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -37,13 +37,6 @@ def random_spec(max_trials: int, duration_s: float, name: str) -> dict[str, obje
     return {"name": name, "robot": {"name": "cartpole"}, "task": {"name": "balance", "duration_s": duration_s},
             "algorithm": {"kind": "random", "bounds": BOUNDS, "batch_size": 2},
             "budget": {"max_trials": max_trials}, "seed": 5}
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def wait_for(pred: Callable[[], bool], timeout: float, what: str, group: ProcGroup) -> None:

@@ -8,7 +8,6 @@ plug-in's card, a worker started with ``--robot lab_pendulum`` serves it, the le
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -21,13 +20,6 @@ from tests.helpers.procs import ROOT, ProcGroup, wait_ready
 from workers.recording import read_trial_mcap
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def test_pilco_on_a_plugin_robot_through_real_processes(tmp_path: Path, endpoint: str, group: ProcGroup) -> None:

@@ -14,7 +14,6 @@ import base64
 import contextlib
 import hashlib
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -42,13 +41,6 @@ MODEL = b"a meta-learned GP, safetensors in real life " * 40
 def spec(name: str, **over: object) -> dict[str, object]:
     return {"name": name, "robot": {"name": "cartpole"}, "task": {"name": "balance", "duration_s": 0.5},
             "algorithm": {"kind": "random", "bounds": [[-1, 1]] * 4}, "budget": {"max_trials": 3}, **over}
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def learn_lease(client: Client, experiment_id: str) -> Lease:

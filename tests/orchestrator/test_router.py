@@ -5,7 +5,6 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -23,13 +22,6 @@ from tests.helpers.specs import make_spec
 from tests.helpers.tls import make_certs, templated
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture
-def group(tmp_path: Path) -> Iterator[ProcGroup]:
-    g = ProcGroup(tmp_path / "logs")
-    yield g
-    g.close()
 
 
 def status_through(session: zenoh.Session, timeout: float = 30.0) -> StatusReply:
