@@ -204,7 +204,7 @@ def _task_problems(task: UserTask, names: list[str]) -> list[str]:
 def _task_card(task: UserTask, states: list[StateDim], dt: float, reset_start: UserStart | None) -> TaskCard:
     names = [s.name for s in states]
     # A reset start plans from the environment's reset as a Gaussian moment fit, when the config carries one.
-    given = (reset_start if task.start == "reset" else None) if isinstance(task.start, str) else task.start
+    given = reset_start if task.start == "reset" else task.start
     start = None if given is None else StartDistribution(mean=given.mean, std=given.std)
     constraints = [StateConstraint(coeffs=[c.coeffs.get(n, 0.0) for n in names], upper=c.upper)
                    for c in task.constraints]
